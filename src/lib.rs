@@ -1,0 +1,7 @@
+//! robokeygen: robot arm pose and joint angles from RGB, after RoboKeyGen (ICRA 2024).
+//!
+//! Data flows one way: frame -> 2D keypoints -> NCCS -> diffusion lift -> joint angles ->
+//! pose fit -> refinement. Each stage is a module taking and returning plain structs.
+
+pub mod camera;
+pub mod robot;

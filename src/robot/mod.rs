@@ -1,0 +1,70 @@
+//! Robot model: URDF loading, kinematic chain, forward kinematics (f64) and keypoints.
+//!
+//! A robot directory holds `robot.json` (which URDF, which keypoints); see
+//! `assets/robots/panda/robot.json`. Everything downstream works on [`RobotModel`].
+
+mod chain;
+mod keypoints;
+mod packages;
+
+pub use chain::{Chain, Joint, JointKind, Visual, VisualGeometry};
+pub use keypoints::{KeypointDef, KeypointSet, ModelPoint};
+pub use packages::PackageMap;
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// A robot as the pipeline sees it: its chain plus its keypoints.
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    pub dir: PathBuf,
+    pub chain: Chain,
+    pub keypoints: KeypointSet,
+}
+
+impl RobotModel {
+    /// Loads `DIR/robot.json`, the URDF it names and its keypoints.
+    pub fn load(dir: &Path, packages: &PackageMap) -> Result<RobotModel> {
+        let cfg_path = dir.join("robot.json");
+        let text = std::fs::read_to_string(&cfg_path)
+            .with_context(|| format!("{}: cannot read the robot file", cfg_path.display()))?;
+        let cfg: keypoints::RobotFile = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid robot file", cfg_path.display()))?;
+        let urdf_path = dir.join(&cfg.urdf);
+        let mut chain = Chain::from_urdf_file(&urdf_path, packages)?;
+        let keypoints = KeypointSet::from_file(&cfg, &chain, &cfg_path)?;
+        chain.estimate_joints_moving(&keypoints.links());
+        Ok(RobotModel { dir: dir.to_path_buf(), chain, keypoints })
+    }
+
+    /// The built-in Panda shipped in `assets/robots/panda`.
+    pub fn builtin_panda_dir() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/robots/panda")
+    }
+
+    /// Number of estimated joints (the DOF the angle network predicts).
+    pub fn dof(&self) -> usize {
+        self.chain.dof()
+    }
+
+    /// Camera-frame positions (N model points) for base pose `t_cam_base` and joints `q`.
+    pub fn model_points_cam(&self, t_cam_base: &glam::DAffine3, q: &[f64]) -> Vec<glam::DVec3> {
+        let links = self.chain.fk(q);
+        self.keypoints
+            .points
+            .iter()
+            .map(|p| t_cam_base.transform_point3(links[p.link].transform_point3(p.offset)))
+            .collect()
+    }
+
+    /// Base-frame positions of the N model points.
+    pub fn model_points_base(&self, q: &[f64]) -> Vec<glam::DVec3> {
+        self.model_points_cam(&glam::DAffine3::IDENTITY, q)
+    }
+
+    /// Base-frame positions of the metric keypoints (the ADD set).
+    pub fn metric_points_base(&self, q: &[f64]) -> Vec<glam::DVec3> {
+        let all = self.model_points_base(q);
+        self.keypoints.metric.iter().map(|&i| all[i]).collect()
+    }
+}
