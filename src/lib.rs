@@ -4,4 +4,8 @@
 //! pose fit -> refinement. Each stage is a module taking and returning plain structs.
 
 pub mod camera;
+pub mod data;
+pub mod eval;
+pub mod fit;
 pub mod robot;
+pub mod util;

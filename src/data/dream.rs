@@ -1,0 +1,1 @@
+//! DREAM-format folders: reading and writing (see the module docs once written).

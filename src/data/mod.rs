@@ -1,0 +1,4 @@
+//! Data: DREAM-format folders (reading and writing) and synthetic sampling.
+
+pub mod dream;
+pub mod synth;

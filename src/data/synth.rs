@@ -1,0 +1,1 @@
+//! Synthetic keypoint sampling.

@@ -1,0 +1,1 @@
+//! Metrics: ADD, AUC@0.1 (DREAM definitions).
