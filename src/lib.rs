@@ -9,3 +9,6 @@ pub mod eval;
 pub mod fit;
 pub mod robot;
 pub mod util;
+pub mod diffusion;
+pub mod nn;
+pub mod train;

@@ -1,1 +1,13 @@
-fn main() {}
+//! The `robokeygen` command: a thin clap layer over the library.
+
+mod cli;
+
+use clap::Parser;
+
+fn main() {
+    let args = cli::Cli::parse();
+    if let Err(e) = cli::run(args) {
+        eprintln!("error: {e:#}");
+        std::process::exit(cli::exit_code(&e));
+    }
+}

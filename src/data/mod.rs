@@ -1,4 +1,5 @@
 //! Data: DREAM-format folders (reading and writing) and synthetic sampling.
 
 pub mod dream;
+pub mod preds;
 pub mod synth;

@@ -1,1 +1,12 @@
-//! Pose fitting (rigid fit of FK points to lifted points) and refinement (reprojection LM).
+//! Pose fitting and refinement, CPU, f64.
+//!
+//! [`pose`]: rigid fit of robot-frame points (FK of the predicted joints) onto the lifted
+//! camera-frame points, robust to a few bad keypoints ([`fit_pose`], [`DEFAULT_POSE_FIT`]).
+//! [`refine`](mod@refine): Levenberg–Marquardt on (base pose, joint angles) against the observed 2D
+//! keypoints, Huber loss, optional prior toward the previous frame ([`refine()`]).
+
+pub mod pose;
+pub mod refine;
+
+pub use pose::{fit_irls, fit_pose, fit_triplets, kabsch, PoseFitMethod, DEFAULT_POSE_FIT};
+pub use refine::{refine, reprojection_rms, Observation, Prior, RefineConfig, Refined};

@@ -1,0 +1,66 @@
+//! Command-line definitions; each subcommand is a few lines over the library.
+
+mod train;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use robokeygen::robot::{PackageMap, RobotModel};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(name = "robokeygen", version, about = "Robot arm pose and joint angles from keypoints and images")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// Options that pick the robot.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RobotArgs {
+    /// Robot directory (robot.json + URDF); default: the built-in Panda.
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+    /// Resolve package://NAME/... as DIR/... (repeatable); ROS_PACKAGE_PATH is searched too.
+    #[arg(long = "package", value_name = "NAME=DIR")]
+    pub packages: Vec<String>,
+}
+
+impl RobotArgs {
+    pub fn load(&self) -> Result<RobotModel> {
+        let mut map = PackageMap::from_env();
+        for p in &self.packages {
+            map.add_spec(p)?;
+        }
+        let dir = self.robot.clone().unwrap_or_else(RobotModel::builtin_panda_dir);
+        RobotModel::load(&dir, &map)
+    }
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Train the score network (lifting 2D keypoints to 3D).
+    TrainLift(train::TrainLiftArgs),
+    /// Train the joint-angle network.
+    TrainAngles(train::TrainAnglesArgs),
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::TrainLift(a) => train::train_lift(a),
+        Cmd::TrainAngles(a) => train::train_angles(a),
+    }
+}
+
+/// Exit codes scripts can rely on: 1 bad input or failure, 2 usage (clap's own).
+pub fn exit_code(_e: &anyhow::Error) -> i32 {
+    1
+}
+
+/// The command line as typed, for weight configs.
+pub fn command_line() -> String {
+    let mut args: Vec<String> = std::env::args().collect();
+    if let Some(a) = args.first_mut() {
+        *a = "robokeygen".into();
+    }
+    args.join(" ")
+}

@@ -1,0 +1,116 @@
+//! `train-lift`, `train-angles`.
+
+use super::{command_line, RobotArgs};
+use anyhow::Result;
+use robokeygen::data::synth::CameraRig;
+use robokeygen::diffusion::VpSchedule;
+use robokeygen::nn::angles::AngleNetConfig;
+use robokeygen::nn::score::ScoreNetConfig;
+use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
+use robokeygen::train::batch::CondAugment;
+use robokeygen::train::lift::{train_lift as run_lift, LiftTraining};
+use robokeygen::train::TrainOptions;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct CommonTrain {
+    #[command(flatten)]
+    pub robot: RobotArgs,
+    #[arg(long, default_value_t = 6000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 1024)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where the weights go (NAME.safetensors + NAME.json).
+    #[arg(long, default_value = "weights/panda")]
+    pub out: PathBuf,
+    /// Checkpoints and loss log.
+    #[arg(long, default_value = "runs/train")]
+    pub work_dir: PathBuf,
+    #[arg(long, default_value_t = 250)]
+    pub ckpt_every: usize,
+    /// Continue from the checkpoint in --work-dir.
+    #[arg(long)]
+    pub resume: bool,
+    /// Threads for candle's CPU kernels (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl CommonTrain {
+    fn options(&self) -> TrainOptions {
+        if let Some(t) = self.threads {
+            std::env::set_var("RAYON_NUM_THREADS", t.to_string());
+        }
+        TrainOptions {
+            steps: self.steps,
+            batch: self.batch,
+            lr: self.lr,
+            lr_min: self.lr * 0.01,
+            warmup: 100.min(self.steps / 10),
+            weight_decay: 0.0,
+            clip: 1.0,
+            ema_decay: 0.999,
+            seed: self.seed,
+            work_dir: self.work_dir.clone(),
+            ckpt_every: self.ckpt_every,
+            resume: self.resume,
+            command: command_line(),
+        }
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainLiftArgs {
+    #[command(flatten)]
+    pub common: CommonTrain,
+    #[arg(long, default_value_t = 512)]
+    pub hidden: usize,
+    #[arg(long, default_value_t = 128)]
+    pub time_dim: usize,
+    #[arg(long, default_value_t = 2)]
+    pub blocks: usize,
+    #[arg(long, default_value_t = 0.0)]
+    pub dropout: f32,
+    /// Max 2D training noise, pixels per 640 px of width.
+    #[arg(long, default_value_t = 3.0)]
+    pub noise_px: f64,
+}
+
+pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
+    let robot = a.common.robot.load()?;
+    let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: a.hidden, time_dim: a.time_dim, blocks: a.blocks, groups: 32, dropout: a.dropout };
+    let t = LiftTraining {
+        arch,
+        schedule: VpSchedule::default(),
+        rig: CameraRig::default(),
+        augment: CondAugment { noise_px_max: a.noise_px, ..Default::default() },
+        opts: a.common.options(),
+    };
+    let cfg = run_lift(&robot, &t, &a.common.out)?;
+    println!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainAnglesArgs {
+    #[command(flatten)]
+    pub common: CommonTrain,
+    #[arg(long, value_delimiter = ',', default_value = "512,256,128")]
+    pub hidden: Vec<usize>,
+    /// Max 3D input noise, metres.
+    #[arg(long, default_value_t = 0.02)]
+    pub noise_m: f64,
+}
+
+pub fn train_angles(a: TrainAnglesArgs) -> Result<()> {
+    let robot = a.common.robot.load()?;
+    let arch = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: a.hidden.clone() };
+    let t = AngleTraining { arch, rig: CameraRig::default(), noise_m_max: a.noise_m, opts: a.common.options() };
+    let cfg = run_angles(&robot, &t, &a.common.out)?;
+    println!("angles: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    Ok(())
+}

@@ -1,0 +1,10 @@
+//! Diffusion: the VP-SDE schedule, a counter-based noise generator and the DDIM sampler
+//! (single-frame from pure noise, online from the previous frame's estimate).
+
+mod ddim;
+mod rng;
+mod schedule;
+
+pub use ddim::{ddim_sample, DdimConfig, SampleInit};
+pub use rng::{philox4x32, NoiseStream};
+pub use schedule::VpSchedule;

@@ -1,0 +1,601 @@
+//! Levenberg–Marquardt refinement of (base pose in the camera frame, joint angles) against
+//! observed 2D keypoints, with a Huber loss on each point's pixel error and an optional
+//! soft prior toward the previous frame.
+//!
+//! Parameters: δ = (ω, v, dq); the update is R' = exp(ω) R, t' = exp(ω) t + v (a small
+//! rotation left-multiplied in the camera frame, then a camera-frame translation) and
+//! q' = clamp(q + dq) into the joint limits. Joints at a limit whose gradient pushes
+//! outward are held fixed for that step.
+
+use crate::camera::Intrinsics;
+use crate::robot::RobotModel;
+use anyhow::{bail, Result};
+use glam::{DAffine3, DMat3, DQuat, DVec2, DVec3};
+
+/// Observed 2D keypoints of one frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    pub intrinsics: &'a Intrinsics,
+    /// One entry per model point (`robot.keypoints.points`), pixels; None = not observed.
+    pub uv: &'a [Option<DVec2>],
+}
+
+/// Soft pull toward the previous frame's estimate (online mode). The weights are pixels
+/// of residual per unit of deviation: a rotation off by `a` radians costs like a point
+/// `w_rot * a` pixels off.
+#[derive(Debug, Clone)]
+pub struct Prior {
+    pub pose: DAffine3,
+    pub q: Vec<f64>,
+    /// Pixels per radian of rotation deviation.
+    pub w_rot: f64,
+    /// Pixels per metre of translation deviation.
+    pub w_trans: f64,
+    /// Pixels per radian of joint deviation.
+    pub w_q: f64,
+}
+
+/// Settings of [`refine`].
+#[derive(Debug, Clone, Copy)]
+pub struct RefineConfig {
+    /// Most LM iterations (each one solve; rejected steps count).
+    pub max_iters: usize,
+    /// Huber threshold on a point's pixel error: quadratic below, linear above.
+    pub huber_px: f64,
+    /// Stop when the largest step component (rad, m) or the relative cost decrease falls below this.
+    pub tol: f64,
+    /// Points closer to the camera plane than this (metres) count as not visible.
+    pub min_depth: f64,
+    /// Initial damping, relative to the normal matrix's diagonal.
+    pub lambda_init: f64,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, min_depth: 1e-3, lambda_init: 1e-3 }
+    }
+}
+
+/// Result of [`refine`].
+#[derive(Debug, Clone)]
+pub struct Refined {
+    pub pose: DAffine3,
+    pub q: Vec<f64>,
+    /// Unweighted RMS reprojection error over the observed points, pixels (infinite when
+    /// an observed point ends up behind the camera).
+    pub rms_px: f64,
+    /// Largest reprojection error over the observed points, pixels.
+    pub max_px: f64,
+    pub iters: usize,
+    /// True when a stopping test (small step or small decrease) ended the run, false when
+    /// `max_iters` did.
+    pub converged: bool,
+}
+
+/// Cost a point behind the camera adds: that of a 1e6 px error (constant, so the other
+/// points steer; a step that brings it in front lowers the cost by a lot).
+const BEHIND_PX: f64 = 1e6;
+
+/// The refinement problem: observed points, limits, prior, buffers sized once.
+struct Problem<'a> {
+    robot: &'a RobotModel,
+    k: Intrinsics,
+    /// (model point index, observed pixel).
+    obs: Vec<(usize, DVec2)>,
+    limits: Vec<(f64, f64)>,
+    prior: Option<&'a Prior>,
+    huber: f64,
+    min_depth: f64,
+    np: usize,
+}
+
+fn pose_is_valid(p: &DAffine3) -> bool {
+    let r = p.matrix3;
+    let e = (r.transpose() * r - DMat3::IDENTITY).to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    p.matrix3.is_finite() && p.translation.is_finite() && e < 1e-6 && r.determinant() > 0.0
+}
+
+impl<'a> Problem<'a> {
+    /// `enough_points`: enforce [`refine`]'s point-count rule (else one observed point will do).
+    fn new(
+        robot: &'a RobotModel,
+        obs: &Observation,
+        prior: Option<&'a Prior>,
+        cfg: &RefineConfig,
+        enough_points: bool,
+    ) -> Result<Self> {
+        obs.intrinsics.validate("refine: observation intrinsics")?;
+        let n = robot.keypoints.len();
+        if obs.uv.len() != n {
+            bail!("refine: observation uv has {} entries; expected one per model point ({n})", obs.uv.len());
+        }
+        let mut list = Vec::with_capacity(n);
+        for (i, uv) in obs.uv.iter().enumerate() {
+            if let Some(uv) = uv {
+                if !uv.is_finite() {
+                    bail!("refine: observation uv[{i}] = {uv}: expected finite pixel coordinates or None");
+                }
+                list.push((i, *uv));
+            }
+        }
+        let dof = robot.dof();
+        let np = 6 + dof;
+        if let Some(p) = prior {
+            if p.q.len() != dof || p.q.iter().any(|v| !v.is_finite()) {
+                bail!("refine: prior q: expected {dof} finite joint values, got {:?}", p.q);
+            }
+            if !pose_is_valid(&p.pose) {
+                bail!("refine: prior pose: expected a finite rigid transform");
+            }
+            for (field, w) in [("w_rot", p.w_rot), ("w_trans", p.w_trans), ("w_q", p.w_q)] {
+                if !(w.is_finite() && w >= 0.0) {
+                    bail!("refine: prior {field} = {w}: expected a finite weight >= 0");
+                }
+            }
+        }
+        // Without a prior the points alone must give as many equations as parameters.
+        let needed = if prior.is_some() || !enough_points { 1 } else { np.div_ceil(2) };
+        if list.len() < needed {
+            bail!(
+                "refine: observation uv: {} points observed; expected at least {needed} ({})",
+                list.len(),
+                if prior.is_some() { "with a prior" } else { "2 equations per point for 6 pose + joint parameters" }
+            );
+        }
+        if !(cfg.huber_px.is_finite() && cfg.huber_px > 0.0) {
+            bail!("refine: config huber_px = {}: expected a finite threshold > 0", cfg.huber_px);
+        }
+        if !(cfg.min_depth.is_finite() && cfg.min_depth > 0.0) {
+            bail!("refine: config min_depth = {}: expected a finite depth > 0", cfg.min_depth);
+        }
+        if !(cfg.tol.is_finite() && cfg.tol >= 0.0) || !(cfg.lambda_init.is_finite() && cfg.lambda_init > 0.0) {
+            bail!("refine: config tol = {}, lambda_init = {}: expected finite tol >= 0 and lambda_init > 0", cfg.tol, cfg.lambda_init);
+        }
+        Ok(Problem {
+            robot,
+            k: *obs.intrinsics,
+            obs: list,
+            limits: robot.chain.limits(),
+            prior,
+            huber: cfg.huber_px,
+            min_depth: cfg.min_depth,
+            np,
+        })
+    }
+
+    fn check_state(&self, pose: &DAffine3, q: &[f64], what: &str) -> Result<()> {
+        if !pose_is_valid(pose) {
+            bail!("refine: {what} pose: expected a finite rigid transform");
+        }
+        if q.len() != self.np - 6 || q.iter().any(|v| !v.is_finite()) {
+            bail!("refine: {what} q: expected {} finite joint values, got {q:?}", self.np - 6);
+        }
+        Ok(())
+    }
+
+    fn huber_cost(&self, r: f64) -> f64 {
+        if r <= self.huber { 0.5 * r * r } else { self.huber * (r - 0.5 * self.huber) }
+    }
+
+    /// Camera-frame position of observed point `i` given the link poses.
+    fn point_cam(&self, pose: &DAffine3, links: &[DAffine3], point: usize) -> (DVec3, DVec3) {
+        let mp = &self.robot.keypoints.points[point];
+        let pb = links[mp.link].transform_point3(mp.offset);
+        (pb, pose.transform_point3(pb))
+    }
+
+    /// Total cost: Huber over the points plus half the squared prior residuals.
+    fn cost(&self, pose: &DAffine3, links: &[DAffine3], q: &[f64]) -> f64 {
+        let mut c = 0.0;
+        for &(i, uv) in &self.obs {
+            let (_, pc) = self.point_cam(pose, links, i);
+            c += if pc.z > self.min_depth {
+                self.huber_cost((self.k.project(pc) - uv).length())
+            } else {
+                self.huber_cost(BEHIND_PX)
+            };
+        }
+        if let Some(p) = self.prior {
+            let (rr, rt, _) = prior_pose_residuals(p, pose);
+            c += 0.5 * (rr.length_squared() + rt.length_squared());
+            c += 0.5 * q.iter().zip(&p.q).map(|(a, b)| (p.w_q * (a - b)).powi(2)).sum::<f64>();
+        }
+        c
+    }
+
+    /// Residual (predicted - observed, pixels) and its two Jacobian rows for one point;
+    /// None when the point is behind the camera.
+    #[allow(clippy::too_many_arguments)]
+    fn point_rows(
+        &self,
+        pose: &DAffine3,
+        links: &[DAffine3],
+        frames: &[(DVec3, DVec3)],
+        point: usize,
+        uv: DVec2,
+        cols: &mut [DVec3],
+        ju: &mut [f64],
+        jv: &mut [f64],
+    ) -> Option<DVec2> {
+        let (pb, pc) = self.point_cam(pose, links, point);
+        if pc.z <= self.min_depth {
+            return None;
+        }
+        let (fx, fy) = (self.k.fx, self.k.fy);
+        let iz = 1.0 / pc.z;
+        // d(u, v)/d(p_cam).
+        let du = DVec3::new(fx * iz, 0.0, -fx * pc.x * iz * iz);
+        let dv = DVec3::new(0.0, fy * iz, -fy * pc.y * iz * iz);
+        // d p_cam / d omega_k = e_k x p_cam, so du . (e_k x p) = e_k . (p x du).
+        let (ru, rv) = (pc.cross(du), pc.cross(dv));
+        ju[..3].copy_from_slice(&ru.to_array());
+        jv[..3].copy_from_slice(&rv.to_array());
+        ju[3..6].copy_from_slice(&du.to_array());
+        jv[3..6].copy_from_slice(&dv.to_array());
+        let link = self.robot.keypoints.points[point].link;
+        self.robot.chain.point_jacobian(link, pb, frames, cols);
+        for (d, c) in cols.iter().enumerate() {
+            let cc = pose.matrix3 * *c;
+            ju[6 + d] = du.dot(cc);
+            jv[6 + d] = dv.dot(cc);
+        }
+        Some(self.k.project(pc) - uv)
+    }
+
+    /// Calls `f(residual, row)` for every prior residual (6 pose rows, then one per joint).
+    fn prior_rows(&self, pose: &DAffine3, q: &[f64], row: &mut [f64], mut f: impl FnMut(f64, &[f64])) {
+        let Some(p) = self.prior else { return };
+        let (rr, rt, phi) = prior_pose_residuals(p, pose);
+        let jinv = left_jacobian_inv(phi);
+        let t = pose.translation;
+        for a in 0..3 {
+            row.fill(0.0);
+            for k in 0..3 {
+                row[k] = p.w_rot * jinv.col(k)[a];
+            }
+            f(rr[a], row);
+        }
+        for a in 0..3 {
+            row.fill(0.0);
+            for k in 0..3 {
+                // d t / d omega_k = e_k x t.
+                row[k] = p.w_trans * unit(k).cross(t)[a];
+            }
+            row[3 + a] = p.w_trans;
+            f(rt[a], row);
+        }
+        for (d, (qa, qb)) in q.iter().zip(&p.q).enumerate() {
+            row.fill(0.0);
+            row[6 + d] = p.w_q;
+            f(p.w_q * (qa - qb), row);
+        }
+    }
+}
+
+fn unit(k: usize) -> DVec3 {
+    [DVec3::X, DVec3::Y, DVec3::Z][k]
+}
+
+/// Weighted prior residuals w_rot phi and w_trans (t - t_prior), plus phi = log(R R_prior^T).
+fn prior_pose_residuals(p: &Prior, pose: &DAffine3) -> (DVec3, DVec3, DVec3) {
+    let phi = rot_log(pose.matrix3 * p.pose.matrix3.transpose());
+    (p.w_rot * phi, p.w_trans * (pose.translation - p.pose.translation), phi)
+}
+
+/// Rotation vector of a rotation matrix, accurate near the identity (atan2, not acos).
+fn rot_log(r: DMat3) -> DVec3 {
+    let mut q = DQuat::from_mat3(&r).normalize();
+    if q.w < 0.0 {
+        q = -q;
+    }
+    let v = DVec3::new(q.x, q.y, q.z);
+    let s = v.length();
+    if s < 1e-300 {
+        return 2.0 * v;
+    }
+    v * (2.0 * s.atan2(q.w) / s)
+}
+
+/// Inverse left Jacobian of SO(3): log(exp(w) exp(phi)) ≈ phi + J_l^{-1}(phi) w.
+fn left_jacobian_inv(phi: DVec3) -> DMat3 {
+    let th = phi.length();
+    let k = DMat3::from_cols(
+        DVec3::new(0.0, phi.z, -phi.y),
+        DVec3::new(-phi.z, 0.0, phi.x),
+        DVec3::new(phi.y, -phi.x, 0.0),
+    );
+    let c = if th < 1e-4 {
+        1.0 / 12.0 + th * th / 720.0
+    } else {
+        1.0 / (th * th) - (1.0 + th.cos()) / (2.0 * th * th.sin())
+    };
+    DMat3::IDENTITY - 0.5 * k + c * (k * k)
+}
+
+/// Applies δ = (ω, v, dq) without clamping: R' = exp(ω) R, t' = exp(ω) t + v, q' = q + dq.
+fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffine3 {
+    let w = DVec3::new(delta[0], delta[1], delta[2]);
+    let rot = DQuat::from_scaled_axis(w);
+    let r = DQuat::from_mat3(&(DMat3::from_quat(rot) * pose.matrix3)).normalize();
+    for (d, o) in q_out.iter_mut().enumerate() {
+        *o = q[d] + delta[6 + d];
+    }
+    DAffine3::from_mat3_translation(DMat3::from_quat(r), rot * pose.translation + DVec3::new(delta[3], delta[4], delta[5]))
+}
+
+/// In-place Cholesky of the n x n row-major `m` and solve m x = b (x overwrites b).
+/// False when m is not numerically positive definite.
+fn cholesky_solve(m: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+    for j in 0..n {
+        let mut d = m[j * n + j];
+        for k in 0..j {
+            d -= m[j * n + k] * m[j * n + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        m[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = m[i * n + j];
+            for k in 0..j {
+                s -= m[i * n + k] * m[j * n + k];
+            }
+            m[i * n + j] = s / d;
+        }
+    }
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= m[i * n + k] * b[k];
+        }
+        b[i] = s / m[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= m[k * n + i] * b[k];
+        }
+        b[i] = s / m[i * n + i];
+    }
+    b.iter().all(|v| v.is_finite())
+}
+
+/// Buffers of one refinement, sized once.
+struct Work {
+    a: Vec<f64>,
+    g: Vec<f64>,
+    m: Vec<f64>,
+    delta: Vec<f64>,
+    cols: Vec<DVec3>,
+    ju: Vec<f64>,
+    jv: Vec<f64>,
+    /// Joints held at a limit this step.
+    held: Vec<bool>,
+}
+
+impl Work {
+    fn new(np: usize) -> Work {
+        Work {
+            a: vec![0.0; np * np],
+            g: vec![0.0; np],
+            m: vec![0.0; np * np],
+            delta: vec![0.0; np],
+            cols: vec![DVec3::ZERO; np - 6],
+            ju: vec![0.0; np],
+            jv: vec![0.0; np],
+            held: vec![false; np - 6],
+        }
+    }
+}
+
+impl Problem<'_> {
+    /// Normal equations of the Huber-weighted (IRLS) Gauss–Newton model: A = Σ w JᵀJ, g = Σ w Jᵀr.
+    fn linearize(&self, pose: &DAffine3, q: &[f64], links: &[DAffine3], frames: &[(DVec3, DVec3)], w: &mut Work) {
+        let np = self.np;
+        w.a.fill(0.0);
+        w.g.fill(0.0);
+        for &(i, uv) in &self.obs {
+            let Some(r) = self.point_rows(pose, links, frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
+                continue;
+            };
+            let n = r.length();
+            let wt = if n <= self.huber { 1.0 } else { self.huber / n };
+            for a in 0..np {
+                let (ua, va) = (wt * w.ju[a], wt * w.jv[a]);
+                w.g[a] += ua * r.x + va * r.y;
+                for b in a..np {
+                    w.a[a * np + b] += ua * w.ju[b] + va * w.jv[b];
+                }
+            }
+        }
+        let (a, g) = (&mut w.a, &mut w.g);
+        self.prior_rows(pose, q, &mut w.ju, |r, row| {
+            for i in 0..np {
+                if row[i] == 0.0 {
+                    continue;
+                }
+                g[i] += row[i] * r;
+                for j in i..np {
+                    a[i * np + j] += row[i] * row[j];
+                }
+            }
+        });
+        for i in 0..np {
+            for j in 0..i {
+                w.a[i * np + j] = w.a[j * np + i];
+            }
+        }
+    }
+}
+
+/// Refines `init_pose` (base in camera frame) and `init_q` against the observed keypoints.
+/// `init_q` is first clamped into the joint limits; every later iterate stays inside them.
+/// Errors on non-finite or mis-sized input, invalid intrinsics or config, or too few
+/// observed points (without a prior: at least half the parameter count, 7 for the Panda).
+pub fn refine(
+    robot: &RobotModel,
+    obs: &Observation,
+    init_pose: DAffine3,
+    init_q: &[f64],
+    prior: Option<&Prior>,
+    cfg: &RefineConfig,
+) -> Result<Refined> {
+    let p = Problem::new(robot, obs, prior, cfg, true)?;
+    p.check_state(&init_pose, init_q, "initial")?;
+    let np = p.np;
+    let mut w = Work::new(np);
+    let mut pose = init_pose;
+    let mut q: Vec<f64> = init_q.iter().zip(&p.limits).map(|(&v, &(lo, hi))| v.clamp(lo, hi)).collect();
+    let mut q_new = q.clone();
+    let (mut links, mut frames) = robot.chain.fk_with_joint_frames(&q);
+    let mut cost = p.cost(&pose, &links, &q);
+    p.linearize(&pose, &q, &links, &frames, &mut w);
+    let mut lambda = cfg.lambda_init;
+    let mut nu = 2.0;
+    let (mut iters, mut converged) = (0, false);
+    while iters < cfg.max_iters {
+        iters += 1;
+        if cost == 0.0 || w.g.iter().all(|&v| v == 0.0) {
+            converged = true;
+            break;
+        }
+        // Joints at a limit with the descent direction pointing out are held this step.
+        for (d, &(lo, hi)) in p.limits.iter().enumerate() {
+            let gd = w.g[6 + d];
+            w.held[d] = (q[d] <= lo && gd > 0.0) || (q[d] >= hi && gd < 0.0);
+        }
+        let dmax = (0..np).map(|i| w.a[i * np + i]).fold(0.0f64, f64::max);
+        let floor = if dmax > 0.0 { 1e-6 * dmax } else { 1.0 };
+        w.m.copy_from_slice(&w.a);
+        for i in 0..np {
+            w.delta[i] = -w.g[i];
+            w.m[i * np + i] += lambda * w.a[i * np + i].max(floor);
+        }
+        for d in 0..np - 6 {
+            if w.held[d] {
+                let i = 6 + d;
+                for j in 0..np {
+                    w.m[i * np + j] = 0.0;
+                    w.m[j * np + i] = 0.0;
+                }
+                w.m[i * np + i] = 1.0;
+                w.delta[i] = 0.0;
+            }
+        }
+        if !cholesky_solve(&mut w.m, np, &mut w.delta) {
+            lambda *= nu;
+            nu *= 2.0;
+            continue;
+        }
+        let new_pose = apply(&pose, &q, &w.delta, &mut q_new);
+        for (v, &(lo, hi)) in q_new.iter_mut().zip(&p.limits) {
+            *v = v.clamp(lo, hi);
+        }
+        // The step actually taken (after clamping) for the model's predicted decrease.
+        for d in 0..np - 6 {
+            w.delta[6 + d] = q_new[d] - q[d];
+        }
+        let step = w.delta.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let (new_links, new_frames) = robot.chain.fk_with_joint_frames(&q_new);
+        let new_cost = p.cost(&new_pose, &new_links, &q_new);
+        let mut ad = 0.0;
+        for i in 0..np {
+            let row: f64 = (0..np).map(|j| w.a[i * np + j] * w.delta[j]).sum();
+            ad += w.delta[i] * row;
+        }
+        let gd: f64 = w.g.iter().zip(&w.delta).map(|(g, d)| g * d).sum();
+        let predicted = -gd - 0.5 * ad;
+        if new_cost.is_finite() && new_cost < cost {
+            let rel = (cost - new_cost) / cost;
+            let rho = if predicted > 0.0 { (cost - new_cost) / predicted } else { 1.0 };
+            lambda = (lambda * (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3))).max(1e-9);
+            nu = 2.0;
+            pose = new_pose;
+            std::mem::swap(&mut q, &mut q_new);
+            links = new_links;
+            frames = new_frames;
+            cost = new_cost;
+            if step < cfg.tol || rel < cfg.tol {
+                converged = true;
+                break;
+            }
+            p.linearize(&pose, &q, &links, &frames, &mut w);
+        } else {
+            if step < cfg.tol {
+                converged = true;
+                break;
+            }
+            lambda *= nu;
+            nu *= 2.0;
+        }
+    }
+    let (rms_px, max_px) = reprojection_stats(&p, &pose, &links);
+    Ok(Refined { pose, q, rms_px, max_px, iters, converged })
+}
+
+/// (RMS, max) pixel error over the observed points; infinite when one is behind the camera.
+fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64, f64) {
+    let (mut ss, mut mx) = (0.0, 0.0f64);
+    for &(i, uv) in &p.obs {
+        let (_, pc) = p.point_cam(pose, links, i);
+        if pc.z <= p.min_depth {
+            return (f64::INFINITY, f64::INFINITY);
+        }
+        let e = (p.k.project(pc) - uv).length();
+        ss += e * e;
+        mx = mx.max(e);
+    }
+    ((ss / p.obs.len() as f64).sqrt(), mx)
+}
+
+/// Unweighted RMS reprojection error (pixels) of the observed points for `pose` and `q`.
+/// Infinite when the input is unusable (no observed points, a non-finite uv, a wrong
+/// joint count, non-finite pose or joints) or an observed point is behind the camera.
+pub fn reprojection_rms(robot: &RobotModel, obs: &Observation, pose: DAffine3, q: &[f64]) -> f64 {
+    let Ok(p) = Problem::new(robot, obs, None, &RefineConfig::default(), false) else {
+        return f64::INFINITY;
+    };
+    if p.check_state(&pose, q, "").is_err() {
+        return f64::INFINITY;
+    }
+    let links = robot.chain.fk(q);
+    reprojection_stats(&p, &pose, &links).0
+}
+
+/// Residuals (pixels: 2 per observed point, predicted - observed, unweighted; then the
+/// prior rows) and the row-major Jacobian with respect to δ = (ω, v, dq), for tests.
+#[doc(hidden)]
+pub fn jacobian_for_test(
+    robot: &RobotModel,
+    obs: &Observation,
+    pose: DAffine3,
+    q: &[f64],
+    prior: Option<&Prior>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let p = Problem::new(robot, obs, prior, &RefineConfig::default(), false)?;
+    p.check_state(&pose, q, "")?;
+    let mut w = Work::new(p.np);
+    let (links, frames) = robot.chain.fk_with_joint_frames(q);
+    let (mut r, mut j) = (Vec::new(), Vec::new());
+    for &(i, uv) in &p.obs {
+        let Some(res) = p.point_rows(&pose, &links, &frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
+            bail!("model point {i} is behind the camera");
+        };
+        r.extend([res.x, res.y]);
+        j.extend_from_slice(&w.ju);
+        j.extend_from_slice(&w.jv);
+    }
+    p.prior_rows(&pose, q, &mut w.ju, |res, row| {
+        r.push(res);
+        j.extend_from_slice(row);
+    });
+    Ok((r, j))
+}
+
+/// The parameter update of [`refine`] (without clamping), for tests.
+#[doc(hidden)]
+pub fn apply_update_for_test(pose: DAffine3, q: &[f64], delta: &[f64]) -> (DAffine3, Vec<f64>) {
+    let mut out = q.to_vec();
+    (apply(&pose, q, delta, &mut out), out)
+}

@@ -1,0 +1,9 @@
+//! Network architectures (candle) and weight files: the score network that lifts 2D
+//! keypoints to 3D, and the joint-angle network. These candle models are the reference the
+//! WGSL kernels are checked against.
+
+pub mod angles;
+pub mod cond;
+pub mod layers;
+pub mod score;
+pub mod weights;

@@ -1,0 +1,58 @@
+//! Training the joint-angle network on lifted-like 3D points: exact FK points in random
+//! camera poses plus noise of the size the lifting leaves, L1 loss on the angles.
+
+use super::loop_::{train, TrainOptions};
+use crate::data::synth::{sample_view, CameraRig};
+use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
+use crate::nn::weights::{paths, save_tensors, write_config, AngleConfig};
+use crate::robot::RobotModel;
+use anyhow::Result;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use glam::DVec3;
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use std::path::Path;
+
+pub struct AngleTraining {
+    pub arch: AngleNetConfig,
+    pub rig: CameraRig,
+    /// 3D noise std drawn uniformly in 0..max, metres.
+    pub noise_m_max: f64,
+    pub opts: TrainOptions,
+}
+
+pub fn train_angles(robot: &RobotModel, t: &AngleTraining, out_dir: &Path) -> Result<AngleConfig> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let net = AngleNet::new(&t.arch, vb)?;
+    let frame = AngleFrame::new(robot);
+    let (b, n3, dof) = (t.opts.batch, 3 * t.arch.points, t.arch.dof);
+    let outcome = train(&varmap, "angles", &t.opts, |_, rng| {
+        let (mut xs, mut qs) = (Vec::with_capacity(b * n3), Vec::with_capacity(b * dof));
+        for _ in 0..b {
+            let v = sample_view(robot, &t.rig, rng)?;
+            let sigma = rng.random_range(0.0..=t.noise_m_max);
+            let n = Normal::new(0.0, sigma.max(1e-12))?;
+            let noisy: Vec<DVec3> = v.points_cam.iter().map(|p| *p + DVec3::new(n.sample(rng), n.sample(rng), n.sample(rng))).collect();
+            frame.input(&noisy, &mut xs);
+            qs.extend(v.q.iter().map(|&q| q as f32));
+        }
+        let x = Tensor::from_vec(xs, (b, n3), &dev)?;
+        let q = Tensor::from_vec(qs, (b, dof), &dev)?;
+        let pred = frame.joints_tensor(&net.forward(&x)?)?;
+        Ok((pred - q)?.abs()?.mean_all()?)
+    })?;
+    let cfg = AngleConfig {
+        kind: "angles".into(),
+        points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
+        joints: robot.chain.dof_names(),
+        arch: t.arch.clone(),
+        training: outcome.record,
+    };
+    let (pj, ps) = paths(out_dir, "angles");
+    save_tensors(&outcome.ema, &ps)?;
+    write_config(&pj, &cfg)?;
+    Ok(cfg)
+}

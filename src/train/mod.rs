@@ -1,0 +1,9 @@
+//! Training on CPU with candle: the score network (VP-SDE denoising score matching with
+//! EMA) and the joint-angle network, both on samples drawn on the fly.
+
+pub mod angles;
+pub mod batch;
+pub mod lift;
+mod loop_;
+
+pub use loop_::TrainOptions;
