@@ -89,13 +89,18 @@ fn main() -> anyhow::Result<()> {
     let mut rng = StdRng::seed_from_u64(20240607);
     let n = robot.keypoints.len();
     println!("pose fit, {trials} trials per setting, {n} points, predicted joints = truth + N(0, 0.05 rad)");
-    println!("{:>9} {:>8} | {:>9} {:>16} {:>16} {:>10}", "noise cm", "outliers", "method", "median ADD mm", "mean ADD mm", "us/fit");
+    println!("ADD: fitted pose vs true pose, both with the true joints; full ADD: (fitted pose, predicted joints) vs truth");
+    println!(
+        "{:>9} {:>8} | {:>9} {:>14} {:>12} {:>15} {:>13} {:>8}",
+        "noise cm", "outliers", "method", "median ADD mm", "mean ADD mm", "median full mm", "mean full mm", "us/fit"
+    );
     let valid = vec![true; n];
     for outliers in [0usize, 2] {
         for sigma in [0.005, 0.01, 0.02, 0.04] {
             let data: Vec<Trial> = (0..trials).map(|_| make_trial(&robot, &mut rng, sigma, outliers)).collect();
             for method in ["kabsch", "triplets", "irls"] {
                 let mut adds = Vec::with_capacity(trials);
+                let mut full = Vec::with_capacity(trials);
                 let mut secs = 0.0;
                 for t in &data {
                     let start = Instant::now();
@@ -106,15 +111,18 @@ fn main() -> anyhow::Result<()> {
                     };
                     secs += start.elapsed().as_secs_f64();
                     adds.push(fit.map_or(f64::INFINITY, |f| add(&robot, &f, &t.q_true, &t.pose, &t.q_true)));
+                    full.push(fit.map_or(f64::INFINITY, |f| add(&robot, &f, &t.q_pred, &t.pose, &t.q_true)));
                 }
-                let mean_add = mean(&adds);
+                let (mean_add, mean_full) = (mean(&adds), mean(&full));
                 println!(
-                    "{:>9.1} {:>8} | {:>9} {:>16.2} {:>16.2} {:>10.1}",
+                    "{:>9.1} {:>8} | {:>9} {:>14.2} {:>12.2} {:>15.2} {:>13.2} {:>8.1}",
                     sigma * 100.0,
                     outliers,
                     method,
                     1e3 * median(&mut adds),
                     1e3 * mean_add,
+                    1e3 * median(&mut full),
+                    1e3 * mean_full,
                     1e6 * secs / trials as f64
                 );
             }
@@ -131,6 +139,7 @@ fn refine_section(robot: &RobotModel, rng: &mut StdRng, trials: usize) -> anyhow
     let px = Normal::new(0.0, 1.0).unwrap();
     let cfg = RefineConfig::default();
     let (mut before, mut after, mut iters, mut conv, mut secs) = (Vec::new(), Vec::new(), 0usize, 0usize, 0.0);
+    let mut from_truth = Vec::new();
     for _ in 0..trials {
         let t = make_trial(robot, rng, 0.01, 0);
         let uv: Vec<Option<DVec2>> = robot
@@ -147,12 +156,20 @@ fn refine_section(robot: &RobotModel, rng: &mut StdRng, trials: usize) -> anyhow
         iters += out.iters;
         conv += out.converged as usize;
         after.push(add(robot, &out.pose, &out.q, &t.pose, &t.q_true));
+        // The same data refined from the truth: the error of the 2D optimum itself.
+        let ref_out = refine(robot, &obs, t.pose, &t.q_true, None, &cfg)?;
+        from_truth.push(add(robot, &ref_out.pose, &ref_out.q, &t.pose, &t.q_true));
     }
     let m = after.len();
     println!();
     println!("refine ({m} trials; start = {DEFAULT_POSE_FIT:?} fit of 1 cm lifted points + predicted joints; 2D = truth + N(0, 1 px), xbox62, {n} points)");
     println!("full ADD (pose and joints) before: median {:.2} mm, mean {:.2} mm", 1e3 * median(&mut before), 1e3 * mean(&before));
     println!("full ADD (pose and joints) after:  median {:.2} mm, mean {:.2} mm", 1e3 * median(&mut after), 1e3 * mean(&after));
+    println!(
+        "full ADD refined from the truth:   median {:.2} mm, mean {:.2} mm",
+        1e3 * median(&mut from_truth),
+        1e3 * mean(&from_truth)
+    );
     println!(
         "{:.1} us per refine, {:.1} iterations on average, {:.1} % converged",
         1e6 * secs / m as f64,

@@ -12,3 +12,4 @@ pub mod util;
 pub mod diffusion;
 pub mod nn;
 pub mod train;
+pub mod lift;

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 const INF: f64 = f64::INFINITY;
 
 fn fixture() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/dream-sample"));
+    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/dream-sample"));
     if dir.is_dir() {
         Some(dir)
     } else {

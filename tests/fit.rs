@@ -295,7 +295,8 @@ fn bad_input_is_an_error_not_a_panic() {
     let cfg = RefineConfig::default();
     let none = vec![None; robot.keypoints.len()];
     let obs = Observation { intrinsics: &k, uv: &none };
-    assert!(refine(&robot, &obs, pose0, &q0, None, &cfg).is_err());
+    let err = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap_err();
+    assert!(format!("{err:#}").contains("0 points observed"), "{err:#}");
     assert!(reprojection_rms(&robot, &obs, pose0, &q0).is_infinite());
     let mut uv = project_all(&robot, &k, &pose_true, &q_true);
     uv[5] = Some(DVec2::new(f64::NAN, 3.0));
@@ -334,5 +335,11 @@ fn points_behind_the_camera_give_no_nan() {
         assert!(out.pose.matrix3.is_finite() && out.pose.translation.is_finite());
         assert!(out.q.iter().all(|v| v.is_finite()));
         assert!(!out.rms_px.is_nan() && !out.max_px.is_nan());
+        // Straddling: the points in front pull the arm out; wholly behind: nothing to fit.
+        if z == 0.0 {
+            assert!(out.rms_px < 1e-6 && out.converged, "rms {}", out.rms_px);
+        } else {
+            assert!(out.rms_px.is_infinite() && !out.converged);
+        }
     }
 }

@@ -3,16 +3,22 @@
 use robokeygen::robot::{Chain, PackageMap, RobotModel};
 use std::path::PathBuf;
 
-fn shared_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/robots/panda")
+/// The upstream URDF (vendored in tests/fixtures) laid out as its package expects:
+/// `PKG/urdf/panda.urdf` beside `PKG/meshes/visual/*.dae`.
+fn upstream_package() -> PathBuf {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let pkg = std::env::temp_dir().join(format!("robokeygen-upstream-panda-{}", std::process::id()));
+    std::fs::create_dir_all(pkg.join("urdf")).unwrap();
+    std::fs::copy(root.join("tests/fixtures/upstream-panda/panda.urdf"), pkg.join("urdf/panda.urdf")).unwrap();
+    let meshes = pkg.join("meshes");
+    if !meshes.exists() {
+        std::os::unix::fs::symlink(root.join("assets/robots/panda/meshes"), &meshes).unwrap();
+    }
+    pkg
 }
 
 fn upstream_chain() -> Option<Chain> {
-    let dir = shared_dir();
-    if !dir.is_dir() {
-        eprintln!("skipping: {} is not present", dir.display());
-        return None;
-    }
+    let dir = upstream_package();
     let mut packages = PackageMap::default();
     packages.add_spec(&format!("example-robot-data/robots/panda_description={}", dir.display())).unwrap();
     Some(Chain::from_urdf_file(&dir.join("urdf/panda.urdf"), &packages).unwrap())
@@ -64,10 +70,7 @@ fn panda_has_17_distinct_model_points() {
 
 #[test]
 fn unknown_package_is_a_clear_error() {
-    let dir = shared_dir();
-    if !dir.is_dir() {
-        return;
-    }
+    let dir = upstream_package();
     let err = Chain::from_urdf_file(&dir.join("urdf/panda.urdf"), &PackageMap::default()).unwrap_err();
     let msg = format!("{err:#}");
     assert!(msg.contains("example-robot-data") && msg.contains("--package"), "{msg}");

@@ -1,5 +1,8 @@
 //! Command-line definitions; each subcommand is a few lines over the library.
 
+mod experiments;
+mod lift;
+mod synth;
 mod train;
 
 use anyhow::Result;
@@ -42,12 +45,25 @@ pub enum Cmd {
     TrainLift(train::TrainLiftArgs),
     /// Train the joint-angle network.
     TrainAngles(train::TrainAnglesArgs),
+    /// Sample 2D-3D keypoint sequences and write them as DREAM folders.
+    SynthKeypoints(synth::SynthKeypointsArgs),
+    /// Lift the 2D keypoints of a DREAM folder to robot pose and joint angles.
+    Lift(lift::LiftArgs),
+    /// ADD / AUC@0.1 of predictions against a DREAM folder's ground truth.
+    Eval(lift::EvalArgs),
+    /// Measured experiments written to docs/.
+    #[command(subcommand)]
+    Experiments(experiments::Experiments),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::TrainLift(a) => train::train_lift(a),
         Cmd::TrainAngles(a) => train::train_angles(a),
+        Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),
+        Cmd::Lift(a) => lift::lift(a),
+        Cmd::Eval(a) => lift::eval(a),
+        Cmd::Experiments(e) => experiments::run(e),
     }
 }
 

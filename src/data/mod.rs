@@ -3,3 +3,4 @@
 pub mod dream;
 pub mod preds;
 pub mod synth;
+pub mod synth_dream;

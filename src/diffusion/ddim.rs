@@ -33,23 +33,33 @@ fn grid(cfg: &DdimConfig) -> Vec<f64> {
     (0..=cfg.steps).map(|i| cfg.t_start * (1.0 - i as f64 / cfg.steps as f64)).collect()
 }
 
-fn noise(seed: u64, stream: u64, shape: (usize, usize), dev: &Device) -> Result<Tensor> {
-    Tensor::from_vec(NoiseStream::new(seed, stream).fill(shape.0 * shape.1), shape, dev)
+/// Stream of frame `frame`'s noise at sampler step `step` (step 0 = the start noise).
+pub fn stream_id(frame: u64, step: usize) -> u64 {
+    frame.wrapping_mul(1024).wrapping_add(step as u64)
+}
+
+/// Noise for all frames at one step: frame f's K x 3N block comes from its own stream, so
+/// a frame's samples do not depend on which other frames share its batch.
+fn noise(seed: u64, frames: &[u64], step: usize, per_frame: usize, dev: &Device) -> Result<Tensor> {
+    let mut v = Vec::with_capacity(frames.len() * per_frame);
+    for &fr in frames {
+        v.extend(NoiseStream::new(seed, stream_id(fr, step)).fill(per_frame));
+    }
+    Tensor::from_vec(v, frames.len() * per_frame, dev)
 }
 
 /// Samples (F*K, 3N) normalised candidates for a condition of F rows (frame f's candidates
-/// are rows f*K .. f*K+K). `stream0` separates the noise of successive calls (e.g. frames of
-/// a video) under one seed.
-pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: SampleInit, cfg: &DdimConfig, stream0: u64) -> Result<Tensor> {
+/// are rows f*K .. f*K+K). `frames[f]` is frame f's identity (its noise stream).
+pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: SampleInit, cfg: &DdimConfig, frames: &[u64]) -> Result<Tensor> {
     let dev = cond.device();
     let f = cond.dims2()?.0;
+    assert_eq!(f, frames.len(), "one frame id per condition row");
     let b = f * cfg.k;
     let n3 = 3 * net.cfg.points;
     let cache = net.cond_cache(cond)?.repeat_rows(cfg.k)?;
     let ts = grid(cfg);
-    // noise stream layout: stream0 * 1024 + step (step 0 = the start noise)
-    let s = |i: usize| stream0.wrapping_mul(1024).wrapping_add(i as u64);
-    let z0 = noise(cfg.seed, s(0), (b, n3), dev)?;
+    let z = |step: usize| noise(cfg.seed, frames, step, cfg.k * n3, dev)?.reshape((b, n3));
+    let z0 = z(0)?;
     let mut x = match init {
         SampleInit::Noise => z0,
         SampleInit::From(prev) => {
@@ -67,7 +77,7 @@ pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: Samp
         let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
         x = ((x0 * abn.sqrt())? + (eps * c2)?)?;
         if c1 > 0.0 {
-            x = (x + (noise(cfg.seed, s(i + 1), (b, n3), dev)? * c1)?)?;
+            x = (x + (z(i + 1)? * c1)?)?;
         }
     }
     Ok(x)

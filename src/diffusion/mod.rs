@@ -5,6 +5,6 @@ mod ddim;
 mod rng;
 mod schedule;
 
-pub use ddim::{ddim_sample, DdimConfig, SampleInit};
+pub use ddim::{ddim_sample, stream_id, DdimConfig, SampleInit};
 pub use rng::{philox4x32, NoiseStream};
 pub use schedule::VpSchedule;

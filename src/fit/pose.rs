@@ -21,21 +21,34 @@ pub const IRLS_ITERS: usize = 10;
 
 /// Cauchy scale of [`fit_irls`] as a multiple of the median residual: a point this many
 /// median residuals away gets weight 1/2.
-const CAUCHY_K: f64 = 1.5;
+const CAUCHY_K: f64 = 2.5;
 
 /// Runs the chosen robust fit of `src` (robot frame) onto `dst` (camera frame) over the
 /// points with `valid[i]`; None when fewer than 3 usable, non-collinear points remain.
 ///
-/// Measured by `cargo run --release --example compare_pose_fit` (built-in Panda, 17
-/// points, src = FK of true joints + N(0, 0.05 rad), dst = true camera points + Gaussian
-/// noise per coordinate; ADD in mm over the 7 metric points with the true joints; 2000
-/// trials each; 2 outliers = 2 of 17 points moved 20 cm):
+/// IRLS won, and is [`DEFAULT_POSE_FIT`]: lower median and mean ADD than triplets in all 8
+/// settings, about 47x faster, and within ~1 % of plain Kabsch when there are no outliers.
+/// Measured by `cargo run --release --example compare_pose_fit` (seed 20240607, 2000
+/// trials per row; built-in Panda, 17 points; src = FK(true joints + N(0, 0.05 rad)),
+/// dst = true camera points + Gaussian noise per coordinate; "2 out" = 2 of 17 points
+/// moved 20 cm; ADD = mean over the 7 metric points, fitted vs true pose, both with the
+/// true joints; median / mean in mm; 2 shared CPU cores):
 ///
-/// | noise | outliers | triplets median / mean | IRLS median / mean | Kabsch median / mean |
-/// |---|---|---|---|---|
-/// | see the report | | | | |
+/// | noise | Kabsch | triplets | IRLS |
+/// |---|---|---|---|
+/// | 0.5 cm | 21.65 / 23.90 | 22.10 / 24.52 | 21.90 / 24.11 |
+/// | 1 cm | 23.21 / 25.50 | 23.86 / 26.05 | 23.26 / 25.61 |
+/// | 2 cm | 24.92 / 27.34 | 26.00 / 28.23 | 25.13 / 27.43 |
+/// | 4 cm | 31.55 / 33.60 | 33.48 / 35.30 | 31.78 / 33.79 |
+/// | 0.5 cm, 2 out | 32.12 / 33.91 | 22.76 / 25.04 | 22.50 / 24.81 |
+/// | 1 cm, 2 out | 31.62 / 33.71 | 22.75 / 25.06 | 22.45 / 24.87 |
+/// | 2 cm, 2 out | 33.64 / 35.36 | 26.46 / 28.42 | 26.06 / 28.32 |
+/// | 4 cm, 2 out | 38.78 / 40.11 | 35.00 / 36.65 | 34.79 / 36.43 |
+/// | time per fit | 1.8 us | 1100 us | 23 us |
 ///
-/// IRLS won: FIXME
+/// (The joint noise dominates these ADDs; with the predicted joints instead of the true
+/// ones, the pipeline's own ADD, the ranking is the same: e.g. 1 cm, 2 out: Kabsch 23.2,
+/// triplets 10.1, IRLS 9.7 mm mean.)
 pub fn fit_pose(method: PoseFitMethod, src: &[DVec3], dst: &[DVec3], valid: &[bool]) -> Option<DAffine3> {
     match method {
         PoseFitMethod::Triplets => fit_triplets(src, dst, valid),
@@ -93,11 +106,13 @@ where
             }
         }
     }
-    let (ev, _) = jacobi_eigen(c);
-    let mut ev = ev;
-    ev.sort_by(|a, b| b.total_cmp(a));
-    // Collinear or coincident points: the second principal spread vanishes.
-    if !(ev[0] > 0.0) || ev[1] <= 1e-12 * ev[0] {
+    // Collinear or coincident points: the second principal spread vanishes. With the
+    // spread's eigenvalues l1 >= l2 >= l3, trace = l1 + l2 + l3 and the sum of principal
+    // 2x2 minors is l1 l2 + l1 l3 + l2 l3, within 3x of l1 l2: their ratio tracks l2 / l1.
+    let trace = c[0][0] + c[1][1] + c[2][2];
+    let minors = c[0][0] * c[1][1] - c[0][1] * c[1][0] + c[0][0] * c[2][2] - c[0][2] * c[2][0]
+        + c[1][1] * c[2][2] - c[1][2] * c[2][1];
+    if !(trace > 0.0) || minors <= 1e-12 * trace * trace {
         return None;
     }
     let (sxx, sxy, sxz) = (m[0][0], m[0][1], m[0][2]);
@@ -251,7 +266,7 @@ pub fn fit_triplets(src: &[DVec3], dst: &[DVec3], valid: &[bool]) -> Option<DAff
 }
 
 /// IRLS: plain Kabsch over the usable points, then up to `iters` rounds of weighted Kabsch
-/// with Cauchy weights 1 / (1 + (r / (1.5 median r))^2) from the current residuals r.
+/// with Cauchy weights 1 / (1 + (r / (2.5 median r))^2) from the current residuals r.
 /// Stops early once the pose moves less than 1e-12 (m, rad). Points with `valid[i]` false
 /// or non-finite coordinates are not used. None when the lengths differ or fewer than 3
 /// usable non-collinear points remain.

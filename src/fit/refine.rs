@@ -2,8 +2,8 @@
 //! observed 2D keypoints, with a Huber loss on each point's pixel error and an optional
 //! soft prior toward the previous frame.
 //!
-//! Parameters: δ = (ω, v, dq); the update is R' = exp(ω) R, t' = exp(ω) t + v (a small
-//! rotation left-multiplied in the camera frame, then a camera-frame translation) and
+//! Parameters: δ = (ω, v, dq); the update is R' = exp(ω) R, t' = t + v (a small rotation
+//! left-multiplied in camera axes, about the robot base, and a camera-frame translation) and
 //! q' = clamp(q + dq) into the joint limits. Joints at a limit whose gradient pushes
 //! outward are held fixed for that step.
 
@@ -42,8 +42,11 @@ pub struct RefineConfig {
     pub max_iters: usize,
     /// Huber threshold on a point's pixel error: quadratic below, linear above.
     pub huber_px: f64,
-    /// Stop when the largest step component (rad, m) or the relative cost decrease falls below this.
+    /// Stop when the largest step component (rad, m) falls below this.
     pub tol: f64,
+    /// Also stop when two accepted steps in a row lower the cost by less than this
+    /// fraction (a flat valley, where the noise decides the position anyway).
+    pub rel_tol: f64,
     /// Points closer to the camera plane than this (metres) count as not visible.
     pub min_depth: f64,
     /// Initial damping, relative to the normal matrix's diagonal.
@@ -52,7 +55,7 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, min_depth: 1e-3, lambda_init: 1e-3 }
+        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, rel_tol: 1e-6, min_depth: 1e-3, lambda_init: 1e-3 }
     }
 }
 
@@ -67,8 +70,8 @@ pub struct Refined {
     /// Largest reprojection error over the observed points, pixels.
     pub max_px: f64,
     pub iters: usize,
-    /// True when a stopping test (small step or small decrease) ended the run, false when
-    /// `max_iters` did.
+    /// True when a stopping test (small step, small decreases, zero gradient) ended the run, false when
+    /// `max_iters` did or an observed point is still behind the camera.
     pub converged: bool,
 }
 
@@ -76,7 +79,7 @@ pub struct Refined {
 /// points steer; a step that brings it in front lowers the cost by a lot).
 const BEHIND_PX: f64 = 1e6;
 
-/// The refinement problem: observed points, limits, prior, buffers sized once.
+/// The refinement problem: observed points, limits, prior and settings.
 struct Problem<'a> {
     robot: &'a RobotModel,
     k: Intrinsics,
@@ -139,7 +142,7 @@ impl<'a> Problem<'a> {
             bail!(
                 "refine: observation uv: {} points observed; expected at least {needed} ({})",
                 list.len(),
-                if prior.is_some() { "with a prior" } else { "2 equations per point for 6 pose + joint parameters" }
+                if needed == 1 { "nothing is observed" } else { "2 equations per point for 6 pose + joint parameters" }
             );
         }
         if !(cfg.huber_px.is_finite() && cfg.huber_px > 0.0) {
@@ -148,8 +151,12 @@ impl<'a> Problem<'a> {
         if !(cfg.min_depth.is_finite() && cfg.min_depth > 0.0) {
             bail!("refine: config min_depth = {}: expected a finite depth > 0", cfg.min_depth);
         }
-        if !(cfg.tol.is_finite() && cfg.tol >= 0.0) || !(cfg.lambda_init.is_finite() && cfg.lambda_init > 0.0) {
-            bail!("refine: config tol = {}, lambda_init = {}: expected finite tol >= 0 and lambda_init > 0", cfg.tol, cfg.lambda_init);
+        let ok = |v: f64| v.is_finite() && v >= 0.0;
+        if !(ok(cfg.tol) && ok(cfg.rel_tol) && ok(cfg.lambda_init) && cfg.lambda_init > 0.0) {
+            bail!(
+                "refine: config tol = {}, rel_tol = {}, lambda_init = {}: expected finite tol, rel_tol >= 0 and lambda_init > 0",
+                cfg.tol, cfg.rel_tol, cfg.lambda_init
+            );
         }
         Ok(Problem {
             robot,
@@ -226,8 +233,9 @@ impl<'a> Problem<'a> {
         // d(u, v)/d(p_cam).
         let du = DVec3::new(fx * iz, 0.0, -fx * pc.x * iz * iz);
         let dv = DVec3::new(0.0, fy * iz, -fy * pc.y * iz * iz);
-        // d p_cam / d omega_k = e_k x p_cam, so du . (e_k x p) = e_k . (p x du).
-        let (ru, rv) = (pc.cross(du), pc.cross(dv));
+        // d p_cam / d omega_k = e_k x (p_cam - t), so du . (e_k x a) = e_k . (a x du).
+        let arm = pc - pose.translation;
+        let (ru, rv) = (arm.cross(du), arm.cross(dv));
         ju[..3].copy_from_slice(&ru.to_array());
         jv[..3].copy_from_slice(&rv.to_array());
         ju[3..6].copy_from_slice(&du.to_array());
@@ -247,7 +255,6 @@ impl<'a> Problem<'a> {
         let Some(p) = self.prior else { return };
         let (rr, rt, phi) = prior_pose_residuals(p, pose);
         let jinv = left_jacobian_inv(phi);
-        let t = pose.translation;
         for a in 0..3 {
             row.fill(0.0);
             for k in 0..3 {
@@ -257,10 +264,6 @@ impl<'a> Problem<'a> {
         }
         for a in 0..3 {
             row.fill(0.0);
-            for k in 0..3 {
-                // d t / d omega_k = e_k x t.
-                row[k] = p.w_trans * unit(k).cross(t)[a];
-            }
             row[3 + a] = p.w_trans;
             f(rt[a], row);
         }
@@ -270,10 +273,6 @@ impl<'a> Problem<'a> {
             f(p.w_q * (qa - qb), row);
         }
     }
-}
-
-fn unit(k: usize) -> DVec3 {
-    [DVec3::X, DVec3::Y, DVec3::Z][k]
 }
 
 /// Weighted prior residuals w_rot phi and w_trans (t - t_prior), plus phi = log(R R_prior^T).
@@ -312,7 +311,7 @@ fn left_jacobian_inv(phi: DVec3) -> DMat3 {
     DMat3::IDENTITY - 0.5 * k + c * (k * k)
 }
 
-/// Applies δ = (ω, v, dq) without clamping: R' = exp(ω) R, t' = exp(ω) t + v, q' = q + dq.
+/// Applies δ = (ω, v, dq) without clamping: R' = exp(ω) R, t' = t + v, q' = q + dq.
 fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffine3 {
     let w = DVec3::new(delta[0], delta[1], delta[2]);
     let rot = DQuat::from_scaled_axis(w);
@@ -320,7 +319,7 @@ fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffin
     for (d, o) in q_out.iter_mut().enumerate() {
         *o = q[d] + delta[6 + d];
     }
-    DAffine3::from_mat3_translation(DMat3::from_quat(r), rot * pose.translation + DVec3::new(delta[3], delta[4], delta[5]))
+    DAffine3::from_mat3_translation(DMat3::from_quat(r), pose.translation + DVec3::new(delta[3], delta[4], delta[5]))
 }
 
 /// In-place Cholesky of the n x n row-major `m` and solve m x = b (x overwrites b).
@@ -454,6 +453,8 @@ pub fn refine(
     let mut lambda = cfg.lambda_init;
     let mut nu = 2.0;
     let (mut iters, mut converged) = (0, false);
+    // Accepted steps in a row with a relative decrease below `rel_tol`.
+    let mut small = 0;
     while iters < cfg.max_iters {
         iters += 1;
         if cost == 0.0 || w.g.iter().all(|&v| v == 0.0) {
@@ -516,7 +517,8 @@ pub fn refine(
             links = new_links;
             frames = new_frames;
             cost = new_cost;
-            if step < cfg.tol || rel < cfg.tol {
+            small = if rel < cfg.rel_tol { small + 1 } else { 0 };
+            if step < cfg.tol || small >= 2 {
                 converged = true;
                 break;
             }
@@ -531,6 +533,8 @@ pub fn refine(
         }
     }
     let (rms_px, max_px) = reprojection_stats(&p, &pose, &links);
+    // Points left behind the camera leave no usable optimum, whatever stopped the loop.
+    let converged = converged && rms_px.is_finite();
     Ok(Refined { pose, q, rms_px, max_px, iters, converged })
 }
 
@@ -556,7 +560,7 @@ pub fn reprojection_rms(robot: &RobotModel, obs: &Observation, pose: DAffine3, q
     let Ok(p) = Problem::new(robot, obs, None, &RefineConfig::default(), false) else {
         return f64::INFINITY;
     };
-    if p.check_state(&pose, q, "").is_err() {
+    if p.check_state(&pose, q, "given").is_err() {
         return f64::INFINITY;
     }
     let links = robot.chain.fk(q);
@@ -574,7 +578,7 @@ pub fn jacobian_for_test(
     prior: Option<&Prior>,
 ) -> Result<(Vec<f64>, Vec<f64>)> {
     let p = Problem::new(robot, obs, prior, &RefineConfig::default(), false)?;
-    p.check_state(&pose, q, "")?;
+    p.check_state(&pose, q, "given")?;
     let mut w = Work::new(p.np);
     let (links, frames) = robot.chain.fk_with_joint_frames(q);
     let (mut r, mut j) = (Vec::new(), Vec::new());

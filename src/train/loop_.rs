@@ -70,7 +70,7 @@ where
     let (p_ckpt, p_ema, p_state) = ckpt_paths(&opts.work_dir, name);
     let mut vars: Vec<(String, Var)> = varmap.data().lock().expect("varmap").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut ema: Vec<Tensor> = vars.iter().map(|(_, v)| v.as_tensor().copy()).collect::<candle_core::Result<_>>()?;
+    let mut ema: Vec<Tensor> = vars.iter().map(|(_, v)| v.as_tensor().detach().copy()).collect::<candle_core::Result<_>>()?;
     let (mut start, mut wall0, mut recent) = (0usize, 0.0, Vec::new());
     if opts.resume && p_state.is_file() {
         let st: CkptState = serde_json::from_str(&std::fs::read_to_string(&p_state)?).with_context(|| format!("{}: bad checkpoint state", p_state.display()))?;
@@ -126,7 +126,8 @@ where
         // EMA with a warm-up so early steps do not freeze the average at init.
         let d = opts.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64));
         for (i, (_, v)) in vars.iter().enumerate() {
-            ema[i] = ((&ema[i] * d)? + (v.as_tensor() * (1.0 - d))?)?;
+            // detach: the average must not hold the autograd history of every step
+            ema[i] = ((&ema[i] * d)? + (v.as_tensor().detach() * (1.0 - d))?)?.detach();
         }
         recent.push(lv);
         if recent.len() > 100 {

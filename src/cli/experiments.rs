@@ -1,0 +1,142 @@
+//! `experiments targets`: the lifting issue's measured targets, on freshly sampled test
+//! sequences, written as Markdown + JSON (docs/results.md, docs/results.json).
+
+use super::{command_line, RobotArgs};
+use anyhow::Result;
+use robokeygen::data::synth::CameraRig;
+use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::eval::{evaluate, Summary};
+use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::lift::run::{lift_dataset, DatasetRun, RunStats};
+use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
+use serde_json::json;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Subcommand, Debug)]
+pub enum Experiments {
+    /// Lifting targets: exact and noisy 2D, single-frame and online, with and without
+    /// refinement, all keypoints and the 7 DREAM ones, beside the oracle floor.
+    Targets(TargetsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TargetsArgs {
+    #[arg(long, default_value = "docs/results.md")]
+    pub out: PathBuf,
+    /// Test frames per camera and condition.
+    #[arg(long, default_value_t = 400)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 20)]
+    pub seq_len: usize,
+    #[arg(long, default_value_t = 10)]
+    pub k: usize,
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    /// 2D noise of the noisy sets, pixels per 640 px of width.
+    #[arg(long, default_value_t = 1.5)]
+    pub noise_px: f64,
+    /// Cameras (presets).
+    #[arg(long, value_delimiter = ',', default_value = "xbox62,rs70,azure93")]
+    pub cameras: Vec<String>,
+    /// Test sets and prediction files go here.
+    #[arg(long, default_value = "runs/experiments")]
+    pub work_dir: PathBuf,
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn run(e: Experiments) -> Result<()> {
+    match e {
+        Experiments::Targets(a) => targets(a),
+    }
+}
+
+struct Row {
+    camera: String,
+    noisy: bool,
+    keypoints: &'static str,
+    method: String,
+    s: Summary,
+    stats: Option<RunStats>,
+}
+
+fn targets(a: TargetsArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let models = LiftModels::load(&weights, &robot)?;
+    let mut rows: Vec<Row> = Vec::new();
+    for (ci, cam) in a.cameras.iter().enumerate() {
+        let rig = CameraRig::from_camera_arg(cam)?;
+        for noisy in [false, true] {
+            let seed = 1000 * (ci as u64 + 1) + 1 + noisy as u64;
+            let noise_px = if noisy { a.noise_px } else { 0.0 };
+            let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise_px}") } else { "exact".into() }));
+            if !dir.is_dir() {
+                let spec = KeypointSetSpec { rig: &rig, camera_name: cam, frames: a.frames, seq_len: a.seq_len, seed, noise_px };
+                write_keypoint_dataset(&robot, &spec, &dir, || {})?;
+            }
+            for kp in ["all", "metric"] {
+                let mask = point_mask(&robot, kp)?;
+                let adds: Vec<f64> = oracle_floor(&robot, &dir, LengthUnit::M, &mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+                rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), s: Summary::from_adds(&adds), stats: None });
+                for mode in [Mode::Single, Mode::Online] {
+                    for refine in [true, false] {
+                        let opts = LiftOptions { mode, k: a.k, steps: a.steps, refine, ..Default::default() };
+                        let lifter = Lifter::new(&robot, &models, opts)?;
+                        let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
+                        let out = a.work_dir.join(format!("{name}.jsonl"));
+                        let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64 };
+                        let stats = lift_dataset(&lifter, &run, || {})?;
+                        let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
+                        let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, if refine { "+ refine" } else { "(paper pipeline, no refine)" });
+                        eprintln!("{cam} noisy={noisy} {kp} {method}: {s}");
+                        rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method, s, stats: Some(stats) });
+                    }
+                }
+            }
+        }
+    }
+    write_report(&a, &models, &rows)
+}
+
+fn mm(v: f64) -> String {
+    if v.is_finite() { format!("{:.2}", v * 1e3) } else { "inf".into() }
+}
+
+fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row]) -> Result<()> {
+    let mut md = String::new();
+    let cmd = command_line();
+    writeln!(md, "# Lifting results (CPU reference)\n")?;
+    writeln!(md, "Measured by `{cmd}` (release build) on this machine ({} CPU threads); do not edit by hand.\n", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))?;
+    writeln!(md, "Test sets: `robokeygen synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`, seeds 1000*(camera index+1)+1 (exact) / +2 (noisy), never used in training. \
+        2D noise: Gaussian, {} px per 640 px of image width. K = {}, DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
+        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
+    let tl = &models.lift_cfg.training;
+    let ta = &models.angle_cfg.training;
+    writeln!(md, "Weights: score network `{}` ({} steps, {:.0} s, final loss {:.4}); angle network `{}` ({} steps, {:.0} s, final L1 {:.4} rad).\n", tl.command, tl.steps, tl.wall_s, tl.final_loss, ta.command, ta.steps, ta.wall_s, ta.final_loss)?;
+    writeln!(md, "| camera | 2D | keypoints | method | AUC@0.1 | median (mm) | mean (mm) | misses | ms/frame | NFE/frame |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    for r in rows {
+        let (ms, nfe) = match &r.stats {
+            Some(s) => (format!("{:.2}", s.mean_ms.iter().find(|(n, _)| n == "total").map(|x| x.1).unwrap_or(0.0)), format!("{:.0}", s.nfe_per_frame)),
+            None => ("".into(), "".into()),
+        };
+        writeln!(md, "| {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} |", r.camera, if r.noisy { format!("noise {} px", a.noise_px) } else { "exact".into() }, r.keypoints, r.method, r.s.auc, mm(r.s.median), mm(r.s.mean), r.s.misses, ms, nfe)?;
+    }
+    writeln!(md, "\nms/frame: CPU wall time per frame inside the lifter (sampler + angles + fit + refine), batches of 64 frames single-frame, one frame at a time online.")?;
+    let js: Vec<_> = rows
+        .iter()
+        .map(|r| json!({"camera": r.camera, "noisy": r.noisy, "keypoints": r.keypoints, "method": r.method, "summary": r.s.to_json(),
+            "ms": r.stats.as_ref().map(|s| s.mean_ms.iter().map(|(n, v)| (n.clone(), json!(v))).collect::<serde_json::Map<_, _>>()),
+            "nfe_per_frame": r.stats.as_ref().map(|s| s.nfe_per_frame)}))
+        .collect();
+    let doc = json!({"command": cmd, "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
+    robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
+    eprintln!("wrote {} and its .json", a.out.display());
+    Ok(())
+}

@@ -1,0 +1,117 @@
+//! `lift`, `eval`: 2D keypoints of a DREAM folder to poses and joints, and their metrics.
+
+use super::RobotArgs;
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::eval::{evaluate, Summary};
+use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::lift::run::{lift_dataset, DatasetRun};
+use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct LiftArgs {
+    /// DREAM folder (sequences in sub-folders are found recursively).
+    pub dataset: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "single")]
+    pub mode: Mode,
+    #[arg(long, default_value_t = 10)]
+    pub k: usize,
+    #[arg(long, default_value_t = 20)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The paper's pipeline: no reprojection refinement.
+    #[arg(long)]
+    pub no_refine: bool,
+    /// DDIM eta (1 = stochastic, 0 = deterministic).
+    #[arg(long, default_value_t = 1.0)]
+    pub eta: f64,
+    /// Online mode: noise level the previous estimate restarts from, and steps from there.
+    #[arg(long, default_value_t = 0.1)]
+    pub online_t: f64,
+    #[arg(long, default_value_t = 4)]
+    pub online_steps: usize,
+    /// Which keypoints to use: all, metric (the DREAM ones), or a comma list of names.
+    #[arg(long, default_value = "all")]
+    pub keypoints: String,
+    /// Frames per batch in single-frame mode.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// Weights folder (lift.* and angles.*); default: the shipped Panda weights.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Length unit of the dataset's locations (DREAM's synthetic sets are in cm).
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn lift(a: LiftArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let models = LiftModels::load(&weights, &robot)?;
+    let opts = LiftOptions {
+        mode: a.mode,
+        k: a.k,
+        steps: a.steps,
+        eta: a.eta,
+        seed: a.seed,
+        online_t: a.online_t,
+        online_steps: a.online_steps,
+        refine: !a.no_refine,
+        ..Default::default()
+    };
+    let lifter = Lifter::new(&robot, &models, opts)?;
+    let mask = point_mask(&robot, &a.keypoints)?;
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template("lift [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
+    let run = DatasetRun { dataset: &a.dataset, out: &a.out, units: a.units, mask: &mask, batch: a.batch };
+    let stats = lift_dataset(&lifter, &run, || bar.inc(1))?;
+    bar.finish_and_clear();
+    eprintln!("lift: {} frames, {} failed, {:.1} s -> {}", stats.frames, stats.failed, stats.wall_s, a.out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    pub dataset: PathBuf,
+    /// Prediction lines from `lift` (not needed with --oracle-floor).
+    pub preds: Option<PathBuf>,
+    /// Instead of predictions: the refinement started from the ground truth, on the
+    /// dataset's 2D keypoints (the accuracy limit the 2D noise leaves).
+    #[arg(long)]
+    pub oracle_floor: bool,
+    /// Keypoints the oracle may use: all, metric, or a comma list.
+    #[arg(long, default_value = "all")]
+    pub keypoints: String,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let summary = if a.oracle_floor {
+        let mask = point_mask(&robot, &a.keypoints)?;
+        let adds: Vec<f64> = oracle_floor(&robot, &a.dataset, a.units, &mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+        Summary::from_adds(&adds)
+    } else {
+        let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;
+        evaluate(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?.0
+    };
+    if a.json {
+        println!("{}", summary.to_json());
+    } else {
+        println!("{summary}");
+    }
+    Ok(())
+}

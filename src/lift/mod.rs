@@ -1,0 +1,273 @@
+//! Lifting, end to end on the CPU reference: 2D keypoints + intrinsics -> NCCS ->
+//! K diffusion candidates -> joint angles -> pose fit -> reprojection refinement.
+//!
+//! [`Lifter::lift`] runs a batch of independent frames (or of independent videos, one
+//! frame each, in online mode) through the stages; each stage's time is recorded.
+
+mod input;
+mod models;
+pub mod oracle;
+pub mod run;
+mod select;
+
+pub use input::{frame_input, point_mask};
+pub use models::{builtin_weights_dir, LiftModels};
+
+use crate::camera::Intrinsics;
+use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
+use crate::fit::{PoseFitMethod, DEFAULT_POSE_FIT};
+use crate::nn::cond::condition_row;
+use crate::robot::RobotModel;
+use anyhow::{bail, Result};
+use candle_core::Tensor;
+use glam::{DAffine3, DVec2, DVec3};
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Every frame on its own, from pure noise.
+    Single,
+    /// Each frame starts from the previous frame's estimate (sorted frames of one folder).
+    Online,
+}
+
+#[derive(Debug, Clone)]
+pub struct LiftOptions {
+    pub mode: Mode,
+    /// Candidates per frame.
+    pub k: usize,
+    /// DDIM steps from pure noise (single-frame mode, and the first frame online).
+    pub steps: usize,
+    pub eta: f64,
+    pub seed: u64,
+    /// Online mode: diffusion time the previous estimate is noised to, and steps from there.
+    pub online_t: f64,
+    pub online_steps: usize,
+    /// Refine by reprojection LM (off: the paper's pipeline).
+    pub refine: bool,
+    pub fit: PoseFitMethod,
+    /// Hypotheses refined per frame (the best by initial reprojection error).
+    pub refine_top: usize,
+    pub huber_px: f64,
+    /// Online prior weights (pixels per radian / metre / radian).
+    pub prior_rot: f64,
+    pub prior_trans: f64,
+    pub prior_q: f64,
+}
+
+impl Default for LiftOptions {
+    fn default() -> Self {
+        LiftOptions {
+            mode: Mode::Single,
+            k: 10,
+            steps: 20,
+            eta: 1.0,
+            seed: 0,
+            online_t: 0.1,
+            online_steps: 4,
+            refine: true,
+            fit: DEFAULT_POSE_FIT,
+            refine_top: 3,
+            huber_px: 3.0,
+            prior_rot: 100.0,
+            prior_trans: 100.0,
+            prior_q: 10.0,
+        }
+    }
+}
+
+/// One frame's input: intrinsics and the pixel position of each model point (None = missing).
+#[derive(Debug, Clone)]
+pub struct FrameInput {
+    pub intrinsics: Intrinsics,
+    pub uv: Vec<Option<DVec2>>,
+    /// Identity of the frame for its noise stream (e.g. its index in the dataset).
+    pub id: u64,
+}
+
+/// Milliseconds per stage for one frame (batch time shared evenly over its frames).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    pub sampler: f64,
+    pub angles: f64,
+    pub fit: f64,
+    pub refine: f64,
+}
+
+impl StageTimes {
+    pub fn total(&self) -> f64 {
+        self.sampler + self.angles + self.fit + self.refine
+    }
+    pub fn named(&self) -> Vec<(String, f64)> {
+        vec![("sampler".into(), self.sampler), ("angles".into(), self.angles), ("fit".into(), self.fit), ("refine".into(), self.refine), ("total".into(), self.total())]
+    }
+}
+
+/// What a frame gets.
+#[derive(Debug, Clone)]
+pub struct Lifted {
+    pub pose: DAffine3,
+    pub q: Vec<f64>,
+    /// Metric keypoints in the camera frame from the pose and joints.
+    pub metric_cam: Vec<DVec3>,
+    /// Mean distance of the candidates from their mean, metres.
+    pub spread_m: f64,
+    /// RMS reprojection error of the observed keypoints, pixels.
+    pub residual_px: f64,
+    /// Score-network evaluations for this frame (steps x K).
+    pub nfe: usize,
+    pub ms: StageTimes,
+}
+
+/// What online mode carries from one frame to the next.
+#[derive(Debug, Clone)]
+pub struct TrackState {
+    pub pose: DAffine3,
+    pub q: Vec<f64>,
+}
+
+pub struct Lifter<'a> {
+    pub robot: &'a RobotModel,
+    pub models: &'a LiftModels,
+    pub opts: LiftOptions,
+}
+
+impl<'a> Lifter<'a> {
+    pub fn new(robot: &'a RobotModel, models: &'a LiftModels, opts: LiftOptions) -> Result<Self> {
+        if opts.k == 0 || opts.steps == 0 || opts.online_steps == 0 {
+            bail!("k, steps and online steps must be at least 1");
+        }
+        if !(opts.online_t > 0.0 && opts.online_t <= 1.0) {
+            bail!("online t = {}: expected 0 < t <= 1", opts.online_t);
+        }
+        Ok(Lifter { robot, models, opts })
+    }
+
+    fn check(&self, f: &FrameInput) -> Result<()> {
+        f.intrinsics.validate("intrinsics")?;
+        let n = self.robot.keypoints.len();
+        if f.uv.len() != n {
+            bail!("expected {n} keypoint slots, got {}", f.uv.len());
+        }
+        let seen = f.uv.iter().flatten().count();
+        if let Some(p) = f.uv.iter().flatten().find(|p| !p.is_finite()) {
+            bail!("keypoint at {p}: expected finite pixel coordinates");
+        }
+        if seen < 4 {
+            bail!("only {seen} keypoints observed; at least 4 are needed");
+        }
+        Ok(())
+    }
+
+    /// Lifts a batch. `prev[i]` is frame i's track state in online mode (None on a first frame,
+    /// or in single-frame mode). A frame with bad input gets its own error; the rest go on.
+    pub fn lift(&self, frames: &[FrameInput], prev: &[Option<TrackState>]) -> Vec<Result<Lifted>> {
+        assert_eq!(frames.len(), prev.len(), "one track state per frame");
+        let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
+        // Frames that start from noise and frames that start from their previous estimate
+        // run as two batches (different time grids).
+        let online = self.opts.mode == Mode::Online;
+        let mut groups: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
+        for i in 0..frames.len() {
+            if out[i].is_none() {
+                groups[(online && prev[i].is_some()) as usize].push(i);
+            }
+        }
+        for (warm, idx) in groups.iter().enumerate() {
+            if idx.is_empty() {
+                continue;
+            }
+            match self.lift_group(frames, prev, idx, warm == 1) {
+                Ok(results) => {
+                    for (i, r) in idx.iter().zip(results) {
+                        out[*i] = Some(r);
+                    }
+                }
+                Err(e) => {
+                    for i in idx {
+                        out[*i] = Some(Err(anyhow::anyhow!("{e:#}")));
+                    }
+                }
+            }
+        }
+        out.into_iter().map(|r| r.expect("every frame answered")).collect()
+    }
+
+    fn lift_group(&self, frames: &[FrameInput], prev: &[Option<TrackState>], idx: &[usize], warm: bool) -> Result<Vec<Result<Lifted>>> {
+        let m = self.models;
+        let n = self.robot.keypoints.len();
+        let (k, f) = (self.opts.k, idx.len());
+        let dev = &m.device;
+        let (mean, std) = (m.lift_cfg.norm_mean, m.lift_cfg.norm_std);
+        // --- sampler
+        let t0 = Instant::now();
+        let mut cond = Vec::with_capacity(f * 3 * n);
+        for &i in idx {
+            condition_row(&frames[i].intrinsics, &frames[i].uv, &mut cond);
+        }
+        let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
+        let ids: Vec<u64> = idx.iter().map(|&i| frames[i].id).collect();
+        let (steps, t_start) = if warm { (self.opts.online_steps, self.opts.online_t) } else { (self.opts.steps, 1.0) };
+        let cfg = DdimConfig { steps, eta: self.opts.eta, k, t_start, seed: self.opts.seed };
+        let init_t;
+        let init = if warm {
+            let mut x = Vec::with_capacity(f * k * 3 * n);
+            for &i in idx {
+                let st = prev[i].as_ref().expect("warm frames have a state");
+                let pts = self.robot.model_points_cam(&st.pose, &st.q);
+                let mut row = Vec::with_capacity(3 * n);
+                crate::train::batch::normalise(&pts, &mean, &std, &mut row);
+                for _ in 0..k {
+                    x.extend_from_slice(&row);
+                }
+            }
+            init_t = Tensor::from_vec(x, (f * k, 3 * n), dev)?;
+            SampleInit::From(&init_t)
+        } else {
+            SampleInit::Noise
+        };
+        let xs = ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, init, &cfg, &ids)?;
+        let xs: Vec<f32> = xs.flatten_all()?.to_vec1()?;
+        let sampler_ms = t0.elapsed().as_secs_f64() * 1e3 / f as f64;
+        // Candidates back in metres: cands[frame][k][point]
+        let cands: Vec<Vec<Vec<DVec3>>> = (0..f)
+            .map(|fi| {
+                (0..k)
+                    .map(|ki| {
+                        let row = &xs[(fi * k + ki) * 3 * n..(fi * k + ki + 1) * 3 * n];
+                        (0..n)
+                            .map(|p| DVec3::new(
+                                row[3 * p] as f64 * std[0] + mean[0],
+                                row[3 * p + 1] as f64 * std[1] + mean[1],
+                                row[3 * p + 2] as f64 * std[2] + mean[2],
+                            ))
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect();
+        let hyps = select::hypotheses(&cands, self.opts.refine);
+        // --- angles (all hypotheses of all frames in one batch)
+        let t1 = Instant::now();
+        let qs = select::angles(m, &hyps)?;
+        let angles_ms = t1.elapsed().as_secs_f64() * 1e3 / f as f64;
+        let mut results = Vec::with_capacity(f);
+        for (fi, &i) in idx.iter().enumerate() {
+            let prev_state = if warm { prev[i].as_ref() } else { None };
+            let r = select::finish(self, &frames[i], &cands[fi], &hyps[fi], &qs[fi], prev_state).map(|mut l| {
+                l.ms.sampler = sampler_ms;
+                l.ms.angles = angles_ms;
+                l.nfe = steps * k;
+                l
+            });
+            results.push(r);
+        }
+        Ok(results)
+    }
+}
+
+impl Lifted {
+    pub fn state(&self) -> TrackState {
+        TrackState { pose: self.pose, q: self.q.clone() }
+    }
+}

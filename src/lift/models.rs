@@ -1,0 +1,59 @@
+//! The trained lifting models of one robot, loaded from a weights folder.
+
+use crate::nn::angles::{AngleFrame, AngleNet};
+use crate::nn::score::ScoreNet;
+use crate::nn::weights::{load_into, paths, read_config, AngleConfig, LiftConfig};
+use crate::robot::RobotModel;
+use anyhow::{bail, Result};
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use std::path::{Path, PathBuf};
+
+pub struct LiftModels {
+    pub score: ScoreNet,
+    pub lift_cfg: LiftConfig,
+    pub angles: AngleNet,
+    pub angle_cfg: AngleConfig,
+    pub angle_frame: AngleFrame,
+    pub device: Device,
+}
+
+/// The shipped weights of the built-in Panda.
+pub fn builtin_weights_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights/panda")
+}
+
+impl LiftModels {
+    /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
+    /// that they were made for `robot`'s keypoints and joints.
+    pub fn load(dir: &Path, robot: &RobotModel) -> Result<LiftModels> {
+        let device = Device::Cpu;
+        let (lj, ls) = paths(dir, "lift");
+        let lift_cfg: LiftConfig = read_config(&lj)?;
+        let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
+        if lift_cfg.points != names || lift_cfg.arch.points != names.len() {
+            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", lj.display(), lift_cfg.points, names);
+        }
+        if lift_cfg.norm_std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            bail!("{}: norm_std: expected three finite numbers > 0", lj.display());
+        }
+        if lift_cfg.arch.hidden % lift_cfg.arch.groups != 0 || lift_cfg.arch.groups == 0 {
+            bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
+        }
+        let vm = VarMap::new();
+        let score = ScoreNet::new(&lift_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        load_into(&vm, &ls)?;
+        let (aj, as_) = paths(dir, "angles");
+        let angle_cfg: AngleConfig = read_config(&aj)?;
+        if angle_cfg.points != names || angle_cfg.arch.points != names.len() {
+            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", aj.display(), angle_cfg.points, names);
+        }
+        if angle_cfg.joints != robot.chain.dof_names() || angle_cfg.arch.dof != robot.dof() {
+            bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
+        }
+        let vm = VarMap::new();
+        let angles = AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        load_into(&vm, &as_)?;
+        Ok(LiftModels { score, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+    }
+}

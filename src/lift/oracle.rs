@@ -1,0 +1,42 @@
+//! The oracle floor: the refinement solver started from the ground-truth pose and joints,
+//! on the same 2D keypoints. Its ADD is the accuracy the 2D noise leaves to any method
+//! that minimises reprojection error; every results table shows it beside our rows.
+
+use super::frame_input;
+use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
+use crate::fit::{refine, Observation, RefineConfig};
+use crate::robot::RobotModel;
+use anyhow::{Context, Result};
+use std::path::Path;
+
+/// Per-frame ADD (metres; +inf where the frame cannot be refined) in dataset order.
+pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool], huber_px: f64) -> Result<Vec<(String, f64)>> {
+    let ds = scan_dataset(dataset)?;
+    let mut out = Vec::with_capacity(ds.len());
+    let cfg = RefineConfig { huber_px, ..Default::default() };
+    for (seq, fr) in ds.frames() {
+        let add = (|| -> Result<f64> {
+            let frame = read_frame(&fr.path, units)?;
+            let pose = frame.pose().with_context(|| format!("{}: objects[0]: the oracle needs location and quaternion_xyzw", fr.path.display()))?;
+            let q = robot
+                .chain
+                .dof_names()
+                .iter()
+                .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", fr.path.display())))
+                .collect::<Result<Vec<f64>>>()?;
+            let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
+            let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv };
+            let r = refine(robot, &obs, pose, &q, None, &cfg)?;
+            let gt = robot.keypoints.metric_names.iter().map(|n| {
+                frame.keypoint(n).and_then(|k| k.location).with_context(|| format!("{}: keypoint {n:?} has no location", fr.path.display()))
+            }).collect::<Result<Vec<_>>>()?;
+            let pred = {
+                let all = robot.model_points_cam(&r.pose, &r.q);
+                robot.keypoints.metric.iter().map(|&i| all[i]).collect::<Vec<_>>()
+            };
+            Ok(crate::eval::add(&pred, &gt))
+        })();
+        out.push((fr.name.clone(), add.unwrap_or(f64::INFINITY)));
+    }
+    Ok(out)
+}

@@ -1,0 +1,105 @@
+//! Lifting a whole DREAM folder: frames in batches (single-frame) or in order per folder
+//! (online), one prediction line per frame, failures recorded and skipped.
+
+use super::{frame_input, FrameInput, Lifted, Lifter, Mode, TrackState};
+use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
+use crate::data::preds::{Prediction, PredictionWriter};
+use crate::robot::RobotModel;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// What a dataset run needs besides the lifter.
+pub struct DatasetRun<'a> {
+    pub dataset: &'a Path,
+    pub out: &'a Path,
+    pub units: LengthUnit,
+    /// Model points this run may use.
+    pub mask: &'a [bool],
+    /// Frames per batch in single-frame mode.
+    pub batch: usize,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct RunStats {
+    pub frames: usize,
+    pub failed: usize,
+    /// Mean milliseconds per frame of each stage, and the whole run's wall time.
+    pub mean_ms: Vec<(String, f64)>,
+    pub wall_s: f64,
+    pub nfe_per_frame: f64,
+}
+
+pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>) -> Prediction {
+    match r {
+        Ok(l) => {
+            let joints = robot.chain.dof_names().into_iter().zip(l.q.iter().copied()).collect();
+            let kps = robot.keypoints.metric_names.iter().cloned().zip(l.metric_cam.iter().copied()).collect();
+            let mut p = Prediction::from_pose(name, &l.pose, joints, kps);
+            p.spread_m = Some(l.spread_m);
+            p.residual_px = Some(l.residual_px);
+            p.ms = Some(l.ms.named());
+            p
+        }
+        Err(e) => Prediction::failed(name, &format!("{e:#}")),
+    }
+}
+
+fn read_input(robot: &RobotModel, seq: &Sequence, fr: &FrameRef, run: &DatasetRun, id: u64) -> Result<FrameInput> {
+    let frame = read_frame(&fr.path, run.units)?;
+    frame_input(robot, &seq.intrinsics, &frame, run.mask, id).with_context(|| fr.path.display().to_string())
+}
+
+/// Lifts every frame of the dataset; lines stream into `OUT.partial` (flushed per line) and
+/// move to `OUT` when the run completes. `progress` is called once per frame.
+pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut()) -> Result<RunStats> {
+    let robot = lifter.robot;
+    let ds = scan_dataset(run.dataset)?;
+    let partial = PathBuf::from(format!("{}.partial", run.out.display()));
+    let mut w = PredictionWriter::create(&partial)?;
+    let t0 = std::time::Instant::now();
+    let mut stats = RunStats { frames: ds.len(), ..Default::default() };
+    let (mut id, mut sums, mut answered, mut nfe) = (0u64, vec![0.0; 5], 0usize, 0usize);
+    for seq in &ds.sequences {
+        let chunk = if lifter.opts.mode == Mode::Online { 1 } else { run.batch.max(1) };
+        let mut state: Option<TrackState> = None;
+        for frames in seq.frames.chunks(chunk) {
+            let inputs: Vec<(&FrameRef, Result<FrameInput>)> = frames
+                .iter()
+                .map(|fr| {
+                    id += 1;
+                    (fr, read_input(robot, seq, fr, run, id))
+                })
+                .collect();
+            let ok: Vec<FrameInput> = inputs.iter().filter_map(|(_, r)| r.as_ref().ok().cloned()).collect();
+            let prev: Vec<Option<TrackState>> = ok.iter().map(|_| state.clone()).collect();
+            let mut lifted = lifter.lift(&ok, &prev).into_iter();
+            for (fr, r) in inputs {
+                let res = match r {
+                    Ok(_) => lifted.next().expect("one result per input"),
+                    Err(e) => Err(e),
+                };
+                state = res.as_ref().ok().map(Lifted::state);
+                match &res {
+                    Ok(l) => {
+                        answered += 1;
+                        nfe += l.nfe;
+                        for (s, (_, v)) in sums.iter_mut().zip(l.ms.named()) {
+                            *s += v;
+                        }
+                    }
+                    Err(_) => stats.failed += 1,
+                }
+                w.write(&prediction_line(robot, &fr.name, &res))?;
+                progress();
+            }
+        }
+    }
+    drop(w);
+    std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
+    let names = ["sampler", "angles", "fit", "refine", "total"];
+    stats.mean_ms = names.iter().zip(&sums).map(|(n, s)| (n.to_string(), s / answered.max(1) as f64)).collect();
+    stats.wall_s = t0.elapsed().as_secs_f64();
+    stats.nfe_per_frame = nfe as f64 / answered.max(1) as f64;
+    Ok(stats)
+}
+

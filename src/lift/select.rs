@@ -1,0 +1,109 @@
+//! From K candidates to one answer: hypotheses (the candidates' mean, and with refinement
+//! every candidate too), joint angles for each, a rigid fit each, then refinement of the
+//! few with the lowest reprojection error and the best refined one kept.
+
+use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
+use crate::fit::{fit_pose, refine, reprojection_rms, Observation, Prior, RefineConfig};
+use crate::lift::LiftModels;
+use anyhow::{bail, Result};
+use candle_core::Tensor;
+use glam::{DAffine3, DVec3};
+use std::time::Instant;
+
+fn mean_points(cands: &[Vec<DVec3>]) -> Vec<DVec3> {
+    let n = cands[0].len();
+    (0..n).map(|p| cands.iter().map(|c| c[p]).sum::<DVec3>() / cands.len() as f64).collect()
+}
+
+/// Per frame: hypothesis 0 is the candidates' mean (the paper's answer); with refinement,
+/// each candidate follows.
+pub fn hypotheses(cands: &[Vec<Vec<DVec3>>], all: bool) -> Vec<Vec<Vec<DVec3>>> {
+    cands
+        .iter()
+        .map(|c| {
+            let mut h = vec![mean_points(c)];
+            if all && c.len() > 1 {
+                h.extend(c.iter().cloned());
+            }
+            h
+        })
+        .collect()
+}
+
+/// Joint angles of every hypothesis, one network batch.
+pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>]) -> Result<Vec<Vec<Vec<f64>>>> {
+    let n3 = 3 * m.angles.cfg.points;
+    let mut x = Vec::new();
+    for h in hyps.iter().flatten() {
+        m.angle_frame.input(h, &mut x);
+    }
+    let rows = x.len() / n3;
+    let raw: Vec<f32> = m.angles.forward(&Tensor::from_vec(x, (rows, n3), &m.device)?)?.flatten_all()?.to_vec1()?;
+    let dof = m.angles.cfg.dof;
+    let mut it = raw.chunks(dof);
+    Ok(hyps.iter().map(|h| h.iter().map(|_| m.angle_frame.joints(it.next().expect("rows"))).collect()).collect())
+}
+
+fn spread(cands: &[Vec<DVec3>], mean: &[DVec3]) -> f64 {
+    let mut s = 0.0;
+    for c in cands {
+        s += c.iter().zip(mean).map(|(a, b)| (*a - *b).length()).sum::<f64>() / mean.len() as f64;
+    }
+    s / cands.len() as f64
+}
+
+pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Lifted> {
+    let robot = l.robot;
+    let obs = Observation { intrinsics: &frame.intrinsics, uv: &frame.uv };
+    let t0 = Instant::now();
+    let valid = vec![true; robot.keypoints.len()];
+    // (pose, q, initial reprojection rms)
+    let mut fitted: Vec<(DAffine3, Vec<f64>, f64)> = Vec::new();
+    for (h, q) in hyps.iter().zip(qs) {
+        let src = robot.model_points_base(q);
+        if let Some(pose) = fit_pose(l.opts.fit, &src, h, &valid) {
+            let rms = reprojection_rms(robot, &obs, pose, q);
+            fitted.push((pose, q.clone(), if rms.is_finite() { rms } else { f64::INFINITY }));
+        }
+    }
+    let fit_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if fitted.is_empty() {
+        bail!("pose fitting failed for every hypothesis (degenerate lifted points)");
+    }
+    let sp = spread(cands, &hyps[0]);
+    let t1 = Instant::now();
+    let (pose, q, residual) = if !l.opts.refine {
+        fitted.swap_remove(0)
+    } else {
+        if let Some(p) = prev {
+            let rms = reprojection_rms(robot, &obs, p.pose, &p.q);
+            fitted.push((p.pose, p.q.clone(), if rms.is_finite() { rms } else { f64::INFINITY }));
+        }
+        fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let prior = prev.map(|p| Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot, w_trans: l.opts.prior_trans, w_q: l.opts.prior_q });
+        let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
+        let mut best: Option<(DAffine3, Vec<f64>, f64)> = None;
+        for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
+            let Ok(r) = refine(robot, &obs, *pose, q, prior.as_ref(), &cfg) else { continue };
+            if best.as_ref().map(|b| r.rms_px < b.2).unwrap_or(true) {
+                best = Some((r.pose, r.q, r.rms_px));
+            }
+        }
+        match best {
+            Some(b) => b,
+            None => fitted.swap_remove(0),
+        }
+    };
+    let refine_ms = t1.elapsed().as_secs_f64() * 1e3;
+    let all = robot.model_points_cam(&pose, &q);
+    let metric_cam = robot.keypoints.metric.iter().map(|&i| all[i]).collect();
+    Ok(Lifted {
+        pose,
+        q,
+        metric_cam,
+        spread_m: sp,
+        residual_px: residual,
+        nfe: 0,
+        ms: StageTimes { sampler: 0.0, angles: 0.0, fit: fit_ms, refine: refine_ms },
+    })
+}
