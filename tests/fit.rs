@@ -148,7 +148,10 @@ fn analytic_jacobian_matches_central_differences() {
         let q_true = random_q(&robot, &mut rng);
         let pose_true = camera_pose(&mut rng);
         let uv = project_all(&robot, &k, &pose_true, &q_true);
-        let obs = Observation { intrinsics: &k, uv: &uv };
+        // Every third trial also carries 3D anchors (off the truth by a shift).
+        let anchors: Vec<DVec3> = robot.model_points_cam(&pose_true, &q_true).iter().map(|p| *p + DVec3::new(0.01, -0.02, 0.03)).collect();
+        let anchor = (trial % 3 == 2).then_some(Anchor3d { points: &anchors, w_px_per_m: 400.0 });
+        let obs = Observation { intrinsics: &k, uv: &uv, anchor };
         // Evaluate away from the truth so residuals are not zero.
         let q: Vec<f64> = q_true.iter().map(|v| v + 0.05).collect();
         let pose = DAffine3::from_quat(DQuat::from_scaled_axis(0.03 * unit(&mut rng))) * pose_true;
@@ -164,7 +167,7 @@ fn analytic_jacobian_matches_central_differences() {
         let np = 6 + q.len();
         let rows = r0.len();
         assert_eq!(j.len(), rows * np);
-        assert_eq!(rows, 34 + if prior.is_some() { np } else { 0 });
+        assert_eq!(rows, 34 + if prior.is_some() { np } else { 0 } + if anchor.is_some() { 51 } else { 0 });
         let h = 1e-6;
         for c in 0..np {
             let mut d = vec![0.0; np];
@@ -214,7 +217,7 @@ fn refine_converges_to_the_truth_from_all_17_points() {
     for trial in 0..30 {
         let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
         let uv = project_all(&robot, &k, &pose_true, &q_true);
-        let obs = Observation { intrinsics: &k, uv: &uv };
+        let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
         let out = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
         let e = add(&robot, &out.pose, &out.q, &pose_true, &q_true);
         assert!(e < 1e-6, "trial {trial}: ADD {e}, rms {} px, {} iters", out.rms_px, out.iters);
@@ -238,7 +241,7 @@ fn refine_from_the_7_metric_points_reaches_zero_reprojection() {
         for &i in &robot.keypoints.metric {
             uv[i] = full[i];
         }
-        let obs = Observation { intrinsics: &k, uv: &uv };
+        let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
         let out = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
         assert!(out.rms_px < 1e-6, "trial {trial}: rms {} px, {} iters", out.rms_px, out.iters);
         assert!(within_limits(&robot, &out.q));
@@ -259,7 +262,7 @@ fn refine_keeps_joints_within_limits() {
             .collect();
         let pose = camera_pose(&mut rng);
         let uv = project_all(&robot, &k, &pose, &q_out);
-        let obs = Observation { intrinsics: &k, uv: &uv };
+        let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
         // Start outside the limits too: it is clamped first.
         let out = refine(&robot, &obs, pose, &q_out, None, &RefineConfig::default()).unwrap();
         assert!(within_limits(&robot, &out.q), "{:?}", out.q);
@@ -277,7 +280,7 @@ fn refine_with_a_prior_needs_few_points_and_stays_put() {
     let mut uv = vec![None; robot.keypoints.len()];
     uv[3] = full[3];
     uv[12] = full[12];
-    let obs = Observation { intrinsics: &k, uv: &uv };
+    let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
     let prior = Prior { pose: pose_true, q: q_true.clone(), w_rot: 500.0, w_trans: 500.0, w_q: 100.0 };
     assert!(refine(&robot, &obs, pose0, &q0, None, &RefineConfig::default()).is_err());
     let out = refine(&robot, &obs, pose0, &q0, Some(&prior), &RefineConfig::default()).unwrap();
@@ -294,18 +297,18 @@ fn bad_input_is_an_error_not_a_panic() {
     let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
     let cfg = RefineConfig::default();
     let none = vec![None; robot.keypoints.len()];
-    let obs = Observation { intrinsics: &k, uv: &none };
+    let obs = Observation { intrinsics: &k, uv: &none, anchor: None };
     let err = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap_err();
     assert!(format!("{err:#}").contains("0 points observed"), "{err:#}");
     assert!(reprojection_rms(&robot, &obs, pose0, &q0).is_infinite());
     let mut uv = project_all(&robot, &k, &pose_true, &q_true);
     uv[5] = Some(DVec2::new(f64::NAN, 3.0));
-    let obs = Observation { intrinsics: &k, uv: &uv };
+    let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
     let err = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap_err();
     assert!(format!("{err:#}").contains("uv[5]"), "{err:#}");
     let uv = project_all(&robot, &k, &pose_true, &q_true);
-    let obs = Observation { intrinsics: &k, uv: &uv };
-    assert!(refine(&robot, &Observation { intrinsics: &k, uv: &uv[..10] }, pose0, &q0, None, &cfg).is_err());
+    let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
+    assert!(refine(&robot, &Observation { intrinsics: &k, uv: &uv[..10], anchor: None }, pose0, &q0, None, &cfg).is_err());
     let mut q_nan = q0.clone();
     q_nan[2] = f64::NAN;
     assert!(refine(&robot, &obs, pose0, &q_nan, None, &cfg).is_err());
@@ -315,7 +318,7 @@ fn bad_input_is_an_error_not_a_panic() {
     bad_pose.translation.x = f64::INFINITY;
     assert!(refine(&robot, &obs, bad_pose, &q0, None, &cfg).is_err());
     let bad_k = Intrinsics { fx: 0.0, ..k };
-    assert!(refine(&robot, &Observation { intrinsics: &bad_k, uv: &uv }, pose0, &q0, None, &cfg).is_err());
+    assert!(refine(&robot, &Observation { intrinsics: &bad_k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).is_err());
     assert!(refine(&robot, &obs, pose0, &q0, None, &RefineConfig { huber_px: 0.0, ..cfg }).is_err());
 }
 
@@ -326,7 +329,7 @@ fn points_behind_the_camera_give_no_nan() {
     let mut rng = StdRng::seed_from_u64(10);
     let (pose_true, q_true, _, q0) = perturbed(&robot, &mut rng);
     let uv = project_all(&robot, &k, &pose_true, &q_true);
-    let obs = Observation { intrinsics: &k, uv: &uv };
+    let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
     // The arm straddling the camera plane, and wholly behind it.
     for z in [0.0, -2.0] {
         let mut start = pose_true;
@@ -341,5 +344,24 @@ fn points_behind_the_camera_give_no_nan() {
         } else {
             assert!(out.rms_px.is_infinite() && !out.converged);
         }
+    }
+}
+
+/// With no 2D points at all, the 3D anchors alone make a kinematic fit to 3D points.
+#[test]
+fn anchors_alone_fit_the_kinematic_model_to_3d_points() {
+    let robot = panda();
+    let k = Intrinsics::preset("xbox62").unwrap();
+    let mut rng = StdRng::seed_from_u64(9);
+    let cfg = RefineConfig::default();
+    let none = vec![None; robot.keypoints.len()];
+    for trial in 0..20 {
+        let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
+        let target = robot.model_points_cam(&pose_true, &q_true);
+        let obs = Observation { intrinsics: &k, uv: &none, anchor: Some(Anchor3d { points: &target, w_px_per_m: 1000.0 }) };
+        let r = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
+        let got = robot.model_points_cam(&r.pose, &r.q);
+        let err = got.iter().zip(&target).map(|(a, b)| (*a - *b).length()).fold(0.0, f64::max);
+        assert!(err < 1e-6, "trial {trial}: {err} m");
     }
 }

@@ -1,5 +1,6 @@
 //! Command-line definitions; each subcommand is a few lines over the library.
 
+mod bench;
 mod experiments;
 mod lift;
 mod synth;
@@ -51,6 +52,9 @@ pub enum Cmd {
     Lift(lift::LiftArgs),
     /// ADD / AUC@0.1 of predictions against a DREAM folder's ground truth.
     Eval(lift::EvalArgs),
+    /// Speed figures (frames per second per stage).
+    #[command(subcommand)]
+    Bench(bench::Bench),
     /// Measured experiments written to docs/.
     #[command(subcommand)]
     Experiments(experiments::Experiments),
@@ -64,6 +68,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Experiments(e) => experiments::run(e),
+        Cmd::Bench(b) => bench::run(b),
     }
 }
 

@@ -5,8 +5,10 @@
 //! [`refine`](mod@refine): Levenberg–Marquardt on (base pose, joint angles) against the observed 2D
 //! keypoints, Huber loss, optional prior toward the previous frame ([`refine()`]).
 
+pub mod ik;
 pub mod pose;
 pub mod refine;
 
+pub use ik::SequentialIk;
 pub use pose::{fit_irls, fit_pose, fit_triplets, kabsch, PoseFitMethod, DEFAULT_POSE_FIT};
-pub use refine::{refine, reprojection_rms, Observation, Prior, RefineConfig, Refined};
+pub use refine::{refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};

@@ -112,7 +112,7 @@ where
     let trace = c[0][0] + c[1][1] + c[2][2];
     let minors = c[0][0] * c[1][1] - c[0][1] * c[1][0] + c[0][0] * c[2][2] - c[0][2] * c[2][0]
         + c[1][1] * c[2][2] - c[1][2] * c[2][1];
-    if !(trace > 0.0) || minors <= 1e-12 * trace * trace {
+    if trace.is_nan() || trace <= 0.0 || minors <= 1e-12 * trace * trace {
         return None;
     }
     let (sxx, sxy, sxz) = (m[0][0], m[0][1], m[0][2]);
@@ -132,7 +132,8 @@ where
     let (top, second) = (vals[order[0]], vals[order[1]]);
     let scale = vals.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     // A repeated top eigenvalue leaves the rotation undetermined (e.g. all dst equal).
-    if !(top - second > 1e-12 * scale) {
+    let gap = top - second;
+    if gap.is_nan() || gap <= 1e-12 * scale {
         return None;
     }
     let k = order[0];
@@ -146,6 +147,7 @@ where
 
 /// Eigen-decomposition of a symmetric matrix by cyclic Jacobi rotations: eigenvalues and
 /// eigenvectors as columns (`vecs[i][k]` = component i of eigenvector k).
+#[allow(clippy::needless_range_loop)] // the (p, q) index pairs are the algorithm
 fn jacobi_eigen<const N: usize>(mut a: [[f64; N]; N]) -> ([f64; N], [[f64; N]; N]) {
     let mut v = [[0.0f64; N]; N];
     for (i, row) in v.iter_mut().enumerate() {
@@ -286,7 +288,7 @@ pub fn fit_irls(src: &[DVec3], dst: &[DVec3], valid: &[bool], iters: usize) -> O
         sorted.sort_by(|a, b| a.total_cmp(b));
         let mid = sorted.len() / 2;
         let med = if sorted.len() % 2 == 1 { sorted[mid] } else { 0.5 * (sorted[mid - 1] + sorted[mid]) };
-        if !(med > 0.0) {
+        if med.is_nan() || med <= 0.0 {
             break; // an exact fit: nothing to reweight
         }
         let scale = CAUCHY_K * med;

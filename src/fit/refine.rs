@@ -18,6 +18,18 @@ pub struct Observation<'a> {
     pub intrinsics: &'a Intrinsics,
     /// One entry per model point (`robot.keypoints.points`), pixels; None = not observed.
     pub uv: &'a [Option<DVec2>],
+    /// Optional pull toward 3D points (e.g. the lifted keypoints), or, with no 2D points,
+    /// a plain 3D fit of the kinematic model to them.
+    pub anchor: Option<Anchor3d<'a>>,
+}
+
+/// 3D points the model's points are pulled toward, Huber like the pixels: a point `d`
+/// metres off costs like a `w_px_per_m * d` pixel error.
+#[derive(Debug, Clone, Copy)]
+pub struct Anchor3d<'a> {
+    /// One per model point, camera frame, metres.
+    pub points: &'a [DVec3],
+    pub w_px_per_m: f64,
 }
 
 /// Soft pull toward the previous frame's estimate (online mode). The weights are pixels
@@ -85,6 +97,9 @@ struct Problem<'a> {
     k: Intrinsics,
     /// (model point index, observed pixel).
     obs: Vec<(usize, DVec2)>,
+    /// (model point index, 3D anchor) and the anchor weight (pixels per metre).
+    anchors: Vec<(usize, DVec3)>,
+    w3: f64,
     limits: Vec<(f64, f64)>,
     prior: Option<&'a Prior>,
     huber: f64,
@@ -123,6 +138,20 @@ impl<'a> Problem<'a> {
         }
         let dof = robot.dof();
         let np = 6 + dof;
+        let (mut anchors, mut w3) = (Vec::new(), 0.0);
+        if let Some(a) = &obs.anchor {
+            if a.points.len() != n {
+                bail!("refine: anchor points: {} entries; expected one per model point ({n})", a.points.len());
+            }
+            if !(a.w_px_per_m.is_finite() && a.w_px_per_m > 0.0) {
+                bail!("refine: anchor w_px_per_m = {}: expected a finite weight > 0", a.w_px_per_m);
+            }
+            if let Some(i) = a.points.iter().position(|p| !p.is_finite()) {
+                bail!("refine: anchor point {i}: expected finite coordinates");
+            }
+            anchors = a.points.iter().copied().enumerate().collect();
+            w3 = a.w_px_per_m;
+        }
         if let Some(p) = prior {
             if p.q.len() != dof || p.q.iter().any(|v| !v.is_finite()) {
                 bail!("refine: prior q: expected {dof} finite joint values, got {:?}", p.q);
@@ -138,7 +167,8 @@ impl<'a> Problem<'a> {
         }
         // Without a prior the points alone must give as many equations as parameters.
         let needed = if prior.is_some() || !enough_points { 1 } else { np.div_ceil(2) };
-        if list.len() < needed {
+        // A 3D anchor point gives three equations, a pixel two.
+        if list.len() + (3 * anchors.len()).div_ceil(2) < needed {
             bail!(
                 "refine: observation uv: {} points observed; expected at least {needed} ({})",
                 list.len(),
@@ -162,6 +192,8 @@ impl<'a> Problem<'a> {
             robot,
             k: *obs.intrinsics,
             obs: list,
+            anchors,
+            w3,
             limits: robot.chain.limits(),
             prior,
             huber: cfg.huber_px,
@@ -201,6 +233,10 @@ impl<'a> Problem<'a> {
             } else {
                 self.huber_cost(BEHIND_PX)
             };
+        }
+        for &(i, x) in &self.anchors {
+            let (_, pc) = self.point_cam(pose, links, i);
+            c += self.huber_cost(self.w3 * (pc - x).length());
         }
         if let Some(p) = self.prior {
             let (rr, rt, _) = prior_pose_residuals(p, pose);
@@ -250,6 +286,25 @@ impl<'a> Problem<'a> {
         Some(self.k.project(pc) - uv)
     }
 
+    /// Weighted 3D residual w3 (p_cam - x) of anchor point `point` and its three Jacobian rows.
+    #[allow(clippy::too_many_arguments)]
+    fn anchor_rows(&self, pose: &DAffine3, links: &[DAffine3], frames: &[(DVec3, DVec3)], point: usize, x: DVec3, cols: &mut [DVec3], rows: &mut [Vec<f64>; 3]) -> DVec3 {
+        let (pb, pc) = self.point_cam(pose, links, point);
+        let arm = pc - pose.translation;
+        let link = self.robot.keypoints.points[point].link;
+        self.robot.chain.point_jacobian(link, pb, frames, cols);
+        for (a, row) in rows.iter_mut().enumerate() {
+            let e = DVec3::AXES[a];
+            // d p_a / d omega_k = (e_k x arm) . e_a = e_k . (arm x e_a)
+            row[..3].copy_from_slice(&(self.w3 * arm.cross(e)).to_array());
+            row[3..6].copy_from_slice(&(self.w3 * e).to_array());
+            for (d, c) in cols.iter().enumerate() {
+                row[6 + d] = self.w3 * (pose.matrix3 * *c)[a];
+            }
+        }
+        self.w3 * (pc - x)
+    }
+
     /// Calls `f(residual, row)` for every prior residual (6 pose rows, then one per joint).
     fn prior_rows(&self, pose: &DAffine3, q: &[f64], row: &mut [f64], mut f: impl FnMut(f64, &[f64])) {
         let Some(p) = self.prior else { return };
@@ -257,8 +312,8 @@ impl<'a> Problem<'a> {
         let jinv = left_jacobian_inv(phi);
         for a in 0..3 {
             row.fill(0.0);
-            for k in 0..3 {
-                row[k] = p.w_rot * jinv.col(k)[a];
+            for (k, v) in row[..3].iter_mut().enumerate() {
+                *v = p.w_rot * jinv.col(k)[a];
             }
             f(rr[a], row);
         }
@@ -369,6 +424,7 @@ struct Work {
     cols: Vec<DVec3>,
     ju: Vec<f64>,
     jv: Vec<f64>,
+    j3: [Vec<f64>; 3],
     /// Joints held at a limit this step.
     held: Vec<bool>,
 }
@@ -383,6 +439,7 @@ impl Work {
             cols: vec![DVec3::ZERO; np - 6],
             ju: vec![0.0; np],
             jv: vec![0.0; np],
+            j3: [vec![0.0; np], vec![0.0; np], vec![0.0; np]],
             held: vec![false; np - 6],
         }
     }
@@ -405,6 +462,20 @@ impl Problem<'_> {
                 w.g[a] += ua * r.x + va * r.y;
                 for b in a..np {
                     w.a[a * np + b] += ua * w.ju[b] + va * w.jv[b];
+                }
+            }
+        }
+        for &(i, x) in &self.anchors {
+            let r = self.anchor_rows(pose, links, frames, i, x, &mut w.cols, &mut w.j3);
+            let n = r.length();
+            let wt = if n <= self.huber { 1.0 } else { self.huber / n };
+            for (c, row) in w.j3.iter().enumerate() {
+                for a in 0..np {
+                    let ra = wt * row[a];
+                    w.g[a] += ra * r[c];
+                    for b in a..np {
+                        w.a[a * np + b] += ra * row[b];
+                    }
                 }
             }
         }
@@ -541,6 +612,9 @@ pub fn refine(
 /// (RMS, max) pixel error over the observed points; infinite when one is behind the camera.
 fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64, f64) {
     let (mut ss, mut mx) = (0.0, 0.0f64);
+    if p.obs.is_empty() {
+        return (0.0, 0.0);
+    }
     for &(i, uv) in &p.obs {
         let (_, pc) = p.point_cam(pose, links, i);
         if pc.z <= p.min_depth {
@@ -589,6 +663,13 @@ pub fn jacobian_for_test(
         r.extend([res.x, res.y]);
         j.extend_from_slice(&w.ju);
         j.extend_from_slice(&w.jv);
+    }
+    for &(i, x) in &p.anchors {
+        let res = p.anchor_rows(&pose, &links, &frames, i, x, &mut w.cols, &mut w.j3);
+        for (c, row) in w.j3.iter().enumerate() {
+            r.push(res[c]);
+            j.extend_from_slice(row);
+        }
     }
     p.prior_rows(&pose, q, &mut w.ju, |res, row| {
         r.push(res);

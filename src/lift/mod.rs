@@ -15,7 +15,7 @@ pub use models::{builtin_weights_dir, LiftModels};
 
 use crate::camera::Intrinsics;
 use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
-use crate::fit::{PoseFitMethod, DEFAULT_POSE_FIT};
+use crate::fit::{PoseFitMethod, SequentialIk, DEFAULT_POSE_FIT};
 use crate::nn::cond::condition_row;
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
@@ -53,6 +53,8 @@ pub struct LiftOptions {
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
+    /// Final refinement's pull toward the candidates' mean (pixels per metre; 0 = off).
+    pub anchor_px_per_m: f64,
 }
 
 impl Default for LiftOptions {
@@ -72,6 +74,7 @@ impl Default for LiftOptions {
             prior_rot: 100.0,
             prior_trans: 100.0,
             prior_q: 10.0,
+            anchor_px_per_m: 0.0,
         }
     }
 }
@@ -130,6 +133,7 @@ pub struct Lifter<'a> {
     pub robot: &'a RobotModel,
     pub models: &'a LiftModels,
     pub opts: LiftOptions,
+    ik: SequentialIk,
 }
 
 impl<'a> Lifter<'a> {
@@ -140,7 +144,7 @@ impl<'a> Lifter<'a> {
         if !(opts.online_t > 0.0 && opts.online_t <= 1.0) {
             bail!("online t = {}: expected 0 < t <= 1", opts.online_t);
         }
-        Ok(Lifter { robot, models, opts })
+        Ok(Lifter { robot, models, opts, ik: SequentialIk::new(robot) })
     }
 
     fn check(&self, f: &FrameInput) -> Result<()> {

@@ -1,7 +1,7 @@
 //! The trained lifting models of one robot, loaded from a weights folder.
 
-use crate::nn::angles::{AngleFrame, AngleNet};
-use crate::nn::score::ScoreNet;
+use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
+use crate::nn::score::{ScoreNet, ScoreNetConfig};
 use crate::nn::weights::{load_into, paths, read_config, AngleConfig, LiftConfig};
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
@@ -24,6 +24,28 @@ pub fn builtin_weights_dir() -> PathBuf {
 }
 
 impl LiftModels {
+    /// Randomly initialised models of the given sizes (benchmarks of architectures that
+    /// were never trained, e.g. the paper's).
+    pub fn random(robot: &RobotModel, arch: ScoreNetConfig, angle_arch: AngleNetConfig) -> Result<LiftModels> {
+        let device = Device::Cpu;
+        let points: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
+        let vm = VarMap::new();
+        let score = ScoreNet::new(&arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        let vm = VarMap::new();
+        let angles = AngleNet::new(&angle_arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        let lift_cfg = LiftConfig {
+            kind: "lift".into(),
+            points: points.clone(),
+            arch,
+            norm_mean: [0.0, 0.0, 2.0],
+            norm_std: [0.2, 0.2, 0.6],
+            schedule: Default::default(),
+            training: Default::default(),
+        };
+        let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
+        Ok(LiftModels { score, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+    }
+
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
     /// that they were made for `robot`'s keypoints and joints.
     pub fn load(dir: &Path, robot: &RobotModel) -> Result<LiftModels> {

@@ -25,7 +25,7 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
                 .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", fr.path.display())))
                 .collect::<Result<Vec<f64>>>()?;
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
-            let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv };
+            let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
             let r = refine(robot, &obs, pose, &q, None, &cfg)?;
             let gt = robot.keypoints.metric_names.iter().map(|n| {
                 frame.keypoint(n).and_then(|k| k.location).with_context(|| format!("{}: keypoint {n:?} has no location", fr.path.display()))

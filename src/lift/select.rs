@@ -3,7 +3,8 @@
 //! few with the lowest reprojection error and the best refined one kept.
 
 use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
-use crate::fit::{fit_pose, refine, reprojection_rms, Observation, Prior, RefineConfig};
+use crate::fit::{fit_pose, refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig};
+use crate::camera::Intrinsics;
 use crate::lift::LiftModels;
 use anyhow::{bail, Result};
 use candle_core::Tensor;
@@ -52,18 +53,44 @@ fn spread(cands: &[Vec<DVec3>], mean: &[DVec3]) -> f64 {
     s / cands.len() as f64
 }
 
+/// Sum of squared distances between the model's points at (pose, q) and `x`.
+fn cost3d(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
+    l.robot.model_points_cam(pose, q).iter().zip(x).map(|(a, b)| (*a - *b).length_squared()).sum()
+}
+
+/// The paper's fit (angle network + rigid fit), and with refinement also the closed-form
+/// sequential IK, each then fitted to the hypothesis' 3D points by LM; the better kept.
+fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], valid: &[bool]) -> Option<(DAffine3, Vec<f64>)> {
+    let robot = l.robot;
+    let net = fit_pose(l.opts.fit, &robot.model_points_base(q_net), x, valid).map(|p| (p, q_net.to_vec()));
+    if !l.opts.refine {
+        return net;
+    }
+    let none = vec![None; robot.keypoints.len()];
+    let obs3 = Observation { intrinsics: intr, uv: &none, anchor: Some(Anchor3d { points: x, w_px_per_m: 1000.0 }) };
+    let cfg = RefineConfig::default();
+    let starts = [net, l.ik.solve(robot, x, q_net)];
+    starts
+        .into_iter()
+        .flatten()
+        .map(|(p, q)| match refine(robot, &obs3, p, &q, None, &cfg) {
+            Ok(r) => (r.pose, r.q),
+            Err(_) => (p, q),
+        })
+        .min_by(|a, b| cost3d(l, &a.0, &a.1, x).total_cmp(&cost3d(l, &b.0, &b.1, x)))
+}
+
 pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Lifted> {
     let robot = l.robot;
-    let obs = Observation { intrinsics: &frame.intrinsics, uv: &frame.uv };
+    let obs = Observation { intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
     let t0 = Instant::now();
     let valid = vec![true; robot.keypoints.len()];
     // (pose, q, initial reprojection rms)
     let mut fitted: Vec<(DAffine3, Vec<f64>, f64)> = Vec::new();
     for (h, q) in hyps.iter().zip(qs) {
-        let src = robot.model_points_base(q);
-        if let Some(pose) = fit_pose(l.opts.fit, &src, h, &valid) {
-            let rms = reprojection_rms(robot, &obs, pose, q);
-            fitted.push((pose, q.clone(), if rms.is_finite() { rms } else { f64::INFINITY }));
+        if let Some((pose, q)) = fit_hypothesis(l, &frame.intrinsics, h, q, &valid) {
+            let rms = reprojection_rms(robot, &obs, pose, &q);
+            fitted.push((pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
         }
     }
     let fit_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -82,6 +109,8 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
         let prior = prev.map(|p| Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot, w_trans: l.opts.prior_trans, w_q: l.opts.prior_q });
         let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
+        let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
+        let obs = Observation { anchor, ..obs };
         let mut best: Option<(DAffine3, Vec<f64>, f64)> = None;
         for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
             let Ok(r) = refine(robot, &obs, *pose, q, prior.as_ref(), &cfg) else { continue };

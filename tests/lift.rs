@@ -1,0 +1,164 @@
+//! The lifting pipeline: tiny training runs through every code path, the shipped weights
+//! on small fixed inputs, and clear errors for weights that do not match their config.
+
+use glam::DVec3;
+use rand::SeedableRng;
+use robokeygen::data::synth::{sample_sequence, sample_view, CameraRig, Motion};
+use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::lift::run::{lift_dataset, DatasetRun};
+use robokeygen::lift::{builtin_weights_dir, point_mask, FrameInput, LiftModels, LiftOptions, Lifter, Mode, TrackState};
+use robokeygen::nn::angles::AngleNetConfig;
+use robokeygen::nn::score::ScoreNetConfig;
+use robokeygen::robot::{PackageMap, RobotModel};
+use robokeygen::train::angles::{train_angles, AngleTraining};
+use robokeygen::train::lift::{train_lift, LiftTraining};
+use robokeygen::train::TrainOptions;
+use std::path::PathBuf;
+
+fn panda() -> RobotModel {
+    RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("robokeygen-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn opts(work: &PathBuf, steps: usize) -> TrainOptions {
+    TrainOptions {
+        steps,
+        batch: 16,
+        lr: 1e-3,
+        lr_min: 1e-5,
+        warmup: 1,
+        weight_decay: 0.0,
+        clip: 1.0,
+        ema_decay: 0.99,
+        seed: 3,
+        work_dir: work.clone(),
+        ckpt_every: 2,
+        resume: true,
+        command: "test".into(),
+    }
+}
+
+/// Tiny models trained for a few steps into `dir`.
+fn tiny_weights(robot: &RobotModel, dir: &PathBuf) {
+    let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 32, time_dim: 16, blocks: 1, groups: 8, dropout: 0.1 };
+    let t = LiftTraining { arch, schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), opts: opts(&dir.join("work"), 3) };
+    let cfg = train_lift(robot, &t, dir).unwrap();
+    assert!(cfg.training.final_loss.is_finite());
+    let arch = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![16] };
+    let t = AngleTraining { arch, rig: CameraRig::default(), noise_m_max: 0.01, opts: opts(&dir.join("work"), 3) };
+    train_angles(robot, &t, dir).unwrap();
+}
+
+fn frames(robot: &RobotModel, n: usize, seed: u64) -> Vec<FrameInput> {
+    let rig = CameraRig::from_camera_arg("xbox62").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let v = sample_view(robot, &rig, &mut rng).unwrap();
+            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64 }
+        })
+        .collect()
+}
+
+#[test]
+fn tiny_training_runs_resumes_and_lifts_deterministically() {
+    let robot = panda();
+    let dir = tmp("tiny");
+    tiny_weights(&robot, &dir);
+    // A second call resumes from the finished checkpoint and does no further steps.
+    tiny_weights(&robot, &dir);
+    let models = LiftModels::load(&dir, &robot).unwrap();
+    let input = frames(&robot, 3, 1);
+    for mode in [Mode::Single, Mode::Online] {
+        let lifter = Lifter::new(&robot, &models, LiftOptions { mode, k: 3, steps: 4, ..Default::default() }).unwrap();
+        let prev: Vec<Option<TrackState>> = vec![None; 3];
+        let a = lifter.lift(&input, &prev);
+        let b = lifter.lift(&input, &prev);
+        for (x, y) in a.iter().zip(&b) {
+            let (x, y) = (x.as_ref().unwrap(), y.as_ref().unwrap());
+            assert_eq!(x.q, y.q, "same seed, same answer");
+            assert!(x.residual_px.is_finite());
+        }
+    }
+}
+
+#[test]
+fn weights_that_do_not_match_their_config_are_named() {
+    let robot = panda();
+    let dir = tmp("mismatch");
+    tiny_weights(&robot, &dir);
+    let cfg_path = dir.join("lift.json");
+    let text = std::fs::read_to_string(&cfg_path).unwrap().replace("\"hidden\": 32", "\"hidden\": 64");
+    std::fs::write(&cfg_path, text).unwrap();
+    let err = format!("{:#}", LiftModels::load(&dir, &robot).err().expect("must fail"));
+    assert!(err.contains("lift.safetensors") && err.contains("shape"), "{err}");
+}
+
+#[test]
+fn bad_frames_get_their_own_error_and_the_rest_go_on() {
+    let robot = panda();
+    let dir = tmp("badframe");
+    tiny_weights(&robot, &dir);
+    let models = LiftModels::load(&dir, &robot).unwrap();
+    let mut input = frames(&robot, 3, 2);
+    input[1].uv[0] = Some(glam::DVec2::new(f64::NAN, 1.0));
+    input[2].intrinsics.fx = -1.0;
+    let lifter = Lifter::new(&robot, &models, LiftOptions { k: 2, steps: 2, ..Default::default() }).unwrap();
+    let out = lifter.lift(&input, &vec![None; 3]);
+    assert!(out[0].is_ok());
+    assert!(format!("{:#}", out[1].as_ref().err().unwrap()).contains("finite"));
+    assert!(format!("{:#}", out[2].as_ref().err().unwrap()).contains("fx"));
+}
+
+/// The shipped weights on small fixed inputs: exact 2D gives millimetre answers.
+#[test]
+fn shipped_weights_lift_exact_keypoints_to_millimetres() {
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let rig = CameraRig::from_camera_arg("rs70").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(424242);
+    let views = sample_sequence(&robot, &rig, &Motion::default(), 6, &mut rng).unwrap();
+    for mode in [Mode::Single, Mode::Online] {
+        let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..Default::default() }).unwrap();
+        let mut state: Option<TrackState> = None;
+        for (i, v) in views.iter().enumerate() {
+            let f = FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64 };
+            let l = lifter.lift(&[f], &[state.clone()]).remove(0).unwrap();
+            let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
+            let add = robokeygen::eval::add(&l.metric_cam, &gt);
+            assert!(add < 0.003, "{mode:?} frame {i}: ADD {add} m");
+            state = Some(l.state());
+        }
+    }
+}
+
+/// A whole DREAM folder through `lift_dataset`: one line per frame, in order.
+#[test]
+fn dataset_run_writes_one_line_per_frame() {
+    let robot = panda();
+    let dir = tmp("dataset");
+    tiny_weights(&robot, &dir.join("w"));
+    let models = LiftModels::load(&dir.join("w"), &robot).unwrap();
+    let rig = CameraRig::from_camera_arg("azure93").unwrap();
+    let spec = KeypointSetSpec { rig: &rig, camera_name: "azure93", frames: 5, seq_len: 3, seed: 1, noise_px: 1.0 };
+    write_keypoint_dataset(&robot, &spec, &dir.join("ds"), || {}).unwrap();
+    // One broken frame: the run records it and goes on.
+    std::fs::write(dir.join("ds/seq0001/000000.json"), "{\"objects\": 3}").unwrap();
+    let mask = point_mask(&robot, "metric").unwrap();
+    let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, k: 2, steps: 2, ..Default::default() }).unwrap();
+    let out = dir.join("preds.jsonl");
+    let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4 };
+    let stats = lift_dataset(&lifter, &run, || {}).unwrap();
+    assert_eq!((stats.frames, stats.failed), (5, 1));
+    let lines = robokeygen::data::preds::read_predictions(&out).unwrap();
+    let names: Vec<&str> = lines.iter().map(|p| p.frame.as_str()).collect();
+    assert_eq!(names, ["seq0000/000000", "seq0000/000001", "seq0000/000002", "seq0001/000000", "seq0001/000001"]);
+    assert!(!lines[3].ok && lines[3].error.as_deref().unwrap().contains("000000.json"));
+}
