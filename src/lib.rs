@@ -13,3 +13,4 @@ pub mod diffusion;
 pub mod nn;
 pub mod train;
 pub mod lift;
+pub mod gpu;

@@ -49,7 +49,8 @@ pub struct LiftOptions {
     /// Hypotheses refined per frame (the best by initial reprojection error).
     pub refine_top: usize,
     pub huber_px: f64,
-    /// Online prior weights (pixels per radian / metre / radian).
+    /// Online prior weights per pixel of estimated 2D noise (pixels per radian / metre /
+    /// radian at 1 px of noise; tuned on the noisy rs70 sequences, see docs/results.md).
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
@@ -72,7 +73,7 @@ impl Default for LiftOptions {
             refine_top: 3,
             huber_px: 3.0,
             prior_rot: 100.0,
-            prior_trans: 100.0,
+            prior_trans: 50.0,
             prior_q: 10.0,
             anchor_px_per_m: 0.0,
         }

@@ -53,6 +53,16 @@ fn spread(cands: &[Vec<DVec3>], mean: &[DVec3]) -> f64 {
     s / cands.len() as f64
 }
 
+/// Per-coordinate 2D noise (pixels) implied by a least-squares residual: the RMS over
+/// `points` 2D points, corrected for the `params` the fit absorbed.
+fn noise_estimate(rms_px: f64, points: usize, params: usize) -> f64 {
+    let m = 2 * points;
+    if m <= params {
+        return rms_px;
+    }
+    rms_px * (m as f64 / (m - params) as f64).sqrt() / std::f64::consts::SQRT_2
+}
+
 /// Sum of squared distances between the model's points at (pose, q) and `x`.
 fn cost3d(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
     l.robot.model_points_cam(pose, q).iter().zip(x).map(|(a, b)| (*a - *b).length_squared()).sum()
@@ -107,20 +117,32 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             fitted.push((p.pose, p.q.clone(), if rms.is_finite() { rms } else { f64::INFINITY }));
         }
         fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
-        let prior = prev.map(|p| Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot, w_trans: l.opts.prior_trans, w_q: l.opts.prior_q });
         let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
         let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
         let obs = Observation { anchor, ..obs };
         let mut best: Option<(DAffine3, Vec<f64>, f64)> = None;
         for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
-            let Ok(r) = refine(robot, &obs, *pose, q, prior.as_ref(), &cfg) else { continue };
+            let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
             if best.as_ref().map(|b| r.rms_px < b.2).unwrap_or(true) {
                 best = Some((r.pose, r.q, r.rms_px));
             }
         }
-        match best {
+        let best = match best {
             Some(b) => b,
             None => fitted.swap_remove(0),
+        };
+        match prev {
+            // Online: pull toward the previous frame in proportion to the 2D noise this
+            // frame shows (exact keypoints leave no residual, so no pull and no lag).
+            Some(p) if best.2.is_finite() && best.2 > 0.0 => {
+                let sigma = noise_estimate(best.2, frame.uv.iter().flatten().count(), 6 + robot.dof());
+                let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
+                match refine(robot, &obs, best.0, &best.1, Some(&prior), &cfg) {
+                    Ok(r) => (r.pose, r.q, r.rms_px),
+                    Err(_) => best,
+                }
+            }
+            _ => best,
         }
     };
     let refine_ms = t1.elapsed().as_secs_f64() * 1e3;

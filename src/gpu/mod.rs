@@ -1,0 +1,1 @@
+//! GPU runtime and WGSL kernels (wgpu): see the module docs once written.
