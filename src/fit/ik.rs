@@ -26,17 +26,8 @@ impl SequentialIk {
         let dof = chain.dof();
         let root = robot.keypoints.points.iter().enumerate().filter(|(_, p)| p.link == chain.root).map(|(i, p)| (i, p.offset)).collect();
         let mut moves = vec![vec![false; dof]; robot.keypoints.len()];
-        let lim = chain.limits();
         let mut cols = vec![DVec3::ZERO; dof];
-        for probe in 0..3 {
-            let q: Vec<f64> = lim
-                .iter()
-                .enumerate()
-                .map(|(j, &(lo, hi))| {
-                    let (lo, hi) = (lo.max(-3.0), hi.min(3.0));
-                    lo + (hi - lo) * (0.2 + 0.3 * ((j + probe * 3) % 4) as f64 / 3.0)
-                })
-                .collect();
+        for q in chain.probe_configurations(3) {
             let (links, frames) = chain.fk_with_joint_frames(&q);
             for (i, p) in robot.keypoints.points.iter().enumerate() {
                 let pb = links[p.link].transform_point3(p.offset);

@@ -245,6 +245,23 @@ impl Chain {
         self.dofs.iter().map(|&j| (self.joints[j].lower, self.joints[j].upper)).collect()
     }
 
+    /// `n` fixed, spread-out joint vectors inside the limits (continuous joints: -3..3 rad),
+    /// for checks that must hold at every configuration; none sits on a limit.
+    pub fn probe_configurations(&self, n: usize) -> Vec<Vec<f64>> {
+        let lim = self.limits();
+        (0..n)
+            .map(|s| {
+                lim.iter()
+                    .enumerate()
+                    .map(|(i, &(lo, hi))| {
+                        let (lo, hi) = (lo.max(-3.0), hi.min(3.0));
+                        lo + (hi - lo) * (0.05 + 0.9 * ((i * 7 + s * 13) % 11) as f64 / 10.0)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
     /// Joints between the root and `link` (root first).
     pub fn ancestors(&self, link: usize) -> Vec<usize> {
         let mut out = Vec::new();

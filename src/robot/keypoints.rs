@@ -99,16 +99,7 @@ impl KeypointSet {
     fn check_aliases(&self, file: &RobotFile, chain: &Chain, path: &Path) -> Result<()> {
         let mut probe = chain.clone();
         probe.estimate_joints_moving(&(0..chain.links.len()).collect::<Vec<_>>());
-        let lim = probe.limits();
-        for s in 0..4 {
-            let q: Vec<f64> = lim
-                .iter()
-                .enumerate()
-                .map(|(i, &(lo, hi))| {
-                    let (lo, hi) = (lo.max(-3.0), hi.min(3.0));
-                    lo + (hi - lo) * (((i * 7 + s * 13) % 11) as f64 / 10.0)
-                })
-                .collect();
+        for q in probe.probe_configurations(4) {
             let links = probe.fk(&q);
             for d in file.lifting.iter().chain(&file.metric) {
                 let Some(other) = &d.same_as else { continue };
