@@ -62,13 +62,13 @@ fn bench_lift(a: BenchLiftArgs) -> Result<()> {
         other => bail!("--arch {other:?}: expected shipped or paper"),
     };
     let macs = models.lift_cfg.arch.macs();
-    println!(
+    outln!(
         "bench lift: backend cpu ({} threads), arch {} (hidden {}, time {}, blocks {}; {:.2} MFLOP per evaluation), K = {}, {} steps single / {} online",
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         a.arch, models.lift_cfg.arch.hidden, models.lift_cfg.arch.time_dim, models.lift_cfg.arch.blocks, 2.0 * macs as f64 / 1e6, a.k, steps, LiftOptions::default().online_steps
     );
-    println!("| mode | frames/batch | FPS | NFE/frame | sampler ms | angles ms | fit ms | refine ms | total ms/frame | sampler GFLOP/s |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    outln!("| mode | frames/batch | FPS | NFE/frame | sampler ms | angles ms | fit ms | refine ms | total ms/frame | sampler GFLOP/s |");
+    outln!("|---|---|---|---|---|---|---|---|---|---|");
     let rig = CameraRig::from_camera_arg("xbox62")?;
     for mode in [Mode::Single, Mode::Online] {
         for &bsz in &a.batches {
@@ -101,7 +101,7 @@ fn bench_lift(a: BenchLiftArgs) -> Result<()> {
             let n = n.max(1) as f64;
             let fps = (bsz * a.reps) as f64 / wall;
             let gflops = (nfe as f64 / n) * 2.0 * macs as f64 / (st.sampler / n * 1e-3) / 1e9;
-            println!(
+            outln!(
                 "| {:?} | {bsz} | {fps:.1} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {gflops:.1} |",
                 mode, nfe as f64 / n, st.sampler / n, st.angles / n, st.fit / n, st.refine / n, 1e3 / fps
             );

@@ -35,6 +35,9 @@ pub struct LiftArgs {
     pub online_t: f64,
     #[arg(long, default_value_t = 4)]
     pub online_steps: usize,
+    /// Hypotheses refined per frame (the best by initial reprojection error).
+    #[arg(long, default_value_t = LiftOptions::default().refine_top)]
+    pub refine_top: usize,
     /// Which keypoints to use: all, metric (the DREAM ones), or a comma list of names.
     #[arg(long, default_value = "all")]
     pub keypoints: String,
@@ -64,6 +67,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         online_t: a.online_t,
         online_steps: a.online_steps,
         refine: !a.no_refine,
+        refine_top: a.refine_top,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;
@@ -109,9 +113,9 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         evaluate(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?.0
     };
     if a.json {
-        println!("{}", summary.to_json());
+        outln!("{}", summary.to_json());
     } else {
-        println!("{summary}");
+        outln!("{summary}");
     }
     Ok(())
 }

@@ -1,5 +1,20 @@
 //! Command-line definitions; each subcommand is a few lines over the library.
 
+/// println! that ends the process quietly when stdout is closed (`robokeygen eval | head`)
+/// instead of panicking.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut out = std::io::stdout().lock();
+        if let Err(e) = writeln!(out, $($arg)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
+
 mod bench;
 mod experiments;
 mod lift;

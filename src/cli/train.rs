@@ -91,7 +91,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         opts: a.common.options(),
     };
     let cfg = run_lift(&robot, &t, &a.common.out)?;
-    println!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    outln!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
 }
 
@@ -111,6 +111,6 @@ pub fn train_angles(a: TrainAnglesArgs) -> Result<()> {
     let arch = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: a.hidden.clone() };
     let t = AngleTraining { arch, rig: CameraRig::default(), noise_m_max: a.noise_m, opts: a.common.options() };
     let cfg = run_angles(&robot, &t, &a.common.out)?;
-    println!("angles: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    outln!("angles: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
 }

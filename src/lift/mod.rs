@@ -46,7 +46,8 @@ pub struct LiftOptions {
     /// Refine by reprojection LM (off: the paper's pipeline).
     pub refine: bool,
     pub fit: PoseFitMethod,
-    /// Hypotheses refined per frame (the best by initial reprojection error).
+    /// Hypotheses refined per frame, best initial reprojection error first (12: all of
+    /// them at K = 10: the mean, the candidates and, online, the previous frame).
     pub refine_top: usize,
     pub huber_px: f64,
     /// Online prior weights per pixel of estimated 2D noise (pixels per radian / metre /
@@ -70,7 +71,7 @@ impl Default for LiftOptions {
             online_steps: 4,
             refine: true,
             fit: DEFAULT_POSE_FIT,
-            refine_top: 3,
+            refine_top: 12,
             huber_px: 3.0,
             prior_rot: 100.0,
             prior_trans: 50.0,
