@@ -6,6 +6,7 @@
 
 mod input;
 mod models;
+pub mod bench;
 pub mod oracle;
 pub mod run;
 mod select;
