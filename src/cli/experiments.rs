@@ -8,7 +8,10 @@ use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
 use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::lift::bench::{bench_lift, bench_table, BenchRow};
 use robokeygen::lift::run::{lift_dataset, DatasetRun, RunStats};
+use robokeygen::nn::angles::AngleNetConfig;
+use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
 use serde_json::json;
 use std::fmt::Write as _;
@@ -100,14 +103,23 @@ fn targets(a: TargetsArgs) -> Result<()> {
             }
         }
     }
-    write_report(&a, &models, &rows)
+    let shipped = LiftOptions { k: a.k, steps: a.steps, ..Default::default() };
+    let bench_shipped = bench_lift(&robot, &models, &shipped, &[1, 64], 2)?;
+    let paper_models = LiftModels::random(
+        &robot,
+        ScoreNetConfig::paper(robot.keypoints.len()),
+        AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] },
+    )?;
+    let paper = LiftOptions { k: a.k, steps: 50, ..Default::default() };
+    let bench_paper = bench_lift(&robot, &paper_models, &paper, &[1, 64], 1)?;
+    write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }
 
 fn mm(v: f64) -> String {
     if v.is_finite() { format!("{:.2}", v * 1e3) } else { "inf".into() }
 }
 
-fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row]) -> Result<()> {
+fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shipped: &[BenchRow], bench_paper: &[BenchRow]) -> Result<()> {
     let mut md = String::new();
     let cmd = command_line();
     writeln!(md, "# Lifting results (CPU reference)\n")?;
@@ -128,6 +140,11 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row]) -> Result<()
         writeln!(md, "| {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} |", r.camera, if r.noisy { format!("noise {} px", a.noise_px) } else { "exact".into() }, r.keypoints, r.method, r.s.auc, mm(r.s.median), mm(r.s.mean), r.s.misses, ms, nfe)?;
     }
     writeln!(md, "\nms/frame: CPU wall time per frame inside the lifter (sampler + angles + fit + refine), batches of 64 frames single-frame, one frame at a time online.")?;
+    writeln!(md, "\n## Speed on this CPU (`robokeygen bench lift`)\n")?;
+    writeln!(md, "Shipped model ({:.2} MFLOP per evaluation), K = {}, {} DDIM steps single-frame, {} online; exact 2D at xbox62:\n", 2.0 * models.lift_cfg.arch.macs() as f64 / 1e6, a.k, a.steps, LiftOptions::default().online_steps)?;
+    writeln!(md, "{}", bench_table(bench_shipped))?;
+    writeln!(md, "The paper's network size (`robokeygen bench lift --arch paper`: hidden 1024, embedding 512, 2 blocks, {:.2} MFLOP per evaluation, random weights), K = {}, 50 DDIM steps single-frame:\n", 2.0 * ScoreNetConfig::paper(models.lift_cfg.arch.points).macs() as f64 / 1e6, a.k)?;
+    writeln!(md, "{}", bench_table(bench_paper))?;
     let js: Vec<_> = rows
         .iter()
         .map(|r| json!({"camera": r.camera, "noisy": r.noisy, "keypoints": r.keypoints, "method": r.method, "summary": r.s.to_json(),

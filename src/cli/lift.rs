@@ -38,6 +38,9 @@ pub struct LiftArgs {
     /// Hypotheses refined per frame (the best by initial reprojection error).
     #[arg(long, default_value_t = LiftOptions::default().refine_top)]
     pub refine_top: usize,
+    /// LM iterations of each hypothesis' 3D fit.
+    #[arg(long, default_value_t = LiftOptions::default().fit3d_iters)]
+    pub fit3d_iters: usize,
     /// Which keypoints to use: all, metric (the DREAM ones), or a comma list of names.
     #[arg(long, default_value = "all")]
     pub keypoints: String,
@@ -68,6 +71,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         online_steps: a.online_steps,
         refine: !a.no_refine,
         refine_top: a.refine_top,
+        fit3d_iters: a.fit3d_iters,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;

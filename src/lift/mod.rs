@@ -56,6 +56,8 @@ pub struct LiftOptions {
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
+    /// LM iterations of the 3D fit of each hypothesis (a start for the 2D refinement).
+    pub fit3d_iters: usize,
     /// Final refinement's pull toward the candidates' mean (pixels per metre; 0 = off).
     pub anchor_px_per_m: f64,
 }
@@ -78,6 +80,7 @@ impl Default for LiftOptions {
             prior_trans: 50.0,
             prior_q: 10.0,
             anchor_px_per_m: 0.0,
+            fit3d_iters: 15,
         }
     }
 }

@@ -78,7 +78,8 @@ fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], val
     }
     let none = vec![None; robot.keypoints.len()];
     let obs3 = Observation { intrinsics: intr, uv: &none, anchor: Some(Anchor3d { points: x, w_px_per_m: 1000.0 }) };
-    let cfg = RefineConfig::default();
+    // Only a start for the 2D refinement: a few iterations reach its basin.
+    let cfg = RefineConfig { max_iters: l.opts.fit3d_iters, rel_tol: 1e-4, ..Default::default() };
     let starts = [net, l.ik.solve(robot, x, q_net)];
     starts
         .into_iter()
