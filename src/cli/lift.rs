@@ -38,6 +38,9 @@ pub struct LiftArgs {
     /// Hypotheses refined per frame (the best by initial reprojection error).
     #[arg(long, default_value_t = LiftOptions::default().refine_top)]
     pub refine_top: usize,
+    /// Rounds of one-joint global sweeps after refinement (0 = off).
+    #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
+    pub sweep_rounds: usize,
     /// LM iterations of each hypothesis' 3D fit.
     #[arg(long, default_value_t = LiftOptions::default().fit3d_iters)]
     pub fit3d_iters: usize,
@@ -72,6 +75,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         refine: !a.no_refine,
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
+        sweep_rounds: a.sweep_rounds,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;

@@ -8,7 +8,9 @@
 pub mod ik;
 pub mod pose;
 pub mod refine;
+pub mod sweep;
 
 pub use ik::SequentialIk;
 pub use pose::{fit_irls, fit_pose, fit_triplets, kabsch, PoseFitMethod, DEFAULT_POSE_FIT};
+pub use sweep::refine_with_sweeps;
 pub use refine::{refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};

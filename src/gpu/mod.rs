@@ -1,1 +1,19 @@
-//! GPU runtime and WGSL kernels (wgpu): see the module docs once written.
+//! The GPU path: hand-written WGSL compute kernels (`shaders/`) run through wgpu on any
+//! Vulkan, Metal or DX12 device (lavapipe in CI), checked against the candle reference.
+//!
+//! - [`device`]: adapter choice (`WGPU_BACKEND`, `WGPU_ADAPTER_NAME`), limits, errors and
+//!   device loss, buffers and read-back.
+//! - [`pipelines`]: explicit bind-group layouts and the pipeline cache.
+//! - [`shaders`]: the WGSL sources (with `//!include` expansion).
+//! - [`kernels`]: one recorded dispatch per kernel, and one-shot helpers.
+//! - [`score`]: the score network's weights on the device and its forward plan.
+//! - [`sampler`]: DDIM over frames x K candidates in one command buffer per run, and the
+//!   candidates' mean and spread.
+
+pub mod device;
+pub mod kernels;
+pub mod pipelines;
+pub mod shaders;
+
+pub use device::{context_or_skip, AdapterChoice, GpuContext};
+pub use kernels::Act;

@@ -56,6 +56,8 @@ pub struct LiftOptions {
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
+    /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
+    pub sweep_rounds: usize,
     /// LM iterations of the 3D fit of each hypothesis (a start for the 2D refinement).
     pub fit3d_iters: usize,
     /// Final refinement's pull toward the candidates' mean (pixels per metre; 0 = off).
@@ -81,6 +83,7 @@ impl Default for LiftOptions {
             prior_q: 10.0,
             anchor_px_per_m: 0.0,
             fit3d_iters: 15,
+            sweep_rounds: 2,
         }
     }
 }

@@ -3,7 +3,7 @@
 //! few with the lowest reprojection error and the best refined one kept.
 
 use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
-use crate::fit::{fit_pose, refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig};
+use crate::fit::{fit_pose, refine, refine_with_sweeps, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};
 use crate::camera::Intrinsics;
 use crate::lift::LiftModels;
 use anyhow::{bail, Result};
@@ -121,15 +121,19 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
         let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
         let obs = Observation { anchor, ..obs };
-        let mut best: Option<(DAffine3, Vec<f64>, f64)> = None;
+        let mut best: Option<Refined> = None;
         for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
             let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
-            if best.as_ref().map(|b| r.rms_px < b.2).unwrap_or(true) {
-                best = Some((r.pose, r.q, r.rms_px));
+            if best.as_ref().map(|b| r.rms_px < b.rms_px).unwrap_or(true) {
+                best = Some(r);
             }
         }
         let best = match best {
-            Some(b) => b,
+            Some(b) if l.opts.sweep_rounds > 0 => {
+                let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds)?;
+                (b.pose, b.q, b.rms_px)
+            }
+            Some(b) => (b.pose, b.q, b.rms_px),
             None => fitted.swap_remove(0),
         };
         match prev {

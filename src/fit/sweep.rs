@@ -1,0 +1,80 @@
+//! Escaping local minima of the reprojection fit by one-dimensional global search.
+//!
+//! LM stops in a wrong basin when one joint must pass through a bad region to reach the
+//! right one: a joint seen through a single off-axis point (the Panda's joint 7 through
+//! kp13), or the base's yaw traded against joint 1. For each joint, a grid over its whole
+//! range is tried in two ways: the joint turns and the links after it move, or the joint
+//! turns and everything before it turns back about the same axis, so that only the links
+//! before it move. Grid points that reproject better than the current answer restart LM.
+
+use super::refine::{refine, reprojection_rms, Observation, Prior, RefineConfig, Refined};
+use crate::robot::RobotModel;
+use anyhow::Result;
+use glam::{DAffine3, DMat3};
+
+/// Grid values per joint.
+const GRID: usize = 16;
+/// Grid points refined per round, best first (14 = all of them for 7 joints).
+const RESTARTS: usize = 14;
+/// Reprojection RMS below which an answer counts as exact.
+const EXACT_PX: f64 = 1e-3;
+
+/// `start` refined, then improved by joint sweeps for up to `rounds` rounds.
+pub fn refine_with_sweeps(robot: &RobotModel, obs: &Observation, start: Refined, prior: Option<&Prior>, cfg: &RefineConfig, rounds: usize) -> Result<Refined> {
+    let mut best = start;
+    let lim = robot.chain.limits();
+    for _ in 0..rounds {
+        // Already explains the keypoints exactly: no better basin exists.
+        if best.rms_px < EXACT_PX {
+            break;
+        }
+        let (_, frames) = robot.chain.fk_with_joint_frames(&best.q);
+        // Per joint and way of turning: the best grid point outside the current basin
+        // (more than one grid step away). Not required to beat the current answer before
+        // LM: the grid is coarse, and the other joints still have to follow.
+        let mut cands: Vec<(f64, DAffine3, Vec<f64>)> = Vec::new();
+        for (d, &(lo, hi)) in lim.iter().enumerate() {
+            let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
+            let step = (hi - lo) / GRID as f64;
+            let (o, a) = frames[robot.chain.dofs[d]];
+            // The joint's axis line in the camera frame.
+            let (o, a) = (best.pose.transform_point3(o), (best.pose.matrix3 * a).normalize());
+            let mut best_of = [(f64::INFINITY, best.pose, best.q.clone()), (f64::INFINITY, best.pose, best.q.clone())];
+            for g in 0..GRID {
+                let v = lo + step * (g as f64 + 0.5);
+                let theta = v - best.q[d];
+                if theta.abs() <= step {
+                    continue;
+                }
+                let mut q = best.q.clone();
+                q[d] = v;
+                // Distal links move and the base stays; or the proximal links turn back
+                // about the axis line and the distal ones stay.
+                let turn = DAffine3::from_translation(o) * DAffine3::from_mat3(DMat3::from_axis_angle(a, -theta)) * DAffine3::from_translation(-o);
+                for (w, pose) in [best.pose, turn * best.pose].into_iter().enumerate() {
+                    let rms = reprojection_rms(robot, obs, pose, &q);
+                    if rms < best_of[w].0 {
+                        best_of[w] = (rms, pose, q.clone());
+                    }
+                }
+            }
+            cands.extend(best_of.into_iter().filter(|c| c.0.is_finite()));
+        }
+        if cands.is_empty() {
+            break;
+        }
+        cands.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut improved = false;
+        for (_, pose, q) in cands.into_iter().take(RESTARTS) {
+            let r = refine(robot, obs, pose, &q, prior, cfg)?;
+            if r.rms_px < best.rms_px {
+                best = r;
+                improved = true;
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+    Ok(best)
+}

@@ -1,0 +1,345 @@
+//! The GPU runtime: adapter choice (`WGPU_BACKEND`, `WGPU_ADAPTER_NAME`), the device with
+//! the limits the kernels need, error and device-loss capture, buffers and read-back.
+
+use super::pipelines::PipelineCache;
+use anyhow::{bail, Context, Result};
+use std::sync::{Arc, Mutex};
+use wgpu::util::DeviceExt;
+
+/// What the kernels need from a device. `linear.wgsl` is the largest user: 16 x 16
+/// invocations, 8 KiB of workgroup memory, 6 storage buffers, a second bind group with a
+/// dynamic uniform offset.
+pub struct KernelNeeds {
+    pub invocations_per_workgroup: u32,
+    pub workgroup_size_x: u32,
+    pub workgroup_size_y: u32,
+    pub workgroup_storage_bytes: u32,
+    pub storage_buffers_per_stage: u32,
+    pub bind_groups: u32,
+    pub dynamic_uniform_buffers: u32,
+    /// Smallest storage binding accepted at start; larger batches are checked when their
+    /// buffers are made.
+    pub storage_binding_bytes: u64,
+}
+
+pub const NEEDS: KernelNeeds = KernelNeeds {
+    invocations_per_workgroup: 256,
+    workgroup_size_x: 64,
+    workgroup_size_y: 16,
+    workgroup_storage_bytes: 8192,
+    storage_buffers_per_stage: 6,
+    bind_groups: 2,
+    dynamic_uniform_buffers: 1,
+    storage_binding_bytes: 64 << 20,
+};
+
+/// Which adapter to take: backends and an optional name substring (case-insensitive).
+#[derive(Debug, Clone)]
+pub struct AdapterChoice {
+    pub backends: wgpu::Backends,
+    pub name: Option<String>,
+}
+
+impl AdapterChoice {
+    /// From `WGPU_BACKEND` (vulkan|metal|dx12|gl, comma-separated; unset: all) and
+    /// `WGPU_ADAPTER_NAME` (unset: any).
+    pub fn from_env() -> Result<AdapterChoice> {
+        let backends = match std::env::var("WGPU_BACKEND") {
+            Ok(s) if !s.trim().is_empty() => parse_backends(&s)?,
+            _ => wgpu::Backends::all(),
+        };
+        let name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.trim().is_empty());
+        Ok(AdapterChoice { backends, name })
+    }
+}
+
+/// `vulkan`, `metal`, `dx12`, `gl` (and wgpu's aliases vk, mtl, d3d12, gles, opengl),
+/// comma-separated.
+pub fn parse_backends(s: &str) -> Result<wgpu::Backends> {
+    let mut b = wgpu::Backends::empty();
+    for part in s.split(',') {
+        b |= match part.trim().to_ascii_lowercase().as_str() {
+            "vulkan" | "vk" => wgpu::Backends::VULKAN,
+            "metal" | "mtl" => wgpu::Backends::METAL,
+            "dx12" | "d3d12" => wgpu::Backends::DX12,
+            "gl" | "gles" | "opengl" => wgpu::Backends::GL,
+            other => bail!("WGPU_BACKEND: {other:?} is not a backend; expected vulkan, metal, dx12 or gl (comma-separated)"),
+        };
+    }
+    Ok(b)
+}
+
+fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?}, driver {:?} {:?})", info.name, info.backend, info.device_type, info.driver, info.driver_info)
+}
+
+/// Why an adapter cannot run the kernels (None: it can).
+fn unfit(adapter: &wgpu::Adapter) -> Option<String> {
+    let l = adapter.limits();
+    let n = &NEEDS;
+    if !adapter.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS) {
+        return Some("no compute shaders".into());
+    }
+    let checks: [(&str, u64, u64); 8] = [
+        ("max_compute_invocations_per_workgroup", l.max_compute_invocations_per_workgroup as u64, n.invocations_per_workgroup as u64),
+        ("max_compute_workgroup_size_x", l.max_compute_workgroup_size_x as u64, n.workgroup_size_x as u64),
+        ("max_compute_workgroup_size_y", l.max_compute_workgroup_size_y as u64, n.workgroup_size_y as u64),
+        ("max_compute_workgroup_storage_size", l.max_compute_workgroup_storage_size as u64, n.workgroup_storage_bytes as u64),
+        ("max_storage_buffers_per_shader_stage", l.max_storage_buffers_per_shader_stage as u64, n.storage_buffers_per_stage as u64),
+        ("max_bind_groups", l.max_bind_groups as u64, n.bind_groups as u64),
+        ("max_dynamic_uniform_buffers_per_pipeline_layout", l.max_dynamic_uniform_buffers_per_pipeline_layout as u64, n.dynamic_uniform_buffers as u64),
+        ("max_storage_buffer_binding_size", l.max_storage_buffer_binding_size, n.storage_binding_bytes),
+    ];
+    let short: Vec<String> = checks.iter().filter(|c| c.1 < c.2).map(|c| format!("{} = {} < {}", c.0, c.1, c.2)).collect();
+    if short.is_empty() {
+        None
+    } else {
+        Some(short.join(", "))
+    }
+}
+
+fn rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+/// A device, its queue and the compiled kernels. Errors the device reports (validation,
+/// out of memory, device loss) are captured and returned by the next [`GpuContext::check`]
+/// instead of panicking; after a device loss make a new context.
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub(crate) pipelines: PipelineCache,
+    /// A 16-byte buffer bound where a kernel's optional input is absent.
+    pub(crate) dummy: wgpu::Buffer,
+    lost: Arc<Mutex<Option<String>>>,
+    errors: Arc<Mutex<Vec<String>>>,
+}
+
+impl GpuContext {
+    /// The best adapter allowed by `WGPU_BACKEND` / `WGPU_ADAPTER_NAME` (discrete, then
+    /// integrated, virtual, CPU).
+    pub fn new() -> Result<GpuContext> {
+        Self::with_choice(&AdapterChoice::from_env()?)
+    }
+
+    pub fn with_choice(choice: &AdapterChoice) -> Result<GpuContext> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor { backends: choice.backends, ..wgpu::InstanceDescriptor::new_without_display_handle() });
+        let adapters = pollster::block_on(instance.enumerate_adapters(choice.backends));
+        let mut seen = Vec::new();
+        let mut fit = Vec::new();
+        for a in adapters {
+            let info = a.get_info();
+            let name_ok = choice.name.as_ref().is_none_or(|n| info.name.to_lowercase().contains(&n.to_lowercase()));
+            let why = if !name_ok { Some("name does not match".to_string()) } else { unfit(&a) };
+            match why {
+                Some(w) => seen.push(format!("{} [skipped: {w}]", describe(&info))),
+                None => {
+                    seen.push(describe(&info));
+                    fit.push(a);
+                }
+            }
+        }
+        fit.sort_by_key(|a| rank(a.get_info().device_type));
+        let Some(adapter) = fit.into_iter().next() else {
+            bail!(
+                "no GPU adapter fits (WGPU_BACKEND={:?}, WGPU_ADAPTER_NAME={:?}); adapters seen: {}",
+                std::env::var("WGPU_BACKEND").unwrap_or_default(),
+                choice.name.clone().unwrap_or_default(),
+                if seen.is_empty() { "none".to_string() } else { seen.join("; ") }
+            );
+        };
+        Self::from_adapter(adapter)
+    }
+
+    fn from_adapter(adapter: wgpu::Adapter) -> Result<GpuContext> {
+        let info = adapter.get_info();
+        let al = adapter.limits();
+        // Everything the adapter offers: large batches need its full buffer sizes, and the
+        // kernels' own needs were checked in `unfit`.
+        let required_limits = al;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("robokeygen"),
+            required_limits,
+            ..Default::default()
+        }))
+        .with_context(|| format!("{}: cannot open the device", describe(&info)))?;
+        let lost = Arc::new(Mutex::new(None));
+        let l2 = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            *l2.lock().unwrap_or_else(|e| e.into_inner()) = Some(format!("{reason:?}: {msg}"));
+        });
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let e2 = errors.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            e2.lock().unwrap_or_else(|p| p.into_inner()).push(e.to_string());
+        }));
+        let limits = device.limits();
+        let pipelines = PipelineCache::new(&device);
+        let dummy = device.create_buffer(&wgpu::BufferDescriptor { label: Some("dummy"), size: 16, usage: wgpu::BufferUsages::STORAGE, mapped_at_creation: false });
+        let ctx = GpuContext { device, queue, info, limits, pipelines, dummy, lost, errors };
+        ctx.check("opening the device")?;
+        Ok(ctx)
+    }
+
+    /// One line naming the device.
+    pub fn describe(&self) -> String {
+        describe(&self.info)
+    }
+
+    /// Returns the first error the device reported since the last check, or device loss.
+    pub fn check(&self, doing: &str) -> Result<()> {
+        if let Some(l) = self.lost.lock().unwrap_or_else(|e| e.into_inner()).clone() {
+            bail!("GPU device {} was lost while {doing} ({l}); make a new GpuContext to go on", self.info.name);
+        }
+        let mut errs = self.errors.lock().unwrap_or_else(|e| e.into_inner());
+        if !errs.is_empty() {
+            let all = errs.join("; ");
+            errs.clear();
+            bail!("GPU error while {doing} on {}: {all}", self.info.name);
+        }
+        Ok(())
+    }
+
+    /// Whether the device was lost (every later call fails).
+    pub fn is_lost(&self) -> bool {
+        self.lost.lock().unwrap_or_else(|e| e.into_inner()).is_some()
+    }
+
+    fn check_size(&self, bytes: u64, label: &str) -> Result<()> {
+        if bytes > self.limits.max_storage_buffer_binding_size || bytes > self.limits.max_buffer_size {
+            bail!(
+                "GPU buffer {label:?}: {bytes} bytes exceeds the device's limit ({} bytes per storage binding, {} per buffer on {}); use a smaller batch",
+                self.limits.max_storage_buffer_binding_size,
+                self.limits.max_buffer_size,
+                self.info.name
+            );
+        }
+        Ok(())
+    }
+
+    /// A storage buffer of `len` f32 (or u32), at least 16 bytes.
+    pub fn storage(&self, len: usize, label: &str) -> Result<wgpu::Buffer> {
+        let bytes = ((len * 4) as u64).max(16);
+        self.check_size(bytes, label)?;
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.div_ceil(4) * 4,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        }))
+    }
+
+    /// A storage buffer holding `data` (f32, u32: anything Pod).
+    pub fn upload<T: bytemuck::Pod>(&self, data: &[T], label: &str) -> Result<wgpu::Buffer> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if bytes.len() < 16 {
+            let b = self.storage(4, label)?;
+            self.queue.write_buffer(&b, 0, bytes);
+            return Ok(b);
+        }
+        self.check_size(bytes.len() as u64, label)?;
+        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
+        }))
+    }
+
+    /// A uniform buffer holding `value`.
+    pub fn uniform<T: bytemuck::Pod>(&self, value: &T, label: &str) -> wgpu::Buffer {
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(value),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    /// Overwrites the start of `buf` with `data`.
+    pub fn write<T: bytemuck::Pod>(&self, buf: &wgpu::Buffer, data: &[T]) {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if !bytes.is_empty() {
+            self.queue.write_buffer(buf, 0, bytes);
+        }
+    }
+
+    /// Submits `encoder` and waits for the device to finish it.
+    pub fn submit_wait(&self, encoder: wgpu::CommandEncoder, doing: &str) -> Result<()> {
+        self.check(doing)?;
+        self.queue.submit([encoder.finish()]);
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while {doing}: {e:?}"))?;
+        self.check(doing)
+    }
+}
+
+/// A mappable copy of the first `len` words of a storage buffer, recorded into a command
+/// buffer and read after it ran.
+pub struct Readback {
+    staging: wgpu::Buffer,
+    len: usize,
+}
+
+impl Readback {
+    pub fn new(ctx: &GpuContext, len: usize, label: &str) -> Readback {
+        let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: ((len * 4) as u64).max(16),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Readback { staging, len }
+    }
+
+    pub fn record(&self, encoder: &mut wgpu::CommandEncoder, src: &wgpu::Buffer) {
+        if self.len > 0 {
+            encoder.copy_buffer_to_buffer(src, 0, &self.staging, 0, (self.len * 4) as u64);
+        }
+    }
+
+    /// After the command buffer ran: the copied words.
+    pub fn read<T: bytemuck::Pod>(&self, ctx: &GpuContext) -> Result<Vec<T>> {
+        if self.len == 0 {
+            return Ok(Vec::new());
+        }
+        let bytes = (self.len * 4) as u64;
+        let slice = self.staging.slice(0..bytes);
+        let done = Arc::new(Mutex::new(None));
+        let d2 = done.clone();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            *d2.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+        });
+        ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while reading back: {e:?}"))?;
+        ctx.check("reading results back")?;
+        match done.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            Some(Ok(())) => {}
+            Some(Err(e)) => bail!("GPU read-back failed: {e}"),
+            None => bail!("GPU read-back did not complete"),
+        }
+        let out = {
+            let view = slice.get_mapped_range().map_err(|e| anyhow::anyhow!("GPU read-back: cannot map: {e:?}"))?;
+            bytemuck::cast_slice::<u8, T>(&view).to_vec()
+        };
+        self.staging.unmap();
+        Ok(out)
+    }
+}
+
+/// For tests and benches: a context, or None with a printed reason when no adapter fits;
+/// with `ROBOKEYGEN_REQUIRE_GPU=1` (CI) a missing adapter is an error instead.
+pub fn context_or_skip(what: &str) -> Result<Option<GpuContext>> {
+    match GpuContext::new() {
+        Ok(c) => Ok(Some(c)),
+        Err(e) if std::env::var("ROBOKEYGEN_REQUIRE_GPU").is_ok_and(|v| v == "1") => Err(e.context(format!("{what}: ROBOKEYGEN_REQUIRE_GPU=1 but no GPU adapter"))),
+        Err(e) => {
+            eprintln!("{what}: skipped, no GPU adapter: {e:#}");
+            Ok(None)
+        }
+    }
+}
