@@ -13,7 +13,11 @@
 pub mod device;
 pub mod kernels;
 pub mod pipelines;
+pub mod sampler;
+pub mod score;
 pub mod shaders;
 
 pub use device::{context_or_skip, AdapterChoice, GpuContext};
 pub use kernels::Act;
+pub use sampler::{GpuSampler, GpuSamples};
+pub use score::GpuScoreNet;
