@@ -12,7 +12,7 @@ struct ActParams {
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;          // (n)
 @group(0) @binding(1) var<storage, read_write> out: array<f32>;  // (n)
-@group(0) @binding(2) var<uniform> ap: ActParams;
+@group(0) @binding(2) var<uniform> ap: ActParams;  // uniform ActParams (struct above)
 
 @compute @workgroup_size(64)
 fn silu(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -36,7 +36,7 @@ struct DdimStep {
 @group(0) @binding(1) var<storage, read> eps: array<f32>;        // (F K, 3N) predicted noise
 @group(0) @binding(2) var<storage, read> prev: array<f32>;       // (F K, 3N) online start
 @group(0) @binding(3) var<storage, read> streams: array<vec2<u32>>;  // (F) 1024 frame, (lo, hi)
-@group(0) @binding(4) var<uniform> dp: DdimParams;
+@group(0) @binding(4) var<uniform> dp: DdimParams;  // uniform DdimParams (struct above)
 @group(1) @binding(0) var<uniform> st: DdimStep;                 // one entry of the step table
 
 @compute @workgroup_size(64)

@@ -21,7 +21,7 @@ struct GroupNormParams {
 @group(0) @binding(1) var<storage, read> gamma: array<f32>;      // (C) norm.weight
 @group(0) @binding(2) var<storage, read> beta: array<f32>;       // (C) norm.bias
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;  // (B, C)
-@group(0) @binding(4) var<uniform> gp: GroupNormParams;
+@group(0) @binding(4) var<uniform> gp: GroupNormParams;  // uniform GroupNormParams (struct above)
 
 // One invocation per (row, group): two passes over the group's channels, as candle does
 // (mean, then the mean of the centred squares).

@@ -40,7 +40,7 @@ struct StepIndex {
 @group(0) @binding(3) var<storage, read> add1: array<f32>;     // (R1, N), read when flags & 2
 @group(0) @binding(4) var<storage, read> add2: array<f32>;     // (R2, N), read when flags & 4
 @group(0) @binding(5) var<storage, read_write> y: array<f32>;  // (M, N) row-major
-@group(0) @binding(6) var<uniform> lp: LinearParams;
+@group(0) @binding(6) var<uniform> lp: LinearParams;  // uniform LinearParams (struct above)
 @group(1) @binding(0) var<uniform> step: StepIndex;            // one entry of the step table
 
 var<workgroup> xs: array<f32, 1024>;  // BK x BM: xs[k * BM + m]

@@ -14,7 +14,7 @@ struct NoiseParams {
 
 @group(0) @binding(0) var<storage, read_write> out_f: array<f32>;   // (n) normals
 @group(0) @binding(1) var<storage, read_write> out_u: array<u32>;   // (4 n) raw words
-@group(0) @binding(2) var<uniform> np: NoiseParams;
+@group(0) @binding(2) var<uniform> np: NoiseParams;  // uniform NoiseParams (struct above)
 
 // One invocation per block: out_u[4 b .. 4 b + 4] = philox4x32([b, 0, stream], seed).
 @compute @workgroup_size(64)

@@ -15,7 +15,7 @@ struct ReduceParams {
 @group(0) @binding(0) var<storage, read> x: array<f32>;              // (F K, 3N) normalised
 @group(0) @binding(1) var<storage, read_write> mean_m: array<f32>;   // (F, 3N) metres
 @group(0) @binding(2) var<storage, read_write> spread_m: array<f32>; // (F) metres
-@group(0) @binding(3) var<uniform> rp: ReduceParams;
+@group(0) @binding(3) var<uniform> rp: ReduceParams;  // uniform ReduceParams (struct above)
 
 fn metres(v: f32, axis: u32) -> f32 {
     return v * rp.norm_std[axis] + rp.norm_mean[axis];

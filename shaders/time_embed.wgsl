@@ -14,7 +14,7 @@ struct TimeParams {
 @group(0) @binding(0) var<storage, read> t: array<f32>;          // (T) times
 @group(0) @binding(1) var<storage, read> freqs: array<f32>;      // (half)
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;  // (T, 2 half)
-@group(0) @binding(3) var<uniform> tp: TimeParams;
+@group(0) @binding(3) var<uniform> tp: TimeParams;  // uniform TimeParams (struct above)
 
 @compute @workgroup_size(64)
 fn time_embed(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

@@ -25,7 +25,7 @@ fn sweeps_recover_from_far_off_joints() {
         let uv: Vec<_> = v.uv.iter().map(|p| Some(*p)).collect();
         let obs = Observation { intrinsics: &v.intrinsics, uv: &uv, anchor: None };
         let plain = refine(&robot, &obs, v.t_cam_base, &q0, None, &cfg).unwrap();
-        let swept = refine_with_sweeps(&robot, &obs, plain.clone(), None, &cfg, 2).unwrap();
+        let swept = refine_with_sweeps(&robot, &obs, plain.clone(), None, &cfg, 2, &|r| r.rms_px).unwrap();
         let err = |r: &robokeygen::fit::Refined| {
             let a = robot.model_points_cam(&r.pose, &r.q);
             a.iter().zip(&v.points_cam).map(|(x, y): (&DVec3, &DVec3)| (*x - *y).length()).fold(0.0, f64::max)

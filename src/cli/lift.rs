@@ -38,6 +38,9 @@ pub struct LiftArgs {
     /// Hypotheses refined per frame (the best by initial reprojection error).
     #[arg(long, default_value_t = LiftOptions::default().refine_top)]
     pub refine_top: usize,
+    /// Tie-break between refined answers: pixels per metre of distance to the lifted points.
+    #[arg(long, default_value_t = LiftOptions::default().select_px_per_m)]
+    pub select_px_per_m: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -76,6 +79,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
         sweep_rounds: a.sweep_rounds,
+        select_px_per_m: a.select_px_per_m,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;

@@ -19,9 +19,20 @@ const RESTARTS: usize = 14;
 /// Reprojection RMS below which an answer counts as exact.
 const EXACT_PX: f64 = 1e-3;
 
-/// `start` refined, then improved by joint sweeps for up to `rounds` rounds.
-pub fn refine_with_sweeps(robot: &RobotModel, obs: &Observation, start: Refined, prior: Option<&Prior>, cfg: &RefineConfig, rounds: usize) -> Result<Refined> {
+/// `start` (already refined), improved by joint sweeps for up to `rounds` rounds; a sweep
+/// result replaces the answer when `score` (lower is better, e.g. the RMS reprojection
+/// error) says so.
+pub fn refine_with_sweeps(
+    robot: &RobotModel,
+    obs: &Observation,
+    start: Refined,
+    prior: Option<&Prior>,
+    cfg: &RefineConfig,
+    rounds: usize,
+    score: &dyn Fn(&Refined) -> f64,
+) -> Result<Refined> {
     let mut best = start;
+    let mut best_score = score(&best);
     let lim = robot.chain.limits();
     for _ in 0..rounds {
         // Already explains the keypoints exactly: no better basin exists.
@@ -67,7 +78,9 @@ pub fn refine_with_sweeps(robot: &RobotModel, obs: &Observation, start: Refined,
         let mut improved = false;
         for (_, pose, q) in cands.into_iter().take(RESTARTS) {
             let r = refine(robot, obs, pose, &q, prior, cfg)?;
-            if r.rms_px < best.rms_px {
+            let sc = score(&r);
+            if sc < best_score {
+                best_score = sc;
                 best = r;
                 improved = true;
             }

@@ -56,6 +56,9 @@ pub struct LiftOptions {
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
+    /// Tie-break between refined answers: pixels of reprojection error one metre of mean
+    /// distance to the lifted points is worth.
+    pub select_px_per_m: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
     pub sweep_rounds: usize,
     /// LM iterations of the 3D fit of each hypothesis (a start for the 2D refinement).
@@ -84,6 +87,7 @@ impl Default for LiftOptions {
             anchor_px_per_m: 0.0,
             fit3d_iters: 15,
             sweep_rounds: 2,
+            select_px_per_m: 5.0,
         }
     }
 }

@@ -63,6 +63,12 @@ fn noise_estimate(rms_px: f64, points: usize, params: usize) -> f64 {
     rms_px * (m as f64 / (m - params) as f64).sqrt() / std::f64::consts::SQRT_2
 }
 
+/// Mean distance between the model's points at (pose, q) and `x`, metres.
+fn mean_dist(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
+    let pts = l.robot.model_points_cam(pose, q);
+    pts.iter().zip(x).map(|(a, b)| (*a - *b).length()).sum::<f64>() / pts.len() as f64
+}
+
 /// Sum of squared distances between the model's points at (pose, q) and `x`.
 fn cost3d(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
     l.robot.model_points_cam(pose, q).iter().zip(x).map(|(a, b)| (*a - *b).length_squared()).sum()
@@ -121,16 +127,21 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
         let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
         let obs = Observation { anchor, ..obs };
-        let mut best: Option<Refined> = None;
+        // Reprojection error first; among answers that explain the 2D equally well (few
+        // keypoints can leave several), the one nearer the lifted points.
+        let lifted = &hyps[0];
+        let score = |r: &Refined| r.rms_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted);
+        let mut best: Option<(f64, Refined)> = None;
         for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
             let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
-            if best.as_ref().map(|b| r.rms_px < b.rms_px).unwrap_or(true) {
-                best = Some(r);
+            let sc = score(&r);
+            if best.as_ref().map(|b| sc < b.0).unwrap_or(true) {
+                best = Some((sc, r));
             }
         }
-        let best = match best {
+        let best = match best.map(|b| b.1) {
             Some(b) if l.opts.sweep_rounds > 0 => {
-                let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds)?;
+                let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score)?;
                 (b.pose, b.q, b.rms_px)
             }
             Some(b) => (b.pose, b.q, b.rms_px),
