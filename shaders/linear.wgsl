@@ -7,6 +7,11 @@
 // invocations read neighbouring shared-memory words and write neighbouring columns.
 // K advances in slabs of 16 staged in workgroup memory (transposed: [k][m], [k][n]).
 // Out-of-range rows, columns and k are zero-filled, so any M, N, K works.
+//
+// `linear_regs` is the same product for CPU adapters (lavapipe, SwiftShader, WARP),
+// where every buffer or workgroup-memory load costs a per-lane loop (~10 ns on llvmpipe)
+// and registers are cheap: no shared memory, an 8 x 8 block per invocation (rows
+// ty + 8 i, columns tx + 8 j of the workgroup's 64 x 64 tile), 16 loads per 64 FMAs.
 //!include math.wgsl
 
 // 0: none, 1: SiLU, 2: GELU (a specialisation constant: one pipeline per activation).
@@ -45,6 +50,21 @@ struct StepIndex {
 
 var<workgroup> xs: array<f32, 1024>;  // BK x BM: xs[k * BM + m]
 var<workgroup> ws: array<f32, 1024>;  // BK x BN: ws[k * BN + n]
+
+// The fused epilogue: y[r, c] = act(v + bias + add1 + add2).
+fn store(r: u32, c: u32, acc: f32) {
+    var v = acc;
+    if ((lp.flags & 1u) != 0u) {
+        v = v + bias[c];
+    }
+    if ((lp.flags & 2u) != 0u) {
+        v = v + add1[add_row(lp.a1_div, lp.a1_step, r) * lp.n + c];
+    }
+    if ((lp.flags & 4u) != 0u) {
+        v = v + add2[add_row(lp.a2_div, lp.a2_step, r) * lp.n + c];
+    }
+    y[r * lp.n + c] = activate(v, ACT);
+}
 
 fn add_row(div: u32, per_step: u32, r: u32) -> u32 {
     var row = per_step * step.index;
@@ -107,24 +127,78 @@ fn linear(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) w
         if (r >= lp.m) {
             continue;
         }
-        let r1 = add_row(lp.a1_div, lp.a1_step, r);
-        let r2 = add_row(lp.a2_div, lp.a2_step, r);
         for (var j = 0u; j < 4u; j = j + 1u) {
             let c = n0 + tx + 16u * j;
+            if (c < lp.n) {
+                store(r, c, acc[i][j]);
+            }
+        }
+    }
+}
+
+@compute @workgroup_size(8, 8)
+fn linear_regs(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
+    let r0 = wid.y * 64u + lid.y;
+    let c0 = wid.x * 64u + lid.x;
+    let kd = lp.k;
+    // Row offsets, clamped into range: out-of-range rows and columns compute garbage
+    // that is never stored, without a branch in the k loop.
+    var xo: array<u32, 8>;
+    var wo: array<u32, 8>;
+    for (var i = 0u; i < 8u; i = i + 1u) {
+        xo[i] = min(r0 + 8u * i, lp.m - 1u) * kd;
+        wo[i] = min(c0 + 8u * i, lp.n - 1u) * kd;
+    }
+    var lo: array<vec4<f32>, 8>;  // columns j = 0..3
+    var hi: array<vec4<f32>, 8>;  // columns j = 4..7
+    for (var i = 0u; i < 8u; i = i + 1u) {
+        lo[i] = vec4<f32>(0.0);
+        hi[i] = vec4<f32>(0.0);
+    }
+    for (var k = 0u; k < kd; k = k + 1u) {
+        let wl = vec4<f32>(w[wo[0] + k], w[wo[1] + k], w[wo[2] + k], w[wo[3] + k]);
+        let wh = vec4<f32>(w[wo[4] + k], w[wo[5] + k], w[wo[6] + k], w[wo[7] + k]);
+        // unrolled by hand: llvmpipe keeps lo / hi in registers only with constant indices
+        var xv = x[xo[0] + k];
+        lo[0] = lo[0] + xv * wl;
+        hi[0] = hi[0] + xv * wh;
+        xv = x[xo[1] + k];
+        lo[1] = lo[1] + xv * wl;
+        hi[1] = hi[1] + xv * wh;
+        xv = x[xo[2] + k];
+        lo[2] = lo[2] + xv * wl;
+        hi[2] = hi[2] + xv * wh;
+        xv = x[xo[3] + k];
+        lo[3] = lo[3] + xv * wl;
+        hi[3] = hi[3] + xv * wh;
+        xv = x[xo[4] + k];
+        lo[4] = lo[4] + xv * wl;
+        hi[4] = hi[4] + xv * wh;
+        xv = x[xo[5] + k];
+        lo[5] = lo[5] + xv * wl;
+        hi[5] = hi[5] + xv * wh;
+        xv = x[xo[6] + k];
+        lo[6] = lo[6] + xv * wl;
+        hi[6] = hi[6] + xv * wh;
+        xv = x[xo[7] + k];
+        lo[7] = lo[7] + xv * wl;
+        hi[7] = hi[7] + xv * wh;
+    }
+    for (var i = 0u; i < 8u; i = i + 1u) {
+        let r = r0 + 8u * i;
+        if (r >= lp.m) {
+            break;
+        }
+        for (var j = 0u; j < 8u; j = j + 1u) {
+            let c = c0 + 8u * j;
             if (c >= lp.n) {
                 continue;
             }
-            var v = acc[i][j];
-            if ((lp.flags & 1u) != 0u) {
-                v = v + bias[c];
+            if (j < 4u) {
+                store(r, c, lo[i][j]);
+            } else {
+                store(r, c, hi[i][j - 4u]);
             }
-            if ((lp.flags & 2u) != 0u) {
-                v = v + add1[r1 * lp.n + c];
-            }
-            if ((lp.flags & 4u) != 0u) {
-                v = v + add2[r2 * lp.n + c];
-            }
-            y[r * lp.n + c] = activate(v, ACT);
         }
     }
 }

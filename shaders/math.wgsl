@@ -1,10 +1,13 @@
 // Shared functions, pasted into the kernels that name them with `//!include math.wgsl`
 // (src/gpu/shaders.rs expands the directive; this file has no bindings or entry points).
 //
-// log, sin and cos are written out from + and * (Cephes' single-precision algorithms)
-// instead of using the builtins: Vulkan only promises 2^-11 absolute error for the
-// builtin sin/cos, and only on [-pi, pi], while the time embedding needs arguments up to
-// ~1000 rad and the noise must match the CPU's libm to a few ulp on every device.
+// log, sin and cos are written out from +, * and fma (Cephes' single-precision
+// algorithms) instead of using the builtins: Vulkan only promises 2^-11 absolute error
+// for the builtin sin/cos, and only on [-pi, pi], while the time embedding needs
+// arguments up to ~1000 rad. Multiply-adds are written as fma (one rounding where the
+// device fuses). The Philox words and the uniforms are bit-exact on every device; the
+// normals agree with the CPU's libm to about 1 ulp (WGSL lets drivers reassociate and
+// fuse float arithmetic, and libm itself differs between platforms).
 // Philox4x32-10 and Box-Muller follow src/diffusion/rng.rs.
 
 const SQRT_HALF: f32 = 0.70710678118654752440;
@@ -29,32 +32,33 @@ fn log_acc(x: f32) -> f32 {
         f = m - 1.0;
     }
     let z = f * f;
-    var y = 7.0376836292e-2;
-    y = y * f - 1.1514610310e-1;
-    y = y * f + 1.1676998740e-1;
-    y = y * f - 1.2420140846e-1;
-    y = y * f + 1.4249322787e-1;
-    y = y * f - 1.6668057665e-1;
-    y = y * f + 2.0000714765e-1;
-    y = y * f - 2.4999993993e-1;
-    y = y * f + 3.3333331174e-1;
-    y = y * f * z;
+    var y: f32 = 7.0376836292e-2;
+    y = fma(y, f, -1.1514610310e-1);
+    y = fma(y, f, 1.1676998740e-1);
+    y = fma(y, f, -1.2420140846e-1);
+    y = fma(y, f, 1.4249322787e-1);
+    y = fma(y, f, -1.6668057665e-1);
+    y = fma(y, f, 2.0000714765e-1);
+    y = fma(y, f, -2.4999993993e-1);
+    y = fma(y, f, 3.3333331174e-1);
+    y = (y * f) * z;
     let fe = f32(e);
-    y = y + -2.12194440e-4 * fe;
-    y = y + -0.5 * z;
-    var r = f + y;
-    r = r + 0.693359375 * fe;
-    return r;
+    y = fma(-2.12194440e-4, fe, y);
+    y = fma(-0.5, z, y);
+    let r = f + y;
+    return fma(0.693359375, fe, r);
 }
 
 // Polynomials on [-pi/4, pi/4].
 fn sin_poly(x: f32) -> f32 {
     let z = x * x;
-    return ((-1.9515295891e-4 * z + 8.3321608736e-3) * z - 1.6666654611e-1) * z * x + x;
+    let p = fma(fma(-1.9515295891e-4, z, 8.3321608736e-3), z, -1.6666654611e-1);
+    return fma(p * z, x, x);
 }
 fn cos_poly(x: f32) -> f32 {
     let z = x * x;
-    return ((2.443315711809948e-5 * z - 1.388731625493765e-3) * z + 4.166664568298827e-2) * z * z - 0.5 * z + 1.0;
+    let p = fma(fma(2.443315711809948e-5, z, -1.388731625493765e-3), z, 4.166664568298827e-2);
+    return fma(p * z, z, fma(-0.5, z, 1.0));
 }
 
 // (sin x, cos x) for |x| < 8192 (Cephes sinf/cosf range reduction), about 1 ulp.
@@ -67,7 +71,7 @@ fn sincos_acc(xx: f32) -> vec2<f32> {
         y = y + 1.0;
     }
     j = j & 7u;
-    let r = ((x - y * DP1) - y * DP2) - y * DP3;
+    let r = fma(-y, DP3, fma(-y, DP2, fma(-y, DP1, x)));
     let ps = sin_poly(r);
     let pc = cos_poly(r);
     // octant j in {0, 2, 4, 6}: rotate (sin, cos) by j * pi/4

@@ -4,7 +4,7 @@
 
 use candle_core::{Device, Module, Tensor};
 use rand::{rngs::StdRng, Rng, SeedableRng};
-use robokeygen::gpu::{kernels, Act, GpuContext};
+use robokeygen::gpu::{kernels, Act, GpuContext, MatmulKernel};
 use std::sync::OnceLock;
 
 fn ctx() -> Option<&'static GpuContext> {
@@ -46,9 +46,11 @@ fn linear_matches_candle_at_awkward_sizes() {
             Act::Gelu => r.gelu().unwrap(),
         };
         let want: Vec<f32> = r.flatten_all().unwrap().to_vec1().unwrap();
-        let got = kernels::linear(ctx, &x, &w, bo, m, n, k, act).unwrap();
-        let e = max_rel(&got, &want);
-        assert!(e < 1e-5, "linear {m}x{n}x{k} {act:?}: max rel err {e}");
+        for kernel in [MatmulKernel::Tiled, MatmulKernel::Regs] {
+            let got = kernels::linear_with(ctx, kernel, &x, &w, bo, m, n, k, act).unwrap();
+            let e = max_rel(&got, &want);
+            assert!(e < 1e-5, "linear {kernel:?} {m}x{n}x{k} {act:?}: max rel err {e}");
+        }
     }
 }
 
@@ -149,9 +151,10 @@ fn normals_match_noise_stream() {
     }
     eprintln!("normals: {same} of {total} bit-identical to NoiseStream, max abs diff {worst:e}");
     // The Philox words and the uniforms are exact; log/sin/cos are the shader's own
-    // (about 1 ulp), so a few ulp of |z| < 6 is the bound.
+    // (about 1 ulp, as libm's), so a few ulp of |z| < 6 is the bound, and most values
+    // come out bit-identical (83% on lavapipe).
     assert!(worst < 3e-6, "max abs diff {worst}");
-    assert!(same * 2 > total, "only {same} of {total} bit-identical");
+    assert!(same * 10 > total * 7, "only {same} of {total} bit-identical");
 }
 
 /// The reference update of diffusion::ddim_sample for one step, elementwise, with the
@@ -212,4 +215,19 @@ fn candidate_mean_and_spread_match_reference() {
         let s: f64 = (0..k).map(|ki| (0..n).map(|p| (0..3).map(|a| (pts(ki, p)[a] - m[p][a]).powi(2)).sum::<f64>().sqrt()).sum::<f64>() / n as f64).sum::<f64>() / k as f64;
         assert!((gs[fi] as f64 - s).abs() < 1e-5, "frame {fi}: spread {} vs {s}", gs[fi]);
     }
+}
+
+#[test]
+fn device_loss_is_an_error_and_a_new_context_works() {
+    if ctx().is_none() {
+        return;
+    }
+    let lost = GpuContext::new().unwrap();
+    lost.device.destroy();
+    let e = kernels::linear(&lost, &[1.0], &[1.0], None, 1, 1, 1, Act::None).unwrap_err().to_string();
+    assert!(e.contains("lost"), "{e}");
+    eprintln!("device loss reads: {e}");
+    assert!(lost.is_lost());
+    let fresh = GpuContext::new().unwrap();
+    assert_eq!(kernels::linear(&fresh, &[2.0], &[3.0], None, 1, 1, 1, Act::None).unwrap(), vec![6.0]);
 }

@@ -13,6 +13,7 @@ fn sweeps_recover_from_far_off_joints() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(21);
     let cfg = RefineConfig::default();
     let lim = robot.chain.limits();
+    let ik = robokeygen::fit::SequentialIk::new(&robot);
     let (mut plain_ok, mut swept_ok, trials) = (0, 0, 60);
     for _ in 0..trials {
         let v = sample_view(&robot, &rig, &mut rng).unwrap();
@@ -25,7 +26,7 @@ fn sweeps_recover_from_far_off_joints() {
         let uv: Vec<_> = v.uv.iter().map(|p| Some(*p)).collect();
         let obs = Observation { intrinsics: &v.intrinsics, uv: &uv, anchor: None };
         let plain = refine(&robot, &obs, v.t_cam_base, &q0, None, &cfg).unwrap();
-        let swept = refine_with_sweeps(&robot, &obs, plain.clone(), None, &cfg, 2, &|r| r.rms_px).unwrap();
+        let swept = refine_with_sweeps(&robot, &obs, plain.clone(), None, &cfg, 2, &|r| r.rms_px, &ik).unwrap();
         let err = |r: &robokeygen::fit::Refined| {
             let a = robot.model_points_cam(&r.pose, &r.q);
             a.iter().zip(&v.points_cam).map(|(x, y): (&DVec3, &DVec3)| (*x - *y).length()).fold(0.0, f64::max)

@@ -53,15 +53,22 @@ impl SequentialIk {
         let src: Vec<DVec3> = self.root.iter().map(|&(_, p)| p).collect();
         let dst: Vec<DVec3> = self.root.iter().map(|&(i, _)| x[i]).collect();
         let pose = kabsch(&src, &dst, &vec![1.0; src.len()])?;
+        let mut q = q_init.to_vec();
+        self.solve_from(robot, x, &pose, &mut q, 0);
+        Some((pose, q))
+    }
+
+    /// With the base pose and the DOFs before `first` given, solves DOFs `first..` in
+    /// order so that the points they carry land on `x`.
+    pub fn solve_from(&self, robot: &RobotModel, x: &[DVec3], pose: &DAffine3, q: &mut [f64], first: usize) {
         let chain = &robot.chain;
         let lim = chain.limits();
-        let mut q = q_init.to_vec();
-        for (d, set) in self.sets.iter().enumerate() {
+        for (d, set) in self.sets.iter().enumerate().skip(first) {
             if set.is_empty() {
                 continue;
             }
             let j = &chain.joints[chain.dofs[d]];
-            let (links, frames) = chain.fk_with_joint_frames(&q);
+            let (links, frames) = chain.fk_with_joint_frames(q);
             let (o, a) = frames[chain.dofs[d]];
             let (o, a) = (pose.transform_point3(o), pose.matrix3 * a);
             let pred = |i: usize| {
@@ -92,7 +99,6 @@ impl SequentialIk {
             }
             q[d] = v;
         }
-        Some((pose, q))
     }
 }
 

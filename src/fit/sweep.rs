@@ -2,11 +2,15 @@
 //!
 //! LM stops in a wrong basin when one joint must pass through a bad region to reach the
 //! right one: a joint seen through a single off-axis point (the Panda's joint 7 through
-//! kp13), or the base's yaw traded against joint 1. For each joint, a grid over its whole
-//! range is tried in two ways: the joint turns and the links after it move, or the joint
-//! turns and everything before it turns back about the same axis, so that only the links
-//! before it move. Grid points that reproject better than the current answer restart LM.
+//! kp13), the base's yaw traded against joint 1, a wrist joint near its limit. For each
+//! joint, a grid over its whole range is tried in three ways: the joint turns and the links
+//! after it move; the joint turns and everything before it turns back about the same axis,
+//! so only the links before it move; or the joint turns and the joints after it are
+//! re-aimed by the closed-form IK at where their points were (a wrist flip). The best grid
+//! point of each way and joint restarts LM; a result replaces the answer when it scores
+//! better.
 
+use super::ik::SequentialIk;
 use super::refine::{refine, reprojection_rms, Observation, Prior, RefineConfig, Refined};
 use crate::robot::RobotModel;
 use anyhow::Result;
@@ -14,8 +18,8 @@ use glam::{DAffine3, DMat3};
 
 /// Grid values per joint.
 const GRID: usize = 16;
-/// Grid points refined per round, best first (14 = all of them for 7 joints).
-const RESTARTS: usize = 14;
+/// Grid points refined per round, best first (21 = all of them for 7 joints).
+const RESTARTS: usize = 21;
 /// Reprojection RMS below which an answer counts as exact.
 const EXACT_PX: f64 = 1e-3;
 
@@ -30,6 +34,7 @@ pub fn refine_with_sweeps(
     cfg: &RefineConfig,
     rounds: usize,
     score: &dyn Fn(&Refined) -> f64,
+    ik: &SequentialIk,
 ) -> Result<Refined> {
     let mut best = start;
     let mut best_score = score(&best);
@@ -40,6 +45,7 @@ pub fn refine_with_sweeps(
             break;
         }
         let (_, frames) = robot.chain.fk_with_joint_frames(&best.q);
+        let here = robot.model_points_cam(&best.pose, &best.q);
         // Per joint and way of turning: the best grid point outside the current basin
         // (more than one grid step away). Not required to beat the current answer before
         // LM: the grid is coarse, and the other joints still have to follow.
@@ -50,7 +56,7 @@ pub fn refine_with_sweeps(
             let (o, a) = frames[robot.chain.dofs[d]];
             // The joint's axis line in the camera frame.
             let (o, a) = (best.pose.transform_point3(o), (best.pose.matrix3 * a).normalize());
-            let mut best_of = [(f64::INFINITY, best.pose, best.q.clone()), (f64::INFINITY, best.pose, best.q.clone())];
+            let mut best_of = [(); 3].map(|_| (f64::INFINITY, best.pose, best.q.clone()));
             for g in 0..GRID {
                 let v = lo + step * (g as f64 + 0.5);
                 let theta = v - best.q[d];
@@ -62,8 +68,11 @@ pub fn refine_with_sweeps(
                 // Distal links move and the base stays; or the proximal links turn back
                 // about the axis line and the distal ones stay.
                 let turn = DAffine3::from_translation(o) * DAffine3::from_mat3(DMat3::from_axis_angle(a, -theta)) * DAffine3::from_translation(-o);
-                for (w, pose) in [best.pose, turn * best.pose].into_iter().enumerate() {
-                    let rms = reprojection_rms(robot, obs, pose, &q);
+                // Or: the joints after it re-aimed (closed-form IK) at where their points were.
+                let mut q_aimed = q.clone();
+                ik.solve_from(robot, &here, &best.pose, &mut q_aimed, d + 1);
+                for (w, (pose, q)) in [(best.pose, &q), (turn * best.pose, &q), (best.pose, &q_aimed)].into_iter().enumerate() {
+                    let rms = reprojection_rms(robot, obs, pose, q);
                     if rms < best_of[w].0 {
                         best_of[w] = (rms, pose, q.clone());
                     }

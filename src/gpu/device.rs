@@ -4,7 +4,6 @@
 use super::pipelines::PipelineCache;
 use anyhow::{bail, Context, Result};
 use std::sync::{Arc, Mutex};
-use wgpu::util::DeviceExt;
 
 /// What the kernels need from a device. `linear.wgsl` is the largest user: 16 x 16
 /// invocations, 8 KiB of workgroup memory, 6 storage buffers, a second bind group with a
@@ -108,6 +107,34 @@ fn rank(t: wgpu::DeviceType) -> u32 {
     }
 }
 
+/// Which matmul kernel of linear.wgsl a device runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MatmulKernel {
+    /// 64 x 64 tiles staged in workgroup memory, 4 x 4 per invocation (GPUs).
+    Tiled,
+    /// No workgroup memory, 8 x 8 per invocation in registers (CPU adapters).
+    Regs,
+}
+
+impl MatmulKernel {
+    pub fn entry(self) -> &'static str {
+        match self {
+            MatmulKernel::Tiled => "linear",
+            MatmulKernel::Regs => "linear_regs",
+        }
+    }
+
+    /// `ROBOKEYGEN_MATMUL=tiled|regs`, else by adapter type (CPU adapters: regs).
+    fn choose(info: &wgpu::AdapterInfo) -> Result<MatmulKernel> {
+        match std::env::var("ROBOKEYGEN_MATMUL").as_deref() {
+            Ok("tiled") => Ok(MatmulKernel::Tiled),
+            Ok("regs") => Ok(MatmulKernel::Regs),
+            Ok(other) if !other.is_empty() => bail!("ROBOKEYGEN_MATMUL: {other:?}; expected tiled or regs"),
+            _ => Ok(if info.device_type == wgpu::DeviceType::Cpu { MatmulKernel::Regs } else { MatmulKernel::Tiled }),
+        }
+    }
+}
+
 /// A device, its queue and the compiled kernels. Errors the device reports (validation,
 /// out of memory, device loss) are captured and returned by the next [`GpuContext::check`]
 /// instead of panicking; after a device loss make a new context.
@@ -116,6 +143,8 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     pub info: wgpu::AdapterInfo,
     pub limits: wgpu::Limits,
+    /// The matmul every linear layer uses on this device.
+    pub matmul: MatmulKernel,
     pub(crate) pipelines: PipelineCache,
     /// A 16-byte buffer bound where a kernel's optional input is absent.
     pub(crate) dummy: wgpu::Buffer,
@@ -161,6 +190,7 @@ impl GpuContext {
 
     fn from_adapter(adapter: wgpu::Adapter) -> Result<GpuContext> {
         let info = adapter.get_info();
+        let matmul = MatmulKernel::choose(&info)?;
         let al = adapter.limits();
         // Everything the adapter offers: large batches need its full buffer sizes, and the
         // kernels' own needs were checked in `unfit`.
@@ -184,18 +214,23 @@ impl GpuContext {
         let limits = device.limits();
         let pipelines = PipelineCache::new(&device);
         let dummy = device.create_buffer(&wgpu::BufferDescriptor { label: Some("dummy"), size: 16, usage: wgpu::BufferUsages::STORAGE, mapped_at_creation: false });
-        let ctx = GpuContext { device, queue, info, limits, pipelines, dummy, lost, errors };
+        let ctx = GpuContext { device, queue, info, limits, matmul, pipelines, dummy, lost, errors };
         ctx.check("opening the device")?;
         Ok(ctx)
     }
 
     /// One line naming the device.
     pub fn describe(&self) -> String {
-        describe(&self.info)
+        format!("{}, matmul {:?}", describe(&self.info), self.matmul)
     }
 
     /// Returns the first error the device reported since the last check, or device loss.
     pub fn check(&self, doing: &str) -> Result<()> {
+        let errors_seen = !self.errors.lock().unwrap_or_else(|e| e.into_inner()).is_empty();
+        if errors_seen {
+            // lets a pending device-lost callback run, so that loss is reported as such
+            let _ = self.device.poll(wgpu::PollType::Poll);
+        }
         if let Some(l) = self.lost.lock().unwrap_or_else(|e| e.into_inner()).clone() {
             bail!("GPU device {} was lost while {doing} ({l}); make a new GpuContext to go on", self.info.name);
         }
@@ -227,6 +262,9 @@ impl GpuContext {
 
     /// A storage buffer of `len` f32 (or u32), at least 16 bytes.
     pub fn storage(&self, len: usize, label: &str) -> Result<wgpu::Buffer> {
+        if self.is_lost() {
+            self.check(&format!("making buffer {label:?}"))?;
+        }
         let bytes = ((len * 4) as u64).max(16);
         self.check_size(bytes, label)?;
         Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -240,26 +278,25 @@ impl GpuContext {
     /// A storage buffer holding `data` (f32, u32: anything Pod).
     pub fn upload<T: bytemuck::Pod>(&self, data: &[T], label: &str) -> Result<wgpu::Buffer> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        if bytes.len() < 16 {
-            let b = self.storage(4, label)?;
+        let b = self.storage(bytes.len().div_ceil(4), label)?;
+        // create + write rather than create_buffer_init: that one panics on a lost device
+        if !bytes.is_empty() {
             self.queue.write_buffer(&b, 0, bytes);
-            return Ok(b);
         }
-        self.check_size(bytes.len() as u64, label)?;
-        Ok(self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytes,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC,
-        }))
+        Ok(b)
     }
 
     /// A uniform buffer holding `value`.
     pub fn uniform<T: bytemuck::Pod>(&self, value: &T, label: &str) -> wgpu::Buffer {
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        let bytes = bytemuck::bytes_of(value);
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
-            contents: bytemuck::bytes_of(value),
+            size: (bytes.len() as u64).div_ceil(16) * 16,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        })
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&b, 0, bytes);
+        b
     }
 
     /// Overwrites the start of `buf` with `data`.
@@ -338,7 +375,9 @@ pub fn context_or_skip(what: &str) -> Result<Option<GpuContext>> {
         Ok(c) => Ok(Some(c)),
         Err(e) if std::env::var("ROBOKEYGEN_REQUIRE_GPU").is_ok_and(|v| v == "1") => Err(e.context(format!("{what}: ROBOKEYGEN_REQUIRE_GPU=1 but no GPU adapter"))),
         Err(e) => {
-            eprintln!("{what}: skipped, no GPU adapter: {e:#}");
+            // straight to the stderr handle: the test harness captures eprintln!
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{what}: skipped, no GPU adapter (set ROBOKEYGEN_REQUIRE_GPU=1 to fail instead): {e:#}");
             Ok(None)
         }
     }

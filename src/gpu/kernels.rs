@@ -2,7 +2,7 @@
 //! groups and parameter buffers made once, when a plan is built), the sampler's step
 //! table, and one-shot helpers that upload, run one kernel and read back (tests, benches).
 
-use super::device::{GpuContext, Readback};
+use super::device::{GpuContext, MatmulKernel, Readback};
 use super::pipelines::{Family, STEP_STRIDE};
 use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
@@ -181,6 +181,11 @@ pub struct LinearArgs<'a> {
 }
 
 pub fn linear_op(ctx: &GpuContext, label: &'static str, a: &LinearArgs) -> Result<Op> {
+    linear_op_with(ctx, ctx.matmul, label, a)
+}
+
+/// [`linear_op`] with a chosen matmul kernel.
+pub fn linear_op_with(ctx: &GpuContext, kernel: MatmulKernel, label: &'static str, a: &LinearArgs) -> Result<Op> {
     let flags = a.bias.is_some() as u32 | (a.add1.is_some() as u32) << 1 | (a.add2.is_some() as u32) << 2;
     let r1 = a.add1.map(|x| x.1).unwrap_or(RowMap::SAME);
     let r2 = a.add2.map(|x| x.1).unwrap_or(RowMap::SAME);
@@ -188,7 +193,7 @@ pub fn linear_op(ctx: &GpuContext, label: &'static str, a: &LinearArgs) -> Resul
     let pb = ctx.uniform(&p, label);
     let d = &ctx.dummy;
     let bufs = [a.x, a.w, a.bias.unwrap_or(d), a.add1.map(|x| x.0).unwrap_or(d), a.add2.map(|x| x.0).unwrap_or(d), a.y, &pb];
-    Op::new(ctx, label, Family::Linear, "linear", &[("ACT", a.act as u32)], &bufs, [a.n.div_ceil(64) as u32, a.m.div_ceil(64) as u32, 1])
+    Op::new(ctx, label, Family::Linear, kernel.entry(), &[("ACT", a.act as u32)], &bufs, [a.n.div_ceil(64) as u32, a.m.div_ceil(64) as u32, 1])
 }
 
 #[repr(C)]
@@ -360,6 +365,12 @@ fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
 /// y = act(x W^T + b) for x (m, k), w (n, k), b (n).
 #[allow(clippy::too_many_arguments)]
 pub fn linear(ctx: &GpuContext, x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, act: Act) -> Result<Vec<f32>> {
+    linear_with(ctx, ctx.matmul, x, w, b, m, n, k, act)
+}
+
+/// [`linear`] with a chosen matmul kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn linear_with(ctx: &GpuContext, kernel: MatmulKernel, x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, act: Act) -> Result<Vec<f32>> {
     check_len("linear x", x.len(), m * k)?;
     check_len("linear w", w.len(), n * k)?;
     if let Some(b) = b {
@@ -368,7 +379,7 @@ pub fn linear(ctx: &GpuContext, x: &[f32], w: &[f32], b: Option<&[f32]>, m: usiz
     let (xb, wb) = (ctx.upload(x, "x")?, ctx.upload(w, "w")?);
     let bb = b.map(|b| ctx.upload(b, "bias")).transpose()?;
     let yb = ctx.storage(m * n, "y")?;
-    let op = linear_op(ctx, "linear", &LinearArgs { x: &xb, w: &wb, bias: bb.as_ref(), add1: None, add2: None, y: &yb, m, n, k, act })?;
+    let op = linear_op_with(ctx, kernel, "linear", &LinearArgs { x: &xb, w: &wb, bias: bb.as_ref(), add1: None, add2: None, y: &yb, m, n, k, act })?;
     let rb = Readback::new(ctx, m * n, "y");
     run_ops(ctx, &[&op], &StepTable::new(ctx, 1), 0, &[(&yb, &rb)], "linear")?;
     rb.read(ctx)

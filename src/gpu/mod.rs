@@ -17,7 +17,7 @@ pub mod sampler;
 pub mod score;
 pub mod shaders;
 
-pub use device::{context_or_skip, AdapterChoice, GpuContext};
+pub use device::{context_or_skip, AdapterChoice, GpuContext, MatmulKernel};
 pub use kernels::Act;
 pub use sampler::{GpuSampler, GpuSamples};
 pub use score::GpuScoreNet;

@@ -141,7 +141,7 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         }
         let best = match best.map(|b| b.1) {
             Some(b) if l.opts.sweep_rounds > 0 => {
-                let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score)?;
+                let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score, &l.ik)?;
                 (b.pose, b.q, b.rms_px)
             }
             Some(b) => (b.pose, b.q, b.rms_px),
