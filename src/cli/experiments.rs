@@ -35,6 +35,10 @@ pub struct TargetsArgs {
     pub seq_len: usize,
     #[arg(long, default_value_t = 10)]
     pub k: usize,
+    /// Candidates for the rows that see only the 7 DREAM keypoints (fewer keypoints leave
+    /// more ambiguity; more candidates find the right answer more often).
+    #[arg(long, default_value_t = 30)]
+    pub k_metric: usize,
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
     /// 2D noise of the noisy sets, pixels per 640 px of width.
@@ -48,6 +52,9 @@ pub struct TargetsArgs {
     pub work_dir: PathBuf,
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Leave out the speed section (quick checks of the accuracy rows).
+    #[arg(long)]
+    pub skip_bench: bool,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -63,6 +70,7 @@ struct Row {
     noisy: bool,
     keypoints: &'static str,
     method: String,
+    k: usize,
     s: Summary,
     stats: Option<RunStats>,
 }
@@ -85,10 +93,11 @@ fn targets(a: TargetsArgs) -> Result<()> {
             for kp in ["all", "metric"] {
                 let mask = point_mask(&robot, kp)?;
                 let adds: Vec<f64> = oracle_floor(&robot, &dir, LengthUnit::M, &mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
-                rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), s: Summary::from_adds(&adds), stats: None });
+                rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), k: 0, s: Summary::from_adds(&adds), stats: None });
+                let k = if kp == "metric" { a.k_metric } else { a.k };
                 for mode in [Mode::Single, Mode::Online] {
                     for refine in [true, false] {
-                        let opts = LiftOptions { mode, k: a.k, steps: a.steps, refine, ..Default::default() };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, refine_top: k + 2, ..Default::default() };
                         let lifter = Lifter::new(&robot, &models, opts)?;
                         let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
                         let out = a.work_dir.join(format!("{name}.jsonl"));
@@ -97,11 +106,14 @@ fn targets(a: TargetsArgs) -> Result<()> {
                         let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
                         let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, if refine { "+ refine" } else { "(paper pipeline, no refine)" });
                         eprintln!("{cam} noisy={noisy} {kp} {method}: {s}");
-                        rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method, s, stats: Some(stats) });
+                        rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method, k, s, stats: Some(stats) });
                     }
                 }
             }
         }
+    }
+    if a.skip_bench {
+        return write_report(&a, &models, &rows, &[], &[]);
     }
     let shipped = LiftOptions { k: a.k, steps: a.steps, ..Default::default() };
     let bench_shipped = bench_lift(&robot, &models, &shipped, &[1, 64], 2)?;
@@ -125,33 +137,62 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
     writeln!(md, "# Lifting results (CPU reference)\n")?;
     writeln!(md, "Measured by `{cmd}` (release build) on this machine ({} CPU threads); do not edit by hand.\n", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))?;
     writeln!(md, "Test sets: `robokeygen synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`, seeds 1000*(camera index+1)+1 (exact) / +2 (noisy), never used in training. \
-        2D noise: Gaussian, {} px per 640 px of image width. K = {}, DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
-        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
+        2D noise: Gaussian, {} px per 640 px of image width. K = {} (rows with the 7 DREAM keypoints only: K = {}), DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
+        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.k_metric, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
     let tl = &models.lift_cfg.training;
     let ta = &models.angle_cfg.training;
     writeln!(md, "Weights: score network `{}` ({} steps, {:.0} s, final loss {:.4}); angle network `{}` ({} steps, {:.0} s, final L1 {:.4} rad).\n", tl.command, tl.steps, tl.wall_s, tl.final_loss, ta.command, ta.steps, ta.wall_s, ta.final_loss)?;
-    writeln!(md, "| camera | 2D | keypoints | method | AUC@0.1 | median (mm) | mean (mm) | misses | ms/frame | NFE/frame |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(md, "| camera | 2D | keypoints | method | K | AUC@0.1 | median (mm) | mean (mm) | misses | ms/frame | NFE/frame |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
     for r in rows {
         let (ms, nfe) = match &r.stats {
             Some(s) => (format!("{:.2}", s.mean_ms.iter().find(|(n, _)| n == "total").map(|x| x.1).unwrap_or(0.0)), format!("{:.0}", s.nfe_per_frame)),
             None => ("".into(), "".into()),
         };
-        writeln!(md, "| {} | {} | {} | {} | {:.2} | {} | {} | {} | {} | {} |", r.camera, if r.noisy { format!("noise {} px", a.noise_px) } else { "exact".into() }, r.keypoints, r.method, r.s.auc, mm(r.s.median), mm(r.s.mean), r.s.misses, ms, nfe)?;
+        let k = if r.k > 0 { r.k.to_string() } else { String::new() };
+        writeln!(md, "| {} | {} | {} | {} | {k} | {:.2} | {} | {} | {} | {} | {} |", r.camera, if r.noisy { format!("noise {} px", a.noise_px) } else { "exact".into() }, r.keypoints, r.method, r.s.auc, mm(r.s.median), mm(r.s.mean), r.s.misses, ms, nfe)?;
+    }
+    writeln!(md, "\n## Targets of the lifting issue, checked against the rows above\n")?;
+    writeln!(md, "| camera | target | measured | met |")?;
+    writeln!(md, "|---|---|---|---|")?;
+    for cam in &a.cameras {
+        let find = |noisy: bool, kp: &str, method: &str| rows.iter().find(|r| &r.camera == cam && r.noisy == noisy && r.keypoints == kp && r.method.starts_with(method)).map(|r| &r.s);
+        let mut check = |target: String, measured: String, ok: bool| writeln!(md, "| {cam} | {target} | {measured} | {} |", if ok { "yes" } else { "**no**" });
+        for mode in ["single-frame +", "online +"] {
+            if let Some(s) = find(false, "all", mode) {
+                check(format!("exact 2D, {} refine: AUC >= 97, median <= 3 mm", mode.trim_end_matches(" +")), format!("{:.2}, {} mm", s.auc, mm(s.median)), s.auc >= 97.0 && s.median <= 0.003)?;
+            }
+            if let Some(s) = find(false, "metric", mode) {
+                check(format!("7 DREAM keypoints, exact 2D, {}: AUC >= 90", mode.trim_end_matches(" +")), format!("{:.2}", s.auc), s.auc >= 90.0)?;
+            }
+        }
+        if let (Some(o), Some(sf), Some(on)) = (find(true, "all", "oracle"), find(true, "all", "single-frame +"), find(true, "all", "online +")) {
+            check("noisy 2D: single-frame within 2 points of the oracle floor".into(), format!("{:.2} vs {:.2}", sf.auc, o.auc), sf.auc >= o.auc - 2.0)?;
+            check("noisy 2D: online >= single-frame + 3".into(), format!("{:.2} vs {:.2}", on.auc, sf.auc), on.auc >= sf.auc + 3.0)?;
+        }
+        let misses: usize = rows.iter().filter(|r| &r.camera == cam && r.stats.is_some()).map(|r| r.s.misses).sum();
+        check("no misses (all rows)".into(), misses.to_string(), misses == 0)?;
     }
     writeln!(md, "\nms/frame: CPU wall time per frame inside the lifter (sampler + angles + fit + refine), batches of 64 frames single-frame, one frame at a time online.")?;
+    if bench_shipped.is_empty() {
+        return finish_report(a, &md, rows);
+    }
     writeln!(md, "\n## Speed on this CPU (`robokeygen bench lift`)\n")?;
     writeln!(md, "Shipped model ({:.2} MFLOP per evaluation), K = {}, {} DDIM steps single-frame, {} online; exact 2D at xbox62:\n", 2.0 * models.lift_cfg.arch.macs() as f64 / 1e6, a.k, a.steps, LiftOptions::default().online_steps)?;
     writeln!(md, "{}", bench_table(bench_shipped))?;
     writeln!(md, "The paper's network size (`robokeygen bench lift --arch paper`: hidden 1024, embedding 512, 2 blocks, {:.2} MFLOP per evaluation, random weights), K = {}, 50 DDIM steps single-frame:\n", 2.0 * ScoreNetConfig::paper(models.lift_cfg.arch.points).macs() as f64 / 1e6, a.k)?;
     writeln!(md, "{}", bench_table(bench_paper))?;
+    finish_report(a, &md, rows)
+}
+
+fn finish_report(a: &TargetsArgs, md: &str, rows: &[Row]) -> Result<()> {
     let js: Vec<_> = rows
         .iter()
-        .map(|r| json!({"camera": r.camera, "noisy": r.noisy, "keypoints": r.keypoints, "method": r.method, "summary": r.s.to_json(),
+        .map(|r| json!({"camera": r.camera, "noisy": r.noisy, "keypoints": r.keypoints, "method": r.method, "k": r.k, "summary": r.s.to_json(),
             "ms": r.stats.as_ref().map(|s| s.mean_ms.iter().map(|(n, v)| (n.clone(), json!(v))).collect::<serde_json::Map<_, _>>()),
             "nfe_per_frame": r.stats.as_ref().map(|s| s.nfe_per_frame)}))
         .collect();
-    let doc = json!({"command": cmd, "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
+    let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "k_metric": a.k_metric, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
     eprintln!("wrote {} and its .json", a.out.display());

@@ -41,6 +41,10 @@ pub struct LiftArgs {
     /// Tie-break between refined answers: pixels per metre of distance to the lifted points.
     #[arg(long, default_value_t = LiftOptions::default().select_px_per_m)]
     pub select_px_per_m: f64,
+    /// Online: re-lift from noise when the answer reprojects worse than this, pixels per
+    /// 640 px of width (0 = never).
+    #[arg(long, default_value_t = LiftOptions::default().relock_px)]
+    pub relock_px: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -79,6 +83,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
         sweep_rounds: a.sweep_rounds,
+        relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,
         ..Default::default()
     };

@@ -56,6 +56,9 @@ pub struct LiftOptions {
     pub prior_rot: f64,
     pub prior_trans: f64,
     pub prior_q: f64,
+    /// Online: answers reprojecting worse than this (pixels per 640 px of width) are lifted
+    /// again from noise, the better kept (0 = never).
+    pub relock_px: f64,
     /// Tie-break between refined answers: pixels of reprojection error one metre of mean
     /// distance to the lifted points is worth.
     pub select_px_per_m: f64,
@@ -88,6 +91,7 @@ impl Default for LiftOptions {
             fit3d_iters: 15,
             sweep_rounds: 2,
             select_px_per_m: 5.0,
+            relock_px: 3.0,
         }
     }
 }
@@ -207,7 +211,46 @@ impl<'a> Lifter<'a> {
                 }
             }
         }
+        self.relock(frames, &groups[1], &mut out);
         out.into_iter().map(|r| r.expect("every frame answered")).collect()
+    }
+
+    /// Online frames whose answer reprojects worse than `relock_px` (per 640 px of width)
+    /// may have followed a wrong track: they are lifted again from noise, and the answer
+    /// that reprojects better is kept (the next frame follows it).
+    fn relock(&self, frames: &[FrameInput], warm: &[usize], out: &mut [Option<Result<Lifted>>]) {
+        if self.opts.relock_px <= 0.0 {
+            return;
+        }
+        let lost: Vec<usize> = warm
+            .iter()
+            .copied()
+            .filter(|&i| match &out[i] {
+                Some(Ok(l)) => l.residual_px > frames[i].intrinsics.noise_px(self.opts.relock_px),
+                _ => true,
+            })
+            .collect();
+        if lost.is_empty() {
+            return;
+        }
+        let none = vec![None; frames.len()];
+        let Ok(fresh) = self.lift_group(frames, &none, &lost, false) else { return };
+        for (&i, r) in lost.iter().zip(fresh) {
+            let Ok(mut f) = r else { continue };
+            match &out[i] {
+                Some(Ok(old)) if old.residual_px <= f.residual_px => {}
+                Some(Ok(old)) => {
+                    // Both attempts' time and network evaluations count.
+                    f.nfe += old.nfe;
+                    f.ms.sampler += old.ms.sampler;
+                    f.ms.angles += old.ms.angles;
+                    f.ms.fit += old.ms.fit;
+                    f.ms.refine += old.ms.refine;
+                    out[i] = Some(Ok(f));
+                }
+                _ => out[i] = Some(Ok(f)),
+            }
+        }
     }
 
     fn lift_group(&self, frames: &[FrameInput], prev: &[Option<TrackState>], idx: &[usize], warm: bool) -> Result<Vec<Result<Lifted>>> {
