@@ -33,7 +33,7 @@ pub struct TargetsArgs {
     pub frames: usize,
     #[arg(long, default_value_t = 20)]
     pub seq_len: usize,
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 30)]
     pub k: usize,
     /// Candidates for the rows that see only the 7 DREAM keypoints (fewer keypoints leave
     /// more ambiguity; more candidates find the right answer more often).
@@ -97,7 +97,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
                 let k = if kp == "metric" { a.k_metric } else { a.k };
                 for mode in [Mode::Single, Mode::Online] {
                     for refine in [true, false] {
-                        let opts = LiftOptions { mode, k, steps: a.steps, refine, refine_top: k + 2, ..Default::default() };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, ..Default::default() };
                         let lifter = Lifter::new(&robot, &models, opts)?;
                         let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
                         let out = a.work_dir.join(format!("{name}.jsonl"));
@@ -115,14 +115,17 @@ fn targets(a: TargetsArgs) -> Result<()> {
     if a.skip_bench {
         return write_report(&a, &models, &rows, &[], &[]);
     }
-    let shipped = LiftOptions { k: a.k, steps: a.steps, ..Default::default() };
-    let bench_shipped = bench_lift(&robot, &models, &shipped, &[1, 64], 2)?;
+    let mut bench_shipped = Vec::new();
+    for k in [10, a.k] {
+        let shipped = LiftOptions { k, steps: a.steps, ..Default::default() };
+        bench_shipped.extend(bench_lift(&robot, &models, &shipped, &[1, 64], 2)?);
+    }
     let paper_models = LiftModels::random(
         &robot,
         ScoreNetConfig::paper(robot.keypoints.len()),
         AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] },
     )?;
-    let paper = LiftOptions { k: a.k, steps: 50, ..Default::default() };
+    let paper = LiftOptions { k: 10, steps: 50, ..Default::default() };
     let bench_paper = bench_lift(&robot, &paper_models, &paper, &[1, 64], 1)?;
     write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }
@@ -178,9 +181,9 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
         return finish_report(a, &md, rows);
     }
     writeln!(md, "\n## Speed on this CPU (`robokeygen bench lift`)\n")?;
-    writeln!(md, "Shipped model ({:.2} MFLOP per evaluation), K = {}, {} DDIM steps single-frame, {} online; exact 2D at xbox62:\n", 2.0 * models.lift_cfg.arch.macs() as f64 / 1e6, a.k, a.steps, LiftOptions::default().online_steps)?;
+    writeln!(md, "Shipped model ({:.2} MFLOP per evaluation), K = 10 (first four rows) and K = {} (last four), {} DDIM steps single-frame, {} online; exact 2D at xbox62:\n", 2.0 * models.lift_cfg.arch.macs() as f64 / 1e6, a.k, a.steps, LiftOptions::default().online_steps)?;
     writeln!(md, "{}", bench_table(bench_shipped))?;
-    writeln!(md, "The paper's network size (`robokeygen bench lift --arch paper`: hidden 1024, embedding 512, 2 blocks, {:.2} MFLOP per evaluation, random weights), K = {}, 50 DDIM steps single-frame:\n", 2.0 * ScoreNetConfig::paper(models.lift_cfg.arch.points).macs() as f64 / 1e6, a.k)?;
+    writeln!(md, "The paper's network size (`robokeygen bench lift --arch paper`: hidden 1024, embedding 512, 2 blocks, {:.2} MFLOP per evaluation, random weights), K = 10, 50 DDIM steps single-frame:\n", 2.0 * ScoreNetConfig::paper(models.lift_cfg.arch.points).macs() as f64 / 1e6)?;
     writeln!(md, "{}", bench_table(bench_paper))?;
     finish_report(a, &md, rows)
 }

@@ -18,7 +18,9 @@ pub struct LiftArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "single")]
     pub mode: Mode,
-    #[arg(long, default_value_t = 10)]
+    /// Candidates per frame (measured: K = 30 finds the right answer where K = 10 misses
+    /// some, see docs/results.md).
+    #[arg(long, default_value_t = LiftOptions::default().k)]
     pub k: usize,
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
@@ -35,7 +37,7 @@ pub struct LiftArgs {
     pub online_t: f64,
     #[arg(long, default_value_t = 4)]
     pub online_steps: usize,
-    /// Hypotheses refined per frame (the best by initial reprojection error).
+    /// Hypotheses refined per frame, best first (0 = all).
     #[arg(long, default_value_t = LiftOptions::default().refine_top)]
     pub refine_top: usize,
     /// Tie-break between refined answers: pixels per metre of distance to the lifted points.

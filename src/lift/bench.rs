@@ -12,6 +12,7 @@ use std::time::Instant;
 #[derive(Debug, Clone)]
 pub struct BenchRow {
     pub mode: Mode,
+    pub k: usize,
     pub batch: usize,
     pub fps: f64,
     pub nfe_per_frame: f64,
@@ -59,6 +60,7 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
             let nfe_per_frame = nfe as f64 / nf;
             rows.push(BenchRow {
                 mode,
+                k: base.k,
                 batch: bsz,
                 fps: (bsz * reps.max(1)) as f64 / wall,
                 nfe_per_frame,
@@ -72,11 +74,11 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
 
 /// The rows as a Markdown table.
 pub fn bench_table(rows: &[BenchRow]) -> String {
-    let mut s = String::from("| mode | frames/batch | FPS | NFE/frame | sampler ms | angles ms | fit ms | refine ms | total ms/frame | sampler GFLOP/s |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    let mut s = String::from("| mode | K | frames/batch | FPS | NFE/frame | sampler ms | angles ms | fit ms | refine ms | total ms/frame | sampler GFLOP/s |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in rows {
         s += &format!(
-            "| {:?} | {} | {:.1} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
-            r.mode, r.batch, r.fps, r.nfe_per_frame, r.ms.sampler, r.ms.angles, r.ms.fit, r.ms.refine, 1e3 / r.fps, r.sampler_gflops
+            "| {:?} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
+            r.mode, r.k, r.batch, r.fps, r.nfe_per_frame, r.ms.sampler, r.ms.angles, r.ms.fit, r.ms.refine, 1e3 / r.fps, r.sampler_gflops
         );
     }
     s

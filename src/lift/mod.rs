@@ -47,8 +47,8 @@ pub struct LiftOptions {
     /// Refine by reprojection LM (off: the paper's pipeline).
     pub refine: bool,
     pub fit: PoseFitMethod,
-    /// Hypotheses refined per frame, best initial reprojection error first (12: all of
-    /// them at K = 10: the mean, the candidates and, online, the previous frame).
+    /// Hypotheses refined per frame, best initial reprojection error first (0: all of them:
+    /// the mean, the K candidates and, online, the previous frame).
     pub refine_top: usize,
     pub huber_px: f64,
     /// Online prior weights per pixel of estimated 2D noise (pixels per radian / metre /
@@ -74,7 +74,7 @@ impl Default for LiftOptions {
     fn default() -> Self {
         LiftOptions {
             mode: Mode::Single,
-            k: 10,
+            k: 30,
             steps: 20,
             eta: 1.0,
             seed: 0,
@@ -82,7 +82,7 @@ impl Default for LiftOptions {
             online_steps: 4,
             refine: true,
             fit: DEFAULT_POSE_FIT,
-            refine_top: 12,
+            refine_top: 0,
             huber_px: 3.0,
             prior_rot: 100.0,
             prior_trans: 50.0,

@@ -132,7 +132,7 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         let lifted = &hyps[0];
         let score = |r: &Refined| r.rms_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted);
         let mut best: Option<(f64, Refined)> = None;
-        for (pose, q, _) in fitted.iter().take(l.opts.refine_top.max(1)) {
+        for (pose, q, _) in fitted.iter().take(if l.opts.refine_top == 0 { usize::MAX } else { l.opts.refine_top }) {
             let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
             let sc = score(&r);
             if best.as_ref().map(|b| sc < b.0).unwrap_or(true) {
