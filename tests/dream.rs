@@ -1,5 +1,8 @@
 //! DREAM-format reading and writing against the shared fixture, and errors on bad input.
 
+mod common;
+use common::{dream_fixture, scratch};
+
 use glam::{DAffine3, DVec2, DVec3};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::dream::{
@@ -7,25 +10,8 @@ use robokeygen::data::dream::{
     FrameKeypoint, LengthUnit, R_UE,
 };
 use robokeygen::robot::{PackageMap, RobotModel};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn fixture() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/dream-sample"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: {} is not present", dir.display());
-        None
-    }
-}
-
-/// A fresh, empty scratch folder for one test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("robokeygen-test-dream-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn write(path: &Path, text: &str) {
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
@@ -53,7 +39,7 @@ fn length_units_parse_and_scale() {
 
 #[test]
 fn fixture_intrinsics_and_frame_names() {
-    let Some(root) = fixture() else { return };
+    let root = dream_fixture();
     let k = read_camera_settings(&root.join("seq00/_camera_settings.json")).unwrap();
     assert_eq!(k, XBOX62);
     let ds = scan_dataset(&root).unwrap();
@@ -74,7 +60,7 @@ fn fixture_intrinsics_and_frame_names() {
 /// convention) and sim_state joints, through the Panda's FK, must give every keypoint.
 #[test]
 fn fixture_pose_and_joints_reproduce_every_keypoint() {
-    let Some(root) = fixture() else { return };
+    let root = dream_fixture();
     let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
     let ds = scan_dataset(&root).unwrap();
     let mut checked = 0;
@@ -120,8 +106,8 @@ fn assert_same(a: &DreamFrame, b: &DreamFrame) {
 
 #[test]
 fn write_read_round_trip() {
-    let Some(root) = fixture() else { return };
-    let dir = scratch("roundtrip");
+    let root = dream_fixture();
+    let dir = scratch("dream", "roundtrip");
     for i in 0..5 {
         let src = root.join(format!("seq01/{i:06}.json"));
         let a = read_frame(&src, LengthUnit::M).unwrap();
@@ -160,7 +146,7 @@ fn write_read_round_trip() {
 
 #[test]
 fn centimetres_scale_locations_only() {
-    let Some(root) = fixture() else { return };
+    let root = dream_fixture();
     let p = root.join("seq00/000002.json");
     let m = read_frame(&p, LengthUnit::M).unwrap();
     let cm = read_frame(&p, LengthUnit::Cm).unwrap();
@@ -175,7 +161,7 @@ fn centimetres_scale_locations_only() {
 
 #[test]
 fn real_dream_style_frames_are_tolerated() {
-    let dir = scratch("realstyle");
+    let dir = scratch("dream", "realstyle");
     let p = dir.join("000000.json");
     write(
         &p,
@@ -211,7 +197,7 @@ fn real_dream_style_frames_are_tolerated() {
 
 #[test]
 fn a_pose_written_in_ue_convention_reads_back() {
-    let dir = scratch("pose");
+    let dir = scratch("dream", "pose");
     let pose = DAffine3::from_rotation_translation(
         glam::DQuat::from_euler(glam::EulerRot::ZYX, 0.3, -1.2, 2.9),
         DVec3::new(0.1, -0.3, 1.7),
@@ -237,7 +223,7 @@ fn a_pose_written_in_ue_convention_reads_back() {
 
 #[test]
 fn camera_settings_round_trip_and_size_choice() {
-    let dir = scratch("camera");
+    let dir = scratch("dream", "camera");
     let p = dir.join("_camera_settings.json");
     write_camera_settings(&p, &XBOX62, "xbox62").unwrap();
     assert_eq!(read_camera_settings(&p).unwrap(), XBOX62);
@@ -266,7 +252,7 @@ fn err_of(r: anyhow::Result<impl std::fmt::Debug>) -> String {
 
 #[test]
 fn bad_camera_settings_name_file_and_field() {
-    let dir = scratch("badcam");
+    let dir = scratch("dream", "badcam");
     let p = dir.join("_camera_settings.json");
     let cases = [
         (r#"{"camera_settings": [{"intrinsic_settings": {"fx": -3, "fy": 5, "cx": 1, "cy": 1, "resolution": {"width": 2, "height": 2}}}]}"#,
@@ -295,7 +281,7 @@ fn bad_camera_settings_name_file_and_field() {
 
 #[test]
 fn bad_frames_name_file_and_field() {
-    let dir = scratch("badframe");
+    let dir = scratch("dream", "badframe");
     let p = dir.join("000007.json");
     let cases = [
         (r#"{"sim_state": {}}"#, "objects: missing"),
@@ -328,7 +314,7 @@ fn bad_frames_name_file_and_field() {
 
 #[test]
 fn scanning_nested_folders_inherits_intrinsics_and_orders_frames() {
-    let dir = scratch("scan");
+    let dir = scratch("dream", "scan");
     write_camera_settings(&dir.join("_camera_settings.json"), &XBOX62, "xbox62").unwrap();
     let other = Intrinsics { fx: 600.0, ..XBOX62 };
     write_camera_settings(&dir.join("b/_camera_settings.json"), &other, "other").unwrap();
@@ -353,7 +339,7 @@ fn scanning_nested_folders_inherits_intrinsics_and_orders_frames() {
     assert!(msg.contains("_camera_settings.json: camera_settings: missing"), "{msg}");
     std::fs::remove_dir_all(&dir).unwrap();
     // Empty and absent datasets.
-    let empty = scratch("scan-empty");
+    let empty = scratch("dream", "scan-empty");
     let msg = err_of(scan_dataset(&empty));
     assert!(msg.contains("no frames found") && msg.contains(&empty.display().to_string()), "{msg}");
     std::fs::remove_dir_all(&empty).unwrap();
@@ -363,7 +349,7 @@ fn scanning_nested_folders_inherits_intrinsics_and_orders_frames() {
 
 #[test]
 fn image_path_prefers_rgb_jpg() {
-    let dir = scratch("images");
+    let dir = scratch("dream", "images");
     write(&dir.join("_camera_settings.json"), "");
     write(&dir.join("000001.json"), "{}");
     let fr = robokeygen::data::dream::FrameRef { name: "000001".into(), path: dir.join("000001.json") };

@@ -1,30 +1,17 @@
 //! Metrics (DREAM's AUC, ADD, summary), prediction lines, and evaluate() on the fixture.
 
+mod common;
+use common::{dream_fixture, scratch};
+
 use glam::DVec3;
 use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
 use robokeygen::data::preds::{read_predictions, Prediction, PredictionWriter};
 use robokeygen::eval::{add, auc, evaluate, Summary};
 use robokeygen::robot::{PackageMap, RobotModel};
-use std::path::PathBuf;
+
 
 const INF: f64 = f64::INFINITY;
 
-fn fixture() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/dream-sample"));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: {} is not present", dir.display());
-        None
-    }
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("robokeygen-test-eval-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 /// DREAM's loop, literally: 10^4 thresholds, a scan of all frames at each.
 fn naive_auc(adds: &[f64], max: f64) -> f64 {
@@ -95,7 +82,7 @@ fn summary_counts_misses() {
 
 #[test]
 fn prediction_lines_round_trip_in_order() {
-    let dir = scratch("preds");
+    let dir = scratch("eval", "preds");
     let path = dir.join("preds.jsonl");
     let pose = glam::DAffine3::from_rotation_translation(glam::DQuat::from_rotation_y(0.7) * glam::DQuat::from_rotation_x(-2.0), DVec3::new(0.1, 0.2, 1.5));
     // Names out of alphabetical order, to see the order kept.
@@ -142,11 +129,11 @@ fn prediction_lines_round_trip_in_order() {
 
 #[test]
 fn evaluate_on_the_fixture() {
-    let Some(root) = fixture() else { return };
+    let root = dream_fixture();
     let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
     let names = &robot.keypoints.metric_names;
     let ds = scan_dataset(&root).unwrap();
-    let dir = scratch("evaluate");
+    let dir = scratch("eval", "evaluate");
     let path = dir.join("preds.jsonl");
     // Perfect predictions: the ground truth itself, through the prediction format.
     let mut w = PredictionWriter::create(&path).unwrap();

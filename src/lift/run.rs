@@ -38,7 +38,12 @@ pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>) -> Pr
             p.spread_m = Some(l.spread_m);
             p.residual_px = Some(l.residual_px);
             p.ms = Some(l.ms.named());
-            p
+            // An answer with a non-finite number in it is no answer (e.g. a pose that puts
+            // the robot behind the camera): the frame is recorded as failed.
+            match p.check_finite() {
+                Ok(()) => p,
+                Err(e) => Prediction::failed(name, &format!("no finite answer: {e:#}")),
+            }
         }
         Err(e) => Prediction::failed(name, &format!("{e:#}")),
     }
@@ -78,18 +83,22 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
                     Ok(_) => lifted.next().expect("one result per input"),
                     Err(e) => Err(e),
                 };
-                state = res.as_ref().ok().map(Lifted::state);
-                match &res {
-                    Ok(l) => {
+                let line = prediction_line(robot, &fr.name, &res);
+                match (&res, line.ok) {
+                    (Ok(l), true) => {
+                        state = Some(l.state());
                         answered += 1;
                         nfe += l.nfe;
                         for (s, (_, v)) in sums.iter_mut().zip(l.ms.named()) {
                             *s += v;
                         }
                     }
-                    Err(_) => stats.failed += 1,
+                    _ => {
+                        state = None;
+                        stats.failed += 1;
+                    }
                 }
-                w.write(&prediction_line(robot, &fr.name, &res))?;
+                w.write(&line)?;
                 progress();
             }
         }

@@ -162,6 +162,9 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         }
     };
     let refine_ms = t1.elapsed().as_secs_f64() * 1e3;
+    if !residual.is_finite() {
+        bail!("no hypothesis puts every observed keypoint in front of the camera");
+    }
     let all = robot.model_points_cam(&pose, &q);
     let metric_cam = robot.keypoints.metric.iter().map(|&i| all[i]).collect();
     Ok(Lifted {
