@@ -47,10 +47,7 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
                 let out = lifter.lift(&frames, &prev);
                 wall += t.elapsed().as_secs_f64();
                 for l in out.into_iter().flatten() {
-                    st.sampler += l.ms.sampler;
-                    st.angles += l.ms.angles;
-                    st.fit += l.ms.fit;
-                    st.refine += l.ms.refine;
+                    st += l.ms;
                     nfe += l.nfe;
                     n += 1;
                 }

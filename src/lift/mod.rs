@@ -114,6 +114,15 @@ pub struct StageTimes {
     pub refine: f64,
 }
 
+impl std::ops::AddAssign for StageTimes {
+    fn add_assign(&mut self, o: StageTimes) {
+        self.sampler += o.sampler;
+        self.angles += o.angles;
+        self.fit += o.fit;
+        self.refine += o.refine;
+    }
+}
+
 impl StageTimes {
     pub fn total(&self) -> f64 {
         self.sampler + self.angles + self.fit + self.refine
@@ -242,10 +251,7 @@ impl<'a> Lifter<'a> {
                 Some(Ok(old)) => {
                     // Both attempts' time and network evaluations count.
                     f.nfe += old.nfe;
-                    f.ms.sampler += old.ms.sampler;
-                    f.ms.angles += old.ms.angles;
-                    f.ms.fit += old.ms.fit;
-                    f.ms.refine += old.ms.refine;
+                    f.ms += old.ms;
                     out[i] = Some(Ok(f));
                 }
                 _ => out[i] = Some(Ok(f)),
@@ -258,7 +264,7 @@ impl<'a> Lifter<'a> {
         let n = self.robot.keypoints.len();
         let (k, f) = (self.opts.k, idx.len());
         let dev = &m.device;
-        let (mean, std) = (m.lift_cfg.norm_mean, m.lift_cfg.norm_std);
+        let norm = m.lift_cfg.norm();
         // --- sampler
         let t0 = Instant::now();
         let mut cond = Vec::with_capacity(f * 3 * n);
@@ -276,7 +282,7 @@ impl<'a> Lifter<'a> {
                 let st = prev[i].as_ref().expect("warm frames have a state");
                 let pts = self.robot.model_points_cam(&st.pose, &st.q);
                 let mut row = Vec::with_capacity(3 * n);
-                crate::train::batch::normalise(&pts, &mean, &std, &mut row);
+                norm.normalise(&pts, &mut row);
                 for _ in 0..k {
                     x.extend_from_slice(&row);
                 }
@@ -290,22 +296,7 @@ impl<'a> Lifter<'a> {
         let xs: Vec<f32> = xs.flatten_all()?.to_vec1()?;
         let sampler_ms = t0.elapsed().as_secs_f64() * 1e3 / f as f64;
         // Candidates back in metres: cands[frame][k][point]
-        let cands: Vec<Vec<Vec<DVec3>>> = (0..f)
-            .map(|fi| {
-                (0..k)
-                    .map(|ki| {
-                        let row = &xs[(fi * k + ki) * 3 * n..(fi * k + ki + 1) * 3 * n];
-                        (0..n)
-                            .map(|p| DVec3::new(
-                                row[3 * p] as f64 * std[0] + mean[0],
-                                row[3 * p + 1] as f64 * std[1] + mean[1],
-                                row[3 * p + 2] as f64 * std[2] + mean[2],
-                            ))
-                            .collect()
-                    })
-                    .collect()
-            })
-            .collect();
+        let cands: Vec<Vec<Vec<DVec3>>> = xs.chunks_exact(k * 3 * n).map(|frame| frame.chunks_exact(3 * n).map(|row| norm.denormalise(row)).collect()).collect();
         let hyps = select::hypotheses(&cands, self.opts.refine);
         // --- angles (all hypotheses of all frames in one batch)
         let t1 = Instant::now();

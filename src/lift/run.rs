@@ -1,7 +1,7 @@
 //! Lifting a whole DREAM folder: frames in batches (single-frame) or in order per folder
 //! (online), one prediction line per frame, failures recorded and skipped.
 
-use super::{frame_input, FrameInput, Lifted, Lifter, Mode, TrackState};
+use super::{frame_input, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
 use crate::data::preds::{Prediction, PredictionWriter};
 use crate::robot::RobotModel;
@@ -63,7 +63,7 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
     let mut w = PredictionWriter::create(&partial)?;
     let t0 = std::time::Instant::now();
     let mut stats = RunStats { frames: ds.len(), ..Default::default() };
-    let (mut id, mut sums, mut answered, mut nfe) = (0u64, vec![0.0; 5], 0usize, 0usize);
+    let (mut id, mut sums, mut answered, mut nfe) = (0u64, StageTimes::default(), 0usize, 0usize);
     for seq in &ds.sequences {
         let chunk = if lifter.opts.mode == Mode::Online { 1 } else { run.batch.max(1) };
         let mut state: Option<TrackState> = None;
@@ -89,9 +89,7 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
                         state = Some(l.state());
                         answered += 1;
                         nfe += l.nfe;
-                        for (s, (_, v)) in sums.iter_mut().zip(l.ms.named()) {
-                            *s += v;
-                        }
+                        sums += l.ms;
                     }
                     _ => {
                         state = None;
@@ -105,8 +103,7 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
     }
     drop(w);
     std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
-    let names = ["sampler", "angles", "fit", "refine", "total"];
-    stats.mean_ms = names.iter().zip(&sums).map(|(n, s)| (n.to_string(), s / answered.max(1) as f64)).collect();
+    stats.mean_ms = sums.named().into_iter().map(|(n, s)| (n, s / answered.max(1) as f64)).collect();
     stats.wall_s = t0.elapsed().as_secs_f64();
     stats.nfe_per_frame = nfe as f64 / answered.max(1) as f64;
     Ok(stats)

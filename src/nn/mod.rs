@@ -5,5 +5,6 @@
 pub mod angles;
 pub mod cond;
 pub mod layers;
+pub mod norm;
 pub mod score;
 pub mod weights;

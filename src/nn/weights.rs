@@ -48,6 +48,12 @@ pub struct AngleConfig {
     pub training: TrainRecord,
 }
 
+impl LiftConfig {
+    pub fn norm(&self) -> super::norm::PointNorm {
+        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
+    }
+}
+
 /// `dir/name.json`, `dir/name.safetensors`.
 pub fn paths(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
     (dir.join(format!("{name}.json")), dir.join(format!("{name}.safetensors")))

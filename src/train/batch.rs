@@ -2,9 +2,10 @@
 
 use crate::data::synth::{sample_view, CameraRig, View};
 use crate::nn::cond::condition_row;
+use crate::nn::norm::PointNorm;
 use crate::robot::RobotModel;
 use anyhow::Result;
-use glam::{DVec2, DVec3};
+use glam::DVec2;
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -59,22 +60,12 @@ pub fn corrupt_uv<R: Rng>(view: &View, robot: &RobotModel, aug: &CondAugment, rn
     uv
 }
 
-/// Normalises camera-frame points into the network's space.
-pub fn normalise(points: &[DVec3], mean: &[f64; 3], std: &[f64; 3], out: &mut Vec<f32>) {
-    for p in points {
-        for a in 0..3 {
-            out.push(((p[a] - mean[a]) / std[a]) as f32);
-        }
-    }
-}
-
 /// One lifting batch: normalised x0 (B x 3N) and condition (B x 3N), row-major.
 pub fn lift_batch<R: Rng>(
     robot: &RobotModel,
     rig: &CameraRig,
     aug: &CondAugment,
-    mean: &[f64; 3],
-    std: &[f64; 3],
+    norm: &PointNorm,
     batch: usize,
     rng: &mut R,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
@@ -82,7 +73,7 @@ pub fn lift_batch<R: Rng>(
     let (mut x0, mut cond) = (Vec::with_capacity(batch * 3 * n), Vec::with_capacity(batch * 3 * n));
     for _ in 0..batch {
         let v = sample_view(robot, rig, rng)?;
-        normalise(&v.points_cam, mean, std, &mut x0);
+        norm.normalise(&v.points_cam, &mut x0);
         let uv = corrupt_uv(&v, robot, aug, rng);
         condition_row(&v.intrinsics, &uv, &mut cond);
     }
@@ -90,7 +81,7 @@ pub fn lift_batch<R: Rng>(
 }
 
 /// Mean and std per camera axis of the model points over `n` sampled views.
-pub fn point_stats<R: Rng>(robot: &RobotModel, rig: &CameraRig, n: usize, rng: &mut R) -> Result<([f64; 3], [f64; 3])> {
+pub fn point_stats<R: Rng>(robot: &RobotModel, rig: &CameraRig, n: usize, rng: &mut R) -> Result<PointNorm> {
     let (mut s, mut s2, mut c) = ([0.0; 3], [0.0; 3], 0.0);
     for _ in 0..n {
         for p in sample_view(robot, rig, rng)?.points_cam {
@@ -103,5 +94,5 @@ pub fn point_stats<R: Rng>(robot: &RobotModel, rig: &CameraRig, n: usize, rng: &
     }
     let mean = s.map(|v| v / c);
     let std = [0, 1, 2].map(|a| (s2[a] / c - mean[a] * mean[a]).max(1e-12).sqrt());
-    Ok((mean, std))
+    Ok(PointNorm { mean, std })
 }

@@ -26,7 +26,7 @@ pub struct LiftTraining {
 pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Result<LiftConfig> {
     let dev = Device::Cpu;
     let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
-    let (mean, std) = point_stats(robot, &t.rig, 20_000, &mut stat_rng)?;
+    let norm = point_stats(robot, &t.rig, 20_000, &mut stat_rng)?;
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
     let net = ScoreNet::new(&t.arch, vb)?;
@@ -34,7 +34,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     let b = t.opts.batch;
     let sched = t.schedule;
     let outcome = train(&varmap, "lift", &t.opts, |_, rng| {
-        let (x0, cond) = lift_batch(robot, &t.rig, &t.augment, &mean, &std, b, rng)?;
+        let (x0, cond) = lift_batch(robot, &t.rig, &t.augment, &norm, b, rng)?;
         let x0 = Tensor::from_vec(x0, (b, n3), &dev)?;
         let cond = Tensor::from_vec(cond, (b, n3), &dev)?;
         let ts: Vec<f32> = (0..b).map(|_| rng.random_range(sched.t_eps..1.0) as f32).collect();
@@ -59,8 +59,8 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
         kind: "lift".into(),
         points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
         arch: t.arch.clone(),
-        norm_mean: mean,
-        norm_std: std,
+        norm_mean: norm.mean,
+        norm_std: norm.std,
         schedule: sched,
         training: outcome.record,
     };
