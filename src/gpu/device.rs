@@ -352,12 +352,22 @@ impl Readback {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             *d2.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
         });
-        ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while reading back: {e:?}"))?;
-        ctx.check("reading results back")?;
-        match done.lock().unwrap_or_else(|e| e.into_inner()).take() {
-            Some(Ok(())) => {}
-            Some(Err(e)) => bail!("GPU read-back failed: {e}"),
-            None => bail!("GPU read-back did not complete"),
+        // One wait usually fires the mapping callback, but not always (seen on a loaded
+        // lavapipe): poll again until it has fired, within a deadline.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        let result = loop {
+            ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while reading back: {e:?}"))?;
+            ctx.check("reading results back")?;
+            if let Some(r) = done.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                break r;
+            }
+            if std::time::Instant::now() > deadline {
+                bail!("GPU read-back did not complete within 120 s");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        };
+        if let Err(e) = result {
+            bail!("GPU read-back failed: {e}");
         }
         let out = {
             let view = slice.get_mapped_range().map_err(|e| anyhow::anyhow!("GPU read-back: cannot map: {e:?}"))?;
