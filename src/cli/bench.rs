@@ -4,7 +4,7 @@
 use super::RobotArgs;
 use anyhow::{bail, Result};
 use robokeygen::lift::bench::{bench_lift, bench_table};
-use robokeygen::lift::{builtin_weights_dir, LiftModels, LiftOptions};
+use robokeygen::lift::{builtin_weights_dir, Backend, LiftModels, LiftOptions};
 use robokeygen::nn::angles::AngleNetConfig;
 use robokeygen::nn::score::ScoreNetConfig;
 use std::path::PathBuf;
@@ -17,9 +17,9 @@ pub enum Bench {
 
 #[derive(clap::Args, Debug)]
 pub struct BenchLiftArgs {
-    /// cpu (candle reference). The GPU backend arrives with the WGSL kernels.
-    #[arg(long, default_value = "cpu")]
-    pub backend: String,
+    /// Where the sampler runs (the angle network, fit and refinement stay on the CPU).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
     /// `shipped` (weights/panda) or `paper` (hidden 1024, embedding 512, 2 blocks, 50 DDIM steps, random weights).
     #[arg(long, default_value = "shipped")]
     pub arch: String,
@@ -46,12 +46,10 @@ pub fn run(b: Bench) -> Result<()> {
 }
 
 fn run_lift_bench(a: BenchLiftArgs) -> Result<()> {
-    if a.backend != "cpu" {
-        bail!("--backend {}: only cpu exists so far (the WGSL backend is the next issue)", a.backend);
-    }
     let robot = a.robot.load()?;
     let (models, steps) = match a.arch.as_str() {
-        "shipped" => (LiftModels::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot)?, a.steps.unwrap_or(20)),
+        "shipped" => (LiftModels::load_on(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot, a.backend)?, a.steps.unwrap_or(20)),
+        "paper" if a.backend != Backend::Cpu => bail!("--arch paper runs on --backend cpu only so far"),
         "paper" => {
             let arch = ScoreNetConfig::paper(robot.keypoints.len());
             let angles = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] };
@@ -61,7 +59,8 @@ fn run_lift_bench(a: BenchLiftArgs) -> Result<()> {
     };
     let macs = models.lift_cfg.arch.macs();
     outln!(
-        "bench lift: backend cpu ({} threads), arch {} (hidden {}, time {}, blocks {}; {:.2} MFLOP per evaluation), K = {}, {} steps single / {} online",
+        "bench lift: backend {} ({} CPU threads), arch {} (hidden {}, time {}, blocks {}; {:.2} MFLOP per evaluation), K = {}, {} steps single / {} online",
+        if models.gpu.is_some() { "gpu" } else { "cpu" },
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         a.arch, models.lift_cfg.arch.hidden, models.lift_cfg.arch.time_dim, models.lift_cfg.arch.blocks, 2.0 * macs as f64 / 1e6, a.k, steps, LiftOptions::default().online_steps
     );

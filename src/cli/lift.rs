@@ -7,7 +7,7 @@ use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
 use robokeygen::lift::oracle::oracle_floor;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
-use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
+use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -59,6 +59,10 @@ pub struct LiftArgs {
     /// Frames per batch in single-frame mode.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
+    /// Where the sampler runs: cpu (candle), gpu (WGSL kernels), or auto (gpu on a
+    /// hardware adapter, else cpu).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
     /// Weights folder (lift.* and angles.*); default: the shipped Panda weights.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -72,7 +76,7 @@ pub struct LiftArgs {
 pub fn lift(a: LiftArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
-    let models = LiftModels::load(&weights, &robot)?;
+    let models = LiftModels::load_on(&weights, &robot, a.backend)?;
     let opts = LiftOptions {
         mode: a.mode,
         k: a.k,

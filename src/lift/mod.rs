@@ -12,7 +12,7 @@ pub mod run;
 mod select;
 
 pub use input::{frame_input, point_mask};
-pub use models::{builtin_weights_dir, LiftModels};
+pub use models::{builtin_weights_dir, Backend, LiftModels};
 
 use crate::camera::Intrinsics;
 use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
@@ -271,29 +271,34 @@ impl<'a> Lifter<'a> {
         for &i in idx {
             condition_row(&frames[i].intrinsics, &frames[i].uv, &mut cond);
         }
-        let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
         let ids: Vec<u64> = idx.iter().map(|&i| frames[i].id).collect();
         let (steps, t_start) = if warm { (self.opts.online_steps, self.opts.online_t) } else { (self.opts.steps, 1.0) };
         let cfg = DdimConfig { steps, eta: self.opts.eta, k, t_start, seed: self.opts.seed };
-        let init_t;
-        let init = if warm {
+        // Online frames start from their previous answer, repeated for each candidate.
+        let init: Option<Vec<f32>> = warm.then(|| {
             let mut x = Vec::with_capacity(f * k * 3 * n);
             for &i in idx {
                 let st = prev[i].as_ref().expect("warm frames have a state");
-                let pts = self.robot.model_points_cam(&st.pose, &st.q);
                 let mut row = Vec::with_capacity(3 * n);
-                norm.normalise(&pts, &mut row);
+                norm.normalise(&self.robot.model_points_cam(&st.pose, &st.q), &mut row);
                 for _ in 0..k {
                     x.extend_from_slice(&row);
                 }
             }
-            init_t = Tensor::from_vec(x, (f * k, 3 * n), dev)?;
-            SampleInit::From(&init_t)
-        } else {
-            SampleInit::Noise
+            x
+        });
+        let xs: Vec<f32> = match &m.gpu {
+            Some(gpu) => gpu.sample(&cond, &ids, init.as_deref(), &cfg, &m.lift_cfg.schedule)?,
+            None => {
+                let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
+                let init_t = init.map(|x| Tensor::from_vec(x, (f * k, 3 * n), dev)).transpose()?;
+                let start = match &init_t {
+                    Some(t) => SampleInit::From(t),
+                    None => SampleInit::Noise,
+                };
+                ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &cfg, &ids)?.flatten_all()?.to_vec1()?
+            }
         };
-        let xs = ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, init, &cfg, &ids)?;
-        let xs: Vec<f32> = xs.flatten_all()?.to_vec1()?;
         let sampler_ms = t0.elapsed().as_secs_f64() * 1e3 / f as f64;
         // Candidates back in metres: cands[frame][k][point]
         let cands: Vec<Vec<Vec<DVec3>>> = xs.chunks_exact(k * 3 * n).map(|frame| frame.chunks_exact(3 * n).map(|row| norm.denormalise(row)).collect()).collect();

@@ -9,8 +9,22 @@ use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use std::path::{Path, PathBuf};
 
+/// Where the score network and the sampler run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Backend {
+    /// candle on the CPU (the reference).
+    Cpu,
+    /// The WGSL kernels through wgpu.
+    Gpu,
+    /// `gpu` when a hardware adapter exists (software adapters such as lavapipe are for
+    /// tests), else `cpu`, saying which on stderr.
+    Auto,
+}
+
 pub struct LiftModels {
     pub score: ScoreNet,
+    /// The same score network on the GPU, when the GPU backend was chosen.
+    pub gpu: Option<crate::gpu::GpuSampler>,
     pub lift_cfg: LiftConfig,
     pub angles: AngleNet,
     pub angle_cfg: AngleConfig,
@@ -43,7 +57,7 @@ impl LiftModels {
             training: Default::default(),
         };
         let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
-        Ok(LiftModels { score, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
     }
 
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
@@ -76,6 +90,32 @@ impl LiftModels {
         let vm = VarMap::new();
         let angles = AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &as_)?;
-        Ok(LiftModels { score, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+    }
+
+    /// Loads as [`LiftModels::load`] and puts the sampler on the chosen backend.
+    pub fn load_on(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<LiftModels> {
+        let mut m = LiftModels::load(dir, robot)?;
+        let use_gpu = match backend {
+            Backend::Cpu => false,
+            Backend::Gpu => true,
+            Backend::Auto => match crate::gpu::GpuContext::new() {
+                Ok(ctx) if ctx.info.device_type != wgpu::DeviceType::Cpu => true,
+                Ok(ctx) => {
+                    eprintln!("backend: cpu (the only adapter, {}, is a software one)", ctx.info.name);
+                    false
+                }
+                Err(_) => {
+                    eprintln!("backend: cpu (no GPU adapter found)");
+                    false
+                }
+            },
+        };
+        if use_gpu {
+            let ctx = std::sync::Arc::new(crate::gpu::GpuContext::new()?);
+            eprintln!("backend: gpu ({})", ctx.info.name);
+            m.gpu = Some(crate::gpu::GpuSampler::load(ctx, dir)?.0);
+        }
+        Ok(m)
     }
 }
