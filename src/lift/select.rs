@@ -1,6 +1,9 @@
-//! From K candidates to one answer: hypotheses (the candidates' mean, and with refinement
-//! every candidate too), joint angles for each, a rigid fit each, then refinement of the
-//! few with the lowest reprojection error and the best refined one kept.
+//! From K candidates to one answer. Without refinement (the paper's pipeline): the
+//! candidates' mean, its joint angles from the network and a rigid fit. With refinement:
+//! the mean and every candidate are hypotheses, each gets joint angles (network and
+//! closed-form IK, each fitted to its 3D points), all are refined against the 2D keypoints,
+//! the best by reprojection error (tie-break: nearness to the lifted points) goes through
+//! joint sweeps, and online mode then pulls it toward the previous frame.
 
 use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
 use crate::fit::{fit_pose, refine, refine_with_sweeps, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};
