@@ -19,6 +19,10 @@ pub struct BenchRow {
     /// Mean milliseconds per frame per stage.
     pub ms: StageTimes,
     pub sampler_gflops: f64,
+    /// Frames that got an answer (untrained weights may leave some without one; their
+    /// time counts in FPS, not in the per-stage figures).
+    pub answered: usize,
+    pub frames: usize,
 }
 
 /// Runs each (mode, batch) setting `reps` times after one warm-up, on exact 2D keypoints
@@ -33,7 +37,9 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
             let views = (0..bsz).map(|_| sample_view(robot, &rig, &mut rng)).collect::<Result<Vec<_>>>()?;
             let frames: Vec<FrameInput> =
                 views.iter().enumerate().map(|(i, v)| FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64 }).collect();
-            let lifter = Lifter::new(robot, models, LiftOptions { mode, ..base.clone() })?;
+            // The online path itself: no re-lifting from noise (which untrained benchmark
+            // weights, such as `--arch paper`'s, would trigger on every frame).
+            let lifter = Lifter::new(robot, models, LiftOptions { mode, relock_px: 0.0, ..base.clone() })?;
             // Online frames start from a previous estimate: take it from a first pass.
             let none: Vec<Option<TrackState>> = vec![None; bsz];
             let warm = lifter.lift(&frames, &none);
@@ -63,6 +69,8 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
                 nfe_per_frame,
                 ms,
                 sampler_gflops: nfe_per_frame * 2.0 * macs as f64 / (ms.sampler * 1e-3) / 1e9,
+                answered: n,
+                frames: bsz * reps.max(1),
             });
         }
     }
@@ -73,6 +81,10 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
 pub fn bench_table(rows: &[BenchRow]) -> String {
     let mut s = String::from("| mode | K | frames/batch | FPS | NFE/frame | sampler ms | angles ms | fit ms | refine ms | total ms/frame | sampler GFLOP/s |\n|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in rows {
+        if r.answered == 0 {
+            s += &format!("| {:?} | {} | {} | {:.1} | no frame answered: no per-stage figures | | | | | {:.3} | |\n", r.mode, r.k, r.batch, r.fps, 1e3 / r.fps);
+            continue;
+        }
         s += &format!(
             "| {:?} | {} | {} | {:.1} | {:.0} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |\n",
             r.mode, r.k, r.batch, r.fps, r.nfe_per_frame, r.ms.sampler, r.ms.angles, r.ms.fit, r.ms.refine, 1e3 / r.fps, r.sampler_gflops
