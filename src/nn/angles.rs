@@ -114,8 +114,8 @@ impl AngleFrame {
         raw.iter().enumerate().map(|(j, &o)| self.mid[j] + self.half[j] * (o as f64).tanh()).collect()
     }
 
-    /// Inverse of `joints` for training targets: tanh^-1 of the normalised angle is not
-    /// needed; the loss compares angles, so this maps a raw tensor to angles in candle.
+    /// The mapping of [`AngleFrame::joints`] on a (B, dof) candle tensor, so that the
+    /// training loss compares angles and gradients flow through the tanh.
     pub fn joints_tensor(&self, raw: &Tensor) -> Result<Tensor> {
         let dev = raw.device();
         let mid = Tensor::from_vec(self.mid.iter().map(|&v| v as f32).collect::<Vec<_>>(), (1, self.mid.len()), dev)?;
