@@ -14,3 +14,4 @@ pub mod nn;
 pub mod train;
 pub mod lift;
 pub mod gpu;
+pub mod plot;

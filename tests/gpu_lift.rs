@@ -18,7 +18,7 @@ fn gpu_backend_lifts_like_the_cpu_backend() {
     let frames: Vec<FrameInput> = (0..3)
         .map(|i| {
             let v = sample_view(&robot, &rig, &mut rng).unwrap();
-            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i }
+            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i, joints: None }
         })
         .collect();
     for mode in [Mode::Single, Mode::Online] {

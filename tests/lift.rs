@@ -47,7 +47,7 @@ fn opts(work: &PathBuf, steps: usize) -> TrainOptions {
 /// Tiny models trained for a few steps into `dir`.
 fn tiny_weights(robot: &RobotModel, dir: &PathBuf) {
     let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 32, time_dim: 16, blocks: 1, groups: 8, dropout: 0.1 };
-    let t = LiftTraining { arch, schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), opts: opts(&dir.join("work"), 3) };
+    let t = LiftTraining { arch, schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(&dir.join("work"), 3) };
     let cfg = train_lift(robot, &t, dir).unwrap();
     assert!(cfg.training.final_loss.is_finite());
     let arch = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![16] };
@@ -61,7 +61,7 @@ fn frames(robot: &RobotModel, n: usize, seed: u64) -> Vec<FrameInput> {
     (0..n)
         .map(|i| {
             let v = sample_view(robot, &rig, &mut rng).unwrap();
-            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64 }
+            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }
         })
         .collect()
 }
@@ -139,7 +139,7 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
         let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..Default::default() }).unwrap();
         let mut state: Option<TrackState> = None;
         for (i, v) in views.iter().enumerate() {
-            let f = FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64 };
+            let f = FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None };
             let l = lifter.lift(&[f], &[state.clone()]).remove(0).unwrap();
             let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
             let add = robokeygen::eval::add(&l.metric_cam, &gt);
@@ -164,7 +164,7 @@ fn dataset_run_writes_one_line_per_frame() {
     let mask = point_mask(&robot, "metric").unwrap();
     let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, k: 2, steps: 2, ..Default::default() }).unwrap();
     let out = dir.join("preds.jsonl");
-    let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4 };
+    let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4, known_joints: false };
     let stats = lift_dataset(&lifter, &run, || {}).unwrap();
     // The broken frame fails; a tiny untrained model may fail others too, but every frame
     // gets its line.

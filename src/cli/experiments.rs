@@ -22,6 +22,9 @@ pub enum Experiments {
     /// Lifting targets: exact and noisy 2D, single-frame and online, with and without
     /// refinement, all keypoints and the 7 DREAM ones, beside the oracle floor.
     Targets(TargetsArgs),
+    /// The paper's lifting ablations (regression baseline, NCCS, samplers, candidates,
+    /// known joints) on our data, with its figures for reference: docs/results-lift.md.
+    Lift(super::experiments_lift::LiftExpArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -62,6 +65,7 @@ pub struct TargetsArgs {
 pub fn run(e: Experiments) -> Result<()> {
     match e {
         Experiments::Targets(a) => targets(a),
+        Experiments::Lift(a) => super::experiments_lift::run(a),
     }
 }
 
@@ -101,7 +105,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
                         let lifter = Lifter::new(&robot, &models, opts)?;
                         let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
                         let out = a.work_dir.join(format!("{name}.jsonl"));
-                        let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64 };
+                        let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false };
                         let stats = lift_dataset(&lifter, &run, || {})?;
                         let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
                         let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, if refine { "+ refine" } else { "(paper pipeline, no refine)" });

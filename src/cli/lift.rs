@@ -7,7 +7,7 @@ use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
 use robokeygen::lift::oracle::oracle_floor;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
-use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode};
+use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -29,6 +29,15 @@ pub struct LiftArgs {
     /// The paper's pipeline: no reprojection refinement.
     #[arg(long)]
     pub no_refine: bool,
+    /// Sampler: DDIM (fixed grid of --steps) or the probability-flow ODE (adaptive
+    /// Dormand-Prince, CPU only).
+    #[arg(long, value_enum, default_value = "ddim")]
+    pub sampler: SamplerArg,
+    /// ODE tolerances (relative, absolute).
+    #[arg(long, default_value_t = 1e-3)]
+    pub ode_rtol: f64,
+    #[arg(long, default_value_t = 1e-3)]
+    pub ode_atol: f64,
     /// DDIM eta (1 = stochastic, 0 = deterministic).
     #[arg(long, default_value_t = 1.0)]
     pub eta: f64,
@@ -66,6 +75,17 @@ pub struct LiftArgs {
     /// Weights folder (lift.* and angles.*); default: the shipped Panda weights.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// The regression baseline (regress.* in this folder, e.g. weights/panda-regress) in
+    /// place of the diffusion sampler; the angle network and fitting stay.
+    #[arg(long)]
+    pub regressor: Option<PathBuf>,
+    /// The optimisation-only baseline instead of lifting: the refinement solver from this
+    /// many random starts, the lowest reprojection error kept.
+    #[arg(long, default_value_t = 0)]
+    pub opt_starts: usize,
+    /// Take the joint angles from the dataset (sim_state.joints) and estimate the pose alone.
+    #[arg(long)]
+    pub joints_from_dataset: bool,
     /// Length unit of the dataset's locations (DREAM's synthetic sets are in cm).
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
@@ -73,12 +93,27 @@ pub struct LiftArgs {
     pub robot: RobotArgs,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SamplerArg {
+    Ddim,
+    Ode,
+}
+
 pub fn lift(a: LiftArgs) -> Result<()> {
+    let sampler = match a.sampler {
+        SamplerArg::Ddim => Sampler::Ddim,
+        SamplerArg::Ode if a.ode_rtol > 0.0 && a.ode_atol > 0.0 => Sampler::Ode { rtol: a.ode_rtol, atol: a.ode_atol },
+        SamplerArg::Ode => anyhow::bail!("--ode-rtol / --ode-atol: expected numbers > 0"),
+    };
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
-    let models = LiftModels::load_on(&weights, &robot, a.backend)?;
+    let mut models = LiftModels::load_on(&weights, &robot, a.backend)?;
+    if let Some(dir) = &a.regressor {
+        models = models.with_regressor(dir, &robot)?;
+    }
     let opts = LiftOptions {
         mode: a.mode,
+        sampler,
         k: a.k,
         steps: a.steps,
         eta: a.eta,
@@ -91,13 +126,14 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         sweep_rounds: a.sweep_rounds,
         relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,
+        opt_starts: a.opt_starts,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;
     let mask = point_mask(&robot, &a.keypoints)?;
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("lift [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
-    let run = DatasetRun { dataset: &a.dataset, out: &a.out, units: a.units, mask: &mask, batch: a.batch };
+    let run = DatasetRun { dataset: &a.dataset, out: &a.out, units: a.units, mask: &mask, batch: a.batch, known_joints: a.joints_from_dataset };
     let stats = lift_dataset(&lifter, &run, || bar.inc(1))?;
     bar.finish_and_clear();
     eprintln!("lift: {} frames, {} failed, {:.1} s -> {}", stats.frames, stats.failed, stats.wall_s, a.out.display());

@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod experiments;
+mod experiments_lift;
 mod lift;
 mod synth;
 mod train;
@@ -61,6 +62,8 @@ pub enum Cmd {
     TrainLift(train::TrainLiftArgs),
     /// Train the joint-angle network.
     TrainAngles(train::TrainAnglesArgs),
+    /// Train the regression baseline (Martinez et al. 2017) on the same sampled data.
+    TrainRegress(train::TrainRegressArgs),
     /// Sample 2D-3D keypoint sequences and write them as DREAM folders.
     SynthKeypoints(synth::SynthKeypointsArgs),
     /// Lift the 2D keypoints of a DREAM folder to robot pose and joint angles.
@@ -79,6 +82,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::TrainLift(a) => train::train_lift(a),
         Cmd::TrainAngles(a) => train::train_angles(a),
+        Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),

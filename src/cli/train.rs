@@ -5,7 +5,10 @@ use anyhow::Result;
 use robokeygen::data::synth::CameraRig;
 use robokeygen::diffusion::VpSchedule;
 use robokeygen::nn::angles::AngleNetConfig;
+use robokeygen::nn::cond::CondSpace;
+use robokeygen::nn::regress::RegressNetConfig;
 use robokeygen::nn::score::ScoreNetConfig;
+use robokeygen::train::regress::{train_regress as run_regress, RegressTraining};
 use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
 use robokeygen::train::batch::CondAugment;
 use robokeygen::train::lift::{train_lift as run_lift, LiftTraining};
@@ -75,9 +78,48 @@ pub struct TrainLiftArgs {
     pub blocks: usize,
     #[arg(long, default_value_t = 0.0)]
     pub dropout: f32,
+    #[command(flatten)]
+    pub data: LiftData,
+}
+
+/// What the lifting networks are trained on.
+#[derive(clap::Args, Debug)]
+pub struct LiftData {
     /// Max 2D training noise, pixels per 640 px of width.
     #[arg(long, default_value_t = 3.0)]
     pub noise_px: f64,
+    /// Training camera: a preset (e.g. train65, the paper's single camera) or `random`
+    /// (random intrinsics over horizontal FOV 50..100 deg, the shipped model).
+    #[arg(long, default_value = "random")]
+    pub camera: String,
+    /// Condition space: NCCS, or raw pixels divided by --pixel-scale (the paper's
+    /// "w/o NCCS" ablation).
+    #[arg(long, value_enum, default_value_t = CondArg::Nccs)]
+    pub cond: CondArg,
+    #[arg(long, default_value_t = 640.0)]
+    pub pixel_scale: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CondArg {
+    Nccs,
+    Pixels,
+}
+
+impl LiftData {
+    fn rig(&self) -> Result<CameraRig> {
+        CameraRig::from_camera_arg(&self.camera)
+    }
+    fn cond(&self) -> Result<CondSpace> {
+        match self.cond {
+            CondArg::Nccs => Ok(CondSpace::Nccs),
+            CondArg::Pixels if self.pixel_scale.is_finite() && self.pixel_scale > 0.0 => Ok(CondSpace::Pixels { scale: self.pixel_scale }),
+            CondArg::Pixels => anyhow::bail!("--pixel-scale {}: expected a number > 0", self.pixel_scale),
+        }
+    }
+    fn augment(&self) -> CondAugment {
+        CondAugment { noise_px_max: self.noise_px, ..Default::default() }
+    }
 }
 
 pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
@@ -86,8 +128,9 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
     let t = LiftTraining {
         arch,
         schedule: VpSchedule::default(),
-        rig: CameraRig::default(),
-        augment: CondAugment { noise_px_max: a.noise_px, ..Default::default() },
+        rig: a.data.rig()?,
+        augment: a.data.augment(),
+        cond: a.data.cond()?,
         opts: a.common.options(),
     };
     let cfg = run_lift(&robot, &t, &a.common.out)?;
@@ -112,5 +155,28 @@ pub fn train_angles(a: TrainAnglesArgs) -> Result<()> {
     let t = AngleTraining { arch, rig: CameraRig::default(), noise_m_max: a.noise_m, opts: a.common.options() };
     let cfg = run_angles(&robot, &t, &a.common.out)?;
     outln!("angles: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainRegressArgs {
+    #[command(flatten)]
+    pub common: CommonTrain,
+    #[arg(long, default_value_t = 1024)]
+    pub hidden: usize,
+    #[arg(long, default_value_t = 2)]
+    pub blocks: usize,
+    #[arg(long, default_value_t = 0.5)]
+    pub dropout: f32,
+    #[command(flatten)]
+    pub data: LiftData,
+}
+
+pub fn train_regress(a: TrainRegressArgs) -> Result<()> {
+    let robot = a.common.robot.load()?;
+    let arch = RegressNetConfig { points: robot.keypoints.len(), hidden: a.hidden, blocks: a.blocks, dropout: a.dropout };
+    let t = RegressTraining { arch, rig: a.data.rig()?, augment: a.data.augment(), cond: a.data.cond()?, opts: a.common.options() };
+    let cfg = run_regress(&robot, &t, &a.common.out)?;
+    outln!("regress: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
 }

@@ -2,9 +2,11 @@
 //! (single-frame from pure noise, online from the previous frame's estimate).
 
 mod ddim;
+mod ode;
 mod rng;
 mod schedule;
 
 pub use ddim::{ddim_sample, stream_id, DdimConfig, SampleInit};
+pub use ode::{ode_sample, OdeConfig, OdeStats};
 pub use rng::{philox4x32, NoiseStream};
 pub use schedule::VpSchedule;

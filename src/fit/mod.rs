@@ -6,11 +6,13 @@
 //! keypoints, Huber loss, optional prior toward the previous frame ([`refine()`]).
 
 pub mod ik;
+pub mod multistart;
 pub mod pose;
 pub mod refine;
 pub mod sweep;
 
 pub use ik::SequentialIk;
+pub use multistart::multistart;
 pub use pose::{fit_irls, fit_pose, fit_triplets, kabsch, PoseFitMethod, DEFAULT_POSE_FIT};
 pub use sweep::refine_with_sweeps;
 pub use refine::{refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};

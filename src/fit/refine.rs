@@ -63,11 +63,13 @@ pub struct RefineConfig {
     pub min_depth: f64,
     /// Initial damping, relative to the normal matrix's diagonal.
     pub lambda_init: f64,
+    /// Hold every joint at its initial value: the base pose alone is fitted (known joints).
+    pub fix_joints: bool,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, rel_tol: 1e-6, min_depth: 1e-3, lambda_init: 1e-3 }
+        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, rel_tol: 1e-6, min_depth: 1e-3, lambda_init: 1e-3, fix_joints: false }
     }
 }
 
@@ -535,7 +537,7 @@ pub fn refine(
         // Joints at a limit with the descent direction pointing out are held this step.
         for (d, &(lo, hi)) in p.limits.iter().enumerate() {
             let gd = w.g[6 + d];
-            w.held[d] = (q[d] <= lo && gd > 0.0) || (q[d] >= hi && gd < 0.0);
+            w.held[d] = cfg.fix_joints || (q[d] <= lo && gd > 0.0) || (q[d] >= hi && gd < 0.0);
         }
         let dmax = (0..np).map(|i| w.a[i * np + i]).fold(0.0f64, f64::max);
         let floor = if dmax > 0.0 { 1e-6 * dmax } else { 1.0 };

@@ -5,7 +5,7 @@ use super::FrameInput;
 use crate::camera::Intrinsics;
 use crate::data::dream::DreamFrame;
 use crate::robot::RobotModel;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 
 /// Which model points a run may use (e.g. only the metric/DREAM ones).
 pub fn point_mask(robot: &RobotModel, spec: &str) -> Result<Vec<bool>> {
@@ -26,6 +26,16 @@ pub fn point_mask(robot: &RobotModel, spec: &str) -> Result<Vec<bool>> {
     }
 }
 
+/// The frame's `sim_state.joints` in the robot's DOF order.
+pub fn frame_joints(robot: &RobotModel, frame: &DreamFrame, path: &std::path::Path) -> Result<Vec<f64>> {
+    robot
+        .chain
+        .dof_names()
+        .iter()
+        .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", path.display())))
+        .collect()
+}
+
 pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFrame, use_point: &[bool], id: u64) -> Result<FrameInput> {
     let uv = robot
         .keypoints
@@ -43,5 +53,5 @@ pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFra
         let names: Vec<&str> = robot.keypoints.points.iter().map(|p| p.names[0].as_str()).collect();
         bail!("objects[0].keypoints: none of the model's keypoints {names:?} has a projected_location");
     }
-    Ok(FrameInput { intrinsics: *intrinsics, uv, id })
+    Ok(FrameInput { intrinsics: *intrinsics, uv, id, joints: None })
 }

@@ -11,13 +11,13 @@ pub mod oracle;
 pub mod run;
 mod select;
 
-pub use input::{frame_input, point_mask};
+pub use input::{frame_input, frame_joints, point_mask};
 pub use models::{builtin_weights_dir, Backend, LiftModels};
 
 use crate::camera::Intrinsics;
-use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
-use crate::fit::{PoseFitMethod, SequentialIk, DEFAULT_POSE_FIT};
-use crate::nn::cond::condition_row;
+use crate::diffusion::{ddim_sample, ode_sample, DdimConfig, OdeConfig, SampleInit};
+use crate::fit::{multistart, Observation, PoseFitMethod, RefineConfig, SequentialIk, DEFAULT_POSE_FIT};
+use crate::nn::cond::condition_row_in;
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
 use candle_core::Tensor;
@@ -32,9 +32,19 @@ pub enum Mode {
     Online,
 }
 
+/// How the K candidates are drawn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sampler {
+    /// DDIM over a fixed time grid (the default; also on the GPU).
+    Ddim,
+    /// The probability-flow ODE with adaptive Dormand-Prince steps (CPU reference only).
+    Ode { rtol: f64, atol: f64 },
+}
+
 #[derive(Debug, Clone)]
 pub struct LiftOptions {
     pub mode: Mode,
+    pub sampler: Sampler,
     /// Candidates per frame.
     pub k: usize,
     /// DDIM steps from pure noise (single-frame mode, and the first frame online).
@@ -68,12 +78,16 @@ pub struct LiftOptions {
     pub fit3d_iters: usize,
     /// Final refinement's pull toward the candidates' mean (pixels per metre; 0 = off).
     pub anchor_px_per_m: f64,
+    /// The optimisation-only baseline instead of lifting: the refinement solver from this
+    /// many random starts (0 = off: lift).
+    pub opt_starts: usize,
 }
 
 impl Default for LiftOptions {
     fn default() -> Self {
         LiftOptions {
             mode: Mode::Single,
+            sampler: Sampler::Ddim,
             k: 30,
             steps: 20,
             eta: 1.0,
@@ -92,6 +106,7 @@ impl Default for LiftOptions {
             sweep_rounds: 2,
             select_px_per_m: 5.0,
             relock_px: 3.0,
+            opt_starts: 0,
         }
     }
 }
@@ -103,6 +118,8 @@ pub struct FrameInput {
     pub uv: Vec<Option<DVec2>>,
     /// Identity of the frame for its noise stream (e.g. its index in the dataset).
     pub id: u64,
+    /// Known joint angles (robot DOF order): only the base pose is estimated.
+    pub joints: Option<Vec<f64>>,
 }
 
 /// Milliseconds per stage for one frame (batch time shared evenly over its frames).
@@ -186,6 +203,11 @@ impl<'a> Lifter<'a> {
         if seen < 4 {
             bail!("only {seen} keypoints observed; at least 4 are needed");
         }
+        if let Some(q) = &f.joints {
+            if q.len() != self.robot.dof() || q.iter().any(|v| !v.is_finite()) {
+                bail!("known joints: expected {} finite angles, got {:?}", self.robot.dof(), q);
+            }
+        }
         Ok(())
     }
 
@@ -193,6 +215,9 @@ impl<'a> Lifter<'a> {
     /// or in single-frame mode). A frame with bad input gets its own error; the rest go on.
     pub fn lift(&self, frames: &[FrameInput], prev: &[Option<TrackState>]) -> Vec<Result<Lifted>> {
         assert_eq!(frames.len(), prev.len(), "one track state per frame");
+        if self.opts.opt_starts > 0 {
+            return frames.iter().map(|f| self.check(f).and_then(|_| self.optimise_only(f))).collect();
+        }
         let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
         // Frames that start from noise and frames that start from their previous estimate
         // run as two batches (different time grids).
@@ -262,14 +287,18 @@ impl<'a> Lifter<'a> {
     fn lift_group(&self, frames: &[FrameInput], prev: &[Option<TrackState>], idx: &[usize], warm: bool) -> Result<Vec<Result<Lifted>>> {
         let m = self.models;
         let n = self.robot.keypoints.len();
-        let (k, f) = (self.opts.k, idx.len());
+        let f = idx.len();
+        let k = if m.regress.is_some() { 1 } else { self.opts.k };
         let dev = &m.device;
-        let norm = m.lift_cfg.norm();
+        let (norm, space) = match &m.regress {
+            Some((_, rc)) => (rc.norm(), rc.cond),
+            None => (m.lift_cfg.norm(), m.lift_cfg.cond),
+        };
         // --- sampler
         let t0 = Instant::now();
         let mut cond = Vec::with_capacity(f * 3 * n);
         for &i in idx {
-            condition_row(&frames[i].intrinsics, &frames[i].uv, &mut cond);
+            condition_row_in(space, &frames[i].intrinsics, &frames[i].uv, &mut cond);
         }
         let ids: Vec<u64> = idx.iter().map(|&i| frames[i].id).collect();
         let (steps, t_start) = if warm { (self.opts.online_steps, self.opts.online_t) } else { (self.opts.steps, 1.0) };
@@ -287,16 +316,31 @@ impl<'a> Lifter<'a> {
             }
             x
         });
-        let xs: Vec<f32> = match &m.gpu {
-            Some(gpu) => gpu.sample(&cond, &ids, init.as_deref(), &cfg, &m.lift_cfg.schedule)?,
-            None => {
+        // Network evaluations per candidate, per frame of the group.
+        let mut nfe: Vec<usize> = vec![steps; f];
+        let xs: Vec<f32> = match (&m.regress, self.opts.sampler, &m.gpu) {
+            (Some((net, _)), _, _) => {
+                nfe = vec![1; f];
+                net.forward(&Tensor::from_vec(cond, (f, 3 * n), dev)?, false)?.flatten_all()?.to_vec1()?
+            }
+            (None, Sampler::Ddim, Some(gpu)) => gpu.sample(&cond, &ids, init.as_deref(), &cfg, &m.lift_cfg.schedule)?,
+            (None, sampler, _) => {
                 let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
                 let init_t = init.map(|x| Tensor::from_vec(x, (f * k, 3 * n), dev)).transpose()?;
                 let start = match &init_t {
                     Some(t) => SampleInit::From(t),
                     None => SampleInit::Noise,
                 };
-                ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &cfg, &ids)?.flatten_all()?.to_vec1()?
+                let x = match sampler {
+                    Sampler::Ddim => ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &cfg, &ids)?,
+                    Sampler::Ode { rtol, atol } => {
+                        let oc = OdeConfig { rtol, atol, k, t_start, seed: self.opts.seed, ..Default::default() };
+                        let (x, st) = ode_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &oc, &ids)?;
+                        nfe = st.nfe_per_frame;
+                        x
+                    }
+                };
+                x.flatten_all()?.to_vec1()?
             }
         };
         let sampler_ms = t0.elapsed().as_secs_f64() * 1e3 / f as f64;
@@ -313,12 +357,34 @@ impl<'a> Lifter<'a> {
             let r = select::finish(self, &frames[i], &cands[fi], &hyps[fi], &qs[fi], prev_state).map(|mut l| {
                 l.ms.sampler = sampler_ms;
                 l.ms.angles = angles_ms;
-                l.nfe = steps * k;
+                l.nfe = nfe[fi] * k;
                 l
             });
             results.push(r);
         }
         Ok(results)
+    }
+}
+
+impl Lifter<'_> {
+    /// The optimisation-only baseline on one frame (its random starts seeded by the frame id).
+    fn optimise_only(&self, f: &FrameInput) -> Result<Lifted> {
+        use rand::SeedableRng;
+        let t0 = Instant::now();
+        let obs = Observation { intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
+        let cfg = RefineConfig { huber_px: self.opts.huber_px, ..Default::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let r = multistart(self.robot, &obs, self.opts.opt_starts, &cfg, &mut rng)?;
+        let all = self.robot.model_points_cam(&r.pose, &r.q);
+        Ok(Lifted {
+            pose: r.pose,
+            metric_cam: self.robot.keypoints.metric.iter().map(|&i| all[i]).collect(),
+            q: r.q,
+            spread_m: 0.0,
+            residual_px: r.rms_px,
+            nfe: 0,
+            ms: StageTimes { refine: t0.elapsed().as_secs_f64() * 1e3, ..Default::default() },
+        })
     }
 }
 

@@ -1,8 +1,9 @@
 //! The trained lifting models of one robot, loaded from a weights folder.
 
 use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
+use crate::nn::regress::RegressNet;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
-use crate::nn::weights::{load_into, paths, read_config, AngleConfig, LiftConfig};
+use crate::nn::weights::{load_into, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
 use candle_core::{DType, Device};
@@ -30,6 +31,9 @@ pub struct LiftModels {
     pub angle_cfg: AngleConfig,
     pub angle_frame: AngleFrame,
     pub device: Device,
+    /// The regression baseline, when it replaces the diffusion sampler (one answer per
+    /// frame instead of K candidates; the angle network and fitting behind it unchanged).
+    pub regress: Option<(RegressNet, RegressConfig)>,
 }
 
 /// The shipped weights of the built-in Panda.
@@ -54,17 +58,24 @@ impl LiftModels {
             norm_mean: [0.0, 0.0, 2.0],
             norm_std: [0.2, 0.2, 0.6],
             schedule: Default::default(),
+            cond: Default::default(),
             training: Default::default(),
         };
         let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
-        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
     /// that they were made for `robot`'s keypoints and joints.
     pub fn load(dir: &Path, robot: &RobotModel) -> Result<LiftModels> {
+        Self::load_mixed(dir, dir, robot)
+    }
+
+    /// The score network of `lift_dir` with the angle network of `angles_dir` (models
+    /// trained for an ablation share the shipped angle network).
+    pub fn load_mixed(lift_dir: &Path, angles_dir: &Path, robot: &RobotModel) -> Result<LiftModels> {
         let device = Device::Cpu;
-        let (lj, ls) = paths(dir, "lift");
+        let (lj, ls) = paths(lift_dir, "lift");
         let lift_cfg: LiftConfig = read_config(&lj)?;
         let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
         if lift_cfg.points != names || lift_cfg.arch.points != names.len() {
@@ -79,7 +90,7 @@ impl LiftModels {
         let vm = VarMap::new();
         let score = ScoreNet::new(&lift_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &ls)?;
-        let (aj, as_) = paths(dir, "angles");
+        let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
         if angle_cfg.points != names || angle_cfg.arch.points != names.len() {
             bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", aj.display(), angle_cfg.points, names);
@@ -90,7 +101,27 @@ impl LiftModels {
         let vm = VarMap::new();
         let angles = AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &as_)?;
-        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device })
+        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+    }
+
+    /// Puts the regression baseline of `dir/regress.{json,safetensors}` in the sampler's
+    /// place.
+    pub fn with_regressor(mut self, dir: &Path, robot: &RobotModel) -> Result<LiftModels> {
+        let (rj, rs) = paths(dir, "regress");
+        let cfg: RegressConfig = read_config(&rj)?;
+        let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
+        if cfg.points != names || cfg.arch.points != names.len() {
+            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", rj.display(), cfg.points, names);
+        }
+        if cfg.norm_std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            bail!("{}: norm_std: expected three finite numbers > 0", rj.display());
+        }
+        let vm = VarMap::new();
+        let net = RegressNet::new(&cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &self.device))?;
+        load_into(&vm, &rs)?;
+        self.regress = Some((net, cfg));
+        self.gpu = None;
+        Ok(self)
     }
 
     /// Loads as [`LiftModels::load`] and puts the sampler on the chosen backend.

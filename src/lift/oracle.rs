@@ -2,7 +2,7 @@
 //! on the same 2D keypoints. Its ADD is the accuracy the 2D noise leaves to any method
 //! that minimises reprojection error; every results table shows it beside our rows.
 
-use super::frame_input;
+use super::{frame_input, frame_joints};
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::fit::{refine, Observation, RefineConfig};
 use crate::robot::RobotModel;
@@ -18,12 +18,7 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
         let add = (|| -> Result<f64> {
             let frame = read_frame(&fr.path, units)?;
             let pose = frame.pose().with_context(|| format!("{}: objects[0]: the oracle needs location and quaternion_xyzw", fr.path.display()))?;
-            let q = robot
-                .chain
-                .dof_names()
-                .iter()
-                .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", fr.path.display())))
-                .collect::<Result<Vec<f64>>>()?;
+            let q = frame_joints(robot, &frame, &fr.path)?;
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
             let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
             let r = refine(robot, &obs, pose, &q, None, &cfg)?;

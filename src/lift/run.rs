@@ -1,7 +1,7 @@
 //! Lifting a whole DREAM folder: frames in batches (single-frame) or in order per folder
 //! (online), one prediction line per frame, failures recorded and skipped.
 
-use super::{frame_input, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
+use super::{frame_input, frame_joints, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
 use crate::data::preds::{Prediction, PredictionWriter};
 use crate::robot::RobotModel;
@@ -17,6 +17,8 @@ pub struct DatasetRun<'a> {
     pub mask: &'a [bool],
     /// Frames per batch in single-frame mode.
     pub batch: usize,
+    /// Take the joint angles from the dataset (`sim_state.joints`): only the pose is estimated.
+    pub known_joints: bool,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -51,7 +53,11 @@ pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>) -> Pr
 
 fn read_input(robot: &RobotModel, seq: &Sequence, fr: &FrameRef, run: &DatasetRun, id: u64) -> Result<FrameInput> {
     let frame = read_frame(&fr.path, run.units)?;
-    frame_input(robot, &seq.intrinsics, &frame, run.mask, id).with_context(|| fr.path.display().to_string())
+    let mut input = frame_input(robot, &seq.intrinsics, &frame, run.mask, id).with_context(|| fr.path.display().to_string())?;
+    if run.known_joints {
+        input.joints = Some(frame_joints(robot, &frame, &fr.path)?);
+    }
+    Ok(input)
 }
 
 /// Lifts every frame of the dataset; lines stream into `OUT.partial` (flushed per line) and

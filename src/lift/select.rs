@@ -6,6 +6,7 @@
 //! joint sweeps, and online mode then pulls it toward the previous frame.
 
 use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
+use crate::fit::multistart::place;
 use crate::fit::{fit_pose, refine, refine_with_sweeps, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};
 use crate::camera::Intrinsics;
 use crate::lift::LiftModels;
@@ -79,7 +80,8 @@ fn cost3d(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
 
 /// The paper's fit (angle network + rigid fit), and with refinement also the closed-form
 /// sequential IK, each then fitted to the hypothesis' 3D points by LM; the better kept.
-fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], valid: &[bool]) -> Option<(DAffine3, Vec<f64>)> {
+/// With known joints, only the rigid fit and the pose-only LM.
+fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], valid: &[bool], known: bool) -> Option<(DAffine3, Vec<f64>)> {
     let robot = l.robot;
     let net = fit_pose(l.opts.fit, &robot.model_points_base(q_net), x, valid).map(|p| (p, q_net.to_vec()));
     if !l.opts.refine {
@@ -88,9 +90,9 @@ fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], val
     let none = vec![None; robot.keypoints.len()];
     let obs3 = Observation { intrinsics: intr, uv: &none, anchor: Some(Anchor3d { points: x, w_px_per_m: 1000.0 }) };
     // Only a start for the 2D refinement: a few iterations reach its basin.
-    let cfg = RefineConfig { max_iters: l.opts.fit3d_iters, rel_tol: 1e-4, ..Default::default() };
-    let starts = [net, l.ik.solve(robot, x, q_net)];
-    starts
+    let cfg = RefineConfig { max_iters: l.opts.fit3d_iters, rel_tol: 1e-4, fix_joints: known, ..Default::default() };
+    let ik = if known { None } else { l.ik.solve(robot, x, q_net) };
+    [net, ik]
         .into_iter()
         .flatten()
         .map(|(p, q)| match refine(robot, &obs3, p, &q, None, &cfg) {
@@ -105,11 +107,20 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
     let obs = Observation { intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
     let t0 = Instant::now();
     let valid = vec![true; robot.keypoints.len()];
+    let known = frame.joints.as_ref();
     // (pose, q, initial reprojection rms)
     let mut fitted: Vec<(DAffine3, Vec<f64>, f64)> = Vec::new();
     for (h, q) in hyps.iter().zip(qs) {
-        if let Some((pose, q)) = fit_hypothesis(l, &frame.intrinsics, h, q, &valid) {
-            let rms = reprojection_rms(robot, &obs, pose, &q);
+        let q = known.unwrap_or(q);
+        if let Some((mut pose, q)) = fit_hypothesis(l, &frame.intrinsics, h, q, &valid, known.is_some()) {
+            let mut rms = reprojection_rms(robot, &obs, pose, &q);
+            // A fit that puts keypoints behind the camera (badly lifted depth) keeps its
+            // rotation and joints and is moved in front, to the observed image extent.
+            if !rms.is_finite() {
+                if let Some(p) = place(robot, &obs, pose.matrix3, &q) {
+                    (pose, rms) = (p, reprojection_rms(robot, &obs, p, &q));
+                }
+            }
             fitted.push((pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
         }
     }
@@ -123,11 +134,12 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         fitted.swap_remove(0)
     } else {
         if let Some(p) = prev {
-            let rms = reprojection_rms(robot, &obs, p.pose, &p.q);
-            fitted.push((p.pose, p.q.clone(), if rms.is_finite() { rms } else { f64::INFINITY }));
+            let q = known.unwrap_or(&p.q).clone();
+            let rms = reprojection_rms(robot, &obs, p.pose, &q);
+            fitted.push((p.pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
         }
         fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
-        let cfg = RefineConfig { huber_px: l.opts.huber_px, ..Default::default() };
+        let cfg = RefineConfig { huber_px: l.opts.huber_px, fix_joints: known.is_some(), ..Default::default() };
         let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
         let obs = Observation { anchor, ..obs };
         // Reprojection error first; among answers that explain the 2D equally well (few
@@ -143,7 +155,8 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             }
         }
         let best = match best.map(|b| b.1) {
-            Some(b) if l.opts.sweep_rounds > 0 => {
+            // Sweeps move joints: not with known joints.
+            Some(b) if l.opts.sweep_rounds > 0 && known.is_none() => {
                 let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score, &l.ik)?;
                 (b.pose, b.q, b.rms_px)
             }

@@ -6,5 +6,6 @@ pub mod angles;
 pub mod cond;
 pub mod layers;
 pub mod norm;
+pub mod regress;
 pub mod score;
 pub mod weights;

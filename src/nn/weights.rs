@@ -35,6 +35,9 @@ pub struct LiftConfig {
     pub norm_mean: [f64; 3],
     pub norm_std: [f64; 3],
     pub schedule: VpSchedule,
+    /// The 2D space of the condition (absent in older files: NCCS).
+    #[serde(default)]
+    pub cond: super::cond::CondSpace,
     pub training: TrainRecord,
 }
 
@@ -46,6 +49,26 @@ pub struct AngleConfig {
     pub joints: Vec<String>,
     pub arch: AngleNetConfig,
     pub training: TrainRecord,
+}
+
+/// The regression baseline's file (`regress.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegressConfig {
+    pub kind: String,
+    pub points: Vec<Vec<String>>,
+    pub arch: super::regress::RegressNetConfig,
+    pub norm_mean: [f64; 3],
+    pub norm_std: [f64; 3],
+    #[serde(default)]
+    pub cond: super::cond::CondSpace,
+    pub training: TrainRecord,
+}
+
+impl RegressConfig {
+    pub fn norm(&self) -> super::norm::PointNorm {
+        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
+    }
 }
 
 impl LiftConfig {

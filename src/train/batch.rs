@@ -1,7 +1,7 @@
 //! Training batches drawn fresh from the synthetic sampler.
 
 use crate::data::synth::{sample_view, CameraRig, View};
-use crate::nn::cond::condition_row;
+use crate::nn::cond::{condition_row_in, CondSpace};
 use crate::nn::norm::PointNorm;
 use crate::robot::RobotModel;
 use anyhow::Result;
@@ -66,6 +66,7 @@ pub fn lift_batch<R: Rng>(
     rig: &CameraRig,
     aug: &CondAugment,
     norm: &PointNorm,
+    space: CondSpace,
     batch: usize,
     rng: &mut R,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
@@ -75,7 +76,7 @@ pub fn lift_batch<R: Rng>(
         let v = sample_view(robot, rig, rng)?;
         norm.normalise(&v.points_cam, &mut x0);
         let uv = corrupt_uv(&v, robot, aug, rng);
-        condition_row(&v.intrinsics, &uv, &mut cond);
+        condition_row_in(space, &v.intrinsics, &uv, &mut cond);
     }
     Ok((x0, cond))
 }

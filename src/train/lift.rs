@@ -5,6 +5,7 @@ use super::batch::{lift_batch, point_stats, CondAugment};
 use super::loop_::{train, TrainOptions};
 use crate::data::synth::CameraRig;
 use crate::diffusion::VpSchedule;
+use crate::nn::cond::CondSpace;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, LiftConfig};
 use crate::robot::RobotModel;
@@ -19,6 +20,8 @@ pub struct LiftTraining {
     pub schedule: VpSchedule,
     pub rig: CameraRig,
     pub augment: CondAugment,
+    /// The 2D space of the condition (NCCS unless ablating it).
+    pub cond: CondSpace,
     pub opts: TrainOptions,
 }
 
@@ -34,7 +37,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     let b = t.opts.batch;
     let sched = t.schedule;
     let outcome = train(&varmap, "lift", &t.opts, |_, rng| {
-        let (x0, cond) = lift_batch(robot, &t.rig, &t.augment, &norm, b, rng)?;
+        let (x0, cond) = lift_batch(robot, &t.rig, &t.augment, &norm, t.cond, b, rng)?;
         let x0 = Tensor::from_vec(x0, (b, n3), &dev)?;
         let cond = Tensor::from_vec(cond, (b, n3), &dev)?;
         let ts: Vec<f32> = (0..b).map(|_| rng.random_range(sched.t_eps..1.0) as f32).collect();
@@ -62,6 +65,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
         norm_mean: norm.mean,
         norm_std: norm.std,
         schedule: sched,
+        cond: t.cond,
         training: outcome.record,
     };
     let (pj, ps) = paths(out_dir, "lift");

@@ -5,5 +5,6 @@ pub mod angles;
 pub mod batch;
 pub mod lift;
 mod loop_;
+pub mod regress;
 
 pub use loop_::TrainOptions;

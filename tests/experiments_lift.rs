@@ -1,0 +1,72 @@
+//! `robokeygen experiments lift` on a tiny configuration (a few frames, networks trained for
+//! two steps), so that the command behind docs/results-lift.md cannot rot. Also the three
+//! training commands it needs, and `lift` with the baselines' flags.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+fn robokeygen(args: &[&str]) {
+    let out = Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).output().expect("runs");
+    assert!(out.status.success(), "robokeygen {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn experiments_lift_tiny_writes_every_table_and_plot() {
+    let dir = common::scratch("experiments-lift", "tiny");
+    let tiny = ["--steps", "2", "--batch", "16", "--hidden", "32", "--ckpt-every", "1"];
+    let reg = dir.join("regress");
+    robokeygen(&[&["train-regress", "--out", s(&reg), "--work-dir", s(&dir.join("w-reg"))][..], &tiny].concat());
+    let nccs = dir.join("nccs");
+    robokeygen(&[&["train-lift", "--camera", "train65", "--time-dim", "16", "--out", s(&nccs), "--work-dir", s(&dir.join("w-n"))][..], &tiny].concat());
+    let pix = dir.join("pixels");
+    robokeygen(&[&["train-lift", "--camera", "train65", "--cond", "pixels", "--time-dim", "16", "--out", s(&pix), "--work-dir", s(&dir.join("w-p"))][..], &tiny].concat());
+    let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pix.join("lift.json")).unwrap()).unwrap();
+    assert_eq!(cfg["cond"]["space"], "pixels", "the raw-pixel model records its condition space");
+
+    let out = dir.join("docs/results-lift.md");
+    robokeygen(&[
+        "experiments", "lift", "--out", s(&out), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--k", "2", "--steps", "2",
+        "--ks", "1,2", "--starts", "1,2", "--ode-rtol", "1e-2", "--ode-atol", "1e-2",
+        "--regressor", s(&reg), "--single-nccs", s(&nccs), "--single-pixels", s(&pix),
+    ]);
+    let md = std::fs::read_to_string(&out).unwrap();
+    for section in ["## A.", "## B.", "## C.", "## D.", "## E.", "## Targets"] {
+        assert!(md.contains(section), "report lacks {section}:\n{md}");
+    }
+    for row in ["regression + refine", "optimisation only, R = 2", "w/o NCCS (raw pixels) + refine", "ODE (Dormand-Prince), online", "K = 2", "known joints, online", "*paper: regression*"] {
+        assert!(md.contains(row), "report lacks the row {row:?}");
+    }
+    let js: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
+    let rows = js["rows"].as_array().unwrap();
+    let measured: Vec<_> = rows.iter().filter(|r| r["paper"] == false).collect();
+    // A: 2 cams x 2 conds x (oracle + 4 + 2 starts) = 28; B: 4 cams x 4 = 16; C: 4; D: 2; E: 9.
+    assert_eq!(measured.len(), 28 + 16 + 4 + 2 + 9, "one row per configuration");
+    for r in &measured {
+        assert_eq!(r["frames"], 4, "every measured row covers the 4 test frames: {r}");
+        let auc = r["auc"].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&auc), "AUC in range: {r}");
+    }
+    for png in ["results-lift-k.png", "results-lift-add.png"] {
+        let img = image::open(dir.join("docs").join(png)).unwrap();
+        assert_eq!((img.width(), img.height()), (900, 560));
+    }
+}
+
+#[test]
+fn lift_baseline_flags_run_on_a_dataset() {
+    let dir = common::scratch("experiments-lift", "flags");
+    let ds = dir.join("ds");
+    robokeygen(&["synth-keypoints", "--camera", "rs70", "--frames", "3", "--seq-len", "3", "--seed", "9", "--out", s(&ds)]);
+    for extra in [&["--joints-from-dataset"][..], &["--opt-starts", "3"], &["--sampler", "ode", "--ode-rtol", "1e-2", "--ode-atol", "1e-2"]] {
+        let preds = dir.join("p.jsonl");
+        robokeygen(&[&["lift", s(&ds), "--out", s(&preds), "--k", "2", "--steps", "2"][..], extra].concat());
+        let text = std::fs::read_to_string(&preds).unwrap();
+        assert_eq!(text.lines().filter(|l| l.contains("\"ok\":true")).count(), 3, "{extra:?}: every frame answered:\n{text}");
+    }
+}
