@@ -163,6 +163,7 @@ fn a_frame_does_not_depend_on_its_batch() {
     let (alone, sa) = run(&net, &[7], &c);
     let k3n = c.k * 3 * POINTS;
     let d = max_diff(&both[k3n..], &alone);
+    eprintln!("frame 7 alone vs with frame 3: max diff {d:e}");
     assert!(d < 1e-4, "frame 7 differs by {d} between batches");
     assert_eq!(sb.nfe_per_frame[1], sa.nfe_per_frame[0]);
 }
@@ -208,4 +209,17 @@ fn bad_settings_are_clear_errors() {
     assert!(e.contains("t_end"), "{e}");
     let e = ode_sample(&net, &sched, &cond(&frames), SampleInit::Noise, &cfg(1e-3), &[0, 1]).unwrap_err().to_string();
     assert!(e.contains("frame ids"), "{e}");
+}
+
+/// Figures for reports: `cargo test --release --test ode figures -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn figures() {
+    let net = net();
+    let frames: Vec<u64> = (0..4).collect();
+    for tol in [1e-2, 1e-3, 1e-4, 1e-5] {
+        let c = OdeConfig { rtol: tol, atol: tol, max_steps: 20_000, ..Default::default() };
+        let (_, st) = run(&net, &frames, &c);
+        eprintln!("k {} tol {tol:e}: NFE per frame {:?}, accepted {:?}, rejected {:?}", c.k, st.nfe_per_frame, st.accepted, st.rejected);
+    }
 }

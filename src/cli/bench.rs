@@ -28,7 +28,7 @@ pub struct BenchLiftArgs {
     /// DDIM steps single-frame (default: 20 shipped, 50 paper).
     #[arg(long)]
     pub steps: Option<usize>,
-    #[arg(long, value_delimiter = ',', default_value = "1,64")]
+    #[arg(long, value_delimiter = ',', default_value = "1,16,256")]
     pub batches: Vec<usize>,
     /// Timed repetitions per setting (after one warm-up).
     #[arg(long, default_value_t = 3)]
@@ -49,11 +49,10 @@ fn run_lift_bench(a: BenchLiftArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let (models, steps) = match a.arch.as_str() {
         "shipped" => (LiftModels::load_on(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot, a.backend)?, a.steps.unwrap_or(20)),
-        "paper" if a.backend != Backend::Cpu => bail!("--arch paper runs on --backend cpu only so far"),
         "paper" => {
             let arch = ScoreNetConfig::paper(robot.keypoints.len());
             let angles = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] };
-            (LiftModels::random(&robot, arch, angles)?, a.steps.unwrap_or(50))
+            (LiftModels::random_on(&robot, arch, angles, a.backend)?, a.steps.unwrap_or(50))
         }
         other => bail!("--arch {other:?}: expected shipped or paper"),
     };

@@ -228,6 +228,7 @@ impl Ctx<'_> {
 const GEN: &str = "generation (ours: DDIM + refine)";
 const GEN_PAPER: &str = "generation, paper pipeline (no refine)";
 const REG: &str = "regression + refine";
+const DDIM_ONLINE_2: &str = "DDIM, online, 2 steps";
 const REG_PAPER: &str = "regression, paper pipeline (no refine)";
 
 fn opt_name(r: usize) -> String {
@@ -288,6 +289,7 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
             cx.run("C", &ts, &m, &shipped, LiftOptions { sampler, mode, ..base.clone() }, false)?;
         }
     }
+    cx.run("C", &ts, DDIM_ONLINE_2, &shipped, LiftOptions { mode: Mode::Online, online_steps: 2, ..base.clone() }, false)?;
     for (cam, rows) in [("RealSense-Franka", [(64.85, 0.032, 0.037, 1.0), (67.00, 0.027, 0.035, 12.0), (73.94, 0.021, 0.027, 14.0), (72.93, 0.022, 0.028, 18.0)]), ("AzureKinect-Franka", [(62.61, 0.029, 0.047, 1.0), (60.72, 0.030, 0.049, 12.0), (62.90, 0.029, 0.044, 14.0), (63.33, 0.028, 0.045, 18.0)])] {
         for (v, m) in rows.iter().zip(["ODE, single-frame", "DDIM, single-frame", "ODE, online", "DDIM, online"]) {
             let mut r = Row::paper("C", cam, "their detector's 2D", m, v.0, v.1, v.2);
@@ -439,10 +441,11 @@ fn write_report(cx: &Ctx, shipped: &LiftModels, plots: &[PathBuf; 2]) -> Result<
             writeln!(md, "| {cam}: without NCCS (report) | {:.2} (paper pipeline), {:.2} (+ refine) | report |", r.auc, cx.find("B", cam, false, "w/o NCCS (raw pixels) + refine").map(|r| r.auc).unwrap_or(f64::NAN))?;
         }
     }
-    if let (Some(s), Some(o)) = (cx.find("C", "rs70", true, "DDIM, single-frame"), cx.find("C", "rs70", true, "DDIM, online")) {
-        let (ns, no) = (s.nfe_per_frame.unwrap_or(f64::NAN), o.nfe_per_frame.unwrap_or(f64::NAN));
-        check(&mut md, "online DDIM AUC >= single-frame DDIM".into(), format!("{:.2} vs {:.2}", o.auc, s.auc), o.auc >= s.auc)?;
-        check(&mut md, "online DDIM NFE/frame <= 1/5 of single-frame".into(), format!("{no:.1} vs {ns:.1}"), no <= ns / 5.0)?;
+    for online in ["DDIM, online", DDIM_ONLINE_2] {
+        if let (Some(s), Some(o)) = (cx.find("C", "rs70", true, "DDIM, single-frame"), cx.find("C", "rs70", true, online)) {
+            let (ns, no) = (s.nfe_per_frame.unwrap_or(f64::NAN), o.nfe_per_frame.unwrap_or(f64::NAN));
+            check(&mut md, format!("{online}: AUC >= single-frame DDIM at NFE/frame <= 1/5 of it"), format!("AUC {:.2} vs {:.2}, NFE {no:.1} vs {ns:.1}", o.auc, s.auc), o.auc >= s.auc && no <= ns / 5.0)?;
+        }
     }
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": cx.rows.iter().map(|r| { let mut r = r.clone(); r.adds.clear(); r }).collect::<Vec<_>>()});

@@ -318,15 +318,39 @@ mod tests {
     }
 
     #[test]
+    fn tableau_is_consistent_and_of_orders_5_and_4() {
+        for s in 0..7 {
+            assert!((A[s].iter().sum::<f64>() - C[s]).abs() < 1e-13, "row {s} sum");
+        }
+        // quadrature conditions sum b c^q = 1 / (q + 1): q <= 4 for b5, q <= 3 for b4 = b5 - E
+        let b5 = A[6].iter().copied().chain([0.0]).collect::<Vec<_>>();
+        let b4: Vec<f64> = b5.iter().zip(E).map(|(b, e)| b - e).collect();
+        for (b, order) in [(&b5, 5), (&b4, 4)] {
+            for q in 0..order {
+                let v: f64 = (0..7).map(|i| b[i] * C[i].powi(q as i32)).sum();
+                assert!((v - 1.0 / (q + 1) as f64).abs() < 1e-13, "order {order}, q {q}: {v}");
+            }
+        }
+        // sum b a c = 1/6 for both
+        for b in [&b5, &b4] {
+            let v: f64 = (0..7).map(|i| b[i] * (0..6).map(|j| A[i][j] * C[j]).sum::<f64>()).sum();
+            assert!((v - 1.0 / 6.0).abs() < 1e-13, "{v}");
+        }
+    }
+
+    #[test]
     fn dopri5_solves_exponential_decay_both_directions() {
         for (t0, t1) in [(0.0, 2.0), (2.0, 0.5)] {
             let lams = [1.0, 7.0];
-            for (tol, bound) in [(1e-4, 1e-3), (1e-9, 1e-7)] {
+            for tol in [1e-4, 1e-9] {
                 let (ys, _) = decay(&lams, t0, t1, tol);
                 for (y, l) in ys.iter().zip(lams) {
                     let g = (-l * (t1 - t0)).exp();
-                    let err = ((y[0] - g).abs()).max((y[1] + 2.0 * g).abs() / 2.0) / g.max(1e-300);
-                    assert!(err < bound, "t0 {t0} t1 {t1} tol {tol} lambda {l}: rel err {err}");
+                    for (y, exact) in y.iter().zip([g, -2.0 * g]) {
+                        // global error within a few times the mixed tolerance
+                        let bound = 10.0 * tol * (1.0 + exact.abs());
+                        assert!((y - exact).abs() < bound, "t0 {t0} t1 {t1} tol {tol} lambda {l}: {y} vs {exact}");
+                    }
                 }
             }
         }

@@ -7,9 +7,11 @@
 //! - [`shaders`]: the WGSL sources (with `//!include` expansion).
 //! - [`kernels`]: one recorded dispatch per kernel, and one-shot helpers.
 //! - [`score`]: the score network's weights on the device and its forward plan.
+//! - [`angles`]: the joint-angle network's weights on the device and its forward plan.
 //! - [`sampler`]: DDIM over frames x K candidates in one command buffer per run, and the
 //!   candidates' mean and spread.
 
+pub mod angles;
 pub mod device;
 pub mod kernels;
 pub mod pipelines;
@@ -17,6 +19,7 @@ pub mod sampler;
 pub mod score;
 pub mod shaders;
 
+pub use angles::GpuAngleNet;
 pub use device::{context_or_skip, AdapterChoice, GpuContext, MatmulKernel};
 pub use kernels::Act;
 pub use sampler::{GpuSampler, GpuSamples};

@@ -3,7 +3,7 @@
 use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
 use crate::nn::regress::RegressNet;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
-use crate::nn::weights::{load_into, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
+use crate::nn::weights::{inference_vb, load_into, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
 use candle_core::{DType, Device};
@@ -45,24 +45,37 @@ impl LiftModels {
     /// Randomly initialised models of the given sizes (benchmarks of architectures that
     /// were never trained, e.g. the paper's).
     pub fn random(robot: &RobotModel, arch: ScoreNetConfig, angle_arch: AngleNetConfig) -> Result<LiftModels> {
+        Self::random_on(robot, arch, angle_arch, Backend::Cpu)
+    }
+
+    /// As [`LiftModels::random`], the sampler on the chosen backend (the same random
+    /// weights on both).
+    pub fn random_on(robot: &RobotModel, arch: ScoreNetConfig, angle_arch: AngleNetConfig, backend: Backend) -> Result<LiftModels> {
         let device = Device::Cpu;
         let points: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
         let vm = VarMap::new();
-        let score = ScoreNet::new(&arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        ScoreNet::new(&arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        let score = ScoreNet::new(&arch, inference_vb(&vm, &device))?;
+        let (norm_mean, norm_std) = ([0.0, 0.0, 2.0], [0.2, 0.2, 0.6]);
+        let gpu = match gpu_context(backend)? {
+            Some(ctx) => Some(crate::gpu::GpuSampler::new(crate::gpu::GpuScoreNet::from_varmap(ctx, &arch, &vm)?, norm_mean, norm_std)),
+            None => None,
+        };
         let vm = VarMap::new();
-        let angles = AngleNet::new(&angle_arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        AngleNet::new(&angle_arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        let angles = AngleNet::new(&angle_arch, inference_vb(&vm, &device))?;
         let lift_cfg = LiftConfig {
             kind: "lift".into(),
             points: points.clone(),
             arch,
-            norm_mean: [0.0, 0.0, 2.0],
-            norm_std: [0.2, 0.2, 0.6],
+            norm_mean,
+            norm_std,
             schedule: Default::default(),
             cond: Default::default(),
             training: Default::default(),
         };
         let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
-        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+        Ok(LiftModels { score, gpu, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
@@ -88,8 +101,9 @@ impl LiftModels {
             bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
         }
         let vm = VarMap::new();
-        let score = ScoreNet::new(&lift_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        ScoreNet::new(&lift_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &ls)?;
+        let score = ScoreNet::new(&lift_cfg.arch, inference_vb(&vm, &device))?;
         let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
         if angle_cfg.points != names || angle_cfg.arch.points != names.len() {
@@ -99,8 +113,9 @@ impl LiftModels {
             bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
         }
         let vm = VarMap::new();
-        let angles = AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
+        AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &as_)?;
+        let angles = AngleNet::new(&angle_cfg.arch, inference_vb(&vm, &device))?;
         Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
@@ -117,8 +132,9 @@ impl LiftModels {
             bail!("{}: norm_std: expected three finite numbers > 0", rj.display());
         }
         let vm = VarMap::new();
-        let net = RegressNet::new(&cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &self.device))?;
+        RegressNet::new(&cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &self.device))?;
         load_into(&vm, &rs)?;
+        let net = RegressNet::new(&cfg.arch, inference_vb(&vm, &self.device))?;
         self.regress = Some((net, cfg));
         self.gpu = None;
         Ok(self)
@@ -127,26 +143,34 @@ impl LiftModels {
     /// Loads as [`LiftModels::load`] and puts the sampler on the chosen backend.
     pub fn load_on(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<LiftModels> {
         let mut m = LiftModels::load(dir, robot)?;
-        let use_gpu = match backend {
-            Backend::Cpu => false,
-            Backend::Gpu => true,
-            Backend::Auto => match crate::gpu::GpuContext::new() {
-                Ok(ctx) if ctx.info.device_type != wgpu::DeviceType::Cpu => true,
-                Ok(ctx) => {
-                    eprintln!("backend: cpu (the only adapter, {}, is a software one)", ctx.info.name);
-                    false
-                }
-                Err(_) => {
-                    eprintln!("backend: cpu (no GPU adapter found)");
-                    false
-                }
-            },
-        };
-        if use_gpu {
-            let ctx = std::sync::Arc::new(crate::gpu::GpuContext::new()?);
-            eprintln!("backend: gpu ({})", ctx.info.name);
+        if let Some(ctx) = gpu_context(backend)? {
             m.gpu = Some(crate::gpu::GpuSampler::load(ctx, dir)?.0);
         }
         Ok(m)
     }
+}
+
+/// The GPU context the backend choice asks for (None: the CPU), saying which on stderr.
+fn gpu_context(backend: Backend) -> Result<Option<std::sync::Arc<crate::gpu::GpuContext>>> {
+    let use_gpu = match backend {
+        Backend::Cpu => false,
+        Backend::Gpu => true,
+        Backend::Auto => match crate::gpu::GpuContext::new() {
+            Ok(ctx) if ctx.info.device_type != wgpu::DeviceType::Cpu => true,
+            Ok(ctx) => {
+                eprintln!("backend: cpu (the only adapter, {}, is a software one)", ctx.info.name);
+                false
+            }
+            Err(_) => {
+                eprintln!("backend: cpu (no GPU adapter found)");
+                false
+            }
+        },
+    };
+    if !use_gpu {
+        return Ok(None);
+    }
+    let ctx = std::sync::Arc::new(crate::gpu::GpuContext::new()?);
+    eprintln!("backend: gpu ({})", ctx.info.name);
+    Ok(Some(ctx))
 }

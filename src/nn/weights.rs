@@ -132,6 +132,14 @@ pub fn save_tensors(tensors: &HashMap<String, Tensor>, path: &Path) -> Result<()
     Ok(())
 }
 
+/// A VarBuilder over detached copies of the VarMap's tensors: a network built from it for
+/// inference records no autograd graph (which would keep every intermediate of a sampler
+/// run alive, and overflow the stack when dropped after many steps).
+pub fn inference_vb(varmap: &VarMap, device: &Device) -> candle_nn::VarBuilder<'static> {
+    let t: HashMap<String, Tensor> = varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    candle_nn::VarBuilder::from_tensors(t, DType::F32, device)
+}
+
 pub fn varmap_tensors(varmap: &VarMap) -> HashMap<String, Tensor> {
     varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
 }
