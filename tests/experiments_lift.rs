@@ -68,5 +68,19 @@ fn lift_baseline_flags_run_on_a_dataset() {
         robokeygen(&[&["lift", s(&ds), "--out", s(&preds), "--k", "2", "--steps", "2"][..], extra].concat());
         let text = std::fs::read_to_string(&preds).unwrap();
         assert_eq!(text.lines().filter(|l| l.contains("\"ok\":true")).count(), 3, "{extra:?}: every frame answered:\n{text}");
+        if extra[0] == "--joints-from-dataset" {
+            // The answer carries the dataset's joints unchanged: only the pose was fitted.
+            for line in text.lines() {
+                let p: serde_json::Value = serde_json::from_str(line).unwrap();
+                let frame = p["frame"].as_str().unwrap();
+                let gt: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ds.join(format!("{frame}.json"))).unwrap()).unwrap();
+                for j in gt["sim_state"]["joints"].as_array().unwrap() {
+                    let name = j["name"].as_str().unwrap();
+                    let want = j["position"].as_f64().unwrap();
+                    let got = p["joints"][name].as_f64().unwrap();
+                    assert!((got - want).abs() < 1e-9, "{frame} {name}: {got} vs the dataset's {want}");
+                }
+            }
+        }
     }
 }

@@ -90,13 +90,8 @@ impl LiftModels {
         let device = Device::Cpu;
         let (lj, ls) = paths(lift_dir, "lift");
         let lift_cfg: LiftConfig = read_config(&lj)?;
-        let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
-        if lift_cfg.points != names || lift_cfg.arch.points != names.len() {
-            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", lj.display(), lift_cfg.points, names);
-        }
-        if lift_cfg.norm_std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            bail!("{}: norm_std: expected three finite numbers > 0", lj.display());
-        }
+        check_points(&lj, &lift_cfg.points, lift_cfg.arch.points, robot)?;
+        check_norm(&lj, &lift_cfg.norm_std)?;
         if lift_cfg.arch.hidden % lift_cfg.arch.groups != 0 || lift_cfg.arch.groups == 0 {
             bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
         }
@@ -106,9 +101,7 @@ impl LiftModels {
         let score = ScoreNet::new(&lift_cfg.arch, inference_vb(&vm, &device))?;
         let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
-        if angle_cfg.points != names || angle_cfg.arch.points != names.len() {
-            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", aj.display(), angle_cfg.points, names);
-        }
+        check_points(&aj, &angle_cfg.points, angle_cfg.arch.points, robot)?;
         if angle_cfg.joints != robot.chain.dof_names() || angle_cfg.arch.dof != robot.dof() {
             bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
         }
@@ -124,13 +117,8 @@ impl LiftModels {
     pub fn with_regressor(mut self, dir: &Path, robot: &RobotModel) -> Result<LiftModels> {
         let (rj, rs) = paths(dir, "regress");
         let cfg: RegressConfig = read_config(&rj)?;
-        let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
-        if cfg.points != names || cfg.arch.points != names.len() {
-            bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", rj.display(), cfg.points, names);
-        }
-        if cfg.norm_std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            bail!("{}: norm_std: expected three finite numbers > 0", rj.display());
-        }
+        check_points(&rj, &cfg.points, cfg.arch.points, robot)?;
+        check_norm(&rj, &cfg.norm_std)?;
         let vm = VarMap::new();
         RegressNet::new(&cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &self.device))?;
         load_into(&vm, &rs)?;
@@ -148,6 +136,22 @@ impl LiftModels {
         }
         Ok(m)
     }
+}
+
+/// A weights config must name the robot's model points, in order.
+fn check_points(path: &Path, points: &[Vec<String>], arch_points: usize, robot: &RobotModel) -> Result<()> {
+    let names: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
+    if points != names.as_slice() || arch_points != names.len() {
+        bail!("{}: points: the model was made for keypoints {:?}, the robot has {:?}", path.display(), points, names);
+    }
+    Ok(())
+}
+
+fn check_norm(path: &Path, std: &[f64; 3]) -> Result<()> {
+    if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        bail!("{}: norm_std: expected three finite numbers > 0", path.display());
+    }
+    Ok(())
 }
 
 /// The GPU context the backend choice asks for (None: the CPU), saying which on stderr.
