@@ -12,7 +12,7 @@ fn gpu_backend_lifts_like_the_cpu_backend() {
     let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
     let cpu = LiftModels::load_on(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
     let gpu = LiftModels::load_on(&builtin_weights_dir(), &robot, Backend::Gpu).unwrap();
-    assert!(gpu.gpu.is_some() && cpu.gpu.is_none());
+    assert!(gpu.gpu.is_some() && gpu.gpu_angles.is_some() && cpu.gpu.is_none() && cpu.gpu_angles.is_none());
     let rig = CameraRig::from_camera_arg("azure93").unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(31);
     let frames: Vec<FrameInput> = (0..3)

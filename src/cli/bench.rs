@@ -17,7 +17,7 @@ pub enum Bench {
 
 #[derive(clap::Args, Debug)]
 pub struct BenchLiftArgs {
-    /// Where the sampler runs (the angle network, fit and refinement stay on the CPU).
+    /// Where the sampler and the angle network run (fit and refinement stay on the CPU).
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
     /// `shipped` (weights/panda) or `paper` (hidden 1024, embedding 512, 2 blocks, 50 DDIM steps, random weights).

@@ -26,6 +26,8 @@ pub struct LiftModels {
     pub score: ScoreNet,
     /// The same score network on the GPU, when the GPU backend was chosen.
     pub gpu: Option<crate::gpu::GpuSampler>,
+    /// The same angle network on the GPU, when the GPU backend was chosen.
+    pub gpu_angles: Option<crate::gpu::GpuAngleNet>,
     pub lift_cfg: LiftConfig,
     pub angles: AngleNet,
     pub angle_cfg: AngleConfig,
@@ -57,13 +59,15 @@ impl LiftModels {
         ScoreNet::new(&arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         let score = ScoreNet::new(&arch, inference_vb(&vm, &device))?;
         let (norm_mean, norm_std) = ([0.0, 0.0, 2.0], [0.2, 0.2, 0.6]);
-        let gpu = match gpu_context(backend)? {
-            Some(ctx) => Some(crate::gpu::GpuSampler::new(crate::gpu::GpuScoreNet::from_varmap(ctx, &arch, &vm)?, norm_mean, norm_std)),
+        let ctx = gpu_context(backend)?;
+        let gpu = match &ctx {
+            Some(ctx) => Some(crate::gpu::GpuSampler::new(crate::gpu::GpuScoreNet::from_varmap(ctx.clone(), &arch, &vm)?, norm_mean, norm_std)),
             None => None,
         };
         let vm = VarMap::new();
         AngleNet::new(&angle_arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         let angles = AngleNet::new(&angle_arch, inference_vb(&vm, &device))?;
+        let gpu_angles = ctx.map(|ctx| crate::gpu::GpuAngleNet::from_varmap(ctx, &angle_arch, &vm)).transpose()?;
         let lift_cfg = LiftConfig {
             kind: "lift".into(),
             points: points.clone(),
@@ -75,7 +79,7 @@ impl LiftModels {
             training: Default::default(),
         };
         let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
-        Ok(LiftModels { score, gpu, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+        Ok(LiftModels { score, gpu, gpu_angles, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
@@ -109,7 +113,7 @@ impl LiftModels {
         AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
         load_into(&vm, &as_)?;
         let angles = AngleNet::new(&angle_cfg.arch, inference_vb(&vm, &device))?;
-        Ok(LiftModels { score, gpu: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+        Ok(LiftModels { score, gpu: None, gpu_angles: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Puts the regression baseline of `dir/regress.{json,safetensors}` in the sampler's
@@ -132,7 +136,8 @@ impl LiftModels {
     pub fn load_on(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<LiftModels> {
         let mut m = LiftModels::load(dir, robot)?;
         if let Some(ctx) = gpu_context(backend)? {
-            m.gpu = Some(crate::gpu::GpuSampler::load(ctx, dir)?.0);
+            m.gpu = Some(crate::gpu::GpuSampler::load(ctx.clone(), dir)?.0);
+            m.gpu_angles = Some(crate::gpu::GpuAngleNet::load(ctx, dir)?);
         }
         Ok(m)
     }

@@ -43,7 +43,10 @@ pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>]) -> Result<Vec<Vec<Vec<f6
         m.angle_frame.input(h, &mut x);
     }
     let rows = x.len() / n3;
-    let raw: Vec<f32> = m.angles.forward(&Tensor::from_vec(x, (rows, n3), &m.device)?)?.flatten_all()?.to_vec1()?;
+    let raw: Vec<f32> = match &m.gpu_angles {
+        Some(g) => g.forward(&x, rows)?,
+        None => m.angles.forward(&Tensor::from_vec(x, (rows, n3), &m.device)?)?.flatten_all()?.to_vec1()?,
+    };
     let dof = m.angles.cfg.dof;
     let mut it = raw.chunks(dof);
     Ok(hyps.iter().map(|h| h.iter().map(|_| m.angle_frame.joints(it.next().expect("rows"))).collect()).collect())
