@@ -18,7 +18,7 @@ pub enum Bench {
 #[derive(clap::Args, Debug)]
 pub struct BenchLiftArgs {
     /// Where the sampler and the angle network run (fit and refinement stay on the CPU).
-    #[arg(long, value_enum, default_value = "cpu")]
+    #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
     /// `shipped` (weights/panda) or `paper` (hidden 1024, embedding 512, 2 blocks, 50 DDIM steps, random weights).
     #[arg(long, default_value = "shipped")]

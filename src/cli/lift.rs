@@ -70,7 +70,7 @@ pub struct LiftArgs {
     pub batch: usize,
     /// Where the sampler runs: cpu (candle), gpu (WGSL kernels), or auto (gpu on a
     /// hardware adapter, else cpu).
-    #[arg(long, value_enum, default_value = "cpu")]
+    #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
     /// Weights folder (lift.* and angles.*); default: the shipped Panda weights.
     #[arg(long)]
