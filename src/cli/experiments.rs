@@ -25,6 +25,8 @@ pub enum Experiments {
     /// The paper's lifting ablations (regression baseline, NCCS, samplers, candidates,
     /// known joints) on our data, with its figures for reference: docs/results-lift.md.
     Lift(super::experiments_lift::LiftExpArgs),
+    /// The CPU and GPU backends on the same test sets: AUC and per-frame differences.
+    Backends(super::experiments_backends::BackendsArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -66,6 +68,7 @@ pub fn run(e: Experiments) -> Result<()> {
     match e {
         Experiments::Targets(a) => targets(a),
         Experiments::Lift(a) => super::experiments_lift::run(a),
+        Experiments::Backends(a) => super::experiments_backends::run(a),
     }
 }
 

@@ -113,7 +113,7 @@ struct TestSet {
     dir: PathBuf,
 }
 
-fn camera_seed(cam: &str) -> u64 {
+pub(super) fn camera_seed(cam: &str) -> u64 {
     // The same seeds as `experiments targets` (its default camera order), so both
     // reports measure the same frames; train65 is only tested here.
     match cam {

@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod experiments;
+mod experiments_backends;
 mod experiments_lift;
 mod lift;
 mod synth;
