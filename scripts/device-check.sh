@@ -41,13 +41,15 @@ step() {
 } > "$DIR/device.txt" 2>&1
 
 step build cargo build --release --all-targets || { cat "$SUMMARY"; exit 1; }
-step tests env ROBOKEYGEN_REQUIRE_GPU=1 cargo test --release --test gpu_shaders_validate --test gpu_kernels --test gpu_sampler -- --nocapture
+step tests env ROBOKEYGEN_REQUIRE_GPU=1 cargo test --release --test gpu_shaders_validate --test gpu_kernels --test gpu_sampler --test gpu_angles --test gpu_lift -- --nocapture
 step bench_kernels env ROBOKEYGEN_BENCH_FRAMES=1,16,256 cargo bench --bench kernels
 step bench_kernels_paper env ROBOKEYGEN_BENCH_ARCH=paper ROBOKEYGEN_BENCH_FRAMES=1,16,256 cargo bench --bench kernels -- sampler
 if ./target/release/robokeygen bench lift --help 2>/dev/null | grep -q -- '--backend'; then
     step bench_lift_gpu ./target/release/robokeygen bench lift --backend gpu
     step bench_lift_gpu_paper ./target/release/robokeygen bench lift --backend gpu --arch paper
     step bench_lift_cpu ./target/release/robokeygen bench lift --backend cpu
+    # AUC parity of the backends on the lifting test sets (the CPU rows dominate the time)
+    step backends ./target/release/robokeygen experiments backends --out "$DIR/results-gpu.md" --work-dir "$DIR/backends-work"
 else
     echo "bench_lift_gpu: skipped: robokeygen bench lift has no --backend" >> "$SUMMARY"
 fi
