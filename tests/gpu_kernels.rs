@@ -34,7 +34,7 @@ fn candle_linear(x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k:
 fn linear_matches_candle_at_awkward_sizes() {
     let Some(ctx) = ctx() else { return };
     let mut rng = StdRng::seed_from_u64(1);
-    for &(m, n, k, bias, act) in &[(1, 1, 1, true, Act::None), (7, 13, 5, true, Act::None), (65, 70, 17, false, Act::None), (130, 51, 99, true, Act::Silu), (33, 129, 64, true, Act::Gelu), (200, 3, 300, true, Act::None)] {
+    for &(m, n, k, bias, act) in &[(1, 1, 1, true, Act::None), (7, 13, 5, true, Act::None), (65, 70, 17, false, Act::None), (130, 51, 99, true, Act::Silu), (33, 129, 64, true, Act::Gelu), (200, 3, 300, true, Act::None), (70, 300, 132, true, Act::Gelu), (33, 129, 8, false, Act::Silu), (5, 1, 4, true, Act::None)] {
         let x = rand_vec(&mut rng, m * k, 1.0);
         let w = rand_vec(&mut rng, n * k, 0.5);
         let b = rand_vec(&mut rng, n, 0.5);
@@ -46,7 +46,8 @@ fn linear_matches_candle_at_awkward_sizes() {
             Act::Gelu => r.gelu().unwrap(),
         };
         let want: Vec<f32> = r.flatten_all().unwrap().to_vec1().unwrap();
-        for kernel in [MatmulKernel::Tiled, MatmulKernel::Regs] {
+        // Vec4 runs where K % 4 == 0 (Regs otherwise)
+        for kernel in MatmulKernel::ALL {
             let got = kernels::linear_with(ctx, kernel, &x, &w, bo, m, n, k, act).unwrap();
             let e = max_rel(&got, &want);
             assert!(e < 1e-5, "linear {kernel:?} {m}x{n}x{k} {act:?}: max rel err {e}");

@@ -112,25 +112,61 @@ fn rank(t: wgpu::DeviceType) -> u32 {
 pub enum MatmulKernel {
     /// 64 x 64 tiles staged in workgroup memory, 4 x 4 per invocation (GPUs).
     Tiled,
-    /// No workgroup memory, 8 x 8 per invocation in registers (CPU adapters).
+    /// No workgroup memory, 8 x 8 per invocation in registers (CPU adapters where
+    /// K % 4 != 0).
     Regs,
+    /// x and W read as vec4 along K, 32 x 16 per invocation (CPU adapters); layers with
+    /// K % 4 != 0 run [`MatmulKernel::Regs`] instead.
+    Vec4,
 }
 
 impl MatmulKernel {
+    /// Every kernel, in the order `ROBOKEYGEN_MATMUL` lists them.
+    pub const ALL: [MatmulKernel; 3] = [MatmulKernel::Tiled, MatmulKernel::Regs, MatmulKernel::Vec4];
+
     pub fn entry(self) -> &'static str {
         match self {
             MatmulKernel::Tiled => "linear",
             MatmulKernel::Regs => "linear_regs",
+            MatmulKernel::Vec4 => "linear_vec4",
         }
     }
 
-    /// `ROBOKEYGEN_MATMUL=tiled|regs`, else by adapter type (CPU adapters: regs).
+    /// The block of y one workgroup computes: (rows, columns).
+    pub fn tile(self) -> (usize, usize) {
+        match self {
+            MatmulKernel::Tiled | MatmulKernel::Regs => (64, 64),
+            MatmulKernel::Vec4 => (32, 128),
+        }
+    }
+
+    /// The kernel that runs a product with inner dimension `k` (Vec4 needs K % 4 == 0).
+    pub fn for_k(self, k: usize) -> MatmulKernel {
+        if self == MatmulKernel::Vec4 && k % 4 != 0 {
+            MatmulKernel::Regs
+        } else {
+            self
+        }
+    }
+
+    /// The name `ROBOKEYGEN_MATMUL` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            MatmulKernel::Tiled => "tiled",
+            MatmulKernel::Regs => "regs",
+            MatmulKernel::Vec4 => "vec4",
+        }
+    }
+
+    /// `ROBOKEYGEN_MATMUL=tiled|regs|vec4`, else by adapter type (CPU adapters: vec4,
+    /// about 3x regs on lavapipe: tests/gpu_matmul_speed.rs).
     fn choose(info: &wgpu::AdapterInfo) -> Result<MatmulKernel> {
         match std::env::var("ROBOKEYGEN_MATMUL").as_deref() {
-            Ok("tiled") => Ok(MatmulKernel::Tiled),
-            Ok("regs") => Ok(MatmulKernel::Regs),
-            Ok(other) if !other.is_empty() => bail!("ROBOKEYGEN_MATMUL: {other:?}; expected tiled or regs"),
-            _ => Ok(if info.device_type == wgpu::DeviceType::Cpu { MatmulKernel::Regs } else { MatmulKernel::Tiled }),
+            Ok(s) if !s.trim().is_empty() => match Self::ALL.iter().find(|k| k.name() == s.trim().to_ascii_lowercase()) {
+                Some(&k) => Ok(k),
+                None => bail!("ROBOKEYGEN_MATMUL: {s:?}; expected one of {:?}", Self::ALL.map(|k| k.name())),
+            },
+            _ => Ok(if info.device_type == wgpu::DeviceType::Cpu { MatmulKernel::Vec4 } else { MatmulKernel::Tiled }),
         }
     }
 }

@@ -184,7 +184,7 @@ pub fn linear_op(ctx: &GpuContext, label: &'static str, a: &LinearArgs) -> Resul
     linear_op_with(ctx, ctx.matmul, label, a)
 }
 
-/// [`linear_op`] with a chosen matmul kernel.
+/// [`linear_op`] with a chosen matmul kernel (Vec4 runs Regs where K % 4 != 0).
 pub fn linear_op_with(ctx: &GpuContext, kernel: MatmulKernel, label: &'static str, a: &LinearArgs) -> Result<Op> {
     let flags = a.bias.is_some() as u32 | (a.add1.is_some() as u32) << 1 | (a.add2.is_some() as u32) << 2;
     let r1 = a.add1.map(|x| x.1).unwrap_or(RowMap::SAME);
@@ -193,7 +193,9 @@ pub fn linear_op_with(ctx: &GpuContext, kernel: MatmulKernel, label: &'static st
     let pb = ctx.uniform(&p, label);
     let d = &ctx.dummy;
     let bufs = [a.x, a.w, a.bias.unwrap_or(d), a.add1.map(|x| x.0).unwrap_or(d), a.add2.map(|x| x.0).unwrap_or(d), a.y, &pb];
-    Op::new(ctx, label, Family::Linear, kernel.entry(), &[("ACT", a.act as u32)], &bufs, [a.n.div_ceil(64) as u32, a.m.div_ceil(64) as u32, 1])
+    let kernel = kernel.for_k(a.k);
+    let (tr, tc) = kernel.tile();
+    Op::new(ctx, label, Family::Linear, kernel.entry(), &[("ACT", a.act as u32)], &bufs, [a.n.div_ceil(tc) as u32, a.m.div_ceil(tr) as u32, 1])
 }
 
 #[repr(C)]
