@@ -1,8 +1,9 @@
 //! Kernel benchmarks on whichever adapter `GpuContext::new` picks (WGPU_BACKEND,
-//! WGPU_ADAPTER_NAME): the tiled matmul's GFLOP/s (criterion's "elem/s" is FLOP/s here)
-//! at a few sizes, and the whole sampler at K = 10 (elem/s = frames per second).
-//! `ROBOKEYGEN_BENCH_FRAMES=1,16,256` sets the sampler's batch sizes (default 1: lavapipe
-//! runs about 6 GFLOP/s), `ROBOKEYGEN_BENCH_ARCH=paper` the paper's network.
+//! WGPU_ADAPTER_NAME): the matmul's GFLOP/s with the adapter's default kernel (tiled on
+//! GPUs, vec4 on CPU adapters; `ROBOKEYGEN_MATMUL=tiled|regs|vec4` forces one; criterion's
+//! "elem/s" is FLOP/s here) at a few sizes, and the whole sampler at K = 10 (elem/s =
+//! frames per second). `ROBOKEYGEN_BENCH_FRAMES=1,16,256` sets the sampler's batch sizes
+//! (default 1, since lavapipe is slow), `ROBOKEYGEN_BENCH_ARCH=paper` the paper's network.
 //!
 //! cargo bench --bench kernels
 
