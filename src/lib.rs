@@ -14,4 +14,5 @@ pub mod nn;
 pub mod train;
 pub mod lift;
 pub mod gpu;
+pub mod render;
 pub mod plot;

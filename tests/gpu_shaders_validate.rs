@@ -75,3 +75,12 @@ fn shader_bindings_match_the_layouts() {
         assert_eq!(g1, f.uses_step(), "{}: step table binding", f.shader());
     }
 }
+
+#[test]
+fn render_shader_has_its_entry_points() {
+    let module = parse("render.wgsl", &shaders::source("render.wgsl").unwrap());
+    let stages: Vec<(String, naga::ShaderStage)> = module.entry_points.iter().map(|e| (e.name.clone(), e.stage)).collect();
+    for (name, stage) in [("vs_main", naga::ShaderStage::Vertex), ("vs_label", naga::ShaderStage::Vertex), ("fs_rgb", naga::ShaderStage::Fragment), ("fs_label", naga::ShaderStage::Fragment)] {
+        assert!(stages.contains(&(name.to_string(), stage)), "render.wgsl: no {stage:?} entry point {name:?} in {stages:?}");
+    }
+}

@@ -21,6 +21,7 @@ mod experiments_backends;
 mod experiments_lift;
 mod lift;
 mod synth;
+mod synth_rgb;
 mod train;
 
 use anyhow::Result;
@@ -67,6 +68,10 @@ pub enum Cmd {
     TrainRegress(train::TrainRegressArgs),
     /// Sample 2D-3D keypoint sequences and write them as DREAM folders.
     SynthKeypoints(synth::SynthKeypointsArgs),
+    /// Render RGB datasets (DREAM folders) with domain randomisation; `synth contact-sheet` views them.
+    Synth(synth_rgb::SynthArgs),
+    /// Tile frames of a DREAM folder with their keypoints drawn into one PNG.
+    ContactSheet(synth_rgb::ContactSheetArgs),
     /// Lift the 2D keypoints of a DREAM folder to robot pose and joint angles.
     Lift(lift::LiftArgs),
     /// ADD / AUC@0.1 of predictions against a DREAM folder's ground truth.
@@ -85,6 +90,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),
+        Cmd::Synth(a) => synth_rgb::synth(a),
+        Cmd::ContactSheet(c) => synth_rgb::sheet(c),
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Experiments(e) => experiments::run(e),

@@ -14,6 +14,7 @@ pub const FILES: &[(&str, &str)] = &[
     ("philox.wgsl", include_str!("../../shaders/philox.wgsl")),
     ("ddim.wgsl", include_str!("../../shaders/ddim.wgsl")),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
+    ("render.wgsl", include_str!("../../shaders/render.wgsl")),
 ];
 
 const INCLUDE: &str = "//!include ";

@@ -1,0 +1,134 @@
+//! `synth`: rendered RGB datasets (DREAM folders) with domain randomisation, and
+//! `synth contact-sheet` to look at them.
+
+use super::RobotArgs;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use robokeygen::camera::Intrinsics;
+use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
+use robokeygen::render::dataset::{write_rgb_dataset, RgbSetSpec};
+use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::sheet::contact_sheet;
+use robokeygen::render::Renderer;
+use robokeygen::util::write_atomic;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SynthArgs {
+    #[command(subcommand)]
+    pub sub: Option<SynthSub>,
+    /// Camera: a preset (train65, xbox62, rs70, azure93), `random`, or FILE.json with
+    /// fx, fy, cx, cy, width, height.
+    #[arg(long, default_value = "xbox62")]
+    pub camera: String,
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Frames per sequence (one DREAM folder each); the paper used 3-frame clips.
+    #[arg(long, default_value_t = 3)]
+    pub seq_len: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder (runs resume: complete frames are kept).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Folder of images (png, jpg) to crop backgrounds from, besides procedural ones.
+    #[arg(long)]
+    pub backgrounds: Option<PathBuf>,
+    /// Most distractor shapes per frame.
+    #[arg(long, default_value_t = 3)]
+    pub props: usize,
+    /// No domain randomisation: fixed lights, grey background, no sensor effects.
+    #[arg(long)]
+    pub plain: bool,
+    /// One colour sample per pixel instead of MSAA 4x (hard edges; about 1.5x faster on lavapipe).
+    #[arg(long)]
+    pub no_msaa: bool,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum SynthSub {
+    /// Tile frames of a DREAM folder, keypoints drawn (green visible, red occluded), into a PNG.
+    ContactSheet(ContactSheetArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ContactSheetArgs {
+    /// DREAM folder.
+    pub dir: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames on the sheet (spread evenly over the folder).
+    #[arg(long, default_value_t = 16)]
+    pub n: usize,
+    #[arg(long, default_value_t = 4)]
+    pub cols: u32,
+    /// Tile width in pixels.
+    #[arg(long, default_value_t = 320)]
+    pub tile_width: u32,
+}
+
+/// FILE.json with fx, fy, cx, cy, width, height.
+fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the camera file", path.display()))?;
+    let k: Intrinsics = serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)", path.display()))?;
+    k.validate(&path.display().to_string())?;
+    Ok(k)
+}
+
+fn rig_for(camera: &str) -> Result<CameraRig> {
+    if camera.ends_with(".json") || Path::new(camera).is_file() {
+        let mut rig = CameraRig::default();
+        rig.intrinsics = IntrinsicsSource::Fixed(read_intrinsics(Path::new(camera))?);
+        return Ok(rig);
+    }
+    CameraRig::from_camera_arg(camera)
+}
+
+pub fn synth(a: SynthArgs) -> Result<()> {
+    if let Some(SynthSub::ContactSheet(c)) = a.sub {
+        return sheet(c);
+    }
+    let Some(out) = a.out.clone() else { bail!("synth: --out DIR is required") };
+    let robot = a.robot.load()?;
+    let rig = rig_for(&a.camera)?;
+    let randomiser = if a.plain {
+        None
+    } else {
+        let cfg = RandomConfig { props: (0, a.props), ..RandomConfig::default() };
+        Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
+    };
+    let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref() };
+    let mut renderer = Renderer::new(&robot)?;
+    renderer.msaa = !a.no_msaa;
+    eprintln!("synth: {} triangles on {}", renderer.triangles(), renderer.context().describe());
+    let bar = ProgressBar::new(a.frames as u64);
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}") {
+        bar.set_style(style);
+    }
+    let t = std::time::Instant::now();
+    let report = write_rgb_dataset(&renderer, &robot, &spec, &out, || bar.inc(1))?;
+    bar.finish_and_clear();
+    let dt = t.elapsed().as_secs_f64();
+    eprintln!(
+        "synth: {} frames rendered, {} already there, in {} sequences -> {} ({:.2} rendered frames/s)",
+        report.rendered,
+        report.skipped,
+        report.sequences,
+        out.display(),
+        report.rendered as f64 / dt.max(1e-9)
+    );
+    Ok(())
+}
+
+pub fn sheet(c: ContactSheetArgs) -> Result<()> {
+    let img = contact_sheet(&c.dir, c.n, c.cols, c.tile_width)?;
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the contact sheet")?;
+    write_atomic(&c.out, &bytes.into_inner())?;
+    eprintln!("contact-sheet: {}x{} -> {}", img.width(), img.height(), c.out.display());
+    Ok(())
+}

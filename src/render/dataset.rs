@@ -1,0 +1,187 @@
+//! Rendered RGB datasets in DREAM format: one folder per sampled sequence with
+//! `NNNNNN.rgb.jpg`, `NNNNNN.mask.png`, `NNNNNN.json` and `_camera_settings.json`.
+//! Runs resume: a frame whose JSON exists (written last) is complete and skipped; every
+//! frame draws from its own seed, so skipping changes no other frame.
+
+use super::randomise::{apply_sensor, encode_jpeg, Randomiser, Sensor};
+use super::{Frame, Renderer, Scene};
+use crate::data::dream::{write_camera_settings, write_frame, DreamFrame, FrameKeypoint, CAMERA_SETTINGS};
+use crate::data::synth::{sample_sequence, CameraRig, Motion, View};
+use crate::robot::RobotModel;
+use crate::util::write_atomic;
+use anyhow::{bail, Context, Result};
+use rand::SeedableRng;
+use std::path::{Path, PathBuf};
+
+/// What to render.
+pub struct RgbSetSpec<'a> {
+    pub rig: &'a CameraRig,
+    pub motion: Motion,
+    /// Camera name for `_camera_settings.json`.
+    pub camera_name: &'a str,
+    pub frames: usize,
+    pub seq_len: usize,
+    pub seed: u64,
+    /// None: plain scenes (default lights, grey background, no sensor effects, quality 95).
+    pub randomiser: Option<&'a Randomiser>,
+}
+
+/// Counts of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RgbSetReport {
+    pub sequences: usize,
+    pub rendered: usize,
+    /// Frames found complete and skipped.
+    pub skipped: usize,
+}
+
+/// splitmix64: independent seeds from (seed, sequence, frame).
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The seed of frame `f` of sequence `s` (domain randomisation and sensor noise).
+pub fn frame_seed(seed: u64, s: usize, f: usize) -> u64 {
+    mix(mix(mix(seed) ^ s as u64) ^ f as u64)
+}
+
+/// The folder of sequence `s`.
+pub fn sequence_dir(out: &Path, s: usize) -> PathBuf {
+    out.join(format!("seq{s:04}"))
+}
+
+/// The three files of frame `f` (rgb, mask, json).
+pub fn frame_files(dir: &Path, f: usize) -> [PathBuf; 3] {
+    [dir.join(format!("{f:06}.rgb.jpg")), dir.join(format!("{f:06}.mask.png")), dir.join(format!("{f:06}.json"))]
+}
+
+/// The views of sequence `s` (same draw as `synth-keypoints` with the same seed).
+pub fn sequence_views(robot: &RobotModel, spec: &RgbSetSpec, s: usize, len: usize) -> Result<Vec<View>> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(spec.seed.wrapping_mul(1_000_003).wrapping_add(s as u64));
+    sample_sequence(robot, spec.rig, &spec.motion, len, &mut rng)
+}
+
+/// The scene and sensor of one frame.
+pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, v: &View, s: usize, f: usize) -> Result<(Scene, Sensor)> {
+    let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+    let sensor = match spec.randomiser {
+        Some(r) => {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed, s, f));
+            r.randomise(&mut scene, robot.chain.links.len(), &v.points_cam, &mut rng)?
+        }
+        None => Sensor { noise_std: 0.0, blur_sigma: 0.0, jpeg_quality: 95, noise_seed: 0 },
+    };
+    Ok((scene, sensor))
+}
+
+/// The DREAM frame of a rendered view: every keypoint name (lifting and metric) with
+/// `location`, `projected_location` and `visible`; the base pose; the joints.
+pub fn dream_frame(robot: &RobotModel, v: &View, frame: &Frame) -> DreamFrame {
+    let mut keypoints = Vec::new();
+    for (i, p) in robot.keypoints.points.iter().enumerate() {
+        for name in &p.names {
+            keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(v.uv[i]), visible: Some(frame.keypoints[i].visible()) });
+        }
+    }
+    DreamFrame {
+        class: robot.chain.name.clone(),
+        location: Some(v.t_cam_base.translation),
+        rotation: Some(v.t_cam_base.matrix3),
+        keypoints,
+        joints: robot.chain.dof_names().into_iter().zip(v.q.iter().copied()).collect(),
+        extra: Default::default(),
+    }
+}
+
+/// The mask as a PNG: 8-bit when every id fits, else 16-bit.
+pub fn encode_mask(frame: &Frame) -> Result<Vec<u8>> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    if frame.mask.iter().all(|&m| m <= 255) {
+        let img = image::GrayImage::from_raw(frame.width, frame.height, frame.mask.iter().map(|&m| m as u8).collect()).context("mask size")?;
+        img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the mask PNG")?;
+    } else {
+        let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(frame.width, frame.height, frame.mask.clone()).context("mask size")?;
+        img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the mask PNG")?;
+    }
+    Ok(bytes.into_inner())
+}
+
+fn complete(files: &[PathBuf; 3]) -> bool {
+    files.iter().all(|p| p.is_file())
+}
+
+/// One rendered frame's files, encoded off the render thread.
+struct Job {
+    files: [PathBuf; 3],
+    frame: Frame,
+    dream: DreamFrame,
+    sensor: Sensor,
+}
+
+fn write_job(job: Job) -> Result<()> {
+    let rgb = apply_sensor(&job.frame.rgb, &job.sensor);
+    write_atomic(&job.files[0], &encode_jpeg(&rgb, job.sensor.jpeg_quality)?)?;
+    write_atomic(&job.files[1], &encode_mask(&job.frame)?)?;
+    // the JSON last: its presence marks the frame complete
+    write_frame(&job.files[2], &job.dream)
+}
+
+/// Renders and writes the set under `out` (`seqNNNN/` folders); `progress` is called once
+/// per frame, rendered or skipped.
+pub fn write_rgb_dataset(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, mut progress: impl FnMut()) -> Result<RgbSetReport> {
+    if spec.seq_len == 0 || spec.frames == 0 {
+        bail!("frames and seq-len must be at least 1");
+    }
+    let n_seq = spec.frames.div_ceil(spec.seq_len);
+    let mut report = RgbSetReport { sequences: n_seq, ..Default::default() };
+    // JPEG and PNG encoding run on a second thread while the next frame renders
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(2);
+    std::thread::scope(|scope| -> Result<()> {
+        let writer = scope.spawn(move || -> Result<()> {
+            for job in rx {
+                write_job(job)?;
+            }
+            Ok(())
+        });
+        let produced = (|| -> Result<()> {
+            let mut left = spec.frames;
+            for s in 0..n_seq {
+                let len = left.min(spec.seq_len);
+                left -= len;
+                let dir = sequence_dir(out, s);
+                let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();
+                if files.iter().all(complete) && dir.join(CAMERA_SETTINGS).is_file() {
+                    report.skipped += len;
+                    (0..len).for_each(|_| progress());
+                    continue;
+                }
+                let views = sequence_views(robot, spec, s, len)?;
+                write_camera_settings(&dir.join(CAMERA_SETTINGS), &views[0].intrinsics, spec.camera_name)?;
+                for (f, v) in views.iter().enumerate() {
+                    if complete(&files[f]) {
+                        report.skipped += 1;
+                        progress();
+                        continue;
+                    }
+                    let (scene, sensor) = frame_scene(robot, spec, v, s, f)?;
+                    let frame = renderer.render(&scene).with_context(|| format!("rendering {}", files[f][2].display()))?;
+                    let dream = dream_frame(robot, v, &frame);
+                    if tx.send(Job { files: files[f].clone(), frame, dream, sensor }).is_err() {
+                        return Ok(()); // the writer stopped on an error, reported below
+                    }
+                    report.rendered += 1;
+                    progress();
+                }
+            }
+            Ok(())
+        })();
+        drop(tx);
+        let written = writer.join().map_err(|_| anyhow::anyhow!("the frame writer thread panicked"))?;
+        produced?;
+        written
+    })?;
+    Ok(report)
+}

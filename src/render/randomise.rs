@@ -1,0 +1,358 @@
+//! Domain randomisation, every draw from one seeded RNG: backgrounds (procedural noise,
+//! gradients, stripes, checkers, polygons, or random crops from a folder of images),
+//! lights, material tint and gloss, distractor shapes that may occlude the arm, and the
+//! sensor: noise, blur and JPEG quality.
+
+use super::{Background, Light, Look, Prop, PropShape, Scene};
+use anyhow::{bail, Context, Result};
+use glam::{DAffine3, DQuat, DVec2, DVec3};
+use image::{Rgb, RgbImage};
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use std::path::{Path, PathBuf};
+
+/// Ranges the randomiser draws from (inclusive).
+#[derive(Debug, Clone)]
+pub struct RandomConfig {
+    /// Lights per frame (1..=4).
+    pub lights: (usize, usize),
+    /// Per-light intensity.
+    pub intensity: (f64, f64),
+    pub ambient: (f64, f64),
+    /// Per-channel diffuse tint: 1 +- this.
+    pub tint: f64,
+    pub specular: (f64, f64),
+    pub shininess: (f64, f64),
+    /// Distractor shapes per frame (at most `MAX_PROPS`).
+    pub props: (usize, usize),
+    /// Chance that a distractor is put on the ray to a keypoint (and may occlude it).
+    pub occluder_prob: f64,
+    /// Sensor noise standard deviation, 8-bit levels.
+    pub noise_std: (f64, f64),
+    /// Chance of a blur, and its sigma range in pixels.
+    pub blur_prob: f64,
+    pub blur_sigma: (f64, f64),
+    pub jpeg_quality: (u8, u8),
+    /// Chance of a background crop from `backgrounds` (when given) instead of a procedural one.
+    pub folder_prob: f64,
+}
+
+impl Default for RandomConfig {
+    fn default() -> Self {
+        RandomConfig {
+            lights: (1, 4),
+            intensity: (0.3, 1.0),
+            ambient: (0.05, 0.35),
+            tint: 0.1,
+            specular: (0.0, 0.6),
+            shininess: (8.0, 96.0),
+            props: (0, 3),
+            occluder_prob: 0.5,
+            noise_std: (0.0, 6.0),
+            blur_prob: 0.3,
+            blur_sigma: (0.3, 1.2),
+            jpeg_quality: (70, 98),
+            folder_prob: 0.7,
+        }
+    }
+}
+
+/// What happens to a rendered image before it is written.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sensor {
+    pub noise_std: f64,
+    /// 0: no blur.
+    pub blur_sigma: f64,
+    pub jpeg_quality: u8,
+    /// Seeds the noise, so that applying it twice gives the same bytes.
+    pub noise_seed: u64,
+}
+
+/// A randomiser over an optional folder of background images.
+#[derive(Debug, Clone)]
+pub struct Randomiser {
+    pub cfg: RandomConfig,
+    backgrounds: Vec<PathBuf>,
+}
+
+fn range<R: Rng>(rng: &mut R, r: (f64, f64)) -> f64 {
+    if r.1 > r.0 { rng.random_range(r.0..=r.1) } else { r.0 }
+}
+
+impl Randomiser {
+    /// `folder`: images (png, jpg) to crop backgrounds from; None for procedural only.
+    pub fn new(cfg: RandomConfig, folder: Option<&Path>) -> Result<Randomiser> {
+        let mut backgrounds = Vec::new();
+        if let Some(dir) = folder {
+            let entries = std::fs::read_dir(dir).with_context(|| format!("{}: cannot read the background folder", dir.display()))?;
+            for e in entries {
+                let p = e.with_context(|| format!("{}: cannot list", dir.display()))?.path();
+                let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
+                if matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg")) {
+                    backgrounds.push(p);
+                }
+            }
+            if backgrounds.is_empty() {
+                bail!("{}: background folder holds no .png, .jpg or .jpeg images", dir.display());
+            }
+            // read_dir order is not defined: sort so that a seed picks the same files
+            backgrounds.sort();
+        }
+        for (what, r) in [("intensity", cfg.intensity), ("ambient", cfg.ambient), ("specular", cfg.specular), ("shininess", cfg.shininess), ("noise", cfg.noise_std), ("blur sigma", cfg.blur_sigma)] {
+            if !(r.0.is_finite() && r.1.is_finite() && r.0 >= 0.0 && r.0 <= r.1) {
+                bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
+            }
+        }
+        if cfg.lights.0 < 1 || cfg.lights.1 > super::MAX_LIGHTS || cfg.lights.0 > cfg.lights.1 {
+            bail!("randomiser lights {:?}: expected 1 <= min <= max <= {}", cfg.lights, super::MAX_LIGHTS);
+        }
+        if cfg.props.1 > super::MAX_PROPS || cfg.props.0 > cfg.props.1 {
+            bail!("randomiser props {:?}: expected min <= max <= {}", cfg.props, super::MAX_PROPS);
+        }
+        if !(1..=100).contains(&cfg.jpeg_quality.0) || cfg.jpeg_quality.0 > cfg.jpeg_quality.1 || cfg.jpeg_quality.1 > 100 {
+            bail!("randomiser JPEG quality {:?}: expected 1 <= min <= max <= 100", cfg.jpeg_quality);
+        }
+        Ok(Randomiser { cfg, backgrounds })
+    }
+
+    /// Randomises `scene` in place (lights, looks, props, background); `points_cam` are the
+    /// keypoints distractors aim at. Returns the sensor settings for this frame.
+    pub fn randomise<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], rng: &mut R) -> Result<Sensor> {
+        let c = &self.cfg;
+        let (w, h) = (scene.intrinsics.width, scene.intrinsics.height);
+        let n_lights = rng.random_range(c.lights.0..=c.lights.1);
+        scene.lights = (0..n_lights)
+            .map(|i| {
+                let mut d = random_unit(rng);
+                // the first light comes from the camera's side, so the arm is never unlit
+                if i == 0 && d.z > 0.0 {
+                    d.z = -d.z;
+                }
+                let k = range(rng, c.intensity);
+                let warm = rng.random_range(-0.15..=0.15);
+                Light { direction: d, color: [k * (1.0 + warm), k, k * (1.0 - warm)] }
+            })
+            .collect();
+        let a = range(rng, c.ambient);
+        scene.ambient = [a; 3];
+        let gloss = (range(rng, c.specular), range(rng, c.shininess));
+        scene.looks = (0..n_links)
+            .map(|_| {
+                let tint = [0; 3].map(|_: i32| 1.0 + rng.random_range(-c.tint..=c.tint.max(0.0)));
+                // small per-link changes around one gloss for the whole arm
+                Look { tint, specular: (gloss.0 * rng.random_range(0.8..=1.2)).max(0.0), shininess: (gloss.1 * rng.random_range(0.8..=1.2)).max(1.0) }
+            })
+            .collect();
+        let n_props = rng.random_range(c.props.0..=c.props.1);
+        scene.props = (0..n_props).map(|_| random_prop(rng, points_cam, c.occluder_prob)).collect();
+        scene.background = Background::Image(self.background(w, h, rng)?);
+        let blur_sigma = if rng.random_bool(c.blur_prob.clamp(0.0, 1.0)) { range(rng, c.blur_sigma) } else { 0.0 };
+        Ok(Sensor {
+            noise_std: range(rng, c.noise_std),
+            blur_sigma,
+            jpeg_quality: rng.random_range(c.jpeg_quality.0..=c.jpeg_quality.1),
+            noise_seed: rng.random(),
+        })
+    }
+
+    /// A `w` x `h` background: a crop from the folder or a procedural pattern.
+    pub fn background<R: Rng>(&self, w: u32, h: u32, rng: &mut R) -> Result<RgbImage> {
+        if !self.backgrounds.is_empty() && rng.random_bool(self.cfg.folder_prob.clamp(0.0, 1.0)) {
+            let p = &self.backgrounds[rng.random_range(0..self.backgrounds.len())];
+            let img = image::open(p).with_context(|| format!("{}: cannot read the background image", p.display()))?.to_rgb8();
+            return Ok(random_crop(&img, w, h, rng));
+        }
+        Ok(procedural_background(w, h, rng))
+    }
+}
+
+fn random_unit<R: Rng>(rng: &mut R) -> DVec3 {
+    let z: f64 = rng.random_range(-1.0..=1.0);
+    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    DVec3::new(r * a.cos(), r * a.sin(), z)
+}
+
+fn random_color<R: Rng>(rng: &mut R) -> [f64; 3] {
+    [rng.random_range(0.0..=1.0), rng.random_range(0.0..=1.0), rng.random_range(0.0..=1.0)]
+}
+
+/// A shape somewhere on the way to a keypoint (may occlude it) or beside the arm.
+fn random_prop<R: Rng>(rng: &mut R, points_cam: &[DVec3], occluder_prob: f64) -> Prop {
+    let target = if points_cam.is_empty() { DVec3::new(0.0, 0.0, 1.5) } else { points_cam[rng.random_range(0..points_cam.len())] };
+    let centre = if rng.random_bool(occluder_prob.clamp(0.0, 1.0)) {
+        target * rng.random_range(0.4..=0.9)
+    } else {
+        target + DVec3::new(rng.random_range(-0.5..=0.5), rng.random_range(-0.5..=0.5), rng.random_range(-0.3..=0.5))
+    };
+    let s = |rng: &mut R| rng.random_range(0.02..=0.15);
+    let shape = match rng.random_range(0..3) {
+        0 => PropShape::Box { size: DVec3::new(s(rng), s(rng), s(rng)) },
+        1 => PropShape::Cylinder { radius: s(rng) * 0.5, length: s(rng) * 2.0 },
+        _ => PropShape::Sphere { radius: s(rng) * 0.6 },
+    };
+    let axis = random_unit(rng);
+    let rot = DQuat::from_axis_angle(axis, rng.random_range(0.0..std::f64::consts::TAU));
+    // keep it in front of the near plane
+    let centre = DVec3::new(centre.x, centre.y, centre.z.max(0.15));
+    Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color: random_color(rng), look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) } }
+}
+
+fn to_rgb(c: [f64; 3]) -> Rgb<u8> {
+    Rgb(c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+}
+
+/// A random crop of `img` at `w` x `h` (scaled up first when it is smaller).
+pub fn random_crop<R: Rng>(img: &RgbImage, w: u32, h: u32, rng: &mut R) -> RgbImage {
+    let scale = (w as f64 / img.width().max(1) as f64).max(h as f64 / img.height().max(1) as f64).max(1.0) * rng.random_range(1.0..=1.5);
+    let (sw, sh) = (((img.width() as f64 * scale).ceil() as u32).max(w), ((img.height() as f64 * scale).ceil() as u32).max(h));
+    let big = if (sw, sh) == img.dimensions() { img.clone() } else { image::imageops::resize(img, sw, sh, image::imageops::FilterType::Triangle) };
+    let x = rng.random_range(0..=sw - w);
+    let y = rng.random_range(0..=sh - h);
+    image::imageops::crop_imm(&big, x, y, w, h).to_image()
+}
+
+/// The procedural backgrounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pattern {
+    Noise,
+    Gradient,
+    Stripes,
+    Checkers,
+    Polygons,
+}
+
+pub const PATTERNS: [Pattern; 5] = [Pattern::Noise, Pattern::Gradient, Pattern::Stripes, Pattern::Checkers, Pattern::Polygons];
+
+/// One of the procedural patterns, chosen at random.
+pub fn procedural_background<R: Rng>(w: u32, h: u32, rng: &mut R) -> RgbImage {
+    let p = PATTERNS[rng.random_range(0..PATTERNS.len())];
+    pattern(p, w, h, rng)
+}
+
+/// A `w` x `h` image of pattern `p` with random colours and geometry.
+pub fn pattern<R: Rng>(p: Pattern, w: u32, h: u32, rng: &mut R) -> RgbImage {
+    let (a, b) = (random_color(rng), random_color(rng));
+    let mix = |t: f64| -> [f64; 3] { [0, 1, 2].map(|i| a[i] + (b[i] - a[i]) * t) };
+    let angle: f64 = rng.random_range(0.0..std::f64::consts::PI);
+    let dir = DVec2::new(angle.cos(), angle.sin());
+    let diag = ((w * w + h * h) as f64).sqrt().max(1.0);
+    match p {
+        Pattern::Gradient => RgbImage::from_fn(w, h, |x, y| {
+            let t = (DVec2::new(x as f64, y as f64).dot(dir) / diag + 1.0) * 0.5;
+            to_rgb(mix(t.clamp(0.0, 1.0)))
+        }),
+        Pattern::Stripes => {
+            let period = rng.random_range(6.0..=diag / 4.0f64.max(1.0)).max(2.0);
+            RgbImage::from_fn(w, h, |x, y| {
+                let t = DVec2::new(x as f64, y as f64).dot(dir) / period;
+                to_rgb(if t.rem_euclid(1.0) < 0.5 { a } else { b })
+            })
+        }
+        Pattern::Checkers => {
+            let cell = rng.random_range(8.0..=(w.min(h) as f64 / 3.0).max(9.0));
+            let (s, c) = angle.sin_cos();
+            RgbImage::from_fn(w, h, |x, y| {
+                let (u, v) = (x as f64 * c - y as f64 * s, x as f64 * s + y as f64 * c);
+                let k = (u / cell).floor() as i64 + (v / cell).floor() as i64;
+                to_rgb(if k.rem_euclid(2) == 0 { a } else { b })
+            })
+        }
+        Pattern::Noise => value_noise(w, h, a, b, rng),
+        Pattern::Polygons => {
+            let mut img = RgbImage::from_pixel(w, h, to_rgb(a));
+            for _ in 0..rng.random_range(3..=12) {
+                let n = rng.random_range(3..=6);
+                let centre = DVec2::new(rng.random_range(0.0..=w as f64), rng.random_range(0.0..=h as f64));
+                let r = rng.random_range(0.05..=0.4) * diag;
+                let mut angles: Vec<f64> = (0..n).map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
+                angles.sort_by(f64::total_cmp);
+                let poly: Vec<DVec2> = angles.iter().map(|t| centre + DVec2::new(t.cos(), t.sin()) * r * rng.random_range(0.5..=1.0)).collect();
+                fill_polygon(&mut img, &poly, to_rgb(random_color(rng)));
+            }
+            img
+        }
+    }
+}
+
+/// Multi-octave value noise between two colours.
+fn value_noise<R: Rng>(w: u32, h: u32, a: [f64; 3], b: [f64; 3], rng: &mut R) -> RgbImage {
+    let mut acc = vec![0.0f64; (w * h) as usize];
+    let mut amp = 1.0;
+    let mut total = 0.0;
+    let mut cell = rng.random_range(16.0..=96.0f64);
+    for _ in 0..4 {
+        let (gw, gh) = ((w as f64 / cell).ceil() as usize + 2, (h as f64 / cell).ceil() as usize + 2);
+        let grid: Vec<f64> = (0..gw * gh).map(|_| rng.random_range(0.0..=1.0)).collect();
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f64 / cell, y as f64 / cell);
+                let (ix, iy) = (fx.floor() as usize, fy.floor() as usize);
+                let (tx, ty) = (smooth(fx.fract()), smooth(fy.fract()));
+                let g = |i: usize, j: usize| grid[j * gw + i];
+                let top = g(ix, iy) * (1.0 - tx) + g(ix + 1, iy) * tx;
+                let bot = g(ix, iy + 1) * (1.0 - tx) + g(ix + 1, iy + 1) * tx;
+                acc[(y * w + x) as usize] += amp * (top * (1.0 - ty) + bot * ty);
+            }
+        }
+        total += amp;
+        amp *= 0.5;
+        cell = (cell / 2.0).max(1.0);
+    }
+    RgbImage::from_fn(w, h, |x, y| {
+        let t = acc[(y * w + x) as usize] / total;
+        to_rgb([0, 1, 2].map(|i| a[i] + (b[i] - a[i]) * t))
+    })
+}
+
+fn smooth(t: f64) -> f64 {
+    t * t * (3.0 - 2.0 * t)
+}
+
+/// Fills a polygon (even-odd rule, pixel centres).
+fn fill_polygon(img: &mut RgbImage, poly: &[DVec2], c: Rgb<u8>) {
+    let (w, h) = img.dimensions();
+    let y0 = poly.iter().map(|p| p.y).fold(f64::INFINITY, f64::min).floor().max(0.0) as u32;
+    let y1 = (poly.iter().map(|p| p.y).fold(f64::NEG_INFINITY, f64::max).ceil().max(0.0) as u32).min(h);
+    for y in y0..y1 {
+        let yc = y as f64 + 0.5;
+        let mut xs: Vec<f64> = Vec::new();
+        for i in 0..poly.len() {
+            let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+            if (p.y <= yc) != (q.y <= yc) {
+                xs.push(p.x + (yc - p.y) / (q.y - p.y) * (q.x - p.x));
+            }
+        }
+        xs.sort_by(f64::total_cmp);
+        for pair in xs.chunks(2) {
+            if let [l, r] = pair {
+                let (l, r) = ((l - 0.5).ceil().max(0.0) as u32, ((r - 0.5).floor() + 1.0).clamp(0.0, w as f64) as u32);
+                for x in l..r.min(w) {
+                    img.put_pixel(x, y, c);
+                }
+            }
+        }
+    }
+}
+
+/// Blur, then noise (as a sensor sees a blurred scene with its own noise).
+pub fn apply_sensor(img: &RgbImage, s: &Sensor) -> RgbImage {
+    let mut out = if s.blur_sigma > 0.0 { image::imageops::blur(img, s.blur_sigma as f32) } else { img.clone() };
+    if s.noise_std > 0.0 {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(s.noise_seed);
+        let n = Normal::new(0.0, s.noise_std).expect("std > 0 checked");
+        for v in out.iter_mut() {
+            *v = (*v as f64 + n.sample(&mut rng)).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// JPEG bytes of `img` at `quality` (1..=100).
+pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality.clamp(1, 100));
+    img.write_with_encoder(enc).context("cannot encode JPEG")?;
+    Ok(bytes)
+}

@@ -1,0 +1,364 @@
+//! The robot renderer: geometry loading, the projection convention against
+//! `Intrinsics::project`, exact labels on sampled Panda views, determinism. GPU tests skip
+//! when no adapter exists unless ROBOKEYGEN_REQUIRE_GPU=1.
+
+use glam::{DAffine3, DVec3};
+use rand::SeedableRng;
+use robokeygen::camera::Intrinsics;
+use robokeygen::data::synth::{sample_view, CameraRig, IntrinsicsSource};
+use robokeygen::render::{pixel_of, Background, Frame, Look, Prop, PropShape, Renderer, RobotGeometry, Scene};
+use robokeygen::robot::{PackageMap, RobotModel};
+use std::sync::{Arc, OnceLock};
+
+fn panda() -> RobotModel {
+    RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap()
+}
+
+fn renderer() -> Option<&'static Renderer> {
+    static R: OnceLock<Option<Renderer>> = OnceLock::new();
+    R.get_or_init(|| {
+        let ctx = robokeygen::gpu::context_or_skip("render").unwrap()?;
+        Some(Renderer::with_context(Arc::new(ctx), &panda()).unwrap())
+    })
+    .as_ref()
+}
+
+/// Half of the xbox62 preset: small images keep lavapipe quick.
+const SMALL: Intrinsics = Intrinsics { fx: 262.5, fy: 262.5, cx: 160.0, cy: 120.0, width: 320, height: 240 };
+
+#[test]
+fn panda_geometry_loads_with_file_colours_and_adjacency() {
+    let robot = panda();
+    let g = RobotGeometry::load(&robot).unwrap();
+    let tris = g.mesh.triangles();
+    assert!((120_000..150_000).contains(&tris), "Panda visual triangles: {tris}, expected about 134k");
+    assert!(g.mesh.indices.iter().all(|&i| (i as usize) < g.mesh.vertices.len()));
+    // the DAE files carry several diffuse colours (white shell, black joints)
+    let mut colours: Vec<[u32; 3]> = g.mesh.vertices.iter().map(|v| v.color.map(|c| (c * 100.0) as u32)).collect();
+    colours.sort();
+    colours.dedup();
+    assert!(colours.len() >= 2, "only colours {colours:?}");
+    let c = &robot.chain;
+    let l = |n: &str| c.link_index(n).unwrap();
+    // link8 has no visual: link7 touches the hand through it
+    assert!(g.neighbours[l("panda_link7")].contains(&l("panda_hand")), "{:?}", g.neighbours[l("panda_link7")]);
+    assert!(g.neighbours[l("panda_link4")].contains(&l("panda_link3")) && g.neighbours[l("panda_link4")].contains(&l("panda_link5")));
+    assert!(!g.neighbours[l("panda_link4")].contains(&l("panda_link6")));
+    assert!(g.mesh.vertices.iter().all(|v| v.normal.iter().all(|x| x.is_finite())));
+}
+
+/// A box whose front face (z = 1) starts at pixel column 40.3 and row 30.6, off-centre
+/// principal point: pixel 40's centre (0.3 px left of the edge) is empty, pixel 41 covered,
+/// as `Intrinsics::project` with pixel i's centre at i says.
+#[test]
+fn projection_matches_intrinsics_project() {
+    let Some(r) = renderer() else { return };
+    let k = Intrinsics { fx: 150.0, fy: 140.0, cx: 70.3, cy: 55.7, width: 160, height: 120 };
+    let (u0, v0) = (40.3, 30.6);
+    let (x0, y0) = ((u0 - k.cx) / k.fx, (v0 - k.cy) / k.fy);
+    let size = DVec3::new(5.0, 5.0, 0.2);
+    let pose = DAffine3::from_translation(DVec3::new(x0 + size.x / 2.0, y0 + size.y / 2.0, 1.0 + size.z / 2.0));
+    // the robot behind the camera: only the box is drawn
+    let mut scene = Scene::new(k, DAffine3::from_translation(DVec3::new(0.0, 0.0, -10.0)), vec![0.0; 7]);
+    let matte = Look { specular: 0.0, ..Look::default() };
+    scene.props.push(Prop { shape: PropShape::Box { size }, pose, color: [1.0, 0.0, 0.0], look: matte });
+    scene.background = Background::Solid([0, 0, 255]);
+    let f = r.render(&scene).unwrap();
+    assert!(f.mask.iter().all(|&m| m == 0), "the robot is behind the camera; props are not in the mask");
+    let corner = k.project(DVec3::new(x0, y0, 1.0));
+    assert!((corner.x - u0).abs() < 1e-9 && (corner.y - v0).abs() < 1e-9);
+    for y in [60u32, 100] {
+        assert_eq!(f.depth_at(40, y), Some(0.0), "row {y}: pixel 40 is left of the edge");
+        let d = f.depth_at(41, y).unwrap();
+        assert!((d - 1.0).abs() < 1e-5, "row {y}: pixel 41 depth {d}, expected the face at 1 m");
+    }
+    for x in [60u32, 150] {
+        assert_eq!(f.depth_at(x, 30), Some(0.0), "column {x}: row 30 is above the edge");
+        assert!((f.depth_at(x, 31).unwrap() - 1.0).abs() < 1e-5);
+    }
+    // colour: red face, blue background, a blend on the edge column's neighbours only
+    assert_eq!(f.rgb.get_pixel(10, 10).0, [0, 0, 255]);
+    let face = f.rgb.get_pixel(100, 100).0;
+    assert!(face[0] > 50 && face[1] == 0 && face[2] == 0, "face colour {face:?}");
+}
+
+fn small_rig() -> CameraRig {
+    CameraRig { intrinsics: IntrinsicsSource::Fixed(SMALL), ..CameraRig::default() }
+}
+
+/// Some pixel within `r` of (x, y) shows one of `links`.
+fn near_links(f: &Frame, x: u32, y: u32, r: i64, links: &[usize]) -> bool {
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let (xx, yy) = (x as i64 + dx, y as i64 + dy);
+            if xx < 0 || yy < 0 {
+                continue;
+            }
+            if f.link_at(xx as u32, yy as u32).is_some_and(|l| links.contains(&l)) {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+#[test]
+fn labels_are_exact_on_sampled_panda_views() {
+    let Some(r) = renderer() else { return };
+    let robot = panda();
+    let rig = small_rig();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut occluded = 0;
+    let (mut visible, mut total) = (0, 0);
+    for view_i in 0..8 {
+        let v = sample_view(&robot, &rig, &mut rng).unwrap();
+        let f = r.render(&Scene::new(v.intrinsics, v.t_cam_base, v.q.clone())).unwrap();
+        let robot_px = f.mask.iter().filter(|&&m| m != 0).count();
+        assert!(robot_px > 200, "view {view_i}: only {robot_px} robot pixels");
+        // mask and depth agree: robot pixels have depth, background has none
+        for (m, d) in f.mask.iter().zip(&f.depth) {
+            assert_eq!(*m != 0, *d > 0.0, "view {view_i}: mask {m} with depth {d}");
+        }
+        for (i, (kp, mp)) in f.keypoints.iter().zip(&robot.keypoints.points).enumerate() {
+            total += 1;
+            assert!((kp.point_cam - v.points_cam[i]).length() < 1e-12);
+            assert!((kp.uv - v.uv[i]).length() < 1e-9, "view {view_i} kp {i}: uv {:?} vs {:?}", kp.uv, v.uv[i]);
+            assert!(kp.in_image, "sample_view keeps every keypoint in the image");
+            if !kp.visible() {
+                occluded += 1;
+                // occluded: something nearer than the keypoint covers its pixel
+                let (x, y) = pixel_of(kp.uv, f.width, f.height).unwrap();
+                let d = f.depth_at(x, y).unwrap() as f64;
+                assert!(d > 0.0 && d < kp.point_cam.z - 0.01, "view {view_i}: occluded keypoint {:?} with surface depth {d}, z {}", mp.names[0], kp.point_cam.z);
+                continue;
+            }
+            visible += 1;
+            let (x, y) = pixel_of(kp.uv, f.width, f.height).unwrap();
+            let mut ok = r.geometry().neighbours[mp.link].clone();
+            ok.push(mp.link);
+            // kp08 floats 1-2 cm outside link4's visual mesh (measured: 3-5 px misses at
+            // 1-2.7 m); it gets 3 cm of slack, every other keypoint 2 px
+            let slack = if mp.names[0] == "kp08" { 2 + (v.intrinsics.fx * 0.03 / kp.point_cam.z).ceil() as i64 } else { 2 };
+            assert!(near_links(&f, x, y, slack, &ok), "view {view_i}: visible keypoint {:?} at ({x}, {y}) on link {} is not on its own or an adjacent link's mask (surface {:?}, depth {:?}, z {})", mp.names[0], robot.chain.links[mp.link], kp.surface_link, f.depth_at(x, y), kp.point_cam.z);
+            let d = f.depth_at(x, y).unwrap() as f64;
+            if d > 0.0 {
+                assert!(kp.point_cam.z - d < 0.10 + 1e-6, "view {view_i}: keypoint {:?} depth {} but surface at {d}", mp.names[0], kp.point_cam.z);
+            }
+        }
+    }
+    assert!(visible * 2 > total, "only {visible} of {total} keypoints visible");
+    assert!(occluded > 0, "no keypoint self-occluded in 8 views: the occlusion test is not exercised");
+}
+
+#[test]
+fn same_scene_gives_the_same_bytes() {
+    let Some(r) = renderer() else { return };
+    let robot = panda();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+    let v = sample_view(&robot, &small_rig(), &mut rng).unwrap();
+    let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.1 }, pose: DAffine3::from_translation(v.points_cam[8]), color: [0.2, 0.8, 0.2], look: Look::default() });
+    let a = r.render(&scene).unwrap();
+    let b = r.render(&scene).unwrap();
+    assert!(a == b, "two renders of one scene differ");
+    // and a render at another size in between does not disturb the next one
+    let mut other = scene.clone();
+    other.intrinsics = Intrinsics { width: 100, height: 80, ..SMALL };
+    r.render(&other).unwrap();
+    assert!(r.render(&scene).unwrap() == a);
+    // without MSAA: the same labels, and colour only differs on edges
+    let mut fast = Renderer::with_geometry(r.context().clone(), &robot, r.geometry().clone()).unwrap();
+    fast.msaa = false;
+    let c = fast.render(&scene).unwrap();
+    assert!(c.mask == a.mask && c.depth == a.depth && c.keypoints == a.keypoints);
+    let differ = c.rgb.pixels().zip(a.rgb.pixels()).filter(|(p, q)| p != q).count();
+    assert!(differ > 0 && differ < a.mask.iter().filter(|&&m| m != 0).count(), "{differ} pixels differ");
+}
+
+#[test]
+fn bad_scenes_are_errors() {
+    let Some(r) = renderer() else { return };
+    let mut s = Scene::new(SMALL, DAffine3::IDENTITY, vec![0.0; 6]);
+    assert!(format!("{:#}", r.render(&s).unwrap_err()).contains("DOF"));
+    s.q = vec![f64::NAN; 7];
+    assert!(r.render(&s).is_err());
+    s.q = vec![0.0; 7];
+    s.background = Background::Image(image::RgbImage::new(10, 10));
+    assert!(format!("{:#}", r.render(&s).unwrap_err()).contains("background"));
+}
+
+#[test]
+fn randomisation_is_seeded_and_covers_every_pattern() {
+    use robokeygen::render::randomise::{apply_sensor, encode_jpeg, pattern, RandomConfig, Randomiser, PATTERNS};
+    let robot = panda();
+    let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
+    let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(3)).unwrap();
+    let draw = |seed: u64| {
+        let mut s = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+        let sensor = rz.randomise(&mut s, robot.chain.links.len(), &v.points_cam, &mut rand::rngs::StdRng::seed_from_u64(seed)).unwrap();
+        (s, sensor)
+    };
+    let (a, sa) = draw(1);
+    let (b, sb) = draw(1);
+    let (c, _) = draw(2);
+    assert!(a == b && sa == sb, "same seed, different scenes");
+    assert!(a != c, "different seeds, same scene");
+    assert!((1..=4).contains(&a.lights.len()) && a.looks.len() == robot.chain.links.len());
+    let Background::Image(bg) = &a.background else { panic!("expected an image background") };
+    assert_eq!(bg.dimensions(), (SMALL.width, SMALL.height));
+    let noisy = apply_sensor(bg, &sa);
+    assert!(noisy == apply_sensor(bg, &sa), "sensor noise is not seeded");
+    let jpg = encode_jpeg(&noisy, sa.jpeg_quality).unwrap();
+    assert_eq!(image::load_from_memory(&jpg).unwrap().to_rgb8().dimensions(), bg.dimensions());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+    for p in PATTERNS {
+        let img = pattern(p, 64, 48, &mut rng);
+        let mut px: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+        px.sort();
+        px.dedup();
+        assert!(px.len() >= 2, "{p:?}: a flat image");
+    }
+    // a folder of images: crops of its pictures, at the image size
+    let dir = std::env::temp_dir().join(format!("rk_bg_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    image::RgbImage::from_fn(50, 40, |x, y| image::Rgb([x as u8 * 5, y as u8 * 6, 7])).save(dir.join("a.png")).unwrap();
+    let folder = Randomiser::new(RandomConfig { folder_prob: 1.0, ..RandomConfig::default() }, Some(&dir)).unwrap();
+    let crop = folder.background(120, 90, &mut rng).unwrap();
+    assert_eq!(crop.dimensions(), (120, 90));
+    assert!(crop.pixels().all(|p| p.0[2] >= 5 && p.0[2] <= 9), "the crop does not come from the folder's image");
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(Randomiser::new(RandomConfig::default(), Some(std::path::Path::new("/nonexistent/rk"))).is_err());
+}
+
+#[test]
+fn a_prop_in_front_of_a_keypoint_occludes_it() {
+    let Some(r) = renderer() else { return };
+    let robot = panda();
+    let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(11)).unwrap();
+    let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+    let i = 12;
+    let free = r.render(&scene).unwrap();
+    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.03 }, pose: DAffine3::from_translation(v.points_cam[i] * 0.7), color: [1.0, 1.0, 0.0], look: Look::default() });
+    let f = r.render(&scene).unwrap();
+    let kp = &f.keypoints[i];
+    assert!(kp.in_image && kp.occluded && kp.surface_link.is_none(), "{kp:?} (without the sphere: {:?})", free.keypoints[i]);
+    let (x, y) = pixel_of(kp.uv, f.width, f.height).unwrap();
+    assert_eq!(f.link_at(x, y), None, "props are not in the mask");
+    let d = f.depth_at(x, y).unwrap() as f64;
+    assert!((d - (v.points_cam[i].z * 0.7 - 0.03)).abs() < 0.01, "sphere front at {d}");
+}
+
+fn tmp_dir(tag: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("rk_{tag}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// DREAM output: labels agree with FK and the intrinsics to 1e-6, the mask file is the
+/// rendered mask, runs resume, and a re-rendered frame has the same bytes.
+#[test]
+fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
+    use robokeygen::data::dream::{read_camera_settings, read_frame, scan_dataset, LengthUnit};
+    use robokeygen::data::synth::Motion;
+    use robokeygen::render::dataset::{frame_files, sequence_dir, sequence_views, write_rgb_dataset, RgbSetSpec};
+    use robokeygen::render::randomise::{RandomConfig, Randomiser};
+    let Some(r) = renderer() else { return };
+    let robot = panda();
+    let rig = small_rig();
+    let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz) };
+    let out = tmp_dir("rgbset");
+    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    assert_eq!((rep.sequences, rep.rendered, rep.skipped), (3, 5, 0));
+    let ds = scan_dataset(&out).unwrap();
+    assert_eq!(ds.len(), 5);
+    for s in 0..3 {
+        let dir = sequence_dir(&out, s);
+        assert_eq!(read_camera_settings(&dir.join("_camera_settings.json")).unwrap(), SMALL);
+        let len = if s < 2 { 2 } else { 1 };
+        let views = sequence_views(&robot, &spec, s, len).unwrap();
+        for (f, v) in views.iter().enumerate() {
+            let [jpg, mask, json] = frame_files(&dir, f);
+            let fr = read_frame(&json, LengthUnit::M).unwrap();
+            let pose = fr.pose().unwrap();
+            assert!((pose.translation - v.t_cam_base.translation).length() < 1e-9);
+            assert!((pose.matrix3 - v.t_cam_base.matrix3).to_cols_array().iter().all(|x| x.abs() < 1e-9));
+            let pts = robot.model_points_cam(&pose, &fr.joints.iter().map(|j| j.1).collect::<Vec<_>>());
+            for (i, p) in robot.keypoints.points.iter().enumerate() {
+                for name in &p.names {
+                    let k = fr.keypoint(name).unwrap_or_else(|| panic!("{name} missing"));
+                    let loc = k.location.unwrap();
+                    assert!((loc - pts[i]).length() < 1e-6, "{name}: location {loc:?} vs FK {:?}", pts[i]);
+                    assert!((k.projected_location.unwrap() - SMALL.project(loc)).length() < 1e-6, "{name}: projected_location");
+                    assert!(k.visible.is_some());
+                }
+            }
+            let m = image::open(&mask).unwrap().to_luma8();
+            assert_eq!(m.dimensions(), (SMALL.width, SMALL.height));
+            let rendered = r.render(&robokeygen::render::dataset::frame_scene(&robot, &spec, v, s, f).unwrap().0).unwrap();
+            assert!(m.as_raw().iter().zip(&rendered.mask).all(|(a, b)| *a as u16 == *b), "mask file differs from the render");
+            for (k, name) in rendered.keypoints.iter().zip(robot.keypoints.points.iter().map(|p| &p.names[0])) {
+                assert_eq!(fr.keypoint(name).unwrap().visible, Some(k.visible()));
+            }
+            assert_eq!(image::open(&jpg).unwrap().to_rgb8().dimensions(), (SMALL.width, SMALL.height));
+        }
+    }
+    // resume: nothing rendered again; a removed frame comes back byte for byte
+    let [jpg, _, json] = frame_files(&sequence_dir(&out, 1), 1);
+    let before = (std::fs::read(&jpg).unwrap(), std::fs::read(&json).unwrap());
+    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    assert_eq!((rep.rendered, rep.skipped), (0, 5));
+    std::fs::remove_file(&json).unwrap();
+    std::fs::remove_file(&jpg).unwrap();
+    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    assert_eq!((rep.rendered, rep.skipped), (1, 4));
+    assert!(before == (std::fs::read(&jpg).unwrap(), std::fs::read(&json).unwrap()), "the re-rendered frame differs");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// The command line: a FILE.json camera, then a contact sheet of the result.
+#[test]
+fn synth_and_contact_sheet_commands_run() {
+    if renderer().is_none() {
+        return;
+    }
+    let out = tmp_dir("cli");
+    std::fs::create_dir_all(&out).unwrap();
+    let cam = out.join("cam.json");
+    std::fs::write(&cam, r#"{"fx": 131.25, "fy": 131.25, "cx": 80, "cy": 60, "width": 160, "height": 120}"#).unwrap();
+    let bin = env!("CARGO_BIN_EXE_robokeygen");
+    let data = out.join("data");
+    let st = std::process::Command::new(bin).args(["synth", "--camera", cam.to_str().unwrap(), "--frames", "2", "--seq-len", "2", "--seed", "3", "--out", data.to_str().unwrap()]).status().unwrap();
+    assert!(st.success());
+    assert!(data.join("seq0000/000001.rgb.jpg").is_file() && data.join("seq0000/000001.mask.png").is_file());
+    let sheet = out.join("sheet.png");
+    let st = std::process::Command::new(bin).args(["synth", "contact-sheet", data.to_str().unwrap(), "--out", sheet.to_str().unwrap(), "--n", "2", "--cols", "2", "--tile-width", "80"]).status().unwrap();
+    assert!(st.success());
+    let img = image::open(&sheet).unwrap();
+    assert_eq!((img.width(), img.height()), (2 * 82 + 2, 60 + 4));
+    std::fs::write(&cam, r#"{"fx": -1, "fy": 131.25, "cx": 80, "cy": 60, "width": 160, "height": 120}"#).unwrap();
+    let o = std::process::Command::new(bin).args(["synth", "--camera", cam.to_str().unwrap(), "--frames", "1", "--out", data.to_str().unwrap()]).output().unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("fx"), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Images per second at 640x480 with the full Panda, render + read-back + labels (no
+/// files). Run: cargo test --release --test render throughput -- --ignored --nocapture
+#[test]
+#[ignore]
+fn throughput_640x480() {
+    let Some(ctx) = robokeygen::gpu::context_or_skip("render").unwrap() else { return };
+    let mut r = Renderer::with_context(Arc::new(ctx), &panda()).unwrap();
+    r.msaa = std::env::var("ROBOKEYGEN_RENDER_MSAA").map_or(true, |v| v != "0");
+    let robot = panda();
+    let rig = CameraRig::from_camera_arg("xbox62").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let scenes: Vec<Scene> = (0..40).map(|_| sample_view(&robot, &rig, &mut rng).unwrap()).map(|v| Scene::new(v.intrinsics, v.t_cam_base, v.q)).collect();
+    r.render(&scenes[0]).unwrap();
+    let t = std::time::Instant::now();
+    for s in &scenes {
+        r.render(s).unwrap();
+    }
+    let dt = t.elapsed().as_secs_f64();
+    eprintln!("render: {} frames 640x480, {} triangles, msaa {}, {:.2} images/s on {}", scenes.len(), r.triangles(), r.msaa, scenes.len() as f64 / dt, r.context().describe());
+}
