@@ -1,7 +1,7 @@
 //! Sampled keypoint sequences written as DREAM folders (one folder per sequence).
 
 use super::dream::{write_camera_settings, write_frame, DreamFrame, FrameKeypoint, CAMERA_SETTINGS};
-use super::synth::{sample_sequence, CameraRig, Motion};
+use super::synth::{sample_sequence, CameraRig, Motion, View};
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
 use glam::DVec2;
@@ -19,6 +19,27 @@ pub struct KeypointSetSpec<'a> {
     pub seed: u64,
     /// Gaussian noise on `projected_location`, pixels per 640 px of width.
     pub noise_px: f64,
+}
+
+/// The DREAM frame of a sampled view: every name of every model point with its `location`,
+/// and the `projected_location` and `visible` that `label(point index)` gives; the base
+/// pose; the joints.
+pub fn view_frame(robot: &RobotModel, v: &View, mut label: impl FnMut(usize) -> (DVec2, Option<bool>)) -> DreamFrame {
+    let mut keypoints = Vec::new();
+    for (i, p) in robot.keypoints.points.iter().enumerate() {
+        let (uv, visible) = label(i);
+        for name in &p.names {
+            keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(uv), visible });
+        }
+    }
+    DreamFrame {
+        class: robot.chain.name.clone(),
+        location: Some(v.t_cam_base.translation),
+        rotation: Some(v.t_cam_base.matrix3),
+        keypoints,
+        joints: robot.chain.dof_names().into_iter().zip(v.q.iter().copied()).collect(),
+        extra: Default::default(),
+    }
 }
 
 /// Writes `out/seqNNNN/` folders; sequence s draws from its own seed, so a set's first
@@ -42,21 +63,10 @@ pub fn write_keypoint_dataset(robot: &RobotModel, spec: &KeypointSetSpec, out: &
         let sigma = views[0].intrinsics.noise_px(spec.noise_px);
         let noise = Normal::new(0.0, sigma.max(1e-300))?;
         for (f, v) in views.iter().enumerate() {
-            let mut keypoints = Vec::new();
-            for (i, p) in robot.keypoints.points.iter().enumerate() {
+            let frame = view_frame(robot, v, |i| {
                 let uv = if sigma > 0.0 { v.uv[i] + DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng)) } else { v.uv[i] };
-                for name in &p.names {
-                    keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(uv), visible: None });
-                }
-            }
-            let frame = DreamFrame {
-                class: robot.chain.name.clone(),
-                location: Some(v.t_cam_base.translation),
-                rotation: Some(v.t_cam_base.matrix3),
-                keypoints,
-                joints: robot.chain.dof_names().into_iter().zip(v.q.iter().copied()).collect(),
-                extra: Default::default(),
-            };
+                (uv, None)
+            });
             write_frame(&dir.join(format!("{f:06}.json")), &frame)?;
             progress();
         }

@@ -12,7 +12,7 @@ use super::kernels::{linear_op, Act, LinearArgs, Op, StepTable};
 use crate::nn::angles::AngleNetConfig;
 use crate::nn::weights::{paths, read_config, AngleConfig};
 use anyhow::{bail, Context, Result};
-use candle_core::{DType, Tensor};
+use candle_core::Tensor;
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -92,25 +92,7 @@ impl GpuAngleNet {
         if cfg.points == 0 || cfg.dof == 0 || cfg.hidden.contains(&0) {
             bail!("{origin}: arch {cfg:?}: expected points, dof and every hidden width >= 1");
         }
-        let expected = expected_tensors(cfg);
-        let mut bufs: HashMap<String, wgpu::Buffer> = HashMap::new();
-        for (name, shape) in &expected {
-            let t = tensors.get(name).with_context(|| format!("{origin}: tensor {name:?} is missing; expected shape {shape:?}"))?;
-            if t.dims() != shape.as_slice() {
-                bail!("{origin}: tensor {name:?}: shape {:?}, expected {shape:?} from the config", t.dims());
-            }
-            if t.dtype() != DType::F32 {
-                bail!("{origin}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
-            }
-            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-            if v.iter().any(|x| !x.is_finite()) {
-                bail!("{origin}: tensor {name:?}: contains non-finite values");
-            }
-            bufs.insert(name.clone(), ctx.upload(&v, name)?);
-        }
-        if let Some(extra) = tensors.keys().find(|k| !expected.iter().any(|(n, _)| n == *k)) {
-            bail!("{origin}: tensor {extra:?} is not part of the architecture in the config");
-        }
+        let mut bufs = super::score::upload_tensors(&ctx, tensors, &expected_tensors(cfg), origin)?;
         let mut take = |n: &str| bufs.remove(n).expect("checked above");
         let layers = dims(cfg)
             .windows(2)

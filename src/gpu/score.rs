@@ -75,6 +75,30 @@ fn sub_names(cfg: &ScoreNetConfig) -> Vec<(String, usize)> {
     v
 }
 
+/// Uploads exactly the `expected` (name, shape) tensors, checking each one's presence,
+/// shape, dtype and finiteness, and that nothing else is there; `origin` names the file.
+pub(crate) fn upload_tensors(ctx: &GpuContext, tensors: &HashMap<String, Tensor>, expected: &[(String, Vec<usize>)], origin: &str) -> Result<HashMap<String, wgpu::Buffer>> {
+    let mut bufs = HashMap::new();
+    for (name, shape) in expected {
+        let t = tensors.get(name).with_context(|| format!("{origin}: tensor {name:?} is missing; expected shape {shape:?}"))?;
+        if t.dims() != shape.as_slice() {
+            bail!("{origin}: tensor {name:?}: shape {:?}, expected {shape:?} from the config", t.dims());
+        }
+        if t.dtype() != DType::F32 {
+            bail!("{origin}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
+        }
+        let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
+        if v.iter().any(|x| !x.is_finite()) {
+            bail!("{origin}: tensor {name:?}: contains non-finite values");
+        }
+        bufs.insert(name.clone(), ctx.upload(&v, name)?);
+    }
+    if let Some(extra) = tensors.keys().find(|k| !expected.iter().any(|(n, _)| n == *k)) {
+        bail!("{origin}: tensor {extra:?} is not part of the architecture in the config");
+    }
+    Ok(bufs)
+}
+
 impl GpuScoreNet {
     /// Uploads the tensors of a ScoreNet of `cfg` (names as in nn::score), checking each
     /// name, shape and dtype; `origin` names where they came from in errors.
@@ -85,22 +109,7 @@ impl GpuScoreNet {
         if cfg.time_dim % 2 != 0 || cfg.time_dim < 2 {
             bail!("{origin}: arch.time_dim {}: expected an even number >= 2", cfg.time_dim);
         }
-        let expected = expected_tensors(cfg);
-        let mut bufs: HashMap<String, wgpu::Buffer> = HashMap::new();
-        for (name, shape) in &expected {
-            let t = tensors.get(name).with_context(|| format!("{origin}: tensor {name:?} is missing; expected shape {shape:?}"))?;
-            if t.dims() != shape.as_slice() {
-                bail!("{origin}: tensor {name:?}: shape {:?}, expected {shape:?} from the config", t.dims());
-            }
-            if t.dtype() != DType::F32 {
-                bail!("{origin}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
-            }
-            let v: Vec<f32> = t.flatten_all()?.to_vec1()?;
-            bufs.insert(name.clone(), ctx.upload(&v, name)?);
-        }
-        if let Some(extra) = tensors.keys().find(|k| !expected.iter().any(|(n, _)| n == *k)) {
-            bail!("{origin}: tensor {extra:?} is not part of the architecture in the config");
-        }
+        let mut bufs = upload_tensors(&ctx, tensors, &expected_tensors(cfg), origin)?;
         let mut take = |n: &str| bufs.remove(n).expect("checked above");
         let subs = sub_names(cfg)
             .into_iter()

@@ -5,7 +5,8 @@
 
 use super::randomise::{apply_sensor, encode_jpeg, Randomiser, Sensor};
 use super::{Frame, Renderer, Scene};
-use crate::data::dream::{write_camera_settings, write_frame, DreamFrame, FrameKeypoint, CAMERA_SETTINGS};
+use crate::data::dream::{write_camera_settings, write_frame, DreamFrame, CAMERA_SETTINGS};
+use crate::data::synth_dream::view_frame;
 use crate::data::synth::{sample_sequence, CameraRig, Motion, View};
 use crate::robot::RobotModel;
 use crate::util::write_atomic;
@@ -80,20 +81,7 @@ pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, v: &View, s: usize, f:
 /// The DREAM frame of a rendered view: every keypoint name (lifting and metric) with
 /// `location`, `projected_location` and `visible`; the base pose; the joints.
 pub fn dream_frame(robot: &RobotModel, v: &View, frame: &Frame) -> DreamFrame {
-    let mut keypoints = Vec::new();
-    for (i, p) in robot.keypoints.points.iter().enumerate() {
-        for name in &p.names {
-            keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(v.uv[i]), visible: Some(frame.keypoints[i].visible()) });
-        }
-    }
-    DreamFrame {
-        class: robot.chain.name.clone(),
-        location: Some(v.t_cam_base.translation),
-        rotation: Some(v.t_cam_base.matrix3),
-        keypoints,
-        joints: robot.chain.dof_names().into_iter().zip(v.q.iter().copied()).collect(),
-        extra: Default::default(),
-    }
+    view_frame(robot, v, |i| (v.uv[i], Some(frame.keypoints[i].visible())))
 }
 
 /// The mask as a PNG: 8-bit when every id fits, else 16-bit.
