@@ -45,8 +45,8 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     let js: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
     let rows = js["rows"].as_array().unwrap();
     let measured: Vec<_> = rows.iter().filter(|r| r["paper"] == false).collect();
-    // A: 2 cams x 2 conds x (oracle + 4 + 2 starts) = 28; B: 4 cams x 4 = 16; C: 5; D: 2; E: 9.
-    assert_eq!(measured.len(), 28 + 16 + 5 + 2 + 9, "one row per configuration");
+    // A: 2 cams x 2 conds x (oracle + 5 + 2 starts) = 32; B: 4 cams x 4 = 16; C: 5; D: 2; E: 9.
+    assert_eq!(measured.len(), 32 + 16 + 5 + 2 + 9, "one row per configuration");
     for r in &measured {
         assert_eq!(r["frames"], 4, "every measured row covers the 4 test frames: {r}");
         let auc = r["auc"].as_f64().unwrap();

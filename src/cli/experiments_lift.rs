@@ -226,6 +226,8 @@ impl Ctx<'_> {
 }
 
 const GEN: &str = "generation (ours: DDIM + refine)";
+const GEN_RESCUE: &str = "generation + rescue (R = 20 starts where it reprojects badly)";
+const RESCUE: usize = 20;
 const GEN_PAPER: &str = "generation, paper pipeline (no refine)";
 const REG: &str = "regression + refine";
 const DDIM_ONLINE_2: &str = "DDIM, online, 2 steps";
@@ -251,6 +253,7 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
             let ts = cx.test_set(cam, noisy)?;
             cx.oracle("A", &ts)?;
             cx.run("A", &ts, GEN, &shipped, base.clone(), false)?;
+            cx.run("A", &ts, GEN_RESCUE, &shipped, LiftOptions { rescue_starts: RESCUE, ..base.clone() }, false)?;
             cx.run("A", &ts, GEN_PAPER, &shipped, no_refine.clone(), false)?;
             cx.run("A", &ts, REG, &regress, base.clone(), false)?;
             cx.run("A", &ts, REG_PAPER, &regress, no_refine.clone(), false)?;
@@ -422,14 +425,16 @@ fn write_report(cx: &Ctx, shipped: &LiftModels, plots: &[PathBuf; 2]) -> Result<
         }
         for noisy in [false, true] {
             let c = cx.cond_name(noisy);
-            if let (Some(g), Some(o)) = (cx.find("A", cam, noisy, GEN), cx.find("A", cam, noisy, &opt_name(r20))) {
-                let (gm, om) = (g.ms_per_frame.unwrap_or(f64::NAN), o.ms_per_frame.unwrap_or(f64::NAN));
-                check(&mut md, format!("{cam}, {c}: pipeline AUC within 1 point of optimisation only (R = {r20}) or better"), format!("{:.2} vs {:.2}", g.auc, o.auc), g.auc >= o.auc - 1.0)?;
-                check(&mut md, format!("{cam}, {c}: pipeline time <= 1/10 of optimisation only (R = {r20})"), format!("{gm:.2} vs {om:.2} ms/frame"), gm <= om / 10.0)?;
-            }
-            if let (Some(g), Some(o)) = (cx.find("A", cam, noisy, GEN), cx.find("A", cam, noisy, &opt_name(r_max))) {
-                let w = wrong_minima(g, o);
-                check(&mut md, format!("{cam}, {c}: no frame where the pipeline misses (> 5 cm) and R = {r_max} finds it (<= 2 cm)"), format!("{w} frames"), w == 0)?;
+            for ours in [GEN, GEN_RESCUE] {
+                if let (Some(g), Some(o)) = (cx.find("A", cam, noisy, ours), cx.find("A", cam, noisy, &opt_name(r20))) {
+                    let (gm, om) = (g.ms_per_frame.unwrap_or(f64::NAN), o.ms_per_frame.unwrap_or(f64::NAN));
+                    check(&mut md, format!("{cam}, {c}, {ours}: AUC within 1 point of optimisation only (R = {r20}) or better"), format!("{:.2} vs {:.2}", g.auc, o.auc), g.auc >= o.auc - 1.0)?;
+                    check(&mut md, format!("{cam}, {c}, {ours}: time <= 1/10 of optimisation only (R = {r20})"), format!("{gm:.2} vs {om:.2} ms/frame"), gm <= om / 10.0)?;
+                }
+                if let (Some(g), Some(o)) = (cx.find("A", cam, noisy, ours), cx.find("A", cam, noisy, &opt_name(r_max))) {
+                    let w = wrong_minima(g, o);
+                    check(&mut md, format!("{cam}, {c}, {ours}: no frame where it misses (> 5 cm) and R = {r_max} finds it (<= 2 cm)"), format!("{w} frames"), w == 0)?;
+                }
             }
         }
     }

@@ -83,6 +83,10 @@ pub struct LiftArgs {
     /// many random starts, the lowest reprojection error kept.
     #[arg(long, default_value_t = 0)]
     pub opt_starts: usize,
+    /// Frames whose answer reprojects worse than --relock-px also get the random-start
+    /// search with this many starts; the lower reprojection error wins (0 = off).
+    #[arg(long, default_value_t = 0)]
+    pub rescue_starts: usize,
     /// Take the joint angles from the dataset (sim_state.joints) and estimate the pose alone.
     #[arg(long)]
     pub joints_from_dataset: bool,
@@ -127,6 +131,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,
         opt_starts: a.opt_starts,
+        rescue_starts: a.rescue_starts,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;

@@ -81,6 +81,9 @@ pub struct LiftOptions {
     /// The optimisation-only baseline instead of lifting: the refinement solver from this
     /// many random starts (0 = off: lift).
     pub opt_starts: usize,
+    /// Frames whose answer reprojects worse than `relock_px` also get the optimisation-only
+    /// search from this many random starts; the lower reprojection error wins (0 = off).
+    pub rescue_starts: usize,
 }
 
 impl Default for LiftOptions {
@@ -107,6 +110,7 @@ impl Default for LiftOptions {
             select_px_per_m: 5.0,
             relock_px: 3.0,
             opt_starts: 0,
+            rescue_starts: 0,
         }
     }
 }
@@ -246,6 +250,7 @@ impl<'a> Lifter<'a> {
             }
         }
         self.relock(frames, &groups[1], &mut out);
+        self.rescue(frames, &mut out);
         out.into_iter().map(|r| r.expect("every frame answered")).collect()
     }
 
@@ -367,6 +372,29 @@ impl<'a> Lifter<'a> {
 }
 
 impl Lifter<'_> {
+    /// Answers that reproject badly may sit in a wrong local minimum: the random-start
+    /// search runs on them, and its answer replaces theirs where it reprojects better.
+    fn rescue(&self, frames: &[FrameInput], out: &mut [Option<Result<Lifted>>]) {
+        if self.opts.rescue_starts == 0 {
+            return;
+        }
+        let px = if self.opts.relock_px > 0.0 { self.opts.relock_px } else { LiftOptions::default().relock_px };
+        let opts = LiftOptions { opt_starts: self.opts.rescue_starts, ..self.opts.clone() };
+        let search = Lifter { robot: self.robot, models: self.models, opts, ik: self.ik.clone() };
+        for (f, slot) in frames.iter().zip(out.iter_mut()) {
+            let Some(Ok(l)) = slot else { continue };
+            if l.residual_px <= f.intrinsics.noise_px(px) || f.joints.is_some() {
+                continue;
+            }
+            let Ok(r) = search.optimise_only(f) else { continue };
+            let extra = r.ms.refine;
+            if r.residual_px < l.residual_px {
+                *l = Lifted { spread_m: l.spread_m, nfe: l.nfe, ms: l.ms, ..r };
+            }
+            l.ms.refine += extra;
+        }
+    }
+
     /// The optimisation-only baseline on one frame (its random starts seeded by the frame id).
     fn optimise_only(&self, f: &FrameInput) -> Result<Lifted> {
         use rand::SeedableRng;
