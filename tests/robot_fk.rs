@@ -4,10 +4,11 @@ use robokeygen::robot::{Chain, PackageMap, RobotModel};
 use std::path::PathBuf;
 
 /// The upstream URDF (vendored in tests/fixtures) laid out as its package expects:
-/// `PKG/urdf/panda.urdf` beside `PKG/meshes/visual/*.dae`.
-fn upstream_package() -> PathBuf {
+/// `PKG/urdf/panda.urdf` beside `PKG/meshes/visual/*.dae`. One folder per test: tests run
+/// in parallel threads, and a copy over a file another test is reading truncates it.
+fn upstream_package(test: &str) -> PathBuf {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let pkg = std::env::temp_dir().join(format!("robokeygen-upstream-panda-{}", std::process::id()));
+    let pkg = std::env::temp_dir().join(format!("robokeygen-upstream-panda-{}-{test}", std::process::id()));
     std::fs::create_dir_all(pkg.join("urdf")).unwrap();
     std::fs::copy(root.join("tests/fixtures/upstream-panda/panda.urdf"), pkg.join("urdf/panda.urdf")).unwrap();
     let meshes = pkg.join("meshes");
@@ -18,7 +19,7 @@ fn upstream_package() -> PathBuf {
 }
 
 fn upstream_chain() -> Option<Chain> {
-    let dir = upstream_package();
+    let dir = upstream_package("chain");
     let mut packages = PackageMap::default();
     packages.add_spec(&format!("example-robot-data/robots/panda_description={}", dir.display())).unwrap();
     Some(Chain::from_urdf_file(&dir.join("urdf/panda.urdf"), &packages).unwrap())
@@ -70,7 +71,7 @@ fn panda_has_17_distinct_model_points() {
 
 #[test]
 fn unknown_package_is_a_clear_error() {
-    let dir = upstream_package();
+    let dir = upstream_package("unknown-package");
     let err = Chain::from_urdf_file(&dir.join("urdf/panda.urdf"), &PackageMap::default()).unwrap_err();
     let msg = format!("{err:#}");
     assert!(msg.contains("example-robot-data") && msg.contains("--package"), "{msg}");
