@@ -403,10 +403,9 @@ impl Lifter<'_> {
         let cfg = RefineConfig { huber_px: self.opts.huber_px, ..Default::default() };
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, self.opts.opt_starts, &cfg, &mut rng)?;
-        let all = self.robot.model_points_cam(&r.pose, &r.q);
         Ok(Lifted {
             pose: r.pose,
-            metric_cam: self.robot.keypoints.metric.iter().map(|&i| all[i]).collect(),
+            metric_cam: self.robot.metric_points_cam(&r.pose, &r.q),
             q: r.q,
             spread_m: 0.0,
             residual_px: r.rms_px,

@@ -25,11 +25,7 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
             let gt = robot.keypoints.metric_names.iter().map(|n| {
                 frame.keypoint(n).and_then(|k| k.location).with_context(|| format!("{}: keypoint {n:?} has no location", fr.path.display()))
             }).collect::<Result<Vec<_>>>()?;
-            let pred = {
-                let all = robot.model_points_cam(&r.pose, &r.q);
-                robot.keypoints.metric.iter().map(|&i| all[i]).collect::<Vec<_>>()
-            };
-            Ok(crate::eval::add(&pred, &gt))
+            Ok(crate::eval::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();
         out.push((fr.name.clone(), add.unwrap_or(f64::INFINITY)));
     }

@@ -184,8 +184,7 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
     if !residual.is_finite() {
         bail!("no hypothesis puts every observed keypoint in front of the camera");
     }
-    let all = robot.model_points_cam(&pose, &q);
-    let metric_cam = robot.keypoints.metric.iter().map(|&i| all[i]).collect();
+    let metric_cam = robot.metric_points_cam(&pose, &q);
     Ok(Lifted {
         pose,
         q,

@@ -64,7 +64,12 @@ impl RobotModel {
 
     /// Base-frame positions of the metric keypoints (the ADD set).
     pub fn metric_points_base(&self, q: &[f64]) -> Vec<glam::DVec3> {
-        let all = self.model_points_base(q);
+        self.metric_points_cam(&glam::DAffine3::IDENTITY, q)
+    }
+
+    /// Camera-frame positions of the metric keypoints (the ADD set).
+    pub fn metric_points_cam(&self, t_cam_base: &glam::DAffine3, q: &[f64]) -> Vec<glam::DVec3> {
+        let all = self.model_points_cam(t_cam_base, q);
         self.keypoints.metric.iter().map(|&i| all[i]).collect()
     }
 }
