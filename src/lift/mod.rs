@@ -220,7 +220,7 @@ impl<'a> Lifter<'a> {
     pub fn lift(&self, frames: &[FrameInput], prev: &[Option<TrackState>]) -> Vec<Result<Lifted>> {
         assert_eq!(frames.len(), prev.len(), "one track state per frame");
         if self.opts.opt_starts > 0 {
-            return frames.iter().map(|f| self.check(f).and_then(|_| self.optimise_only(f))).collect();
+            return frames.iter().map(|f| self.check(f).and_then(|_| self.optimise_only(f, self.opts.opt_starts))).collect();
         }
         let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
         // Frames that start from noise and frames that start from their previous estimate
@@ -379,14 +379,12 @@ impl Lifter<'_> {
             return;
         }
         let px = if self.opts.relock_px > 0.0 { self.opts.relock_px } else { LiftOptions::default().relock_px };
-        let opts = LiftOptions { opt_starts: self.opts.rescue_starts, ..self.opts.clone() };
-        let search = Lifter { robot: self.robot, models: self.models, opts, ik: self.ik.clone() };
         for (f, slot) in frames.iter().zip(out.iter_mut()) {
             let Some(Ok(l)) = slot else { continue };
             if l.residual_px <= f.intrinsics.noise_px(px) || f.joints.is_some() {
                 continue;
             }
-            let Ok(r) = search.optimise_only(f) else { continue };
+            let Ok(r) = self.optimise_only(f, self.opts.rescue_starts) else { continue };
             let extra = r.ms.refine;
             if r.residual_px < l.residual_px {
                 *l = Lifted { spread_m: l.spread_m, nfe: l.nfe, ms: l.ms, ..r };
@@ -395,14 +393,15 @@ impl Lifter<'_> {
         }
     }
 
-    /// The optimisation-only baseline on one frame (its random starts seeded by the frame id).
-    fn optimise_only(&self, f: &FrameInput) -> Result<Lifted> {
+    /// The optimisation-only search from `starts` random starts on one frame (seeded by the
+    /// frame id).
+    fn optimise_only(&self, f: &FrameInput, starts: usize) -> Result<Lifted> {
         use rand::SeedableRng;
         let t0 = Instant::now();
         let obs = Observation { intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
         let cfg = RefineConfig { huber_px: self.opts.huber_px, ..Default::default() };
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let r = multistart(self.robot, &obs, self.opts.opt_starts, &cfg, &mut rng)?;
+        let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;
         Ok(Lifted {
             pose: r.pose,
             metric_cam: self.robot.metric_points_cam(&r.pose, &r.q),
