@@ -161,25 +161,21 @@ fn check_norm(path: &Path, std: &[f64; 3]) -> Result<()> {
 
 /// The GPU context the backend choice asks for (None: the CPU), saying which on stderr.
 fn gpu_context(backend: Backend) -> Result<Option<std::sync::Arc<crate::gpu::GpuContext>>> {
-    let use_gpu = match backend {
-        Backend::Cpu => false,
-        Backend::Gpu => true,
+    let ctx = match backend {
+        Backend::Cpu => return Ok(None),
+        Backend::Gpu => crate::gpu::GpuContext::new()?,
         Backend::Auto => match crate::gpu::GpuContext::new() {
-            Ok(ctx) if ctx.info.device_type != wgpu::DeviceType::Cpu => true,
+            Ok(ctx) if ctx.info.device_type != wgpu::DeviceType::Cpu => ctx,
             Ok(ctx) => {
                 eprintln!("backend: cpu (the only adapter, {}, is a software one)", ctx.info.name);
-                false
+                return Ok(None);
             }
             Err(_) => {
                 eprintln!("backend: cpu (no GPU adapter found)");
-                false
+                return Ok(None);
             }
         },
     };
-    if !use_gpu {
-        return Ok(None);
-    }
-    let ctx = std::sync::Arc::new(crate::gpu::GpuContext::new()?);
     eprintln!("backend: gpu ({})", ctx.info.name);
-    Ok(Some(ctx))
+    Ok(Some(std::sync::Arc::new(ctx)))
 }
