@@ -55,18 +55,14 @@ impl LiftModels {
     pub fn random_on(robot: &RobotModel, arch: ScoreNetConfig, angle_arch: AngleNetConfig, backend: Backend) -> Result<LiftModels> {
         let device = Device::Cpu;
         let points: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
-        let vm = VarMap::new();
-        ScoreNet::new(&arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
-        let score = ScoreNet::new(&arch, inference_vb(&vm, &device))?;
+        let (score, vm) = build_net(&device, None, |vb| ScoreNet::new(&arch, vb))?;
         let (norm_mean, norm_std) = ([0.0, 0.0, 2.0], [0.2, 0.2, 0.6]);
         let ctx = gpu_context(backend)?;
         let gpu = match &ctx {
             Some(ctx) => Some(crate::gpu::GpuSampler::new(crate::gpu::GpuScoreNet::from_varmap(ctx.clone(), &arch, &vm)?, norm_mean, norm_std)),
             None => None,
         };
-        let vm = VarMap::new();
-        AngleNet::new(&angle_arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
-        let angles = AngleNet::new(&angle_arch, inference_vb(&vm, &device))?;
+        let (angles, vm) = build_net(&device, None, |vb| AngleNet::new(&angle_arch, vb))?;
         let gpu_angles = ctx.map(|ctx| crate::gpu::GpuAngleNet::from_varmap(ctx, &angle_arch, &vm)).transpose()?;
         let lift_cfg = LiftConfig {
             kind: "lift".into(),
@@ -99,20 +95,14 @@ impl LiftModels {
         if lift_cfg.arch.hidden % lift_cfg.arch.groups != 0 || lift_cfg.arch.groups == 0 {
             bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
         }
-        let vm = VarMap::new();
-        ScoreNet::new(&lift_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
-        load_into(&vm, &ls)?;
-        let score = ScoreNet::new(&lift_cfg.arch, inference_vb(&vm, &device))?;
+        let (score, _) = build_net(&device, Some(&ls), |vb| ScoreNet::new(&lift_cfg.arch, vb))?;
         let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
         check_points(&aj, &angle_cfg.points, angle_cfg.arch.points, robot)?;
         if angle_cfg.joints != robot.chain.dof_names() || angle_cfg.arch.dof != robot.dof() {
             bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
         }
-        let vm = VarMap::new();
-        AngleNet::new(&angle_cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &device))?;
-        load_into(&vm, &as_)?;
-        let angles = AngleNet::new(&angle_cfg.arch, inference_vb(&vm, &device))?;
+        let (angles, _) = build_net(&device, Some(&as_), |vb| AngleNet::new(&angle_cfg.arch, vb))?;
         Ok(LiftModels { score, gpu: None, gpu_angles: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
@@ -123,10 +113,7 @@ impl LiftModels {
         let cfg: RegressConfig = read_config(&rj)?;
         check_points(&rj, &cfg.points, cfg.arch.points, robot)?;
         check_norm(&rj, &cfg.norm_std)?;
-        let vm = VarMap::new();
-        RegressNet::new(&cfg.arch, VarBuilder::from_varmap(&vm, DType::F32, &self.device))?;
-        load_into(&vm, &rs)?;
-        let net = RegressNet::new(&cfg.arch, inference_vb(&vm, &self.device))?;
+        let (net, _) = build_net(&self.device, Some(&rs), |vb| RegressNet::new(&cfg.arch, vb))?;
         self.regress = Some((net, cfg));
         self.gpu = None;
         Ok(self)
@@ -141,6 +128,18 @@ impl LiftModels {
         }
         Ok(m)
     }
+}
+
+/// Builds a network over a fresh VarMap (declaring and randomly initialising its
+/// variables), fills them from `weights` when given, and builds it again on detached copies
+/// for inference. The VarMap comes back for uploads to the GPU.
+fn build_net<T>(device: &Device, weights: Option<&Path>, make: impl Fn(VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
+    let vm = VarMap::new();
+    make(VarBuilder::from_varmap(&vm, DType::F32, device))?;
+    if let Some(path) = weights {
+        load_into(&vm, path)?;
+    }
+    Ok((make(inference_vb(&vm, device))?, vm))
 }
 
 /// A weights config must name the robot's model points, in order.
