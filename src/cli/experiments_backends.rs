@@ -3,12 +3,10 @@
 //! On lavapipe this is slow (the CPU runs the shaders): use `--frames` to take the first
 //! frames of each set; on a real GPU run the full sets.
 
-use super::experiments_lift::camera_seed;
+use super::experiments_lift::ensure_test_set;
 use super::{command_line, RobotArgs};
 use anyhow::{Context, Result};
 use robokeygen::data::dream::LengthUnit;
-use robokeygen::data::synth::CameraRig;
-use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
 use robokeygen::eval::evaluate;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
 use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode};
@@ -58,13 +56,7 @@ pub fn run(a: BackendsArgs) -> Result<()> {
         for noisy in [false, true] {
             let noise_px = if noisy { a.noise_px } else { 0.0 };
             let dir = a.work_dir.join(format!("{cam}-{}-{}", if noisy { format!("noise{noise_px}") } else { "exact".into() }, a.frames));
-            if !dir.join(".complete").is_file() {
-                let _ = std::fs::remove_dir_all(&dir);
-                let rig = CameraRig::from_camera_arg(cam)?;
-                let spec = KeypointSetSpec { rig: &rig, camera_name: cam, frames: a.frames, seq_len: a.seq_len, seed: camera_seed(cam) + noisy as u64, noise_px };
-                write_keypoint_dataset(&robot, &spec, &dir, || {})?;
-                robokeygen::util::write_atomic(&dir.join(".complete"), b"")?;
-            }
+            ensure_test_set(&robot, &dir, cam, noisy, noise_px, a.frames, a.seq_len)?;
             for mode in [Mode::Single, Mode::Online] {
                 let mut res = Vec::new();
                 for (name, models) in [("cpu", &cpu), ("gpu", &gpu)] {

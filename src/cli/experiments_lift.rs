@@ -113,7 +113,7 @@ struct TestSet {
     dir: PathBuf,
 }
 
-pub(super) fn camera_seed(cam: &str) -> u64 {
+fn camera_seed(cam: &str) -> u64 {
     // The same seeds as `experiments targets` (its default camera order), so both
     // reports measure the same frames; train65 is only tested here.
     match cam {
@@ -122,6 +122,21 @@ pub(super) fn camera_seed(cam: &str) -> u64 {
         "azure93" => 3001,
         _ => 5001,
     }
+}
+
+/// Samples the test set of `camera` (noisy or exact, with its fixed seed) into `dir`,
+/// unless a complete one is already there; a partial one is cleared first.
+pub(super) fn ensure_test_set(robot: &RobotModel, dir: &Path, camera: &str, noisy: bool, noise_px: f64, frames: usize, seq_len: usize) -> Result<()> {
+    if dir.join(".complete").is_file() {
+        return Ok(());
+    }
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("{}: cannot clear a partial test set", dir.display()))?;
+    }
+    let rig = CameraRig::from_camera_arg(camera)?;
+    let spec = KeypointSetSpec { rig: &rig, camera_name: camera, frames, seq_len, seed: camera_seed(camera) + noisy as u64, noise_px };
+    write_keypoint_dataset(robot, &spec, dir, || {})?;
+    robokeygen::util::write_atomic(&dir.join(".complete"), b"")
 }
 
 struct Ctx<'a> {
@@ -139,15 +154,7 @@ impl Ctx<'_> {
     fn test_set(&self, camera: &str, noisy: bool) -> Result<TestSet> {
         let noise_px = if noisy { self.a.noise_px } else { 0.0 };
         let dir = self.a.work_dir.join(format!("{camera}-{}", if noisy { format!("noise{noise_px}") } else { "exact".into() }));
-        if !dir.join(".complete").is_file() {
-            if dir.exists() {
-                std::fs::remove_dir_all(&dir).with_context(|| format!("{}: cannot clear a partial test set", dir.display()))?;
-            }
-            let rig = CameraRig::from_camera_arg(camera)?;
-            let spec = KeypointSetSpec { rig: &rig, camera_name: camera, frames: self.a.frames, seq_len: self.a.seq_len, seed: camera_seed(camera) + noisy as u64, noise_px };
-            write_keypoint_dataset(self.robot, &spec, &dir, || {})?;
-            robokeygen::util::write_atomic(&dir.join(".complete"), b"")?;
-        }
+        ensure_test_set(self.robot, &dir, camera, noisy, noise_px, self.a.frames, self.a.seq_len)?;
         Ok(TestSet { camera: camera.into(), noisy, dir })
     }
 
