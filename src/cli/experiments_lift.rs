@@ -163,15 +163,15 @@ impl Ctx<'_> {
     }
 
     /// Lifts a test set with the given models and options (or reuses the stored row).
-    fn run(&mut self, table: &str, ts: &TestSet, method: &str, models: &LiftModels, opts: LiftOptions, known_joints: bool) -> Result<Row> {
+    fn run(&mut self, table: &str, ts: &TestSet, method: &str, models: &LiftModels, opts: LiftOptions, known_joints: bool) -> Result<()> {
         let name = format!("{table}-{}-{}-{}", ts.camera, if ts.noisy { "noisy" } else { "exact" }, Self::slug(method));
         let row_path = self.a.work_dir.join(format!("{name}.row.json"));
         if self.a.resume {
             if let Ok(text) = std::fs::read_to_string(&row_path) {
                 if let Ok(row) = serde_json::from_str::<Row>(&text) {
                     eprintln!("{name}: reused");
-                    self.rows.push(row.clone());
-                    return Ok(row);
+                    self.rows.push(row);
+                    return Ok(());
                 }
             }
         }
@@ -183,35 +183,24 @@ impl Ctx<'_> {
         let (s, per_frame) = robokeygen::eval::evaluate(&ts.dir, &out, LengthUnit::M, &self.robot.keypoints.metric_names)?;
         let total = stats.mean_ms.iter().find(|(n, _)| n == "total").map(|x| x.1);
         let row = Row {
+            k,
+            ms_per_frame: total,
+            nfe_per_frame: Some(stats.nfe_per_frame),
+            ..self.measured(table, ts, method, &s, per_frame.into_iter().map(|(_, v)| v).collect())
+        };
+        eprintln!("{name}: AUC {:.2}, {:.2} ms/frame", row.auc, total.unwrap_or(f64::NAN));
+        robokeygen::util::write_atomic(&row_path, serde_json::to_string(&row)?.as_bytes())?;
+        self.rows.push(row);
+        Ok(())
+    }
+
+    /// A row of accuracy figures measured on a test set (no timing).
+    fn measured(&self, table: &str, ts: &TestSet, method: &str, s: &Summary, adds: Vec<f64>) -> Row {
+        Row {
             table: table.into(),
             camera: ts.camera.clone(),
             cond: self.cond_name(ts.noisy),
             method: method.into(),
-            k,
-            auc: s.auc,
-            median_m: finite(s.median),
-            mean_m: finite(s.mean),
-            misses: s.misses,
-            frames: s.frames,
-            ms_per_frame: total,
-            nfe_per_frame: Some(stats.nfe_per_frame),
-            paper: false,
-            adds: per_frame.into_iter().map(|(_, v)| v).collect(),
-        };
-        eprintln!("{name}: AUC {:.2}, {:.2} ms/frame", row.auc, total.unwrap_or(f64::NAN));
-        robokeygen::util::write_atomic(&row_path, serde_json::to_string(&row)?.as_bytes())?;
-        self.rows.push(row.clone());
-        Ok(row)
-    }
-
-    fn oracle(&mut self, table: &str, ts: &TestSet) -> Result<()> {
-        let adds: Vec<f64> = oracle_floor(self.robot, &ts.dir, LengthUnit::M, &self.all, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
-        let s = Summary::from_adds(&adds);
-        self.rows.push(Row {
-            table: table.into(),
-            camera: ts.camera.clone(),
-            cond: self.cond_name(ts.noisy),
-            method: "oracle floor (refine from ground truth)".into(),
             k: None,
             auc: s.auc,
             median_m: finite(s.median),
@@ -222,7 +211,14 @@ impl Ctx<'_> {
             nfe_per_frame: None,
             paper: false,
             adds,
-        });
+        }
+    }
+
+    fn oracle(&mut self, table: &str, ts: &TestSet) -> Result<()> {
+        let adds: Vec<f64> = oracle_floor(self.robot, &ts.dir, LengthUnit::M, &self.all, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+        let s = Summary::from_adds(&adds);
+        let row = self.measured(table, ts, "oracle floor (refine from ground truth)", &s, adds);
+        self.rows.push(row);
         Ok(())
     }
 
