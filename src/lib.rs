@@ -16,3 +16,4 @@ pub mod lift;
 pub mod gpu;
 pub mod render;
 pub mod plot;
+pub mod detect;

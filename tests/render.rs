@@ -266,7 +266,7 @@ fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
     let robot = panda();
     let rig = small_rig();
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz) };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz), crop: None };
     let out = tmp_dir("rgbset");
     let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
     assert_eq!((rep.sequences, rep.rendered, rep.skipped), (3, 5, 0));

@@ -17,6 +17,7 @@ macro_rules! outln {
 
 mod bench;
 mod experiments;
+mod detect;
 mod experiments_backends;
 mod experiments_lift;
 mod lift;
@@ -66,6 +67,8 @@ pub enum Cmd {
     TrainAngles(train::TrainAnglesArgs),
     /// Train the regression baseline (Martinez et al. 2017) on the same sampled data.
     TrainRegress(train::TrainRegressArgs),
+    /// Train the 2D keypoint detector on rendered crops (`synth --crop 160`).
+    TrainDetector(detect::TrainDetectorArgs),
     /// Sample 2D-3D keypoint sequences and write them as DREAM folders.
     SynthKeypoints(synth::SynthKeypointsArgs),
     /// Render RGB datasets (DREAM folders) with domain randomisation; `synth contact-sheet` views them.
@@ -89,6 +92,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainLift(a) => train::train_lift(a),
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
+        Cmd::TrainDetector(a) => detect::train_detector(a),
         Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),
         Cmd::Synth(a) => synth_rgb::synth(a),
         Cmd::ContactSheet(c) => synth_rgb::sheet(c),

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
-use robokeygen::render::dataset::{write_rgb_dataset, RgbSetSpec};
+use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
 use robokeygen::render::randomise::{RandomConfig, Randomiser};
 use robokeygen::render::sheet::contact_sheet;
 use robokeygen::render::Renderer;
@@ -44,6 +44,10 @@ pub struct SynthArgs {
     /// One colour sample per pixel instead of MSAA 4x (hard edges; about 1.5x faster on lavapipe).
     #[arg(long)]
     pub no_msaa: bool,
+    /// Render SIZE x SIZE crops around the arm instead of whole images (detector training
+    /// data: one box per sequence, margin 1.35-1.8 or, one time in five, 1.8-3.5).
+    #[arg(long, value_name = "SIZE")]
+    pub crop: Option<u32>,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -101,7 +105,12 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref() };
+    let crop = match a.crop {
+        Some(0) => bail!("synth --crop 0: expected a crop size of at least 1 pixel"),
+        Some(size) => Some(CropSpec { size, ..CropSpec::detector_default() }),
+        None => None,
+    };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), crop };
     let mut renderer = Renderer::new(&robot)?;
     renderer.msaa = !a.no_msaa;
     eprintln!("synth: {} triangles on {}", renderer.triangles(), renderer.context().describe());

@@ -44,7 +44,7 @@ pub struct CommonTrain {
 }
 
 impl CommonTrain {
-    fn options(&self) -> TrainOptions {
+    pub fn options(&self) -> TrainOptions {
         if let Some(t) = self.threads {
             std::env::set_var("RAYON_NUM_THREADS", t.to_string());
         }

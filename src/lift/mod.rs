@@ -4,7 +4,7 @@
 //! [`Lifter::lift`] runs a batch of independent frames (or of independent videos, one
 //! frame each, in online mode) through the stages; each stage's time is recorded.
 
-mod input;
+pub mod input;
 mod models;
 pub mod bench;
 pub mod oracle;

@@ -4,6 +4,7 @@
 
 pub mod angles;
 pub mod cond;
+pub mod detector;
 pub mod layers;
 pub mod norm;
 pub mod regress;

@@ -51,6 +51,21 @@ pub struct AngleConfig {
     pub training: TrainRecord,
 }
 
+/// The keypoint detector's file (`detector.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    pub kind: String,
+    /// Names of each heatmap's model point (own name first, then aliases).
+    pub points: Vec<Vec<String>>,
+    pub arch: super::detector::DetectorNetConfig,
+    /// Prior channel Gaussian sigma, input pixels.
+    pub prior_sigma: f64,
+    /// Training target sigma, heatmap pixels.
+    pub heat_sigma: f64,
+    pub training: TrainRecord,
+}
+
 /// The regression baseline's file (`regress.json`).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -8,6 +8,7 @@ use super::{Frame, Renderer, Scene};
 use crate::data::dream::{write_camera_settings, write_frame, DreamFrame, CAMERA_SETTINGS};
 use crate::data::synth_dream::view_frame;
 use crate::data::synth::{sample_sequence, CameraRig, Motion, View};
+use crate::detect::crop::CropBox;
 use crate::robot::RobotModel;
 use crate::util::write_atomic;
 use anyhow::{bail, Context, Result};
@@ -25,6 +26,49 @@ pub struct RgbSetSpec<'a> {
     pub seed: u64,
     /// None: plain scenes (default lights, grey background, no sensor effects, quality 95).
     pub randomiser: Option<&'a Randomiser>,
+    /// Some: render square crops around the arm (detector training data) instead of whole images.
+    pub crop: Option<CropSpec>,
+}
+
+/// Crops rendered directly: each sequence gets one square box around all its frames'
+/// keypoints, and the box's own intrinsics ([`CropBox::intrinsics`]) become the folder's
+/// camera. That equals cropping a full render and resizing it, without resampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropSpec {
+    /// Crop side, pixels.
+    pub size: u32,
+    /// Box side over the keypoints' extent, uniform in this range...
+    pub margin: (f64, f64),
+    /// ...or, with this probability, in `wide_margin` (the arm small in a wide view).
+    pub wide_prob: f64,
+    pub wide_margin: (f64, f64),
+    /// Centre shift, uniform in +- this fraction of the side, per axis.
+    pub shift: f64,
+}
+
+impl CropSpec {
+    /// For detector training: 160 px renders with room for 128 px sub-crops.
+    pub fn detector_default() -> CropSpec {
+        CropSpec { size: 160, margin: (1.35, 1.8), wide_prob: 0.2, wide_margin: (1.8, 3.5), shift: 0.08 }
+    }
+
+    /// The views re-targeted at one box around all of them.
+    pub fn apply<R: rand::Rng>(&self, views: Vec<View>, rng: &mut R) -> Result<Vec<View>> {
+        let all: Vec<glam::DVec2> = views.iter().flat_map(|v| v.uv.iter().copied()).collect();
+        let pick = |r: (f64, f64), rng: &mut R| if r.1 > r.0 { rng.random_range(r.0..r.1) } else { r.0 };
+        let margin = if rng.random_bool(self.wide_prob.clamp(0.0, 1.0)) { pick(self.wide_margin, rng) } else { pick(self.margin, rng) };
+        let Some(mut bx) = CropBox::around(&all, margin) else { bail!("crop: the views have no finite keypoint") };
+        bx.left += pick((-self.shift, self.shift), rng) * bx.side;
+        bx.top += pick((-self.shift, self.shift), rng) * bx.side;
+        Ok(views
+            .into_iter()
+            .map(|v| View {
+                intrinsics: bx.intrinsics(&v.intrinsics, self.size),
+                uv: v.uv.iter().map(|p| bx.to_crop(*p, self.size)).collect(),
+                ..v
+            })
+            .collect())
+    }
 }
 
 /// Counts of a run.
@@ -35,6 +79,9 @@ pub struct RgbSetReport {
     /// Frames found complete and skipped.
     pub skipped: usize,
 }
+
+/// Keeps the crop boxes' draws apart from the scenes' (both seed from `frame_seed`).
+const CROP_SALT: u64 = 0xC409_5EED;
 
 /// splitmix64: independent seeds from (seed, sequence, frame).
 fn mix(mut z: u64) -> u64 {
@@ -146,7 +193,11 @@ pub fn write_rgb_dataset(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetS
                     (0..len).for_each(|_| progress());
                     continue;
                 }
-                let views = sequence_views(robot, spec, s, len)?;
+                let mut views = sequence_views(robot, spec, s, len)?;
+                if let Some(c) = &spec.crop {
+                    let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed ^ CROP_SALT, s, 0));
+                    views = c.apply(views, &mut rng)?;
+                }
                 write_camera_settings(&dir.join(CAMERA_SETTINGS), &views[0].intrinsics, spec.camera_name)?;
                 for (f, v) in views.iter().enumerate() {
                     if complete(&files[f]) {

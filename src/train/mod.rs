@@ -3,6 +3,8 @@
 
 pub mod angles;
 pub mod batch;
+pub mod detector;
+pub mod detector_data;
 pub mod lift;
 mod loop_;
 pub mod regress;

@@ -1,0 +1,10 @@
+//! The first stage: 2D keypoints from an RGB frame. A compact convolutional network
+//! ([`crate::nn::detector`]) looks at a square crop around the arm, with the previous
+//! frame's keypoints as a prior heatmap channel in online mode, and its heatmaps are
+//! decoded to sub-pixel image coordinates with a confidence each.
+//!
+//! - [`crop`]: the crop box, its pixel maps and intrinsics, image sampling, the prior channel.
+//! - [`heatmap`]: Gaussian targets and sub-pixel peak decoding.
+
+pub mod crop;
+pub mod heatmap;

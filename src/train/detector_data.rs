@@ -1,0 +1,165 @@
+//! Detector training batches from rendered crops (`robokeygen synth --crop 160`): each
+//! sample is a random sub-crop resized to the network's input, colour-augmented, with a
+//! perturbed prior channel (the previous frame's keypoints or the frame's own, shifted,
+//! jittered and thinned, or nothing), and Gaussian heatmap and mask targets.
+
+use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
+use crate::detect::crop::{prior_heatmap, sample_labels, sample_rgb, CropBox};
+use crate::detect::heatmap::{crop_to_heat, draw_gaussian};
+use crate::lift::input::frame_input;
+use crate::nn::detector::DetectorNetConfig;
+use crate::robot::RobotModel;
+use anyhow::{bail, Context, Result};
+use glam::DVec2;
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use std::path::Path;
+
+/// One rendered crop in memory.
+pub struct CropSample {
+    pub size: u32,
+    pub rgb: Vec<u8>,
+    /// 1 where the robot is.
+    pub mask: Vec<u16>,
+    /// Model points in the render's pixels (NaN where the frame lacks one).
+    pub uv: Vec<DVec2>,
+    /// The previous frame of the same sequence.
+    pub prev: Option<usize>,
+}
+
+/// Every frame of the DREAM folders under `root`, with its image and mask.
+pub fn load_crops(robot: &RobotModel, root: &Path) -> Result<Vec<CropSample>> {
+    let ds = scan_dataset(root)?;
+    let all = vec![true; robot.keypoints.len()];
+    let mut out = Vec::with_capacity(ds.len());
+    for seq in &ds.sequences {
+        let k = seq.intrinsics;
+        if k.width != k.height {
+            bail!("{}: {}x{} images; expected square crops (robokeygen synth --crop SIZE)", seq.dir.display(), k.width, k.height);
+        }
+        for (i, f) in seq.frames.iter().enumerate() {
+            let frame = read_frame(&f.path, LengthUnit::M)?;
+            let input = frame_input(robot, &k, &frame, &all, 0).with_context(|| f.path.display().to_string())?;
+            let img_path = image_path(f).with_context(|| format!("{}: no image beside the frame", f.path.display()))?;
+            let rgb = image::open(&img_path).with_context(|| format!("{}: cannot read the image", img_path.display()))?.to_rgb8();
+            let mask_path = f.path.with_extension("mask.png");
+            let mask = image::open(&mask_path).with_context(|| format!("{}: cannot read the mask", mask_path.display()))?.to_luma16();
+            if rgb.dimensions() != (k.width, k.height) || mask.dimensions() != (k.width, k.height) {
+                bail!("{}: image or mask size differs from the camera's {}x{}", f.path.display(), k.width, k.height);
+            }
+            out.push(CropSample {
+                size: k.width,
+                rgb: rgb.into_raw(),
+                mask: mask.into_raw().into_iter().map(|m| (m > 0) as u16).collect(),
+                uv: input.uv.iter().map(|p| p.unwrap_or(DVec2::NAN)).collect(),
+                prev: (i > 0).then(|| out.len() - 1),
+            });
+        }
+    }
+    if out.is_empty() {
+        bail!("{}: no frames found", root.display());
+    }
+    Ok(out)
+}
+
+/// How samples are varied.
+#[derive(Debug, Clone)]
+pub struct DetectorAugment {
+    /// Sub-crop side as a fraction of the render, uniform.
+    pub side: (f64, f64),
+    /// Probability that the prior channel is empty (single-frame mode).
+    pub no_prior: f64,
+    /// Prior: common shift (std, input pixels) and per-keypoint jitter (std).
+    pub prior_shift: f64,
+    pub prior_jitter: f64,
+    /// Probability that a prior keypoint is left out.
+    pub prior_drop: f64,
+    /// Probability that the prior comes from another frame entirely (a lost track).
+    pub prior_wrong: f64,
+    /// Colour: per-channel gain range, brightness range (added), noise std max.
+    pub gain: (f64, f64),
+    pub brightness: f64,
+    pub noise: f64,
+}
+
+impl Default for DetectorAugment {
+    fn default() -> Self {
+        DetectorAugment { side: (0.62, 1.0), no_prior: 0.4, prior_shift: 3.0, prior_jitter: 1.5, prior_drop: 0.1, prior_wrong: 0.05, gain: (0.75, 1.25), brightness: 0.1, noise: 0.04 }
+    }
+}
+
+/// Prior channel sigma in input pixels: the paper's 8 px at 384 px, scaled to `input`.
+pub fn prior_sigma(input: usize) -> f64 {
+    8.0 * input as f64 / 384.0
+}
+
+/// Heatmap target sigma, heatmap pixels.
+pub const HEAT_SIGMA: f64 = 1.5;
+
+/// Network input (4, S, S) from an RGB crop (3, S, S) in [0, 1] and the prior channel.
+pub fn network_input(rgb01: &[f32], prior: &[f32]) -> Vec<f32> {
+    let mut x: Vec<f32> = rgb01.iter().map(|v| v - 0.5).collect();
+    x.extend_from_slice(prior);
+    x
+}
+
+/// One batch: inputs (B, 4, S, S), heatmap targets (B, K, H, H), mask targets (B, 1, H, H).
+pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, b: usize, rng: &mut R) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+    let (s, h, k) = (cfg.input as u32, cfg.heat_size(), cfg.keypoints);
+    let stride = DetectorNetConfig::STRIDE;
+    let (mut x, mut heat, mut mask) = (Vec::new(), vec![0f32; b * k * h * h], Vec::with_capacity(b * h * h));
+    let n01 = Normal::new(0.0, 1.0).expect("unit normal");
+    for bi in 0..b {
+        let i = rng.random_range(0..data.len());
+        let d = &data[i];
+        if d.uv.len() != k {
+            bail!("detector batch: a sample has {} keypoints; the network has {k}", d.uv.len());
+        }
+        let r = d.size as f64;
+        let side = r * rng.random_range(aug.side.0..=aug.side.1);
+        let slack = (r - side) / 2.0 + 0.05 * r;
+        let c = DVec2::splat(r / 2.0 - 0.5) + DVec2::new(rng.random_range(-slack..=slack), rng.random_range(-slack..=slack));
+        let bx = CropBox::centred(c, side);
+        let mut rgb = sample_rgb(&d.rgb, d.size, d.size, &bx, s);
+        // colour: gain per channel, brightness, noise
+        let n = (s * s) as usize;
+        let bright = rng.random_range(-aug.brightness..=aug.brightness) as f32;
+        let noise = rng.random_range(0.0..=aug.noise) as f32;
+        for ch in 0..3 {
+            let g = rng.random_range(aug.gain.0..=aug.gain.1) as f32;
+            for v in &mut rgb[ch * n..(ch + 1) * n] {
+                *v = (*v * g + bright + noise * n01.sample(rng) as f32).clamp(0.0, 1.0);
+            }
+        }
+        let to_input = |uv: &DVec2| bx.to_crop(*uv, s);
+        let pts: Vec<DVec2> = d.uv.iter().map(to_input).collect();
+        let prior_pts: Vec<DVec2> = if rng.random_bool(aug.no_prior) {
+            Vec::new()
+        } else {
+            let src = if rng.random_bool(aug.prior_wrong) {
+                &data[rng.random_range(0..data.len())]
+            } else {
+                match d.prev {
+                    Some(p) if rng.random_bool(0.5) => &data[p],
+                    _ => d,
+                }
+            };
+            let shift = DVec2::new(n01.sample(rng), n01.sample(rng)) * aug.prior_shift;
+            let mut kept = Vec::with_capacity(src.uv.len());
+            for uv in &src.uv {
+                if !rng.random_bool(aug.prior_drop) {
+                    kept.push(to_input(uv) + shift + DVec2::new(n01.sample(rng), n01.sample(rng)) * aug.prior_jitter);
+                }
+            }
+            kept
+        };
+        let prior = prior_heatmap(&prior_pts, s, prior_sigma(cfg.input));
+        x.extend(network_input(&rgb, &prior));
+        for (j, p) in pts.iter().enumerate() {
+            let o = (bi * k + j) * h * h;
+            draw_gaussian(&mut heat[o..o + h * h], h, crop_to_heat(*p, stride), HEAT_SIGMA);
+        }
+        mask.extend(sample_labels(&d.mask, d.size, d.size, &bx, h as u32).into_iter().map(|m| m as f32));
+    }
+    Ok((x, heat, mask))
+}
