@@ -1,7 +1,14 @@
 //! `train-detector`, `detect`, `eval-2d`: the 2D keypoint stage.
 
 use super::train::CommonTrain;
+use super::RobotArgs;
 use anyhow::Result;
+use indicatif::{ProgressBar, ProgressStyle};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::detect::run::{detect_dataset, DetectMode, DetectRun};
+use robokeygen::detect::Detector;
+use robokeygen::eval::keypoints2d::evaluate_2d;
+use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::nn::detector::DetectorNetConfig;
 use robokeygen::train::detector::{train_detector as run_detector, DetectorTraining};
 use robokeygen::train::detector_data::DetectorAugment;
@@ -18,9 +25,9 @@ pub struct TrainDetectorArgs {
     #[arg(long, default_value_t = 128)]
     pub input: usize,
     /// Channels at input/2, then at /4, /8, /16.
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 16)]
     pub stem: usize,
-    #[arg(long, value_delimiter = ',', default_values_t = [32, 64, 128])]
+    #[arg(long, value_delimiter = ',', default_values_t = [24, 48, 96])]
     pub widths: Vec<usize>,
     #[arg(long, default_value_t = 0.5)]
     pub mask_weight: f64,
@@ -33,5 +40,85 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment::default(), mask_weight: a.mask_weight, opts: a.common.options() };
     let cfg = run_detector(&robot, &t, &a.common.out)?;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    Ok(())
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetectModeArg {
+    Single,
+    Online,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DetectArgs {
+    /// DREAM folder with images (NNNNNN.rgb.jpg or .png beside each frame file).
+    pub dataset: PathBuf,
+    /// Keypoint lines, one per frame.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// single: every frame on its own; online: each frame's keypoints crop the next frame
+    /// and fill its prior channel (per sequence folder).
+    #[arg(long, value_enum, default_value = "online")]
+    pub mode: DetectModeArg,
+    /// Also write a copy of the folder's frame files with the detections as
+    /// `projected_location`, for `robokeygen lift`.
+    #[arg(long)]
+    pub write_dream: Option<PathBuf>,
+    /// Weights folder with detector.json + detector.safetensors; default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    /// Length unit of the dataset's locations (only read with --write-dream).
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn detect(a: DetectArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let detector = Detector::load(&weights, &robot, a.backend)?;
+    let mode = match a.mode {
+        DetectModeArg::Single => DetectMode::Single,
+        DetectModeArg::Online => DetectMode::Online,
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template("detect [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
+    let run = DetectRun { dataset: &a.dataset, out: &a.out, mode, dream_out: a.write_dream.as_deref(), units: a.units };
+    let st = detect_dataset(&robot, &detector, &run, || bar.inc(1))?;
+    bar.finish_and_clear();
+    outln!(
+        "detect: {} frames ({} failed) -> {}; {:.2} passes/frame; ms/frame: crop {:.1}, network {:.1}, decode {:.2}; {:.1} frames/s on {}",
+        st.frames, st.failed, a.out.display(), st.passes, st.mean_ms[0], st.mean_ms[1], st.mean_ms[2], st.frames as f64 / st.wall_s.max(1e-9), detector.backend_name()
+    );
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Eval2dArgs {
+    /// DREAM folder with the ground-truth projected_location.
+    pub dataset: PathBuf,
+    /// Keypoint lines from `robokeygen detect`.
+    pub keypoints: PathBuf,
+    /// Write the figures as JSON here too.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn eval_2d(a: Eval2dArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let e = evaluate_2d(&robot, &a.dataset, &a.keypoints, a.units)?;
+    outln!("{} frames ({} without an answer); errors in px per 640 px of width\n{}", e.frames, e.failed_frames, e.markdown());
+    if let Some(p) = &a.json {
+        let mut text = serde_json::to_string_pretty(&e)?;
+        text.push('\n');
+        robokeygen::util::write_atomic(p, text.as_bytes())?;
+    }
     Ok(())
 }

@@ -69,6 +69,11 @@ pub enum Cmd {
     TrainRegress(train::TrainRegressArgs),
     /// Train the 2D keypoint detector on rendered crops (`synth --crop 160`).
     TrainDetector(detect::TrainDetectorArgs),
+    /// 2D keypoints of every frame of a DREAM folder, from its images.
+    Detect(detect::DetectArgs),
+    /// Pixel error and PCK of detected keypoints against a DREAM folder.
+    #[command(name = "eval-2d")]
+    Eval2d(detect::Eval2dArgs),
     /// Sample 2D-3D keypoint sequences and write them as DREAM folders.
     SynthKeypoints(synth::SynthKeypointsArgs),
     /// Render RGB datasets (DREAM folders) with domain randomisation; `synth contact-sheet` views them.
@@ -93,6 +98,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::TrainDetector(a) => detect::train_detector(a),
+        Cmd::Detect(a) => detect::detect(a),
+        Cmd::Eval2d(a) => detect::eval_2d(a),
         Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),
         Cmd::Synth(a) => synth_rgb::synth(a),
         Cmd::ContactSheet(c) => synth_rgb::sheet(c),

@@ -135,7 +135,7 @@ impl Prediction {
 
 /// `Option<Vec<(String, V)>>` as a JSON object whose key order is kept (serde_json's own map
 /// sorts its keys unless its `preserve_order` feature is on). Repeated keys are an error.
-mod ordered {
+pub mod ordered {
     use super::*;
     use std::fmt;
     use std::marker::PhantomData;
@@ -246,7 +246,12 @@ impl PredictionWriter {
 
     pub fn write(&mut self, p: &Prediction) -> Result<()> {
         p.check_finite().with_context(|| format!("{}: not written", self.path.display()))?;
-        let mut line = serde_json::to_vec(p).context("cannot encode a prediction")?;
+        self.write_line(p)
+    }
+
+    /// Any serialisable line (e.g. the detector's keypoint lines), flushed.
+    pub fn write_line<T: Serialize>(&mut self, p: &T) -> Result<()> {
+        let mut line = serde_json::to_vec(p).context("cannot encode a line")?;
         line.push(b'\n');
         // One write_all of the whole line: a kill leaves at most one partial last line.
         self.file

@@ -5,6 +5,12 @@
 //!
 //! - [`crop`]: the crop box, its pixel maps and intrinsics, image sampling, the prior channel.
 //! - [`heatmap`]: Gaussian targets and sub-pixel peak decoding.
+//! - [`detector`]: a frame through the network (candle or WGSL), single-frame or online.
+//! - [`run`]: a whole DREAM folder to keypoint lines (and a DREAM copy for `lift`).
 
 pub mod crop;
+pub mod detector;
 pub mod heatmap;
+pub mod run;
+
+pub use detector::{DetectTracker, Detection, Detector};

@@ -8,10 +8,13 @@
 //! - [`kernels`]: one recorded dispatch per kernel, and one-shot helpers.
 //! - [`score`]: the score network's weights on the device and its forward plan.
 //! - [`angles`]: the joint-angle network's weights on the device and its forward plan.
+//! - [`detector`]: the keypoint detector's folded network (`shaders/conv.wgsl`: conv,
+//!   upsample + skip, heatmap decode), one command buffer per forward.
 //! - [`sampler`]: DDIM over frames x K candidates in one command buffer per run, and the
 //!   candidates' mean and spread.
 
 pub mod angles;
+pub mod detector;
 pub mod device;
 pub mod kernels;
 pub mod pipelines;
@@ -20,6 +23,7 @@ pub mod score;
 pub mod shaders;
 
 pub use angles::GpuAngleNet;
+pub use detector::GpuDetector;
 pub use device::{context_or_skip, AdapterChoice, GpuContext, MatmulKernel};
 pub use kernels::Act;
 pub use sampler::{GpuSampler, GpuSamples};

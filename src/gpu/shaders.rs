@@ -15,6 +15,7 @@ pub const FILES: &[(&str, &str)] = &[
     ("ddim.wgsl", include_str!("../../shaders/ddim.wgsl")),
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("render.wgsl", include_str!("../../shaders/render.wgsl")),
+    ("conv.wgsl", include_str!("../../shaders/conv.wgsl")),
 ];
 
 const INCLUDE: &str = "//!include ";

@@ -5,7 +5,7 @@
 //! frame each, in online mode) through the stages; each stage's time is recorded.
 
 pub mod input;
-mod models;
+pub mod models;
 pub mod bench;
 pub mod oracle;
 pub mod run;

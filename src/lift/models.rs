@@ -159,7 +159,7 @@ fn check_norm(path: &Path, std: &[f64; 3]) -> Result<()> {
 }
 
 /// The GPU context the backend choice asks for (None: the CPU), saying which on stderr.
-fn gpu_context(backend: Backend) -> Result<Option<std::sync::Arc<crate::gpu::GpuContext>>> {
+pub fn gpu_context(backend: Backend) -> Result<Option<std::sync::Arc<crate::gpu::GpuContext>>> {
     let ctx = match backend {
         Backend::Cpu => return Ok(None),
         Backend::Gpu => crate::gpu::GpuContext::new()?,

@@ -11,7 +11,7 @@
 //! becomes a [`Program`]: a list of conv and upsample steps over numbered buffers, which
 //! both the candle reference ([`Program::forward`]) and the WGSL kernels execute.
 
-use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_core::{ModuleT, Result, Tensor};
 use candle_nn::{batch_norm, conv2d_no_bias, BatchNorm, Conv2d, Conv2dConfig, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -30,7 +30,7 @@ pub struct DetectorNetConfig {
 impl DetectorNetConfig {
     /// The shipped size: 128 px crops, heatmaps at 64 x 64.
     pub fn compact(keypoints: usize) -> Self {
-        DetectorNetConfig { input: 128, stem: 24, widths: [32, 64, 128], keypoints }
+        DetectorNetConfig { input: 128, stem: 16, widths: [24, 48, 96], keypoints }
     }
 
     /// Heatmap side (S / 2).
@@ -225,7 +225,15 @@ impl DetectorNet {
             .map(|s| match s {
                 Step::Conv(c) => {
                     let conf = Conv2dConfig { padding: c.k / 2, stride: c.stride, ..Default::default() };
-                    let conv = conv2d_no_bias(c.cin, c.cout, c.k, conf, vb.pp(&c.name).pp("conv"))?;
+                    let conv = if c.name == "head" {
+                        // small start: outputs near 0, so the first steps fit the targets
+                        // instead of unlearning a random background
+                        let init = candle_nn::Init::Randn { mean: 0.0, stdev: 1e-3 };
+                        let w = vb.pp(&c.name).pp("conv").get_with_hints((c.cout, c.cin, c.k, c.k), "weight", init)?;
+                        Conv2d::new(w, None, conf)
+                    } else {
+                        conv2d_no_bias(c.cin, c.cout, c.k, conf, vb.pp(&c.name).pp("conv"))?
+                    };
                     let (bn, bias) = if c.name == "head" {
                         (None, Some(vb.pp(&c.name).get_with_hints(c.cout, "bias", candle_nn::Init::Const(0.0))?))
                     } else {
@@ -249,7 +257,8 @@ impl DetectorNet {
         for (step, layer) in self.shape.iter().zip(&self.layers) {
             let y = match (step, layer) {
                 (Step::Conv(c), Some(l)) => {
-                    let mut y = l.conv.forward(&get(&bufs, c.input)?)?;
+                    // im2col: candle's own conv2d backward is the slow part of training
+                    let mut y = super::im2col::conv2d_im2col(&get(&bufs, c.input)?, l.conv.weight(), c.stride)?;
                     if let Some(bn) = &l.bn {
                         y = bn.forward_t(&y, train)?;
                     }

@@ -1,6 +1,8 @@
 //! Metrics, as DREAM computes them (and RoboPose and RoboKeyGen report them):
 //! ADD per frame, AUC of the ADD curve up to 0.1 m (x100), median and mean ADD.
 
+pub mod keypoints2d;
+
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::read_predictions;
 use anyhow::{bail, Context, Result};

@@ -1,0 +1,187 @@
+//! Running the detector on a frame: the crop, the network (candle or WGSL), the decoding
+//! and the way back to image pixels.
+//!
+//! Without a prior (a first frame, or single-frame mode) the detector makes two passes:
+//! the whole image letterboxed into the input square, then a crop around what that pass
+//! found. With a prior (online mode: the previous frame's keypoints) one pass: a crop
+//! around the prior, which also fills the prior channel.
+
+use super::crop::{prior_heatmap, sample_rgb, CropBox};
+use super::heatmap::{decode, heat_to_crop, Peak};
+use crate::lift::models::{gpu_context, Backend};
+use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
+use crate::nn::weights::{load_into, paths, read_config, DetectorConfig};
+use crate::robot::RobotModel;
+use crate::train::detector_data::network_input;
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use glam::DVec2;
+use std::path::Path;
+use std::time::Instant;
+
+/// Where the network runs.
+enum Engine {
+    Cpu,
+    // GPU_ENGINE: Gpu(crate::gpu::GpuDetector),
+}
+
+/// One frame's keypoints, image pixels, in the robot's model-point order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    pub uv: Vec<DVec2>,
+    /// Heatmap peak per keypoint, in [0, 1].
+    pub confidence: Vec<f32>,
+    /// The crop of the final pass.
+    pub crop: CropBox,
+    /// Network passes run (1 with a prior, 2 without).
+    pub passes: usize,
+    /// Milliseconds: crop sampling and prior, network, decoding (summed over passes).
+    pub ms: [f64; 3],
+}
+
+impl Detection {
+    pub fn mean_confidence(&self) -> f32 {
+        self.confidence.iter().sum::<f32>() / self.confidence.len().max(1) as f32
+    }
+}
+
+pub struct Detector {
+    pub cfg: DetectorConfig,
+    program: Program,
+    engine: Engine,
+    /// Crop side over the keypoints' extent (training saw about 0.85 to 1.8).
+    pub margin: f64,
+    /// Keypoints below this confidence do not shape the crop of the second pass.
+    pub min_confidence: f32,
+}
+
+impl Detector {
+    /// `dir/detector.json` + `dir/detector.safetensors`, checked against the robot's points.
+    pub fn load(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<Detector> {
+        let (pj, ps) = paths(dir, "detector");
+        let cfg: DetectorConfig = read_config(&pj)?;
+        if cfg.kind != "detector" {
+            bail!("{}: kind {:?}: expected \"detector\"", pj.display(), cfg.kind);
+        }
+        cfg.arch.check().with_context(|| pj.display().to_string())?;
+        let names: Vec<&String> = robot.keypoints.points.iter().map(|p| &p.names[0]).collect();
+        let theirs: Vec<&String> = cfg.points.iter().filter_map(|n| n.first()).collect();
+        if names != theirs || cfg.arch.keypoints != names.len() {
+            bail!("{}: points {theirs:?}: expected the robot's model points {names:?}", pj.display());
+        }
+        if !(cfg.prior_sigma.is_finite() && cfg.prior_sigma > 0.0) {
+            bail!("{}: prior_sigma {}: expected a finite number > 0", pj.display(), cfg.prior_sigma);
+        }
+        let varmap = VarMap::new();
+        let net = DetectorNet::new(&cfg.arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
+        load_into(&varmap, &ps)?;
+        let program = net.fold()?;
+        Self::from_program(cfg, program, backend)
+    }
+
+    pub fn from_program(cfg: DetectorConfig, program: Program, backend: Backend) -> Result<Detector> {
+        let engine = match gpu_context(backend)? {
+            Some(_ctx) => bail!("detector: the GPU engine is not wired yet"), // GPU_ENGINE
+            None => Engine::Cpu,
+        };
+        Ok(Detector { cfg, program, engine, margin: 1.3, min_confidence: 0.2 })
+    }
+
+    pub fn arch(&self) -> &DetectorNetConfig {
+        &self.cfg.arch
+    }
+
+    pub fn backend_name(&self) -> String {
+        match &self.engine {
+            Engine::Cpu => "cpu (candle)".into(),
+        }
+    }
+
+    /// Network on a batch of inputs (B, 4, S, S): the decoded peaks of each crop.
+    pub fn peaks(&self, x: &[f32], b: usize) -> Result<Vec<Vec<Peak>>> {
+        let (s, n, k) = (self.arch().input, self.arch().heat_size(), self.arch().keypoints);
+        if x.len() != b * 4 * s * s {
+            bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
+        }
+        match &self.engine {
+            Engine::Cpu => {
+                let out = self.program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?;
+                let out = out.flatten_all()?.to_vec1::<f32>()?;
+                Ok((0..b)
+                    .map(|bi| (0..k).map(|j| decode(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
+                    .collect())
+            }
+        }
+    }
+
+    /// The network input for `rgb` seen through `bx`, with `prior` (image pixels) drawn.
+    pub fn input(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>) -> Vec<f32> {
+        let s = self.arch().input as u32;
+        let crop = sample_rgb(rgb.as_raw(), rgb.width(), rgb.height(), bx, s);
+        let pts: Vec<DVec2> = prior.unwrap_or(&[]).iter().map(|p| bx.to_crop(*p, s)).collect();
+        network_input(&crop, &prior_heatmap(&pts, s, self.cfg.prior_sigma))
+    }
+
+    /// One pass through `bx`.
+    pub fn detect_in(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>) -> Result<Detection> {
+        let s = self.arch().input as u32;
+        let t0 = Instant::now();
+        let x = self.input(rgb, bx, prior);
+        let t1 = Instant::now();
+        let peaks = self.peaks(&x, 1)?.pop().context("detector: no output")?;
+        let t2 = Instant::now();
+        let uv = peaks.iter().map(|p| bx.to_image(heat_to_crop(p.p, DetectorNetConfig::STRIDE), s)).collect();
+        let ms = [(t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, t2.elapsed().as_secs_f64() * 1e3];
+        Ok(Detection { uv, confidence: peaks.iter().map(|p| p.confidence).collect(), crop: *bx, passes: 1, ms })
+    }
+
+    /// Keypoints of a frame: one pass around `prior` when given, else the full-image pass
+    /// and a crop around what it found.
+    pub fn detect(&self, rgb: &image::RgbImage, prior: Option<&[DVec2]>) -> Result<Detection> {
+        if rgb.width() == 0 || rgb.height() == 0 {
+            bail!("detector: empty image");
+        }
+        if let Some(p) = prior {
+            let bx = CropBox::around(p, self.margin).context("detector: the prior has no finite keypoint")?;
+            return self.detect_in(rgb, &bx, Some(p));
+        }
+        let coarse = self.detect_in(rgb, &CropBox::full_image(rgb.width(), rgb.height()), None)?;
+        let sure: Vec<DVec2> = coarse.uv.iter().zip(&coarse.confidence).filter(|(_, &c)| c >= self.min_confidence).map(|(p, _)| *p).collect();
+        let pts = if sure.len() >= 2 { sure } else { coarse.uv.clone() };
+        let bx = CropBox::around(&pts, self.margin).context("detector: the full-image pass found no keypoint")?;
+        let mut d = self.detect_in(rgb, &bx, None)?;
+        d.passes = 2;
+        for (a, b) in d.ms.iter_mut().zip(coarse.ms) {
+            *a += b;
+        }
+        Ok(d)
+    }
+}
+
+/// Online detection over a sequence: each frame's keypoints are the next frame's prior,
+/// until the mean confidence falls below `lost_below` (then the next frame starts afresh).
+pub struct DetectTracker<'a> {
+    pub detector: &'a Detector,
+    pub lost_below: f32,
+    prev: Option<Vec<DVec2>>,
+}
+
+impl<'a> DetectTracker<'a> {
+    pub fn new(detector: &'a Detector) -> Self {
+        DetectTracker { detector, lost_below: 0.25, prev: None }
+    }
+
+    pub fn reset(&mut self) {
+        self.prev = None;
+    }
+
+    pub fn detect(&mut self, rgb: &image::RgbImage) -> Result<Detection> {
+        let d = self.detector.detect(rgb, self.prev.as_deref());
+        self.prev = match &d {
+            Ok(d) if d.mean_confidence() >= self.lost_below => Some(d.uv.clone()),
+            _ => None,
+        };
+        d
+    }
+}

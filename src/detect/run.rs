@@ -1,0 +1,132 @@
+//! Detecting a whole DREAM folder: one keypoint line per frame (failures recorded and
+//! skipped), optionally a copy of the folder whose `projected_location`s are the detections,
+//! so that `robokeygen lift` runs on detected 2D.
+
+use super::{DetectTracker, Detection, Detector};
+use crate::data::dream::{image_path, read_frame, scan_dataset, write_frame, DreamFrame, LengthUnit, CAMERA_SETTINGS};
+use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
+use crate::data::preds::PredictionWriter;
+use crate::robot::RobotModel;
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DetectMode {
+    /// Every frame on its own (full-image pass, then a crop).
+    Single,
+    /// Each frame's keypoints are the next frame's crop and prior, within a sequence folder.
+    Online,
+}
+
+pub struct DetectRun<'a> {
+    pub dataset: &'a Path,
+    pub out: &'a Path,
+    pub mode: DetectMode,
+    /// Write a copy of the dataset's frame files with the detections as `projected_location`.
+    pub dream_out: Option<&'a Path>,
+    pub units: LengthUnit,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct DetectStats {
+    pub frames: usize,
+    pub failed: usize,
+    /// Network passes per answered frame.
+    pub passes: f64,
+    /// Mean milliseconds per answered frame: crop, network, decode.
+    pub mean_ms: [f64; 3],
+    pub wall_s: f64,
+}
+
+/// The line of one frame.
+pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>) -> KeypointLine {
+    match d {
+        Ok(d) => KeypointLine {
+            frame: name.into(),
+            ok: true,
+            keypoints: Some(
+                robot.keypoints.points.iter().zip(d.uv.iter().zip(&d.confidence)).map(|(p, (uv, c))| (p.names[0].clone(), Keypoint2d { uv: [uv.x, uv.y], confidence: *c as f64 })).collect(),
+            ),
+            ms: Some(vec![("crop".into(), d.ms[0]), ("network".into(), d.ms[1]), ("decode".into(), d.ms[2])]),
+            error: None,
+        },
+        Err(e) => KeypointLine::failed(name, &format!("{e:#}")),
+    }
+}
+
+/// `frame` with every keypoint name of a model point given that point's detection.
+pub fn with_detections(robot: &RobotModel, mut frame: DreamFrame, d: &Detection) -> DreamFrame {
+    for (p, uv) in robot.keypoints.points.iter().zip(&d.uv) {
+        for name in &p.names {
+            match frame.keypoints.iter_mut().find(|k| &k.name == name) {
+                Some(k) => k.projected_location = Some(*uv),
+                None if name == &p.names[0] => frame.keypoints.push(crate::data::dream::FrameKeypoint { name: name.clone(), location: None, projected_location: Some(*uv), visible: None }),
+                None => {}
+            }
+        }
+    }
+    frame
+}
+
+fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMode, path: &Path) -> Result<Detection> {
+    let rgb = image::open(path).with_context(|| format!("{}: cannot read the image", path.display()))?.to_rgb8();
+    match mode {
+        DetectMode::Single => detector.detect(&rgb, None),
+        DetectMode::Online => tracker.detect(&rgb),
+    }
+}
+
+/// Detects every frame; lines stream into `OUT.partial` (flushed per line) and move to
+/// `OUT` when the run completes. `progress` is called once per frame.
+pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, mut progress: impl FnMut()) -> Result<DetectStats> {
+    let ds = scan_dataset(run.dataset)?;
+    let partial = PathBuf::from(format!("{}.partial", run.out.display()));
+    let mut w = PredictionWriter::create(&partial)?;
+    let t0 = std::time::Instant::now();
+    let mut stats = DetectStats { frames: ds.len(), ..Default::default() };
+    let mut passes = 0usize;
+    for seq in &ds.sequences {
+        let mut tracker = DetectTracker::new(detector);
+        let dream_dir = match run.dream_out {
+            Some(root) => {
+                let rel = seq.dir.strip_prefix(&ds.root).unwrap_or(Path::new(""));
+                let dir = root.join(rel);
+                std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+                let cam = seq.dir.join(CAMERA_SETTINGS);
+                if cam.is_file() {
+                    let bytes = std::fs::read(&cam).with_context(|| format!("{}: cannot read", cam.display()))?;
+                    crate::util::write_atomic(&dir.join(CAMERA_SETTINGS), &bytes)?;
+                }
+                Some(dir)
+            }
+            None => None,
+        };
+        for fr in &seq.frames {
+            let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
+            if d.is_err() {
+                tracker.reset();
+            }
+            let line = keypoint_line(robot, &fr.name, &d);
+            if let Ok(det) = &d {
+                stats.mean_ms.iter_mut().zip(det.ms).for_each(|(a, b)| *a += b);
+                passes += det.passes;
+                if let Some(dir) = &dream_dir {
+                    let frame = read_frame(&fr.path, run.units)?;
+                    let file = dir.join(fr.path.file_name().context("frame file name")?);
+                    write_frame(&file, &with_detections(robot, frame, det))?;
+                }
+            } else {
+                stats.failed += 1;
+            }
+            w.write_line(&line)?;
+            progress();
+        }
+    }
+    drop(w);
+    std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
+    let answered = (stats.frames - stats.failed).max(1) as f64;
+    stats.mean_ms.iter_mut().for_each(|v| *v /= answered);
+    stats.passes = passes as f64 / answered;
+    stats.wall_s = t0.elapsed().as_secs_f64();
+    Ok(stats)
+}

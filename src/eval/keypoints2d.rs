@@ -1,0 +1,130 @@
+//! 2D keypoint metrics: pixel error per keypoint (median, mean) and PCK at 2, 5 and 10 px,
+//! all in pixels per 640 px of image width (an error of e px on a W px wide image counts
+//! as e 640 / W), and misses (keypoints of failed frames or absent from a line; they count
+//! as beyond every threshold).
+
+use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
+use crate::data::keypoints2d::read_keypoint_lines;
+use crate::robot::RobotModel;
+use anyhow::{bail, Result};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::Path;
+
+/// PCK thresholds, pixels per 640 px of width.
+pub const PCK_PX: [f64; 3] = [2.0, 5.0, 10.0];
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Eval2dRow {
+    pub name: String,
+    /// Errors counted (answered keypoints).
+    pub n: usize,
+    pub median_px: f64,
+    pub mean_px: f64,
+    /// Percent of all keypoints (misses included) within 2, 5, 10 px.
+    pub pck: [f64; 3],
+    pub misses: usize,
+}
+
+impl Eval2dRow {
+    /// From errors (px per 640) and a miss count.
+    pub fn from_errors(name: &str, errs: &mut [f64], misses: usize) -> Eval2dRow {
+        errs.sort_by(|a, b| a.total_cmp(b));
+        let n = errs.len();
+        let total = (n + misses).max(1) as f64;
+        let median = if n == 0 { f64::NAN } else if n % 2 == 1 { errs[n / 2] } else { 0.5 * (errs[n / 2 - 1] + errs[n / 2]) };
+        let mean = if n == 0 { f64::NAN } else { errs.iter().sum::<f64>() / n as f64 };
+        let pck = PCK_PX.map(|t| 100.0 * errs.iter().filter(|&&e| e <= t).count() as f64 / total);
+        Eval2dRow { name: name.into(), n, median_px: median, mean_px: mean, pck, misses }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Eval2d {
+    pub frames: usize,
+    pub failed_frames: usize,
+    /// All keypoints together.
+    pub all: Eval2dRow,
+    /// Keypoints the frame marks visible (not occluded), where it says.
+    pub visible: Eval2dRow,
+    pub per_keypoint: Vec<Eval2dRow>,
+}
+
+/// Compares a keypoint file with a DREAM folder's `projected_location`s (by frame name).
+/// Every frame of the folder counts: one without a line is a miss of all its keypoints.
+pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: LengthUnit) -> Result<Eval2d> {
+    let ds = scan_dataset(dataset)?;
+    let lines = read_keypoint_lines(lines_path)?;
+    let by_frame: HashMap<&str, usize> = lines.iter().enumerate().map(|(i, l)| (l.frame.as_str(), i)).collect();
+    let k = robot.keypoints.len();
+    let (mut per, mut misses) = (vec![Vec::new(); k], vec![0usize; k]);
+    let (mut all_vis, mut miss_vis) = (Vec::new(), 0usize);
+    let mut failed = 0;
+    let mut matched = 0;
+    for (seq, fr) in ds.frames() {
+        let scale = 640.0 / seq.intrinsics.width as f64;
+        let frame = read_frame(&fr.path, unit)?;
+        let line = by_frame.get(fr.name.as_str()).map(|&i| &lines[i]);
+        matched += line.is_some() as usize;
+        let ok_line = line.filter(|l| l.ok);
+        if ok_line.is_none() {
+            failed += 1;
+        }
+        for (j, p) in robot.keypoints.points.iter().enumerate() {
+            let gt = p.names.iter().find_map(|n| frame.keypoint(n));
+            let Some(gt_kp) = gt else { continue };
+            let Some(gt_uv) = gt_kp.projected_location else { continue };
+            let pred = ok_line.and_then(|l| p.names.iter().find_map(|n| l.keypoint(n)));
+            let visible = gt_kp.visible.unwrap_or(true);
+            match pred {
+                Some(kp) => {
+                    let e = ((kp.uv[0] - gt_uv.x).powi(2) + (kp.uv[1] - gt_uv.y).powi(2)).sqrt() * scale;
+                    per[j].push(e);
+                    if visible {
+                        all_vis.push(e);
+                    }
+                }
+                None => {
+                    misses[j] += 1;
+                    miss_vis += visible as usize;
+                }
+            }
+        }
+    }
+    if ds.is_empty() {
+        bail!("{}: no frames", dataset.display());
+    }
+    if matched == 0 {
+        bail!("{}: no line names a frame of {} (frame names look like {:?})", lines_path.display(), dataset.display(), ds.frames().next().map(|(_, f)| f.name.clone()).unwrap_or_default());
+    }
+    let mut everything: Vec<f64> = per.iter().flatten().copied().collect();
+    let all = Eval2dRow::from_errors("all", &mut everything, misses.iter().sum());
+    let visible = Eval2dRow::from_errors("visible", &mut all_vis, miss_vis);
+    let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).map(|(p, (e, m))| Eval2dRow::from_errors(&p.names[0], e, *m)).collect();
+    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint })
+}
+
+impl Eval2d {
+    /// A Markdown table: one row per keypoint, then visible and all.
+    pub fn markdown(&self) -> String {
+        let mut s = String::from("| keypoint | n | median px | mean px | PCK@2 | PCK@5 | PCK@10 | misses |\n|---|---|---|---|---|---|---|---|\n");
+        for r in self.per_keypoint.iter().chain([&self.visible, &self.all]) {
+            s += &format!("| {} | {} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {} |\n", r.name, r.n, r.median_px, r.mean_px, r.pck[0], r.pck[1], r.pck[2], r.misses);
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_counts_misses_against_pck() {
+        let mut e = vec![1.0, 3.0, 6.0, 20.0];
+        let r = Eval2dRow::from_errors("x", &mut e, 1);
+        assert_eq!(r.median_px, 4.5);
+        assert_eq!(r.pck, [20.0, 40.0, 60.0]);
+        assert_eq!(r.misses, 1);
+    }
+}

@@ -1,0 +1,191 @@
+//! The 2D keypoint detector: batch-norm folding, the FLOP budget, the dataset run in both
+//! modes with the shipped weights, the DREAM copy for `lift`, eval-2d, and a tiny training run.
+
+mod common;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
+use robokeygen::data::keypoints2d::{read_keypoint_lines, Keypoint2d, KeypointLine};
+use robokeygen::data::preds::PredictionWriter;
+use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
+use robokeygen::detect::run::{detect_dataset, DetectMode, DetectRun};
+use robokeygen::detect::Detector;
+use robokeygen::eval::keypoints2d::evaluate_2d;
+use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::nn::detector::{DetectorNet, DetectorNetConfig};
+use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
+use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::Renderer;
+use robokeygen::robot::{PackageMap, RobotModel};
+use std::path::Path;
+use std::sync::{Arc, OnceLock};
+
+fn panda() -> RobotModel {
+    RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap()
+}
+
+fn renderer() -> Option<&'static Renderer> {
+    static R: OnceLock<Option<Renderer>> = OnceLock::new();
+    R.get_or_init(|| {
+        let ctx = robokeygen::gpu::context_or_skip("detector").unwrap()?;
+        Some(Renderer::with_context(Arc::new(ctx), &panda()).unwrap())
+    })
+    .as_ref()
+}
+
+/// A rendered DREAM set at 320 x 240 (or crops of `crop` px), randomised, in 2-frame clips.
+fn render_set(out: &Path, frames: usize, crop: Option<u32>, seed: u64) -> bool {
+    let Some(r) = renderer() else { return false };
+    let robot = panda();
+    let k = robokeygen::camera::Intrinsics { fx: 262.5, fy: 262.5, cx: 160.0, cy: 120.0, width: 320, height: 240 };
+    let rig = CameraRig { intrinsics: IntrinsicsSource::Fixed(k), ..CameraRig::default() };
+    let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
+    let crop = crop.map(|size| CropSpec { size, ..CropSpec::detector_default() });
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 2, seed, randomiser: Some(&rz), crop };
+    write_rgb_dataset(r, &robot, &spec, out, || {}).unwrap();
+    true
+}
+
+fn tiny_arch() -> DetectorNetConfig {
+    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17 }
+}
+
+#[test]
+fn folded_program_matches_the_batch_norm_network() {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let net = DetectorNet::new(&tiny_arch(), VarBuilder::from_varmap(&varmap, DType::F32, &dev)).unwrap();
+    // train-mode passes move the running statistics away from 0 / 1
+    for i in 0..5 {
+        let x = (Tensor::randn(0f32, 1.0, (4, 4, 32, 32), &dev).unwrap() * (1.0 + i as f64)).unwrap();
+        net.forward(&x, true).unwrap();
+    }
+    let prog = net.fold().unwrap();
+    let x = Tensor::randn(0f32, 1.0, (3, 4, 32, 32), &dev).unwrap();
+    let a = net.forward(&x, false).unwrap();
+    let b = prog.forward(&x).unwrap();
+    assert_eq!(a.dims(), &[3, 18, 16, 16]);
+    let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+    assert!(diff < 1e-4, "folded network differs by {diff}");
+}
+
+#[test]
+fn shipped_detector_is_within_the_flop_budget() {
+    let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&builtin_weights_dir().join("detector.json")).unwrap();
+    let gflops = cfg.arch.flops() as f64 / 1e9;
+    // two passes on a first frame, one online
+    assert!(2.0 * gflops <= 3.0, "{gflops} GFLOP per pass");
+    assert!(DetectorNetConfig::compact(17).flops() as f64 / 1e9 <= 1.5);
+}
+
+#[test]
+fn eval_2d_scores_perfect_lines_and_counts_misses() {
+    let robot = panda();
+    let ds_dir = common::dream_fixture();
+    let ds = scan_dataset(&ds_dir).unwrap();
+    let dir = common::scratch("detector", "eval2d");
+    let path = dir.join("kps.jsonl");
+    let mut w = PredictionWriter::create(&path).unwrap();
+    let mut skipped = 0;
+    for (i, (_, fr)) in ds.frames().enumerate() {
+        if i == 0 {
+            skipped = read_frame(&fr.path, LengthUnit::M).unwrap().keypoints.iter().filter(|k| k.projected_location.is_some() && robot.keypoints.find(&k.name).is_some()).count();
+            continue; // a frame without a line: all its keypoints are misses
+        }
+        let f = read_frame(&fr.path, LengthUnit::M).unwrap();
+        let kps = f.keypoints.iter().filter_map(|k| Some((k.name.clone(), Keypoint2d { uv: k.projected_location?.to_array(), confidence: 1.0 }))).collect();
+        w.write_line(&KeypointLine { frame: fr.name.clone(), ok: true, keypoints: Some(kps), ms: None, error: None }).unwrap();
+    }
+    drop(w);
+    let e = evaluate_2d(&robot, &ds_dir, &path, LengthUnit::M).unwrap();
+    assert_eq!(e.frames, ds.len());
+    assert_eq!(e.failed_frames, 1);
+    assert_eq!(e.all.median_px, 0.0);
+    assert!(skipped > 0 && e.all.misses > 0 && e.all.misses <= skipped);
+    let total = (e.all.n + e.all.misses) as f64;
+    assert!((e.all.pck[0] - 100.0 * e.all.n as f64 / total).abs() < 1e-9);
+}
+
+#[test]
+fn shipped_detector_runs_a_rendered_set_in_both_modes() {
+    let dir = common::scratch("detector", "run");
+    let data = dir.join("set");
+    if !render_set(&data, 4, None, 11) {
+        return;
+    }
+    let robot = panda();
+    let det = Detector::load(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
+    for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
+        let out = dir.join(format!("{name}.jsonl"));
+        let copy = dir.join(format!("{name}-dream"));
+        let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&copy), units: LengthUnit::M };
+        let st = detect_dataset(&robot, &det, &run, || {}).unwrap();
+        assert_eq!((st.frames, st.failed), (4, 0));
+        let lines = read_keypoint_lines(&out).unwrap();
+        assert_eq!(lines.len(), 4);
+        assert!(lines.iter().all(|l| l.ok && l.keypoints.as_ref().unwrap().len() == 17));
+        // the DREAM copy carries the detections where lift reads them
+        let copied = scan_dataset(&copy).unwrap();
+        assert_eq!(copied.len(), 4);
+        let (_, fr) = copied.frames().next().unwrap();
+        let f = read_frame(&fr.path, LengthUnit::M).unwrap();
+        let line = lines.iter().find(|l| l.frame == fr.name).unwrap();
+        let kp = line.keypoint("panda_hand").unwrap();
+        assert_eq!(f.keypoint("panda_hand").unwrap().projected_location.unwrap().to_array(), kp.uv);
+        assert!(f.keypoint("panda_hand").unwrap().location.is_some(), "ground truth kept");
+        // the shipped weights find the arm: most keypoints within 10 px per 640 of width
+        let e = evaluate_2d(&robot, &data, &out, LengthUnit::M).unwrap();
+        assert!(e.all.pck[2] > 50.0, "{name}: PCK@10 {:.1}", e.all.pck[2]);
+        if mode == DetectMode::Single {
+            assert!((st.passes - 2.0).abs() < 1e-9);
+        } else {
+            assert!(st.passes < 2.0, "online frames after the first take one pass");
+        }
+    }
+}
+
+#[test]
+fn tiny_training_run_writes_weights_that_load_and_detect() {
+    let dir = common::scratch("detector", "train");
+    let data = dir.join("crops");
+    if !render_set(&data, 4, Some(40), 5) {
+        return;
+    }
+    let robot = panda();
+    let opts = robokeygen::train::TrainOptions {
+        steps: 2,
+        batch: 2,
+        lr: 1e-3,
+        lr_min: 1e-5,
+        warmup: 1,
+        weight_decay: 0.0,
+        clip: 1.0,
+        ema_decay: 0.9,
+        seed: 1,
+        work_dir: dir.join("work"),
+        ckpt_every: 1,
+        resume: false,
+        command: "test".into(),
+    };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), mask_weight: 0.5, opts };
+    let weights = dir.join("weights");
+    let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap();
+    assert_eq!(cfg.training.steps, 2);
+    assert!(cfg.training.final_loss.is_finite());
+    let det = Detector::load(&weights, &robot, Backend::Cpu).unwrap();
+    let img = image::RgbImage::from_pixel(64, 48, image::Rgb([90, 100, 110]));
+    let d = det.detect(&img, None).unwrap();
+    assert_eq!(d.uv.len(), 17);
+    assert!(d.uv.iter().all(|p| p.is_finite()));
+    assert_eq!(det.detect(&img, Some(&d.uv)).unwrap().passes, 1);
+}
+
+#[test]
+fn detector_load_names_the_bad_field() {
+    let dir = common::scratch("detector", "bad");
+    let robot = panda();
+    std::fs::write(dir.join("detector.json"), "{\"kind\": \"detector\"}").unwrap();
+    let e = format!("{:#}", Detector::load(&dir, &robot, Backend::Cpu).err().unwrap());
+    assert!(e.contains("detector.json"), "{e}");
+}
