@@ -17,3 +17,4 @@ pub mod gpu;
 pub mod render;
 pub mod plot;
 pub mod detect;
+pub mod estimate;

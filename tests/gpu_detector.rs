@@ -3,7 +3,8 @@
 //! the whole folded network against Program::forward (a tiny config at batch 3, the
 //! shipped compact config at batch 1). Runs on lavapipe in CI; skips when no adapter
 //! exists unless ROBOKEYGEN_REQUIRE_GPU=1. `cargo test --release --test gpu_detector --
-//! --ignored --nocapture` prints the forward's crops/s (ROBOKEYGEN_SPEED_BATCHES=1,16).
+//! --ignored --nocapture` prints the forward's crops/s (ROBOKEYGEN_SPEED_BATCHES=1,16,
+//! ROBOKEYGEN_SPEED_PIXELS=1).
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -99,6 +100,12 @@ fn conv_matches_candle_at_awkward_sizes() {
         (1, 1, 1, 3, 1, false, true, 1),
         (1, 3, 2, 3, 2, true, false, 1),
         (33, 8, 8, 3, 1, true, true, 1),
+        // rows of 16 and more (16 pixels per invocation by default)
+        (5, 7, 37, 3, 2, true, true, 2),
+        (3, 9, 20, 3, 1, false, true, 1),
+        (6, 8, 17, 1, 1, true, false, 2),
+        (2, 5, 33, 1, 2, false, false, 1),
+        (4, 16, 35, 3, 1, true, false, 1),
     ];
     for &(cin, cout, n, ks, stride, relu, res, batch) in &cases {
         let c = conv_step(cin, cout, n, ks, stride, relu, res);
@@ -115,9 +122,12 @@ fn conv_matches_candle_at_awkward_sizes() {
         if relu {
             want = want.relu().unwrap();
         }
-        let got = k.conv2d(&c, &w, &b, &x, res.then_some(&r[..]), batch).unwrap();
-        let e = rel_diff(&got, &values(&want));
-        assert!(e <= 1e-4, "{}: relu {relu}, residual {res}, batch {batch}: max abs diff / max |out| = {e}", c.name);
+        let want = values(&want);
+        for px in [None, Some(8), Some(16)] {
+            let got = k.conv2d(&c, &w, &b, &x, res.then_some(&r[..]), batch, px).unwrap();
+            let e = rel_diff(&got, &want);
+            assert!(e <= 1e-4, "{}: relu {relu}, residual {res}, batch {batch}, pixels {px:?}: max abs diff / max |out| = {e}", c.name);
+        }
     }
 }
 
@@ -126,16 +136,18 @@ fn conv_rejects_bad_arguments() {
     let Some(k) = kernels() else { return };
     let c = conv_step(2, 3, 5, 3, 1, false, false);
     let (w, b, x) = (vec![0.1; 3 * 2 * 9], vec![0.0; 3], vec![1.0; 2 * 25]);
-    let e = k.conv2d(&c, &w, &b, &x[1..], None, 1).unwrap_err().to_string();
+    let e = k.conv2d(&c, &w, &b, &x[1..], None, 1, None).unwrap_err().to_string();
     assert!(e.contains("x") && e.contains("expected 50"), "{e}");
-    let e = k.conv2d(&c, &w[1..], &b, &x, None, 1).unwrap_err().to_string();
+    let e = k.conv2d(&c, &w[1..], &b, &x, None, 1, None).unwrap_err().to_string();
     assert!(e.contains("weight"), "{e}");
     let mut wn = w.clone();
     wn[4] = f32::NAN;
-    let e = k.conv2d(&c, &wn, &b, &x, None, 1).unwrap_err().to_string();
+    let e = k.conv2d(&c, &wn, &b, &x, None, 1, None).unwrap_err().to_string();
     assert!(e.contains("finite"), "{e}");
-    let e = k.conv2d(&conv_step(2, 3, 5, 5, 1, false, false), &vec![0.0; 150], &b, &x, None, 1).unwrap_err().to_string();
+    let e = k.conv2d(&conv_step(2, 3, 5, 5, 1, false, false), &vec![0.0; 150], &b, &x, None, 1, None).unwrap_err().to_string();
     assert!(e.contains("kernel side 5"), "{e}");
+    let e = k.conv2d(&c, &w, &b, &x, None, 1, Some(4)).unwrap_err().to_string();
+    assert!(e.contains("8 or 16"), "{e}");
 }
 
 #[test]
@@ -362,27 +374,41 @@ fn detector_forward_speed() {
     let Some(ctx) = ctx() else { return };
     let cfg = DetectorNetConfig::compact(17);
     let program = random_program(&cfg, 9, 2);
-    let gpu = GpuDetector::new(ctx, &program).unwrap();
-    eprintln!("device: {}", gpu.describe());
+    let mut gpu = GpuDetector::new(ctx, &program).unwrap();
+    eprintln!("device: {}; compact(17): {:.3} GFLOP per crop", gpu.describe(), cfg.flops() as f64 / 1e9);
     let mut rng = StdRng::seed_from_u64(10);
     let s = cfg.input;
-    // ROBOKEYGEN_SPEED_BATCHES=1,16 (the default)
+    // ROBOKEYGEN_SPEED_BATCHES=1,16 (the default); ROBOKEYGEN_SPEED_PIXELS=1 also times
+    // every conv at 8 and at 16 pixels per invocation, interleaved with the default
     let batches: Vec<usize> = std::env::var("ROBOKEYGEN_SPEED_BATCHES").ok().map(|v| v.split(',').filter_map(|b| b.trim().parse().ok()).collect()).unwrap_or_else(|| vec![1, 16]);
+    let variants: Vec<Option<usize>> = if std::env::var("ROBOKEYGEN_SPEED_PIXELS").is_ok_and(|v| v == "1") { vec![None, Some(8), Some(16)] } else { vec![None] };
     for batch in batches {
         let x = rand_vec(&mut rng, batch * 4 * s * s, -0.5, 0.5);
-        gpu.forward(&x, batch).unwrap();
-        let reps = if batch == 1 { 10 } else { 3 };
-        let t = std::time::Instant::now();
-        for _ in 0..reps {
-            gpu.forward(&x, batch).unwrap();
+        let reps = if batch == 1 { 10 } else { 2 };
+        let mut times = vec![Vec::new(); variants.len()];
+        for _round in 0..3 {
+            for (v, px) in variants.iter().enumerate() {
+                gpu.set_pixels(*px).unwrap();
+                gpu.forward(&x, batch).unwrap();
+                let t = std::time::Instant::now();
+                for _ in 0..reps {
+                    gpu.forward(&x, batch).unwrap();
+                }
+                times[v].push(t.elapsed().as_secs_f64() / reps as f64);
+            }
         }
-        let dt = t.elapsed().as_secs_f64() / reps as f64;
-        let crops = batch as f64 / dt;
-        eprintln!("compact(17) batch {batch}: {:.1} ms per forward, {crops:.1} crops/s, {:.2} GFLOP/s", dt * 1e3, crops * cfg.flops() as f64 / 1e9);
+        for (v, px) in variants.iter().enumerate() {
+            times[v].sort_by(f64::total_cmp);
+            let dt = times[v][1];
+            let crops = batch as f64 / dt;
+            let name = px.map_or("default".to_string(), |p| format!("{p} px"));
+            eprintln!("compact(17) batch {batch}, {name}: {:.1} ms per forward (median of 3), {crops:.1} crops/s, {:.2} GFLOP/s", dt * 1e3, crops * cfg.flops() as f64 / 1e9);
+        }
+        gpu.set_pixels(None).unwrap();
         let t = std::time::Instant::now();
         for _ in 0..reps {
             gpu.forward_decoded(&x, batch).unwrap();
         }
-        eprintln!("  with decode: {:.1} crops/s", batch as f64 * reps as f64 / t.elapsed().as_secs_f64());
+        eprintln!("  forward_decoded: {:.1} crops/s", (batch * reps) as f64 / t.elapsed().as_secs_f64());
     }
 }

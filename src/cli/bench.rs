@@ -13,6 +13,40 @@ use std::path::PathBuf;
 pub enum Bench {
     /// The lifting stages (sampler, angles, fit, refine).
     Lift(BenchLiftArgs),
+    /// The keypoint detector: network crops/s per batch size, frames/s online and first-frame.
+    Detect(BenchDetectArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchDetectArgs {
+    /// Where the network runs: cpu (candle), gpu (WGSL kernels), auto.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    #[arg(long, value_delimiter = ',', default_value = "1,16")]
+    pub batches: Vec<usize>,
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// Weights folder with detector.*; default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+fn run_detect_bench(a: BenchDetectArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let det = robokeygen::detect::Detector::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot, a.backend)?;
+    let arch = det.arch();
+    outln!(
+        "bench detect: {} ({} CPU threads), input {} px, {:.3} GFLOP per pass",
+        det.backend_name(),
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        arch.input,
+        arch.flops() as f64 / 1e9
+    );
+    let rows = robokeygen::detect::bench::bench_detect(&det, &a.batches, a.reps)?;
+    outln!("{}", robokeygen::detect::bench::bench_table(&rows));
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -42,6 +76,7 @@ pub struct BenchLiftArgs {
 pub fn run(b: Bench) -> Result<()> {
     match b {
         Bench::Lift(a) => run_lift_bench(a),
+        Bench::Detect(a) => run_detect_bench(a),
     }
 }
 

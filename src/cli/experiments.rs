@@ -27,6 +27,8 @@ pub enum Experiments {
     Lift(super::experiments_lift::LiftExpArgs),
     /// The CPU and GPU backends on the same test sets: AUC and per-frame differences.
     Backends(super::experiments_backends::BackendsArgs),
+    /// The keypoint detector on rendered test sets, single-frame and online: docs/results-detect.md.
+    Detect(super::experiments_detect::DetectExpArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -69,6 +71,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Targets(a) => targets(a),
         Experiments::Lift(a) => super::experiments_lift::run(a),
         Experiments::Backends(a) => super::experiments_backends::run(a),
+        Experiments::Detect(a) => super::experiments_detect::run(a),
     }
 }
 

@@ -16,9 +16,11 @@ macro_rules! outln {
 
 
 mod bench;
+mod estimate;
 mod experiments;
 mod detect;
 mod experiments_backends;
+mod experiments_detect;
 mod experiments_lift;
 mod lift;
 mod synth;
@@ -69,6 +71,10 @@ pub enum Cmd {
     TrainRegress(train::TrainRegressArgs),
     /// Train the 2D keypoint detector on rendered crops (`synth --crop 160`).
     TrainDetector(detect::TrainDetectorArgs),
+    /// Robot pose and joint angles from RGB frames (a DREAM folder or a folder of images).
+    Estimate(estimate::EstimateArgs),
+    /// Renders a short clip of the built-in Panda, estimates it online, writes overlays.
+    Demo(estimate::DemoArgs),
     /// 2D keypoints of every frame of a DREAM folder, from its images.
     Detect(detect::DetectArgs),
     /// Pixel error and PCK of detected keypoints against a DREAM folder.
@@ -98,6 +104,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::TrainDetector(a) => detect::train_detector(a),
+        Cmd::Estimate(a) => estimate::estimate(a),
+        Cmd::Demo(a) => estimate::demo(a),
         Cmd::Detect(a) => detect::detect(a),
         Cmd::Eval2d(a) => detect::eval_2d(a),
         Cmd::SynthKeypoints(a) => synth::synth_keypoints(a),

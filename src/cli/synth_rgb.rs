@@ -75,7 +75,7 @@ pub struct ContactSheetArgs {
 }
 
 /// FILE.json with fx, fy, cx, cy, width, height.
-fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
+pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the camera file", path.display()))?;
     let k: Intrinsics = serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)", path.display()))?;
     k.validate(&path.display().to_string())?;

@@ -43,6 +43,9 @@ pub struct Prediction {
     /// Camera-frame keypoints, metres, by keypoint name.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "ordered")]
     pub keypoints: Option<Vec<(String, [f64; 3])>>,
+    /// Detected 2D keypoints, image pixels, by model-point name (`estimate` only).
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "ordered")]
+    pub keypoints_2d: Option<Vec<(String, [f64; 2])>>,
     /// Spread of the lifted samples, metres.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spread_m: Option<f64>,
@@ -66,6 +69,7 @@ impl Prediction {
             pose: Some(PosePred { quaternion_xyzw: q.to_array(), translation: t_cam_base.translation.to_array() }),
             joints: Some(joints),
             keypoints: Some(keypoints.into_iter().map(|(n, p)| (n, p.to_array())).collect()),
+            keypoints_2d: None,
             spread_m: None,
             residual_px: None,
             ms: None,
@@ -81,6 +85,7 @@ impl Prediction {
             pose: None,
             joints: None,
             keypoints: None,
+            keypoints_2d: None,
             spread_m: None,
             residual_px: None,
             ms: None,
@@ -123,6 +128,9 @@ impl Prediction {
         }
         if let Some((n, _)) = self.keypoints.iter().flatten().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
             return Err(bad(&format!("keypoints.{n}")));
+        }
+        if let Some((n, _)) = self.keypoints_2d.iter().flatten().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
+            return Err(bad(&format!("keypoints_2d.{n}")));
         }
         for (field, v) in [("spread_m", self.spread_m), ("residual_px", self.residual_px)] {
             if v.is_some_and(|v| !v.is_finite()) {

@@ -6,8 +6,10 @@
 //! - [`crop`]: the crop box, its pixel maps and intrinsics, image sampling, the prior channel.
 //! - [`heatmap`]: Gaussian targets and sub-pixel peak decoding.
 //! - [`detector`]: a frame through the network (candle or WGSL), single-frame or online.
+//! - [`bench`]: crops and frames per second.
 //! - [`run`]: a whole DREAM folder to keypoint lines (and a DREAM copy for `lift`).
 
+pub mod bench;
 pub mod crop;
 pub mod detector;
 pub mod heatmap;

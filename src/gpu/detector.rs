@@ -20,8 +20,7 @@ use std::sync::{Arc, Mutex};
 /// bias, add (residual or skip), y, params.
 pub const SLOTS: [Slot; 6] = [Slot::Read, Slot::Read, Slot::Read, Slot::Read, Slot::ReadWrite, Slot::Uniform];
 
-/// conv.wgsl's PX (output pixels per invocation) and CB (output channels per invocation).
-const PX: usize = 8;
+/// conv.wgsl's CB (output channels per invocation).
 const CB: usize = 8;
 /// Batch-size plans kept at once (a plan holds every buffer of its batch size).
 const MAX_PLANS: usize = 8;
@@ -38,6 +37,8 @@ struct ConvParams {
     _pad: [u32; 2],
 }
 
+/// conv.wgsl's UpParams (a: planes, b: n_in) and DecodeParams (a: n, b: keypoints,
+/// c: channels).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable)]
 struct SmallParams {
@@ -113,6 +114,23 @@ impl ConvWeights {
         let mut bp = vec![0f32; coutp];
         bp[..cout].copy_from_slice(b);
         Ok(ConvWeights { w: ctx.upload(&wt, &format!("{what} weight"))?, b: ctx.upload(&bp, &format!("{what} bias"))?, coutp })
+    }
+}
+
+/// conv.wgsl's PX, output pixels per invocation along a row: 16 where rows are long enough
+/// (the weights, most of the loads, shared by twice the pixels), else 8.
+pub fn pixels_per_invocation(n_out: usize) -> usize {
+    if n_out >= 16 {
+        16
+    } else {
+        8
+    }
+}
+
+fn check_pixels(pixels: Option<usize>) -> Result<()> {
+    match pixels {
+        None | Some(8) | Some(16) => Ok(()),
+        Some(p) => bail!("conv2d: {p} pixels per invocation; conv.wgsl computes 8 or 16"),
     }
 }
 
@@ -210,12 +228,16 @@ impl ConvKernels {
         Ok(Dispatch { pipeline, bind, workgroups })
     }
 
-    /// y (B, Cout, n_out, n_out) = [relu](conv(x (B, Cin, n, n)) + bias [+ residual]).
-    fn conv_op(&self, label: &str, c: &ConvStep, w: &ConvWeights, x: &wgpu::Buffer, residual: Option<&wgpu::Buffer>, y: &wgpu::Buffer, batch: usize) -> Result<Dispatch> {
+    /// y (B, Cout, n_out, n_out) = [relu](conv(x (B, Cin, n, n)) + bias [+ residual]);
+    /// `pixels`: conv.wgsl's PX (None: [`pixels_per_invocation`]).
+    #[allow(clippy::too_many_arguments)]
+    fn conv_op(&self, label: &str, c: &ConvStep, w: &ConvWeights, x: &wgpu::Buffer, residual: Option<&wgpu::Buffer>, y: &wgpu::Buffer, batch: usize, pixels: Option<usize>) -> Result<Dispatch> {
         let n_out = c.size_out();
-        let blocks_x = n_out.div_ceil(PX);
+        let px = pixels.unwrap_or_else(|| pixels_per_invocation(n_out));
+        check_pixels(Some(px))?;
+        let blocks_x = n_out.div_ceil(px);
         let p = ConvParams { cin: c.cin as u32, cout: c.cout as u32, coutp: w.coutp as u32, n_in: c.size_in as u32, n_out: n_out as u32, blocks_x: blocks_x as u32, _pad: [0; 2] };
-        let constants = [("K", c.k as u32), ("RELU", c.relu as u32), ("RESIDUAL", residual.is_some() as u32), ("STRIDE", c.stride as u32)];
+        let constants = [("K", c.k as u32), ("PX", px as u32), ("RELU", c.relu as u32), ("RESIDUAL", residual.is_some() as u32), ("STRIDE", c.stride as u32)];
         let grid = [(n_out * blocks_x).div_ceil(64) as u32, (w.coutp / CB) as u32, batch as u32];
         self.dispatch(label, "conv2d", &constants, [Some(x), Some(&w.w), Some(&w.b), residual, Some(y)], &p, grid)
     }
@@ -247,7 +269,9 @@ impl ConvKernels {
 
     /// One conv of `c` (its cin, cout, k, stride, size_in, relu; `residual` replaces
     /// c.residual) on x (B, Cin, n, n) with w (Cout, Cin, k, k), b (Cout): (B, Cout, n', n').
-    pub fn conv2d(&self, c: &ConvStep, w: &[f32], b: &[f32], x: &[f32], residual: Option<&[f32]>, batch: usize) -> Result<Vec<f32>> {
+    /// `pixels`: output pixels per invocation, 8 or 16 (None: as the detector chooses).
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv2d(&self, c: &ConvStep, w: &[f32], b: &[f32], x: &[f32], residual: Option<&[f32]>, batch: usize, pixels: Option<usize>) -> Result<Vec<f32>> {
         let what = format!("conv2d {:?}", c.name);
         let wb = ConvWeights::new(&self.ctx, c, w, b, &what)?;
         let (n, m) = (c.size_in, c.size_out());
@@ -261,7 +285,7 @@ impl ConvKernels {
             None => None,
         };
         let yb = self.ctx.storage(batch * c.cout * m * m, "conv y")?;
-        let op = self.conv_op(&what, c, &wb, &xb, rb.as_ref(), &yb, batch)?;
+        let op = self.conv_op(&what, c, &wb, &xb, rb.as_ref(), &yb, batch, pixels)?;
         self.run(&op, &yb, batch * c.cout * m * m, &what)
     }
 
@@ -315,6 +339,8 @@ pub struct GpuDetector {
     /// Per program buffer: the largest (channels x side x side) written to it.
     buffer_len: Vec<usize>,
     out: usize,
+    /// conv.wgsl's PX for every conv (None: by row length).
+    pixels: Option<usize>,
     plans: Mutex<HashMap<usize, Plan>>,
 }
 
@@ -397,11 +423,20 @@ impl GpuDetector {
             bail!("detector program: the last step writes {:?} (channels, side), expected {want:?}: K + 1 maps at S / 2", last.output_shape());
         }
         ctx.check("uploading the detector")?;
-        Ok(GpuDetector { cfg: cfg.clone(), ctx, kernels, steps: program.steps.clone(), weights, buffer_len, out, plans: Mutex::new(HashMap::new()) })
+        Ok(GpuDetector { cfg: cfg.clone(), ctx, kernels, steps: program.steps.clone(), weights, buffer_len, out, pixels: None, plans: Mutex::new(HashMap::new()) })
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {
         &self.ctx
+    }
+
+    /// For tuning: every conv computes `pixels` (8 or 16) output pixels per invocation
+    /// (None: 16 on rows of 16 or more, else 8). Drops the plans made so far.
+    pub fn set_pixels(&mut self, pixels: Option<usize>) -> Result<()> {
+        check_pixels(pixels)?;
+        self.pixels = pixels;
+        self.plans.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        Ok(())
     }
 
     /// The adapter the detector runs on.
@@ -471,7 +506,7 @@ impl GpuDetector {
         for (i, (step, w)) in self.steps.iter().zip(&self.weights).enumerate() {
             let what = step_name(i, step);
             ops.push(match (step, w) {
-                (Step::Conv(c), Some(w)) => self.kernels.conv_op(&what, c, w, &bufs[c.input], c.residual.map(|r| &bufs[r]), &bufs[c.output], batch)?,
+                (Step::Conv(c), Some(w)) => self.kernels.conv_op(&what, c, w, &bufs[c.input], c.residual.map(|r| &bufs[r]), &bufs[c.output], batch, self.pixels)?,
                 (Step::Upsample2 { input, output, add, channels, size_in }, None) => self.kernels.upsample_op(&what, &bufs[*input], &bufs[*add], &bufs[*output], batch * channels, *size_in)?,
                 _ => bail!("{what}: a step and its weights disagree"),
             });

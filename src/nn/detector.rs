@@ -182,7 +182,7 @@ impl Program {
         for (step, w) in self.steps.iter().zip(&self.weights) {
             let y = match (step, w) {
                 (Step::Conv(c), Some((w, b))) => {
-                    let mut y = get(&bufs, c.input)?.conv2d(w, c.k / 2, c.stride, 1, 1)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)?;
+                    let mut y = super::im2col::conv2d_im2col(&get(&bufs, c.input)?, w, c.stride)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)?;
                     if let Some(r) = c.residual {
                         y = (y + get(&bufs, r)?)?;
                     }

@@ -1,7 +1,9 @@
 //! Convolution for training as im2col + matmul, with a backward pass made of matmuls and
 //! col2im. candle's CPU conv2d backward computes the input gradient with a direct
 //! transposed convolution that runs about ten times slower than its forward; here both
-//! directions go through the gemm kernels.
+//! directions go through the gemm kernels. Inference uses it too: at the detector's small
+//! channel counts it is about 4x faster than candle's conv2d (`robokeygen bench detect
+//! --backend cpu`).
 //!
 //! `conv2d_im2col(x, w, stride)` equals `x.conv2d(w, k / 2, stride, 1, 1)` for square
 //! kernels of odd side k (checked in the tests).

@@ -1,0 +1,138 @@
+//! `estimate`: RGB frames to pose and joint angles; `demo`: the built-in Panda end to end.
+
+use super::synth_rgb::{read_intrinsics, synth, SynthArgs};
+use super::RobotArgs;
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::estimate::run::{estimate_dataset, write_png, EstimateMode, EstimateRun, EstimateStats};
+use robokeygen::estimate::Estimator;
+use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::robot::RobotModel;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EstimateModeArg {
+    Single,
+    Online,
+}
+
+impl From<EstimateModeArg> for EstimateMode {
+    fn from(m: EstimateModeArg) -> Self {
+        match m {
+            EstimateModeArg::Single => EstimateMode::Single,
+            EstimateModeArg::Online => EstimateMode::Online,
+        }
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EstimateArgs {
+    /// A DREAM folder, or a folder of images with --camera.
+    pub input: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "online")]
+    pub mode: EstimateModeArg,
+    /// Camera of a folder of images: JSON with fx, fy, cx, cy, width, height.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Write the estimate drawn over each frame here (PNG).
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    /// Weights folder (detector.*, lift.*, angles.*); default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+fn robot_dir(r: &RobotArgs) -> PathBuf {
+    r.robot.clone().unwrap_or_else(RobotModel::builtin_panda_dir)
+}
+
+fn run_estimate(est: &Estimator, run: &EstimateRun) -> Result<EstimateStats> {
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template("estimate [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
+    let st = estimate_dataset(est, run, || bar.inc(1))?;
+    bar.finish_and_clear();
+    let ms: Vec<String> = st.mean_ms.iter().map(|(n, v)| format!("{n} {v:.1}")).collect();
+    outln!("estimate: {} frames ({} failed) -> {}; {:.1} frames/s; ms/frame: {}", st.frames, st.failed, run.out.display(), st.frames as f64 / st.wall_s.max(1e-9), ms.join(", "));
+    Ok(st)
+}
+
+pub fn estimate(a: EstimateArgs) -> Result<()> {
+    let est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
+    let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
+    let run = EstimateRun { input: &a.input, camera, out: &a.out, mode: a.mode.into(), overlay: a.overlay.as_deref(), units: a.units };
+    run_estimate(&est, &run).map(|_| ())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    /// Everything goes here: the rendered clip, predictions, overlays, the sheet.
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 12)]
+    pub frames: usize,
+    #[arg(long, default_value = "xbox62")]
+    pub camera: String,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+}
+
+/// Renders a clip of the built-in Panda, estimates it online with overlays, and prints
+/// the accuracy against the render's ground truth.
+pub fn demo(a: DemoArgs) -> Result<()> {
+    let robot_args = RobotArgs { robot: None, packages: Vec::new() };
+    let clip = a.out.join("clip");
+    synth(SynthArgs {
+        sub: None,
+        camera: a.camera.clone(),
+        frames: a.frames,
+        seq_len: a.frames,
+        seed: a.seed,
+        out: Some(clip.clone()),
+        backgrounds: None,
+        props: 2,
+        plain: false,
+        no_msaa: false,
+        crop: None,
+        robot: robot_args.clone(),
+    })?;
+    let est = Estimator::load(&builtin_weights_dir(), &robot_dir(&robot_args), a.backend)?;
+    let preds = a.out.join("preds.jsonl");
+    let overlays = a.out.join("overlay");
+    let run = EstimateRun { input: &clip, camera: None, out: &preds, mode: EstimateMode::Online, overlay: Some(&overlays), units: LengthUnit::M };
+    run_estimate(&est, &run)?;
+    let (s, _) = robokeygen::eval::evaluate(&clip, &preds, LengthUnit::M, &est.robot.keypoints.metric_names)?;
+    outln!("demo: {} frames online, AUC@0.1 {:.2}, median ADD {:.1} mm, {} missed", s.frames, s.auc, s.median * 1e3, s.misses);
+    let sheet = robokeygen::render::sheet::contact_sheet_of(&overlay_files(&overlays)?, 4, 320)?;
+    let sheet_path = a.out.join("overlays.png");
+    write_png(&sheet_path, &sheet)?;
+    outln!("demo: overlays in {}, contact sheet {} (yellow: estimate, green: ground truth, blue dots: detected keypoints)", overlays.display(), sheet_path.display());
+    Ok(())
+}
+
+fn overlay_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).with_context(|| format!("{}: cannot list", d.display()))? {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "png") {
+                v.push(p);
+            }
+        }
+    }
+    v.sort();
+    Ok(v)
+}

@@ -1,0 +1,160 @@
+//! The whole pipeline behind one call: RGB frame -> 2D keypoints (detector) -> NCCS ->
+//! diffusion lift -> joint angles -> pose fit -> refinement.
+//!
+//! ```no_run
+//! use robokeygen::estimate::{Estimator, Frame};
+//! use robokeygen::lift::{builtin_weights_dir, Backend};
+//! use robokeygen::robot::RobotModel;
+//!
+//! let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Auto)?;
+//! let rgb = image::open("frame.png")?.to_rgb8();
+//! let k = robokeygen::camera::Intrinsics::preset("xbox62")?;
+//! let e = est.estimate(&Frame { rgb, intrinsics: k })?;
+//! println!("base at {:?}, joints {:?}, residual {:.1} px", e.pose.translation, e.joints, e.residual_px);
+//!
+//! // online: each frame starts from the previous one's 2D and 3D estimates
+//! let mut track = est.tracker();
+//! # let frames: Vec<Frame> = Vec::new();
+//! for f in &frames {
+//!     let e = track.estimate(f)?;
+//! }
+//! # Ok::<(), anyhow::Error>(())
+//! ```
+//!
+//! - [`overlay`]: the estimate drawn over its frame.
+//! - [`run`]: a DREAM folder or a folder of images to prediction lines (and overlays).
+
+pub mod overlay;
+pub mod run;
+
+use crate::camera::Intrinsics;
+use crate::detect::{Detection, Detector};
+use crate::lift::{Backend, FrameInput, LiftModels, LiftOptions, Lifter, Mode, TrackState};
+use crate::robot::{PackageMap, RobotModel};
+use anyhow::{Context, Result};
+use glam::{DAffine3, DVec2, DVec3};
+use std::path::Path;
+use std::time::Instant;
+
+/// One RGB image and its camera.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub rgb: image::RgbImage,
+    pub intrinsics: Intrinsics,
+}
+
+/// What the pipeline says about a frame.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    /// T_cam_base: robot base -> camera.
+    pub pose: DAffine3,
+    /// Joint angles, the robot's DOF order.
+    pub joints: Vec<f64>,
+    /// Detected keypoints, image pixels, model-point order.
+    pub keypoints_2d: Vec<DVec2>,
+    /// Model points in the camera frame from the pose and joints, metres.
+    pub keypoints_3d: Vec<DVec3>,
+    /// Detector confidence per keypoint, [0, 1].
+    pub confidence: Vec<f32>,
+    /// Spread of the lifted candidates, metres.
+    pub spread_m: f64,
+    /// RMS reprojection error of the fitted robot against the detections, pixels.
+    pub residual_px: f64,
+    /// Milliseconds per stage: detect, then the lifting stages, then total.
+    pub ms: Vec<(String, f64)>,
+    /// Whether this frame used the previous frame's estimates.
+    pub tracked: bool,
+}
+
+pub struct Estimator {
+    pub robot: RobotModel,
+    pub detector: Detector,
+    pub models: LiftModels,
+    /// Lifting options for single frames; the tracker uses the same with `Mode::Online`.
+    pub opts: LiftOptions,
+}
+
+impl Estimator {
+    /// `weights_dir` holds detector.*, lift.* and angles.*; `robot_dir` robot.json + URDF.
+    pub fn load(weights_dir: &Path, robot_dir: &Path, backend: Backend) -> Result<Estimator> {
+        let robot = RobotModel::load(robot_dir, &PackageMap::from_env())?;
+        let detector = Detector::load(weights_dir, &robot, backend).with_context(|| format!("{}: the detector", weights_dir.display()))?;
+        let models = LiftModels::load_on(weights_dir, &robot, backend).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
+        Ok(Estimator { robot, detector, models, opts: LiftOptions::default() })
+    }
+
+    /// A frame on its own.
+    pub fn estimate(&self, frame: &Frame) -> Result<Estimate> {
+        self.run(frame, None, None)
+    }
+
+    /// Online estimation over a sequence.
+    pub fn tracker(&self) -> Tracker<'_> {
+        Tracker { est: self, prev: None, lost_confidence: 0.25, lost_spread_m: 0.05, lost_residual_px: 20.0 }
+    }
+
+    fn run(&self, frame: &Frame, prior_2d: Option<&[DVec2]>, prev: Option<&TrackState>) -> Result<Estimate> {
+        frame.intrinsics.validate("frame intrinsics")?;
+        if (frame.rgb.width(), frame.rgb.height()) != (frame.intrinsics.width, frame.intrinsics.height) {
+            anyhow::bail!(
+                "frame: image is {}x{}; the intrinsics say {}x{}",
+                frame.rgb.width(), frame.rgb.height(), frame.intrinsics.width, frame.intrinsics.height
+            );
+        }
+        let t0 = Instant::now();
+        let det: Detection = self.detector.detect(&frame.rgb, prior_2d)?;
+        let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mode = if prev.is_some() { Mode::Online } else { Mode::Single };
+        let lifter = Lifter::new(&self.robot, &self.models, LiftOptions { mode, ..self.opts.clone() })?;
+        let input = FrameInput { intrinsics: frame.intrinsics, uv: det.uv.iter().map(|p| Some(*p)).collect(), id: 0, joints: None };
+        let lifted = lifter.lift(std::slice::from_ref(&input), &[prev.cloned()]).pop().context("lifter: no result")??;
+        let mut ms = vec![("detect".to_string(), detect_ms)];
+        ms.extend(lifted.ms.named().into_iter().filter(|(n, _)| n != "total"));
+        ms.push(("total".into(), t0.elapsed().as_secs_f64() * 1e3));
+        Ok(Estimate {
+            keypoints_3d: self.robot.model_points_cam(&lifted.pose, &lifted.q),
+            pose: lifted.pose,
+            joints: lifted.q,
+            keypoints_2d: det.uv,
+            confidence: det.confidence,
+            spread_m: lifted.spread_m,
+            residual_px: lifted.residual_px,
+            ms,
+            tracked: prev.is_some(),
+        })
+    }
+}
+
+/// Online mode: carries the previous frame's 2D keypoints (the detector's crop and prior)
+/// and its pose and joints (the lift's warm start). Tracking is lost, and the next frame
+/// starts afresh, when the mean detector confidence, the candidate spread or the
+/// reprojection residual passes its threshold, or a frame fails.
+pub struct Tracker<'a> {
+    est: &'a Estimator,
+    prev: Option<(Vec<DVec2>, TrackState)>,
+    pub lost_confidence: f32,
+    pub lost_spread_m: f64,
+    pub lost_residual_px: f64,
+}
+
+impl Tracker<'_> {
+    pub fn reset(&mut self) {
+        self.prev = None;
+    }
+
+    pub fn is_tracking(&self) -> bool {
+        self.prev.is_some()
+    }
+
+    pub fn estimate(&mut self, frame: &Frame) -> Result<Estimate> {
+        let prev = self.prev.take();
+        let r = self.est.run(frame, prev.as_ref().map(|p| p.0.as_slice()), prev.as_ref().map(|p| &p.1));
+        if let Ok(e) = &r {
+            let conf = e.confidence.iter().sum::<f32>() / e.confidence.len().max(1) as f32;
+            if conf >= self.lost_confidence && e.spread_m <= self.lost_spread_m && e.residual_px <= self.lost_residual_px {
+                self.prev = Some((e.keypoints_2d.clone(), TrackState { pose: e.pose, q: e.joints.clone() }));
+            }
+        }
+        r
+    }
+}

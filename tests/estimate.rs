@@ -1,0 +1,95 @@
+//! End to end: images -> pose and joints with the shipped weights, one line per frame in
+//! both modes, overlays written, bad frames recorded and skipped, and the demo command.
+
+mod common;
+
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::data::preds::read_predictions;
+use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
+use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
+use robokeygen::estimate::{Estimator, Frame};
+use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::render::dataset::{write_rgb_dataset, RgbSetSpec};
+use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::Renderer;
+use robokeygen::robot::{PackageMap, RobotModel};
+use std::path::Path;
+use std::sync::Arc;
+
+const K: robokeygen::camera::Intrinsics = robokeygen::camera::Intrinsics { fx: 262.5, fy: 262.5, cx: 160.0, cy: 120.0, width: 320, height: 240 };
+
+fn render(out: &Path, frames: usize) -> bool {
+    let Some(ctx) = robokeygen::gpu::context_or_skip("estimate").unwrap() else { return false };
+    let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
+    let r = Renderer::with_context(Arc::new(ctx), &robot).unwrap();
+    let rig = CameraRig { intrinsics: IntrinsicsSource::Fixed(K), ..CameraRig::default() };
+    let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 3, seed: 21, randomiser: Some(&rz), crop: None };
+    write_rgb_dataset(&r, &robot, &spec, out, || {}).unwrap();
+    true
+}
+
+#[test]
+fn estimates_every_frame_in_both_modes_with_overlays() {
+    let dir = common::scratch("estimate", "run");
+    let data = dir.join("set");
+    if !render(&data, 6) {
+        return;
+    }
+    // a frame whose image is broken: recorded as failed, the run goes on
+    std::fs::write(data.join("seq0001/000001.rgb.jpg"), b"not a jpeg").unwrap();
+    let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Cpu).unwrap();
+    for (mode, name) in [(EstimateMode::Single, "single"), (EstimateMode::Online, "online")] {
+        let out = dir.join(format!("{name}.jsonl"));
+        let ov = dir.join(format!("{name}-overlay"));
+        let run = EstimateRun { input: &data, camera: None, out: &out, mode, overlay: Some(&ov), units: LengthUnit::M };
+        let st = estimate_dataset(&est, &run, || {}).unwrap();
+        assert_eq!((st.frames, st.failed), (6, 1), "{name}");
+        let lines = read_predictions(&out).unwrap();
+        assert_eq!(lines.len(), 6);
+        let bad = lines.iter().find(|l| l.frame == "seq0001/000001").unwrap();
+        assert!(!bad.ok && bad.error.as_ref().unwrap().contains("000001.rgb.jpg"), "{:?}", bad.error);
+        for l in lines.iter().filter(|l| l.ok) {
+            assert_eq!(l.keypoints_2d.as_ref().unwrap().len(), 17);
+            assert!(l.residual_px.unwrap().is_finite());
+            assert!(ov.join(format!("{}.png", l.frame)).is_file(), "overlay of {}", l.frame);
+        }
+        assert!(st.mean_ms.iter().any(|(n, v)| n == "detect" && *v > 0.0));
+    }
+    // a folder of plain images with a camera
+    let imgs = dir.join("images");
+    std::fs::create_dir_all(&imgs).unwrap();
+    std::fs::copy(data.join("seq0000/000000.rgb.jpg"), imgs.join("a.jpg")).unwrap();
+    let out = dir.join("images.jsonl");
+    let run = EstimateRun { input: &imgs, camera: Some(K), out: &out, mode: EstimateMode::Online, overlay: None, units: LengthUnit::M };
+    estimate_dataset(&est, &run, || {}).unwrap();
+    let lines = read_predictions(&out).unwrap();
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0].frame, "a");
+}
+
+#[test]
+fn a_frame_whose_size_disagrees_with_its_camera_is_an_error() {
+    let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Cpu).unwrap();
+    let f = Frame { rgb: image::RgbImage::new(100, 80), intrinsics: K };
+    let e = format!("{:#}", est.estimate(&f).err().unwrap());
+    assert!(e.contains("100x80") && e.contains("320x240"), "{e}");
+}
+
+#[test]
+fn demo_runs_end_to_end() {
+    if robokeygen::gpu::context_or_skip("demo").unwrap().is_none() {
+        return;
+    }
+    let dir = common::scratch("estimate", "demo");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen"))
+        .args(["demo", "--frames", "3", "--backend", "cpu", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("demo: 3 frames online, AUC@0.1"), "{text}");
+    assert!(dir.join("overlays.png").is_file());
+    assert_eq!(read_predictions(&dir.join("preds.jsonl")).unwrap().len(), 3);
+}
