@@ -29,6 +29,8 @@ pub enum Experiments {
     Backends(super::experiments_backends::BackendsArgs),
     /// The keypoint detector on rendered test sets, single-frame and online: docs/results-detect.md.
     Detect(super::experiments_detect::DetectExpArgs),
+    /// Images to pose and joints on rendered test sets, single-frame and online, CPU and GPU: docs/results-estimate.md.
+    Estimate(super::experiments_estimate::EstimateExpArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -72,6 +74,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Lift(a) => super::experiments_lift::run(a),
         Experiments::Backends(a) => super::experiments_backends::run(a),
         Experiments::Detect(a) => super::experiments_detect::run(a),
+        Experiments::Estimate(a) => super::experiments_estimate::run(a),
     }
 }
 

@@ -39,21 +39,24 @@ pub fn test_seed(i: usize) -> u64 {
     7101 + i as u64
 }
 
-fn render_args(a: &DetectExpArgs, camera: &str, seed: u64, out: PathBuf) -> SynthArgs {
-    SynthArgs {
+/// Renders (or finds complete) the i-th camera's test set under `work_dir/test-CAMERA`.
+pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, frames: usize, seq_len: usize, robot: &RobotArgs) -> Result<PathBuf> {
+    let out = work_dir.join(format!("test-{camera}"));
+    synth(SynthArgs {
         sub: None,
         camera: camera.into(),
-        frames: a.frames,
-        seq_len: a.seq_len,
-        seed,
-        out: Some(out),
+        frames,
+        seq_len,
+        seed: test_seed(i),
+        out: Some(out.clone()),
         backgrounds: None,
         props: 3,
         plain: false,
         no_msaa: false,
         crop: None,
-        robot: a.robot.clone(),
-    }
+        robot: robot.clone(),
+    })?;
+    Ok(out)
 }
 
 pub fn run(a: DetectExpArgs) -> Result<()> {
@@ -81,8 +84,7 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
     let mut json = Vec::new();
     let mut per_kp = String::new();
     for (i, cam) in a.cameras.iter().enumerate() {
-        let data = a.work_dir.join(format!("test-{cam}"));
-        synth(render_args(&a, cam, test_seed(i), data.clone()))?;
+        let data = ensure_rgb_test_set(&a.work_dir, cam, i, a.frames, a.seq_len, &a.robot)?;
         for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
             let out = a.work_dir.join(format!("detect-{cam}-{name}.jsonl"));
             let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&a.work_dir.join(format!("detected-{cam}-{name}"))), units: LengthUnit::M };

@@ -21,6 +21,7 @@ mod experiments;
 mod detect;
 mod experiments_backends;
 mod experiments_detect;
+mod experiments_estimate;
 mod experiments_lift;
 mod lift;
 mod synth;

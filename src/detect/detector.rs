@@ -23,7 +23,7 @@ use std::time::Instant;
 /// Where the network runs.
 enum Engine {
     Cpu,
-    // GPU_ENGINE: Gpu(crate::gpu::GpuDetector),
+    Gpu(crate::gpu::GpuDetector),
 }
 
 /// One frame's keypoints, image pixels, in the robot's model-point order.
@@ -82,7 +82,7 @@ impl Detector {
 
     pub fn from_program(cfg: DetectorConfig, program: Program, backend: Backend) -> Result<Detector> {
         let engine = match gpu_context(backend)? {
-            Some(_ctx) => bail!("detector: the GPU engine is not wired yet"), // GPU_ENGINE
+            Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };
         Ok(Detector { cfg, program, engine, margin: 1.3, min_confidence: 0.2 })
@@ -95,6 +95,7 @@ impl Detector {
     pub fn backend_name(&self) -> String {
         match &self.engine {
             Engine::Cpu => "cpu (candle)".into(),
+            Engine::Gpu(g) => format!("gpu ({})", g.describe()),
         }
     }
 
@@ -111,6 +112,10 @@ impl Detector {
                 Ok((0..b)
                     .map(|bi| (0..k).map(|j| decode(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
                     .collect())
+            }
+            Engine::Gpu(g) => {
+                let (_, peaks) = g.forward_decoded(x, b)?;
+                Ok(peaks.chunks(k).map(|c| c.iter().map(|p| Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }).collect()).collect())
             }
         }
     }

@@ -1,0 +1,127 @@
+//! `experiments estimate`: the paper's main table on our rendered test sets: images in,
+//! pose and joints out, single-frame and online, AUC@0.1, median and mean ADD, and frames
+//! per second per stage and in all, on the CPU path and on the GPU path.
+
+use super::experiments_detect::{ensure_rgb_test_set, test_seed};
+use super::{command_line, RobotArgs};
+use anyhow::{Context, Result};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
+use robokeygen::estimate::Estimator;
+use robokeygen::eval::evaluate;
+use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::robot::RobotModel;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct EstimateExpArgs {
+    #[arg(long, default_value = "docs/results-estimate.md")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 300)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 10)]
+    pub seq_len: usize,
+    #[arg(long, value_delimiter = ',', default_value = "xbox62,rs70,azure93")]
+    pub cameras: Vec<String>,
+    /// Sequences of each set that the GPU backend also runs (lavapipe is slow; 0: none).
+    #[arg(long, default_value_t = 2)]
+    pub gpu_seqs: usize,
+    #[arg(long, default_value = "runs/det")]
+    pub work_dir: PathBuf,
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// The first `n` sequence folders of `src`, copied under `dst` (a subset to time).
+fn first_sequences(src: &Path, dst: &Path, n: usize) -> Result<()> {
+    let mut seqs: Vec<PathBuf> = std::fs::read_dir(src).with_context(|| format!("{}: cannot list", src.display()))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    seqs.sort();
+    for s in seqs.iter().take(n) {
+        let to = dst.join(s.file_name().context("sequence folder name")?);
+        std::fs::create_dir_all(&to)?;
+        for f in std::fs::read_dir(s)? {
+            let f = f?.path();
+            if f.is_file() {
+                std::fs::copy(&f, to.join(f.file_name().context("file name")?))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+struct Row {
+    camera: String,
+    mode: &'static str,
+    backend: String,
+    frames: usize,
+    auc: f64,
+    median_mm: f64,
+    mean_mm: f64,
+    fps: f64,
+    ms: Vec<(String, f64)>,
+}
+
+fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str) -> Result<Row> {
+    let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M };
+    let st = estimate_dataset(est, &run, || {})?;
+    let (s, _) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
+    let mode = if mode == EstimateMode::Online { "online" } else { "single-frame" };
+    eprintln!("experiments estimate: {camera} {mode} {backend}: AUC {:.2}", s.auc);
+    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, auc: s.auc, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
+}
+
+pub fn run(a: EstimateExpArgs) -> Result<()> {
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let robot_dir = a.robot.robot.clone().unwrap_or_else(RobotModel::builtin_panda_dir);
+    let cpu = Estimator::load(&weights, &robot_dir, Backend::Cpu)?;
+    let gpu = if a.gpu_seqs > 0 { Some(Estimator::load(&weights, &robot_dir, Backend::Gpu)?) } else { None };
+    let mut rows = Vec::new();
+    for (i, cam) in a.cameras.iter().enumerate() {
+        let data = ensure_rgb_test_set(&a.work_dir, cam, i, a.frames, a.seq_len, &a.robot)?;
+        for mode in [EstimateMode::Single, EstimateMode::Online] {
+            let tag = if mode == EstimateMode::Online { "online" } else { "single" };
+            rows.push(measure(&cpu, &data, &a.work_dir.join(format!("estimate-{cam}-{tag}-cpu.jsonl")), mode, cam, "cpu")?);
+            if let Some(g) = &gpu {
+                let sub = a.work_dir.join(format!("test-{cam}-first{}", a.gpu_seqs));
+                if !sub.is_dir() {
+                    first_sequences(&data, &sub, a.gpu_seqs)?;
+                }
+                rows.push(measure(g, &sub, &a.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs))?);
+            }
+        }
+    }
+    let gpu_name = gpu.as_ref().map(|g| g.detector.backend_name()).unwrap_or_else(|| "none".into());
+    let mut md = String::new();
+    writeln!(md, "# Images to pose and joints: the main table on rendered test sets\n")?;
+    writeln!(
+        md,
+        "Measured by `{}` (release build); do not edit by hand. Test sets: `robokeygen synth --camera CAM --frames {} --seq-len {} --seed S` \
+         (seeds {}), never trained on. CPU rows: candle on {} threads; GPU rows: {gpu_name}, on the first sequences only. \
+         AUC@0.1 m of ADD over the 7 DREAM keypoints; misses count as infinite ADD. The whole pipeline runs: detector, lifting (K = {}), angles, fit, refinement.\n",
+        command_line(),
+        a.frames,
+        a.seq_len,
+        a.cameras.iter().enumerate().map(|(i, c)| format!("{c} {}", test_seed(i))).collect::<Vec<_>>().join(", "),
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        cpu.opts.k
+    )?;
+    let stages: Vec<String> = rows.first().map(|r| r.ms.iter().map(|(n, _)| n.clone()).collect()).unwrap_or_default();
+    writeln!(md, "| camera | mode | backend | frames | AUC@0.1 | median mm | mean mm | FPS | {} |", stages.iter().map(|s| format!("{s} ms")).collect::<Vec<_>>().join(" | "))?;
+    writeln!(md, "|{}", "---|".repeat(8 + stages.len()))?;
+    for r in &rows {
+        let ms: Vec<String> = stages.iter().map(|s| r.ms.iter().find(|(n, _)| n == s).map_or("-".into(), |(_, v)| format!("{v:.1}"))).collect();
+        writeln!(md, "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, r.fps, ms.join(" | "))?;
+    }
+    writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | *18 (12 single-frame)* | |")?;
+    writeln!(md, "\nTarget (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
+    robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
+    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": r.fps, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
+    let mut text = serde_json::to_string_pretty(&serde_json::json!({"command": command_line(), "rows": json}))?;
+    text.push('\n');
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
+    outln!("experiments estimate -> {}", a.out.display());
+    Ok(())
+}
