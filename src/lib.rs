@@ -4,6 +4,7 @@
 //! pose fit -> refinement. Each stage is a module taking and returning plain structs.
 
 pub mod camera;
+pub mod camera_file;
 pub mod data;
 pub mod eval;
 pub mod fit;

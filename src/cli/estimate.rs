@@ -34,7 +34,8 @@ pub struct EstimateArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "online")]
     pub mode: EstimateModeArg,
-    /// Camera of a folder of images: JSON with fx, fy, cx, cy, width, height.
+    /// Camera of a folder of images: JSON with fx, fy, cx, cy, width, height, or a ROS
+    /// camera_info YAML (.yaml / .yml).
     #[arg(long)]
     pub camera: Option<PathBuf>,
     /// Write the estimate drawn over each frame here (PNG).

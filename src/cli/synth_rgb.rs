@@ -74,12 +74,9 @@ pub struct ContactSheetArgs {
     pub tile_width: u32,
 }
 
-/// FILE.json with fx, fy, cx, cy, width, height.
+/// FILE.json with fx, fy, cx, cy, width, height (or a ROS camera_info YAML).
 pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the camera file", path.display()))?;
-    let k: Intrinsics = serde_json::from_str(&text).with_context(|| format!("{}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)", path.display()))?;
-    k.validate(&path.display().to_string())?;
-    Ok(k)
+    robokeygen::camera_file::read_camera_file(path)
 }
 
 fn rig_for(camera: &str) -> Result<CameraRig> {
