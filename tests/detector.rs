@@ -168,7 +168,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         resume: false,
         command: "test".into(),
     };
-    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), mask_weight: 0.5, opts };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), mask_weight: 0.5, coord_weight: 0.2, init: None, opts };
     let weights = dir.join("weights");
     let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap();
     assert_eq!(cfg.training.steps, 2);
@@ -188,4 +188,24 @@ fn detector_load_names_the_bad_field() {
     std::fs::write(dir.join("detector.json"), "{\"kind\": \"detector\"}").unwrap();
     let e = format!("{:#}", Detector::load(&dir, &robot, Backend::Cpu).err().unwrap());
     assert!(e.contains("detector.json"), "{e}");
+}
+
+#[test]
+fn gpu_and_cpu_detectors_agree_on_a_rendered_frame() {
+    let dir = common::scratch("detector", "backends");
+    let data = dir.join("set");
+    if !render_set(&data, 1, None, 3) {
+        return;
+    }
+    let robot = panda();
+    let cpu = Detector::load(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
+    let gpu = Detector::load(&builtin_weights_dir(), &robot, Backend::Gpu).unwrap();
+    let ds = scan_dataset(&data).unwrap();
+    let (_, fr) = ds.frames().next().unwrap();
+    let img = image::open(robokeygen::data::dream::image_path(fr).unwrap()).unwrap().to_rgb8();
+    let (a, b) = (cpu.detect(&img, None).unwrap(), gpu.detect(&img, None).unwrap());
+    for ((p, q), (c, d)) in a.uv.iter().zip(&b.uv).zip(a.confidence.iter().zip(&b.confidence)) {
+        assert!((*p - *q).length() < 1e-2, "cpu {p:?} vs gpu {q:?}");
+        assert!((c - d).abs() < 1e-3);
+    }
 }

@@ -31,13 +31,23 @@ pub struct TrainDetectorArgs {
     pub widths: Vec<usize>,
     #[arg(long, default_value_t = 0.5)]
     pub mask_weight: f64,
+    /// Weight of the soft-argmax L1 loss on keypoint coordinates (heatmap pixels).
+    #[arg(long, default_value_t = 0.0)]
+    pub coord_weight: f64,
+    /// Fraction of samples zoomed out (the render inside a black border, the arm small, as
+    /// in a letterboxed whole frame).
+    #[arg(long, default_value_t = 0.0)]
+    pub zoom_out: f64,
+    /// Start from an earlier run's detector.safetensors (same architecture).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
 }
 
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 32,64,128"))?;
     let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len() };
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment::default(), mask_weight: a.mask_weight, opts: a.common.options() };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, mask_weight: a.mask_weight, coord_weight: a.coord_weight, init: a.init.clone(), opts: a.common.options() };
     let cfg = run_detector(&robot, &t, &a.common.out)?;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

@@ -175,29 +175,36 @@ impl Program {
 
     /// Candle reference: (B, 4, S, S) -> (B, K + 1, S/2, S/2).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut bufs: Vec<Option<Tensor>> = vec![None; self.buffers()];
-        bufs[0] = Some(x.clone());
-        let get = |bufs: &Vec<Option<Tensor>>, i: usize| bufs[i].clone().ok_or_else(|| candle_core::Error::Msg(format!("detector program: buffer {i} read before it is written")));
-        let mut last = 0;
-        for (step, w) in self.steps.iter().zip(&self.weights) {
-            let y = match (step, w) {
-                (Step::Conv(c), Some((w, b))) => {
-                    let mut y = super::im2col::conv2d_im2col(&get(&bufs, c.input)?, w, c.stride)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)?;
-                    if let Some(r) = c.residual {
-                        y = (y + get(&bufs, r)?)?;
-                    }
-                    if c.relu { y.relu()? } else { y }
-                }
-                (Step::Upsample2 { input, add, size_in, .. }, None) => {
-                    get(&bufs, *input)?.upsample_nearest2d(size_in * 2, size_in * 2)?.add(&get(&bufs, *add)?)?
-                }
-                _ => return Err(candle_core::Error::Msg("detector program: a step and its weights disagree".into())),
-            };
-            last = step.output();
-            bufs[last] = Some(y);
-        }
-        get(&bufs, last)
+        run_steps(&self.steps, x, |i, c, input| {
+            let (w, b) = self.weights[i].as_ref().ok_or_else(|| candle_core::Error::Msg(format!("detector program: step {i} ({}) has no weights", c.name)))?;
+            super::im2col::conv2d_im2col(input, w, c.stride)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)
+        })
     }
+}
+
+/// Executes `steps` on `x`: `conv(step index, step, input)` gives a conv step's output
+/// before its residual and activation, which are added here; upsample steps run here.
+fn run_steps(steps: &[Step], x: &Tensor, conv: impl Fn(usize, &ConvStep, &Tensor) -> Result<Tensor>) -> Result<Tensor> {
+    let n = steps.iter().map(|s| s.output()).max().unwrap_or(0) + 1;
+    let mut bufs: Vec<Option<Tensor>> = vec![None; n];
+    bufs[0] = Some(x.clone());
+    let get = |bufs: &Vec<Option<Tensor>>, i: usize| bufs[i].clone().ok_or_else(|| candle_core::Error::Msg(format!("detector: buffer {i} read before it is written")));
+    let mut last = 0;
+    for (i, step) in steps.iter().enumerate() {
+        let y = match step {
+            Step::Conv(c) => {
+                let mut y = conv(i, c, &get(&bufs, c.input)?)?;
+                if let Some(r) = c.residual {
+                    y = (y + get(&bufs, r)?)?;
+                }
+                if c.relu { y.relu()? } else { y }
+            }
+            Step::Upsample2 { input, add, size_in, .. } => get(&bufs, *input)?.upsample_nearest2d(size_in * 2, size_in * 2)?.add(&get(&bufs, *add)?)?,
+        };
+        last = step.output();
+        bufs[last] = Some(y);
+    }
+    get(&bufs, last)
 }
 
 #[derive(Debug, Clone)]
@@ -249,36 +256,18 @@ impl DetectorNet {
 
     /// (B, 4, S, S) -> (B, K + 1, S/2, S/2); `train` uses batch statistics.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let n = self.shape.iter().map(|s| s.output()).max().unwrap_or(0) + 1;
-        let mut bufs: Vec<Option<Tensor>> = vec![None; n];
-        bufs[0] = Some(x.clone());
-        let get = |bufs: &Vec<Option<Tensor>>, i: usize| bufs[i].clone().ok_or_else(|| candle_core::Error::Msg(format!("detector: buffer {i} read before it is written")));
-        let mut last = 0;
-        for (step, layer) in self.shape.iter().zip(&self.layers) {
-            let y = match (step, layer) {
-                (Step::Conv(c), Some(l)) => {
-                    // im2col: candle's own conv2d backward is the slow part of training
-                    let mut y = super::im2col::conv2d_im2col(&get(&bufs, c.input)?, l.conv.weight(), c.stride)?;
-                    if let Some(bn) = &l.bn {
-                        y = bn.forward_t(&y, train)?;
-                    }
-                    if let Some(b) = &l.bias {
-                        y = y.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)?;
-                    }
-                    if let Some(r) = c.residual {
-                        y = (y + get(&bufs, r)?)?;
-                    }
-                    if c.relu { y.relu()? } else { y }
-                }
-                (Step::Upsample2 { input, add, size_in, .. }, None) => {
-                    get(&bufs, *input)?.upsample_nearest2d(size_in * 2, size_in * 2)?.add(&get(&bufs, *add)?)?
-                }
-                _ => return Err(candle_core::Error::Msg("detector: a step and its layer disagree".into())),
-            };
-            last = step.output();
-            bufs[last] = Some(y);
-        }
-        get(&bufs, last)
+        run_steps(&self.shape, x, |i, c, input| {
+            let l = self.layers[i].as_ref().ok_or_else(|| candle_core::Error::Msg(format!("detector: step {i} ({}) has no layer", c.name)))?;
+            // im2col: candle's own conv2d backward is the slow part of training
+            let mut y = super::im2col::conv2d_im2col(input, l.conv.weight(), c.stride)?;
+            if let Some(bn) = &l.bn {
+                y = bn.forward_t(&y, train)?;
+            }
+            if let Some(b) = &l.bias {
+                y = y.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)?;
+            }
+            Ok(y)
+        })
     }
 
     /// Batch norms folded into the convolutions (running statistics): w' = w g / sqrt(v + eps),

@@ -53,6 +53,32 @@ fn per_image(out: &mut [f32], b: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
     });
 }
 
+/// Calls `f(patch_index, image_index)` for every in-image tap of every output pixel of one
+/// image: patch_index into the (Ho Wo, C k k) patch matrix, image_index into (C, H, W).
+#[allow(clippy::too_many_arguments)]
+fn for_each_tap(c: usize, h: usize, w: usize, k: usize, st: usize, ho: usize, wo: usize, mut f: impl FnMut(usize, usize)) {
+    let (p, row) = (k / 2, c * k * k);
+    for oy in 0..ho {
+        for ox in 0..wo {
+            let base = (oy * wo + ox) * row;
+            for ci in 0..c {
+                for ky in 0..k {
+                    let y = (oy * st + ky) as isize - p as isize;
+                    if y < 0 || y >= h as isize {
+                        continue;
+                    }
+                    for kx in 0..k {
+                        let xx = (ox * st + kx) as isize - p as isize;
+                        if xx >= 0 && xx < w as isize {
+                            f(base + (ci * k + ky) * k + kx, (ci * h + y as usize) * w + xx as usize);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 impl CustomOp1 for Im2col {
     fn name(&self) -> &'static str {
         "im2col"
@@ -61,31 +87,13 @@ impl CustomOp1 for Im2col {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, c, h, w) = l.shape().dims4()?;
         let x = contiguous(s, l)?;
-        let (k, st, p) = (self.k, self.stride, self.k / 2);
+        let (k, st) = (self.k, self.stride);
         let (ho, wo) = (out_size(h, k, st), out_size(w, k, st));
         let row = c * k * k;
         let mut out = vec![0f32; b * ho * wo * row];
         per_image(&mut out, b, |bi, o| {
             let xi = &x[bi * c * h * w..(bi + 1) * c * h * w];
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    let r = &mut o[(oy * wo + ox) * row..][..row];
-                    for ci in 0..c {
-                        for ky in 0..k {
-                            let y = (oy * st + ky) as isize - p as isize;
-                            if y < 0 || y >= h as isize {
-                                continue;
-                            }
-                            for kx in 0..k {
-                                let xx = (ox * st + kx) as isize - p as isize;
-                                if xx >= 0 && xx < w as isize {
-                                    r[(ci * k + ky) * k + kx] = xi[(ci * h + y as usize) * w + xx as usize];
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            for_each_tap(c, h, w, k, st, ho, wo, |pi, ii| o[pi] = xi[ii]);
         });
         Ok((CpuStorage::F32(out), Shape::from((b, ho * wo, row))))
     }
@@ -105,31 +113,13 @@ impl CustomOp1 for Col2im {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, _, _) = l.shape().dims3()?;
         let g = contiguous(s, l)?;
-        let (k, st, p, c, h, w) = (self.k, self.stride, self.k / 2, self.c, self.h, self.w);
+        let (k, st, c, h, w) = (self.k, self.stride, self.c, self.h, self.w);
         let (ho, wo) = (out_size(h, k, st), out_size(w, k, st));
         let row = c * k * k;
         let mut out = vec![0f32; b * c * h * w];
         per_image(&mut out, b, |bi, o| {
             let gi = &g[bi * ho * wo * row..(bi + 1) * ho * wo * row];
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    let r = &gi[(oy * wo + ox) * row..][..row];
-                    for ci in 0..c {
-                        for ky in 0..k {
-                            let y = (oy * st + ky) as isize - p as isize;
-                            if y < 0 || y >= h as isize {
-                                continue;
-                            }
-                            for kx in 0..k {
-                                let xx = (ox * st + kx) as isize - p as isize;
-                                if xx >= 0 && xx < w as isize {
-                                    o[(ci * h + y as usize) * w + xx as usize] += r[(ci * k + ky) * k + kx];
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            for_each_tap(c, h, w, k, st, ho, wo, |pi, ii| o[ii] += gi[pi]);
         });
         Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
     }

@@ -1,7 +1,7 @@
 //! Training the keypoint detector on rendered crops: heatmap MSE (summed over pixels,
 //! averaged over keypoints) plus binary cross-entropy on the robot mask.
 
-use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, HEAT_SIGMA};
+use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch, HEAT_SIGMA};
 use super::loop_::{train, TrainOptions};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig};
@@ -18,17 +18,66 @@ pub struct DetectorTraining {
     pub augment: DetectorAugment,
     /// Weight of the mask loss.
     pub mask_weight: f64,
+    /// Weight of the soft-argmax coordinate loss (L1, heatmap pixels); 0: heatmaps only.
+    pub coord_weight: f64,
+    /// Start from these weights (`detector.safetensors` of an earlier run) instead of at random.
+    pub init: Option<PathBuf>,
     pub opts: TrainOptions,
 }
 
-/// The loss of one batch: heatmaps (B, K, H, H) and mask (B, 1, H, H) against targets.
-pub fn detector_loss(out: &Tensor, heat: &Tensor, mask: &Tensor, keypoints: usize, mask_weight: f64) -> candle_core::Result<Tensor> {
+/// Soft-argmax of (B, K, H, H) maps: the mean (x, y) under weights relu(h)^3, (B, K, 2).
+/// The cube keeps a faint background (the heatmap loss holds it near 0, not at 0) from
+/// pulling the mean towards the map's centre, while a Gaussian target of sigma 1.5 still
+/// spreads its weight over enough pixels (sigma / sqrt 3 = 0.87) for an unbiased mean.
+pub fn soft_argmax(heat: &Tensor) -> candle_core::Result<Tensor> {
+    let (b, k, h, w) = heat.dims4()?;
+    let wts = heat.reshape((b * k, h * w))?.relu()?.powf(3.0)?;
+    let total = (wts.sum_keepdim(1)? + 1e-12)?;
+    let dev = heat.device();
+    let xs = Tensor::arange(0u32, w as u32, dev)?.to_dtype(DType::F32)?.repeat(h)?;
+    let ys = Tensor::arange(0u32, h as u32, dev)?.to_dtype(DType::F32)?.reshape((h, 1))?.repeat((1, w))?.flatten_all()?;
+    let grid = Tensor::stack(&[xs, ys], 1)?; // (H W, 2)
+    wts.matmul(&grid)?.broadcast_div(&total)?.reshape((b, k, 2))
+}
+
+/// The loss of one batch: heatmap MSE (summed over pixels, averaged over maps), mask BCE,
+/// and the soft-argmax L1 on keypoints that lie on the map.
+pub fn detector_loss(out: &Tensor, t: &BatchTensors, keypoints: usize, mask_weight: f64, coord_weight: f64) -> candle_core::Result<Tensor> {
     let pred_heat = out.narrow(1, 0, keypoints)?;
     let logit = out.narrow(1, keypoints, 1)?;
-    let l_heat = (pred_heat - heat)?.sqr()?.sum(D::Minus1)?.sum(D::Minus1)?.mean_all()?;
+    let l_heat = (&pred_heat - &t.heat)?.sqr()?.sum(D::Minus1)?.sum(D::Minus1)?.mean_all()?;
     // BCE with logits, stable: max(z, 0) - z y + ln(1 + exp(-|z|))
-    let bce = ((logit.relu()? - (&logit * mask)?)? + (logit.abs()?.neg()?.exp()? + 1.0)?.log()?)?.mean_all()?;
-    l_heat + (bce * mask_weight)?
+    let bce = ((logit.relu()? - (&logit * &t.mask)?)? + (logit.abs()?.neg()?.exp()? + 1.0)?.log()?)?.mean_all()?;
+    let mut loss = (l_heat + (bce * mask_weight)?)?;
+    if coord_weight > 0.0 {
+        let d = (soft_argmax(&pred_heat)? - &t.coords)?.abs()?.sum(D::Minus1)?; // (B, K)
+        let n = (t.valid.sum_all()? + 1.0)?;
+        let l1 = (d * &t.valid)?.sum_all()?.div(&n)?;
+        loss = (loss + (l1 * coord_weight)?)?;
+    }
+    Ok(loss)
+}
+
+/// A batch on the device.
+pub struct BatchTensors {
+    pub x: Tensor,
+    pub heat: Tensor,
+    pub mask: Tensor,
+    pub coords: Tensor,
+    pub valid: Tensor,
+}
+
+impl BatchTensors {
+    pub fn new(bt: DetectorBatch, arch: &DetectorNetConfig, b: usize, dev: &Device) -> candle_core::Result<Self> {
+        let (s, h, k) = (arch.input, arch.heat_size(), arch.keypoints);
+        Ok(BatchTensors {
+            x: Tensor::from_vec(bt.x, (b, 4, s, s), dev)?,
+            heat: Tensor::from_vec(bt.heat, (b, k, h, h), dev)?,
+            mask: Tensor::from_vec(bt.mask, (b, 1, h, h), dev)?,
+            coords: Tensor::from_vec(bt.coords, (b, k, 2), dev)?,
+            valid: Tensor::from_vec(bt.valid, (b, k), dev)?,
+        })
+    }
 }
 
 /// Trains and writes `out_dir/detector.safetensors` (EMA weights) and `out_dir/detector.json`.
@@ -45,13 +94,14 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     eprintln!("train-detector: {} crops from {} folder(s), {:.3} GFLOP per crop", data.len(), t.data.len(), t.arch.flops() as f64 / 1e9);
     let varmap = VarMap::new();
     let net = DetectorNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
-    let (b, s, h, k) = (t.opts.batch, t.arch.input, t.arch.heat_size(), t.arch.keypoints);
+    if let Some(init) = &t.init {
+        crate::nn::weights::load_into(&varmap, init)?;
+        eprintln!("train-detector: starting from {}", init.display());
+    }
+    let (b, k) = (t.opts.batch, t.arch.keypoints);
     let outcome = train(&varmap, "detector", &t.opts, |_, rng| {
-        let (x, heat, mask) = detector_batch(&data, &t.arch, &t.augment, b, rng)?;
-        let x = Tensor::from_vec(x, (b, 4, s, s), &dev)?;
-        let heat = Tensor::from_vec(heat, (b, k, h, h), &dev)?;
-        let mask = Tensor::from_vec(mask, (b, 1, h, h), &dev)?;
-        Ok(detector_loss(&net.forward(&x, true)?, &heat, &mask, k, t.mask_weight)?)
+        let bt = BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, b, rng)?, &t.arch, b, &dev)?;
+        Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, t.mask_weight, t.coord_weight)?)
     })?;
     let cfg = DetectorConfig {
         kind: "detector".into(),
@@ -65,4 +115,23 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     save_tensors(&outcome.ema, &ps)?;
     write_config(&pj, &cfg)?;
     Ok(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn soft_argmax_finds_a_sharp_peak() {
+        let n = 16;
+        let mut h = vec![0f32; 2 * n * n];
+        crate::detect::heatmap::draw_gaussian(&mut h[..n * n], n, glam::DVec2::new(4.3, 9.6), 1.5);
+        crate::detect::heatmap::draw_gaussian(&mut h[n * n..], n, glam::DVec2::new(12.0, 2.0), 1.5);
+        // a faint negative and positive background
+        let h: Vec<f32> = h.iter().enumerate().map(|(i, v)| v + 0.01 * ((i % 7) as f32 - 3.0)).collect();
+        let t = Tensor::from_vec(h, (1, 2, n, n), &Device::Cpu).unwrap();
+        let c = soft_argmax(&t).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!((c[0] - 4.3).abs() < 0.05 && (c[1] - 9.6).abs() < 0.05, "{c:?}");
+        assert!((c[2] - 12.0).abs() < 0.05 && (c[3] - 2.0).abs() < 0.05, "{c:?}");
+    }
 }

@@ -65,8 +65,12 @@ pub fn load_crops(robot: &RobotModel, root: &Path) -> Result<Vec<CropSample>> {
 /// How samples are varied.
 #[derive(Debug, Clone)]
 pub struct DetectorAugment {
-    /// Sub-crop side as a fraction of the render, uniform.
+    /// Sub-crop side as a fraction of the render, uniform...
     pub side: (f64, f64),
+    /// ...or, with probability `zoom_out`, in this range above 1: the render sits inside a
+    /// black border, like a whole frame letterboxed for the first pass, with the arm small.
+    pub zoom_out: f64,
+    pub zoom_side: (f64, f64),
     /// Probability that the prior channel is empty (single-frame mode).
     pub no_prior: f64,
     /// Prior: common shift (std, input pixels) and per-keypoint jitter (std).
@@ -84,7 +88,7 @@ pub struct DetectorAugment {
 
 impl Default for DetectorAugment {
     fn default() -> Self {
-        DetectorAugment { side: (0.62, 1.0), no_prior: 0.4, prior_shift: 3.0, prior_jitter: 1.5, prior_drop: 0.1, prior_wrong: 0.05, gain: (0.75, 1.25), brightness: 0.1, noise: 0.04 }
+        DetectorAugment { side: (0.62, 1.0), zoom_out: 0.0, zoom_side: (1.0, 1.8), no_prior: 0.4, prior_shift: 3.0, prior_jitter: 1.5, prior_drop: 0.1, prior_wrong: 0.05, gain: (0.75, 1.25), brightness: 0.1, noise: 0.04 }
     }
 }
 
@@ -103,11 +107,26 @@ pub fn network_input(rgb01: &[f32], prior: &[f32]) -> Vec<f32> {
     x
 }
 
-/// One batch: inputs (B, 4, S, S), heatmap targets (B, K, H, H), mask targets (B, 1, H, H).
-pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, b: usize, rng: &mut R) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+/// One training batch, row-major.
+pub struct DetectorBatch {
+    /// (B, 4, S, S)
+    pub x: Vec<f32>,
+    /// (B, K, H, H) Gaussian targets.
+    pub heat: Vec<f32>,
+    /// (B, 1, H, H) robot mask, 0 / 1.
+    pub mask: Vec<f32>,
+    /// (B, K, 2) keypoints in heatmap pixels (0 where not `valid`).
+    pub coords: Vec<f32>,
+    /// (B, K) 1 where the keypoint lies on the heatmap grid.
+    pub valid: Vec<f32>,
+}
+
+/// One batch of `b` samples.
+pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, b: usize, rng: &mut R) -> Result<DetectorBatch> {
     let (s, h, k) = (cfg.input as u32, cfg.heat_size(), cfg.keypoints);
     let stride = DetectorNetConfig::STRIDE;
     let (mut x, mut heat, mut mask) = (Vec::new(), vec![0f32; b * k * h * h], Vec::with_capacity(b * h * h));
+    let (mut coords, mut valid) = (vec![0f32; b * k * 2], vec![0f32; b * k]);
     let n01 = Normal::new(0.0, 1.0).expect("unit normal");
     for bi in 0..b {
         let i = rng.random_range(0..data.len());
@@ -116,8 +135,9 @@ pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug:
             bail!("detector batch: a sample has {} keypoints; the network has {k}", d.uv.len());
         }
         let r = d.size as f64;
-        let side = r * rng.random_range(aug.side.0..=aug.side.1);
-        let slack = (r - side) / 2.0 + 0.05 * r;
+        let frac = if aug.zoom_out > 0.0 && rng.random_bool(aug.zoom_out.min(1.0)) { aug.zoom_side } else { aug.side };
+        let side = r * rng.random_range(frac.0..=frac.1);
+        let slack = (r - side).abs() / 2.0 + 0.05 * r;
         let c = DVec2::splat(r / 2.0 - 0.5) + DVec2::new(rng.random_range(-slack..=slack), rng.random_range(-slack..=slack));
         let bx = CropBox::centred(c, side);
         let mut rgb = sample_rgb(&d.rgb, d.size, d.size, &bx, s);
@@ -157,9 +177,15 @@ pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug:
         x.extend(network_input(&rgb, &prior));
         for (j, p) in pts.iter().enumerate() {
             let o = (bi * k + j) * h * h;
-            draw_gaussian(&mut heat[o..o + h * h], h, crop_to_heat(*p, stride), HEAT_SIGMA);
+            let q = crop_to_heat(*p, stride);
+            draw_gaussian(&mut heat[o..o + h * h], h, q, HEAT_SIGMA);
+            if q.is_finite() && q.min_element() >= -0.5 && q.max_element() <= h as f64 - 0.5 {
+                valid[bi * k + j] = 1.0;
+                coords[(bi * k + j) * 2] = q.x as f32;
+                coords[(bi * k + j) * 2 + 1] = q.y as f32;
+            }
         }
         mask.extend(sample_labels(&d.mask, d.size, d.size, &bx, h as u32).into_iter().map(|m| m as f32));
     }
-    Ok((x, heat, mask))
+    Ok(DetectorBatch { x, heat, mask, coords, valid })
 }
