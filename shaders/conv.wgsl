@@ -6,14 +6,21 @@
 //
 // conv2d: square maps, k in {1, 3}, stride in {1, 2}, pad k / 2 (specialisation
 // constants, so each case is its own pipeline with constant loop bounds). Each invocation
-// computes 8 output channels (two vec4) at 4 neighbouring output pixels of one row. Per
-// input channel and kernel row it loads the 3 STRIDE + K input values those pixels read
-// once, then for each tap two vec4 of weights, reused over the 4 pixels: 15 loads per 96
-// FMAs for k 3 stride 2. The weights are stored transposed, (Cin, K, K, Coutp) with Cout
-// padded to a multiple of 8 by zeros, so that the 8 channels of a tap are two aligned
-// vec4 loads, the same address for every invocation of a workgroup (one channel block
-// per workgroup row). The taps are written out by hand below: llvmpipe keeps values in
-// registers only under constant indices, and constant-folds the K / STRIDE branches.
+// computes 8 output channels (two vec4) at PX = 8 or 16 neighbouring output pixels of one
+// row (16 where rows are that long: src/gpu/detector.rs). Per input channel and kernel row
+// it loads the PX - 1 + K (stride 1) or 2 PX - 1 + K (stride 2) input values those pixels
+// read once, then for each tap two vec4 of weights, shared by all PX pixels. The weights
+// are stored transposed, (Cin, K, K, Coutp) with Cout padded to a multiple of 8 by zeros,
+// so that the 8 channels of a tap are two aligned vec4 loads, at the same address for
+// every invocation of a workgroup (one channel block per workgroup). The taps are written
+// out by hand: llvmpipe keeps values in registers only under constant indices, and
+// constant-folds the K / STRIDE / PX branches.
+//
+// On llvmpipe every storage load inside a loop is a per-lane, per-component loop
+// (Mesa 22's emit_load_mem), so the loads per multiply-add set the speed: with k 3,
+// stride 1, an invocation loads 10 + 24 words per 192 FMAs at PX 8 and 18 + 24 per 384 at
+// PX 16 (the accumulators spill, which costs less). On a GPU the weight loads are
+// broadcasts and 64 or 128 accumulators fit in registers.
 //
 // heat_decode: one workgroup per (batch, keypoint) map; each invocation scans a strided
 // part of the map keeping its first maximum, then a tree reduction keeps the larger value
@@ -30,8 +37,9 @@ override STRIDE: u32 = 1u;
 override RELU: u32 = 0u;
 override RESIDUAL: u32 = 0u;
 
-// Output pixels per invocation (along x) and output channels per invocation.
-const PX: u32 = 8u;
+// Output pixels per invocation along x: 8 or 16 (two halves of 8 sharing the weights).
+override PX: u32 = 8u;
+// Output channels per invocation.
 const CB: u32 = 8u;
 const DECODE_WG: u32 = 64u;
 
@@ -149,6 +157,18 @@ fn store_px(b: u32, oy: u32, ox: u32, cb: u32, l: vec4<f32>, h: vec4<f32>) {
     }
 }
 
+// The store of one half (8 pixels from ox0).
+fn store8(b: u32, oy: u32, ox0: u32, cb: u32, a: Acc) {
+    store_px(b, oy, ox0, cb, a.l0, a.h0);
+    store_px(b, oy, ox0 + 1u, cb, a.l1, a.h1);
+    store_px(b, oy, ox0 + 2u, cb, a.l2, a.h2);
+    store_px(b, oy, ox0 + 3u, cb, a.l3, a.h3);
+    store_px(b, oy, ox0 + 4u, cb, a.l4, a.h4);
+    store_px(b, oy, ox0 + 5u, cb, a.l5, a.h5);
+    store_px(b, oy, ox0 + 6u, cb, a.l6, a.h6);
+    store_px(b, oy, ox0 + 7u, cb, a.l7, a.h7);
+}
+
 // Grid: x = pixel blocks (n_out rows x blocks_x), y = channel blocks, z = batch.
 @compute @workgroup_size(64)
 fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
@@ -167,7 +187,10 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) 
     let ix0 = i32(ox0 * STRIDE) - pad;
     let bl = bias[cb * 2u];
     let bh = bias[cb * 2u + 1u];
+    // pixels ox0 .. ox0 + 7 in a, ox0 + 8 .. ox0 + 15 in c (PX 16)
     var a = Acc(bl, bh, bl, bh, bl, bh, bl, bh, bl, bh, bl, bh, bl, bh, bl, bh);
+    var c = a;
+    let wide = PX == 16u;
     for (var ci = 0u; ci < cp.cin; ci = ci + 1u) {
         let plane = (b * cp.cin + ci) * n_in * n_in;
         for (var ky = 0u; ky < K; ky = ky + 1u) {
@@ -178,40 +201,79 @@ fn conv2d(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(workgroup_id) 
             let row = plane + u32(iy) * n_in;
             // tap (ky, kx)'s 8 weights: wq[wt + kx q], wq[wt + kx q + 1]
             let wt = (ci * K + ky) * K * q + cb * 2u;
+            let w0l = wq[wt];
+            let w0h = wq[wt + 1u];
             if (STRIDE == 1u) {
-                // the 7 + K input values ix0 .. ix0 + 6 + K of this row, 4 at a time
+                // the PX - 1 + K input values ix0 .. of this row, 4 at a time
                 let r0 = ld4(row, ix0, 1, ni);
                 let r1 = ld4(row, ix0 + 4, 1, ni);
-                a = tap(a, r0, r1, wq[wt], wq[wt + 1u]);
+                a = tap(a, r0, r1, w0l, w0h);
+                var r2 = vec4<f32>(0.0);
+                var r3 = vec4<f32>(0.0);
+                var r4 = vec4<f32>(0.0);
+                if (wide) {
+                    r2 = ld4(row, ix0 + 8, 1, ni);
+                    r3 = ld4(row, ix0 + 12, 1, ni);
+                    c = tap(c, r2, r3, w0l, w0h);
+                }
                 if (K == 3u) {
-                    let r8 = ld(row, ix0 + 8, ni);
-                    let r9 = ld(row, ix0 + 9, ni);
-                    a = tap(a, vec4<f32>(r0.yzw, r1.x), vec4<f32>(r1.yzw, r8), wq[wt + q], wq[wt + q + 1u]);
-                    a = tap(a, vec4<f32>(r0.zw, r1.xy), vec4<f32>(r1.zw, r8, r9), wq[wt + 2u * q], wq[wt + 2u * q + 1u]);
+                    if (wide) {
+                        r4 = vec4<f32>(ld(row, ix0 + 16, ni), ld(row, ix0 + 17, ni), 0.0, 0.0);
+                    } else {
+                        r2 = vec4<f32>(ld(row, ix0 + 8, ni), ld(row, ix0 + 9, ni), 0.0, 0.0);
+                    }
+                    let w1l = wq[wt + q];
+                    let w1h = wq[wt + q + 1u];
+                    let w2l = wq[wt + 2u * q];
+                    let w2h = wq[wt + 2u * q + 1u];
+                    a = tap(a, vec4<f32>(r0.yzw, r1.x), vec4<f32>(r1.yzw, r2.x), w1l, w1h);
+                    a = tap(a, vec4<f32>(r0.zw, r1.xy), vec4<f32>(r1.zw, r2.xy), w2l, w2h);
+                    if (wide) {
+                        c = tap(c, vec4<f32>(r2.yzw, r3.x), vec4<f32>(r3.yzw, r4.x), w1l, w1h);
+                        c = tap(c, vec4<f32>(r2.zw, r3.xy), vec4<f32>(r3.zw, r4.xy), w2l, w2h);
+                    }
                 }
             } else {
                 // even (ix0 + 2j) and odd (ix0 + 2j + 1) input values of this row
                 let e0 = ld4(row, ix0, 2, ni);
                 let e1 = ld4(row, ix0 + 8, 2, ni);
-                a = tap(a, e0, e1, wq[wt], wq[wt + 1u]);
+                a = tap(a, e0, e1, w0l, w0h);
+                var e2 = vec4<f32>(0.0);
+                var e3 = vec4<f32>(0.0);
+                var e4 = 0.0;
+                if (wide) {
+                    e2 = ld4(row, ix0 + 16, 2, ni);
+                    e3 = ld4(row, ix0 + 24, 2, ni);
+                    c = tap(c, e2, e3, w0l, w0h);
+                }
                 if (K == 3u) {
+                    let w1l = wq[wt + q];
+                    let w1h = wq[wt + q + 1u];
+                    let w2l = wq[wt + 2u * q];
+                    let w2h = wq[wt + 2u * q + 1u];
                     let o0 = ld4(row, ix0 + 1, 2, ni);
                     let o1 = ld4(row, ix0 + 9, 2, ni);
-                    let e8 = ld(row, ix0 + 16, ni);
-                    a = tap(a, o0, o1, wq[wt + q], wq[wt + q + 1u]);
-                    a = tap(a, vec4<f32>(e0.yzw, e1.x), vec4<f32>(e1.yzw, e8), wq[wt + 2u * q], wq[wt + 2u * q + 1u]);
+                    if (wide) {
+                        e4 = ld(row, ix0 + 32, ni);
+                    } else {
+                        e2 = vec4<f32>(ld(row, ix0 + 16, ni), 0.0, 0.0, 0.0);
+                    }
+                    a = tap(a, o0, o1, w1l, w1h);
+                    a = tap(a, vec4<f32>(e0.yzw, e1.x), vec4<f32>(e1.yzw, e2.x), w2l, w2h);
+                    if (wide) {
+                        let o2 = ld4(row, ix0 + 17, 2, ni);
+                        let o3 = ld4(row, ix0 + 25, 2, ni);
+                        c = tap(c, o2, o3, w1l, w1h);
+                        c = tap(c, vec4<f32>(e2.yzw, e3.x), vec4<f32>(e3.yzw, e4), w2l, w2h);
+                    }
                 }
             }
         }
     }
-    store_px(b, oy, ox0, cb, a.l0, a.h0);
-    store_px(b, oy, ox0 + 1u, cb, a.l1, a.h1);
-    store_px(b, oy, ox0 + 2u, cb, a.l2, a.h2);
-    store_px(b, oy, ox0 + 3u, cb, a.l3, a.h3);
-    store_px(b, oy, ox0 + 4u, cb, a.l4, a.h4);
-    store_px(b, oy, ox0 + 5u, cb, a.l5, a.h5);
-    store_px(b, oy, ox0 + 6u, cb, a.l6, a.h6);
-    store_px(b, oy, ox0 + 7u, cb, a.l7, a.h7);
+    store8(b, oy, ox0, cb, a);
+    if (wide) {
+        store8(b, oy, ox0 + 8u, cb, c);
+    }
 }
 
 // y[p, Y, X] = x[p, Y / 2, X / 2] + add[p, Y, X] over planes p = batch x channels.
