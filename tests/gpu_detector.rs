@@ -297,7 +297,7 @@ fn compare_network(cfg: &DetectorNetConfig, batch: usize, seed: u64, train_batch
 }
 
 fn tiny() -> DetectorNetConfig {
-    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17 }
+    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20 }
 }
 
 #[test]

@@ -29,6 +29,9 @@ pub struct TrainDetectorArgs {
     pub stem: usize,
     #[arg(long, value_delimiter = ',', default_values_t = [24, 48, 96])]
     pub widths: Vec<usize>,
+    /// Channels the head reads (the last up stage's output).
+    #[arg(long, default_value_t = 32)]
+    pub head: usize,
     #[arg(long, default_value_t = 0.5)]
     pub mask_weight: f64,
     /// Weight of the soft-argmax L1 loss on keypoint coordinates (heatmap pixels).
@@ -46,7 +49,7 @@ pub struct TrainDetectorArgs {
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 32,64,128"))?;
-    let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len() };
+    let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head };
     let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, mask_weight: a.mask_weight, coord_weight: a.coord_weight, init: a.init.clone(), opts: a.common.options() };
     let cfg = run_detector(&robot, &t, &a.common.out)?;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());

@@ -103,6 +103,12 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
             json.push(serde_json::json!({"camera": cam, "mode": name, "eval": e, "passes": st.passes, "frames_per_s": st.frames as f64 / st.wall_s.max(1e-9), "mean_ms": st.mean_ms}));
         }
     }
+    writeln!(md, "\n## Speed (`robokeygen bench detect --backend cpu|gpu`)\n")?;
+    for backend in [Backend::Cpu, Backend::Gpu] {
+        let d = if backend == a.backend { None } else { Some(Detector::load(&weights, &robot, backend)?) };
+        let d = d.as_ref().unwrap_or(&det);
+        writeln!(md, "{}:\n\n{}", d.backend_name(), robokeygen::detect::bench::bench_table(&robokeygen::detect::bench::bench_detect(d, &[1, 16], 5)?))?;
+    }
     writeln!(md, "\nTargets (issue 6): median <= 2.5 px and PCK@5 >= 90 online; online better than single-frame; at most 3 GFLOPs per frame.\n")?;
     writeln!(md, "## Per keypoint{per_kp}")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;

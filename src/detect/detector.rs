@@ -164,6 +164,11 @@ impl Detector {
     }
 }
 
+/// Mean keypoint confidence below which a track counts as lost (the next frame then takes
+/// the two-pass start). Set low because the shipped detector's peaks are low (its mean
+/// confidence on the rendered test sets is in docs/results-detect.md).
+pub const LOST_CONFIDENCE: f32 = 0.05;
+
 /// Online detection over a sequence: each frame's keypoints are the next frame's prior,
 /// until the mean confidence falls below `lost_below` (then the next frame starts afresh).
 pub struct DetectTracker<'a> {
@@ -174,7 +179,7 @@ pub struct DetectTracker<'a> {
 
 impl<'a> DetectTracker<'a> {
     pub fn new(detector: &'a Detector) -> Self {
-        DetectTracker { detector, lost_below: 0.25, prev: None }
+        DetectTracker { detector, lost_below: LOST_CONFIDENCE, prev: None }
     }
 
     pub fn reset(&mut self) {

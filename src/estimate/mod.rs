@@ -90,7 +90,7 @@ impl Estimator {
 
     /// Online estimation over a sequence.
     pub fn tracker(&self) -> Tracker<'_> {
-        Tracker { est: self, prev: None, lost_confidence: 0.25, lost_spread_m: 0.05, lost_residual_px: 20.0 }
+        Tracker { est: self, prev: None, lost_confidence: crate::detect::detector::LOST_CONFIDENCE, lost_spread_m: 0.05, lost_residual_px: 20.0 }
     }
 
     fn run(&self, frame: &Frame, prior_2d: Option<&[DVec2]>, prev: Option<&TrackState>) -> Result<Estimate> {

@@ -4,7 +4,8 @@
 //! stem     conv3x3/2  4 -> c0                          S/2
 //! stage i  conv3x3/2  c(i-1) -> ci, residual block ci   S/4, S/8, S/16
 //! up i     conv1x1 ci -> c(i-1), nearest x2, + skip, conv3x3   back to S/2
-//! head     conv1x1 c0 -> K + 1: K keypoint heatmaps and one robot-mask logit, at S/2
+//!          (the last one widens to `head` channels)
+//! head     conv1x1 head -> K + 1: K keypoint heatmaps and one robot-mask logit, at S/2
 //!
 //! Every conv is followed by batch norm and ReLU (the head excepted). For inference the
 //! batch norms are folded into the convolutions ([`DetectorNet::fold`]), and the network
@@ -25,12 +26,16 @@ pub struct DetectorNetConfig {
     pub widths: [usize; 3],
     /// Keypoint heatmaps (the robot's model points).
     pub keypoints: usize,
+    /// Channels of the last up stage, which the 1x1 head reads. More than keypoints + 1:
+    /// each of the K + 1 output maps is a linear mix of these, so fewer channels than maps
+    /// cannot give every keypoint its own peak.
+    pub head: usize,
 }
 
 impl DetectorNetConfig {
     /// The shipped size: 128 px crops, heatmaps at 64 x 64.
     pub fn compact(keypoints: usize) -> Self {
-        DetectorNetConfig { input: 128, stem: 16, widths: [24, 48, 96], keypoints }
+        DetectorNetConfig { input: 128, stem: 16, widths: [24, 48, 96], keypoints, head: 32 }
     }
 
     /// Heatmap side (S / 2).
@@ -50,7 +55,7 @@ impl DetectorNetConfig {
         if self.input == 0 || self.input % 16 != 0 {
             anyhow::bail!("detector config: input {}: expected a positive multiple of 16", self.input);
         }
-        if self.chans().contains(&0) || self.keypoints == 0 {
+        if self.chans().contains(&0) || self.keypoints == 0 || self.head == 0 {
             anyhow::bail!("detector config: channel counts and keypoints must be at least 1");
         }
         Ok(())
@@ -94,10 +99,11 @@ impl DetectorNetConfig {
             conv(&mut steps, &format!("up{i}.lateral"), prev, lat, c[i], c[i - 1], 1, 1, size, true, None);
             steps.push(Step::Upsample2 { input: lat, output: sum, add: skips[i - 1], channels: c[i - 1], size_in: size });
             size *= 2;
-            conv(&mut steps, &format!("up{i}.fuse"), sum, out, c[i - 1], c[i - 1], 3, 1, size, true, None);
+            let cout = if i == 1 { self.head } else { c[i - 1] };
+            conv(&mut steps, &format!("up{i}.fuse"), sum, out, c[i - 1], cout, 3, 1, size, true, None);
             prev = out;
         }
-        conv(&mut steps, "head", prev, next, c[0], self.keypoints + 1, 1, 1, size, false, None);
+        conv(&mut steps, "head", prev, next, self.head, self.keypoints + 1, 1, 1, size, false, None);
         steps
     }
 }
