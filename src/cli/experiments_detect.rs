@@ -16,6 +16,19 @@ use std::path::PathBuf;
 pub struct DetectExpArgs {
     #[arg(long, default_value = "docs/results-detect.md")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub sets: RgbTestSets,
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// The rendered test sets of `experiments detect` and `experiments estimate`.
+#[derive(clap::Args, Debug)]
+pub struct RgbTestSets {
     /// Frames per camera (rendered once, then reused).
     #[arg(long, default_value_t = 300)]
     pub frames: usize,
@@ -23,15 +36,22 @@ pub struct DetectExpArgs {
     pub seq_len: usize,
     #[arg(long, value_delimiter = ',', default_value = "xbox62,rs70,azure93")]
     pub cameras: Vec<String>,
-    /// Test sets render here as test-CAMERA (seed 7100 + index + 1).
+    /// Test sets render here as test-CAMERA (seed 7100 + index + 1), outputs beside them.
     #[arg(long, default_value = "runs/det")]
     pub work_dir: PathBuf,
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub backend: Backend,
-    #[command(flatten)]
-    pub robot: RobotArgs,
+}
+
+impl RgbTestSets {
+    /// The sets' render command and seeds, for a report's header.
+    pub fn describe(&self) -> String {
+        let seeds: Vec<String> = self.cameras.iter().enumerate().map(|(i, c)| format!("{c} {}", test_seed(i))).collect();
+        format!("`robokeygen synth --camera CAM --frames {} --seq-len {} --seed S` (seeds {})", self.frames, self.seq_len, seeds.join(", "))
+    }
+
+    /// Each camera with its set, rendered when missing.
+    pub fn each(&self, robot: &RobotArgs) -> Result<Vec<(String, PathBuf)>> {
+        self.cameras.iter().enumerate().map(|(i, c)| Ok((c.clone(), ensure_rgb_test_set(&self.work_dir, c, i, self.frames, self.seq_len, robot)?))).collect()
+    }
 }
 
 /// The render seed of the i-th camera's test set (the training crops use seed 500).
@@ -68,26 +88,23 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
     writeln!(
         md,
         "Measured by `{}` (release build); do not edit by hand. Network: input {} px, {:.3} GFLOP per pass, on {} ({} CPU threads). \
-         Test sets: `robokeygen synth --camera CAM --frames {} --seq-len {} --seed S` (seeds {}), fresh renders the detector never saw. \
+         Test sets: {}, fresh renders the detector never saw. \
          Errors are in pixels per 640 px of image width, over all {} keypoints (occluded ones included); PCK counts misses as failures.\n",
         command_line(),
         det.arch().input,
         det.arch().flops() as f64 / 1e9,
         det.backend_name(),
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-        a.frames,
-        a.seq_len,
-        a.cameras.iter().enumerate().map(|(i, c)| format!("{c} {}", test_seed(i))).collect::<Vec<_>>().join(", "),
+        a.sets.describe(),
         robot.keypoints.len()
     )?;
     writeln!(md, "| camera | mode | median px | mean px | PCK@2 | PCK@5 | PCK@10 | misses | passes/frame | frames/s | median visible px |\n|---|---|---|---|---|---|---|---|---|---|---|")?;
     let mut json = Vec::new();
     let mut per_kp = String::new();
-    for (i, cam) in a.cameras.iter().enumerate() {
-        let data = ensure_rgb_test_set(&a.work_dir, cam, i, a.frames, a.seq_len, &a.robot)?;
+    for (cam, data) in a.sets.each(&a.robot)? {
         for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
-            let out = a.work_dir.join(format!("detect-{cam}-{name}.jsonl"));
-            let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&a.work_dir.join(format!("detected-{cam}-{name}"))), units: LengthUnit::M };
+            let out = a.sets.work_dir.join(format!("detect-{cam}-{name}.jsonl"));
+            let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&a.sets.work_dir.join(format!("detected-{cam}-{name}"))), units: LengthUnit::M };
             let st = detect_dataset(&robot, &det, &run, || {})?;
             let e: Eval2d = evaluate_2d(&robot, &data, &out, LengthUnit::M)?;
             let r = &e.all;
@@ -105,8 +122,15 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
     }
     writeln!(md, "\n## Speed (`robokeygen bench detect --backend cpu|gpu`)\n")?;
     for backend in [Backend::Cpu, Backend::Gpu] {
-        let d = if backend == a.backend { None } else { Some(Detector::load(&weights, &robot, backend)?) };
-        let d = d.as_ref().unwrap_or(&det);
+        let other = if backend == a.backend { None } else { Some(Detector::load(&weights, &robot, backend)) };
+        let d = match &other {
+            None => &det,
+            Some(Ok(d)) => d,
+            Some(Err(e)) => {
+                writeln!(md, "{backend:?}: not measured ({e:#})\n")?;
+                continue;
+            }
+        };
         writeln!(md, "{}:\n\n{}", d.backend_name(), robokeygen::detect::bench::bench_table(&robokeygen::detect::bench::bench_detect(d, &[1, 16], 5)?))?;
     }
     writeln!(md, "\nTargets (issue 6): median <= 2.5 px and PCK@5 >= 90 online; online better than single-frame; at most 3 GFLOPs per frame.\n")?;

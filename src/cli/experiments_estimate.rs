@@ -2,7 +2,7 @@
 //! pose and joints out, single-frame and online, AUC@0.1, median and mean ADD, and frames
 //! per second per stage and in all, on the CPU path and on the GPU path.
 
-use super::experiments_detect::{ensure_rgb_test_set, test_seed};
+use super::experiments_detect::RgbTestSets;
 use super::{command_line, RobotArgs};
 use anyhow::{Context, Result};
 use robokeygen::data::dream::LengthUnit;
@@ -18,17 +18,11 @@ use std::path::{Path, PathBuf};
 pub struct EstimateExpArgs {
     #[arg(long, default_value = "docs/results-estimate.md")]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 300)]
-    pub frames: usize,
-    #[arg(long, default_value_t = 10)]
-    pub seq_len: usize,
-    #[arg(long, value_delimiter = ',', default_value = "xbox62,rs70,azure93")]
-    pub cameras: Vec<String>,
+    #[command(flatten)]
+    pub sets: RgbTestSets,
     /// Sequences of each set that the GPU backend also runs (lavapipe is slow; 0: none).
     #[arg(long, default_value_t = 2)]
     pub gpu_seqs: usize,
-    #[arg(long, default_value = "runs/det")]
-    pub work_dir: PathBuf,
     #[arg(long)]
     pub weights: Option<PathBuf>,
     #[command(flatten)]
@@ -79,17 +73,17 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     let cpu = Estimator::load(&weights, &robot_dir, Backend::Cpu)?;
     let gpu = if a.gpu_seqs > 0 { Some(Estimator::load(&weights, &robot_dir, Backend::Gpu)?) } else { None };
     let mut rows = Vec::new();
-    for (i, cam) in a.cameras.iter().enumerate() {
-        let data = ensure_rgb_test_set(&a.work_dir, cam, i, a.frames, a.seq_len, &a.robot)?;
+    for (cam, data) in a.sets.each(&a.robot)? {
+        let cam = cam.as_str();
         for mode in [EstimateMode::Single, EstimateMode::Online] {
             let tag = if mode == EstimateMode::Online { "online" } else { "single" };
-            rows.push(measure(&cpu, &data, &a.work_dir.join(format!("estimate-{cam}-{tag}-cpu.jsonl")), mode, cam, "cpu")?);
+            rows.push(measure(&cpu, &data, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-cpu.jsonl")), mode, cam, "cpu")?);
             if let Some(g) = &gpu {
-                let sub = a.work_dir.join(format!("test-{cam}-first{}", a.gpu_seqs));
+                let sub = a.sets.work_dir.join(format!("test-{cam}-first{}", a.gpu_seqs));
                 if !sub.is_dir() {
                     first_sequences(&data, &sub, a.gpu_seqs)?;
                 }
-                rows.push(measure(g, &sub, &a.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs))?);
+                rows.push(measure(g, &sub, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs))?);
             }
         }
     }
@@ -98,13 +92,10 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     writeln!(md, "# Images to pose and joints: the main table on rendered test sets\n")?;
     writeln!(
         md,
-        "Measured by `{}` (release build); do not edit by hand. Test sets: `robokeygen synth --camera CAM --frames {} --seq-len {} --seed S` \
-         (seeds {}), never trained on. CPU rows: candle on {} threads; GPU rows: {gpu_name}, on the first sequences only. \
+        "Measured by `{}` (release build); do not edit by hand. Test sets: {}, never trained on. CPU rows: candle on {} threads; GPU rows: {gpu_name}, on the first sequences only. \
          AUC@0.1 m of ADD over the 7 DREAM keypoints; misses count as infinite ADD. The whole pipeline runs: detector, lifting (K = {}), angles, fit, refinement.\n",
         command_line(),
-        a.frames,
-        a.seq_len,
-        a.cameras.iter().enumerate().map(|(i, c)| format!("{c} {}", test_seed(i))).collect::<Vec<_>>().join(", "),
+        a.sets.describe(),
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         cpu.opts.k
     )?;

@@ -1,0 +1,33 @@
+//! `experiments detect` and `experiments estimate` on a tiny set (2 frames, one camera):
+//! the reports and their JSON are written with one row per camera and mode.
+
+mod common;
+
+fn run(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "{args:?}: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+    text
+}
+
+#[test]
+fn tiny_detect_and_estimate_reports() {
+    if robokeygen::gpu::context_or_skip("experiments detect").unwrap().is_none() {
+        return;
+    }
+    let dir = common::scratch("experiments-detect", "tiny");
+    let work = dir.join("work");
+    let (w, d, e) = (work.to_str().unwrap(), dir.join("detect.md"), dir.join("estimate.md"));
+    run(&["experiments", "detect", "--frames", "2", "--seq-len", "2", "--cameras", "xbox62", "--work-dir", w, "--out", d.to_str().unwrap()]);
+    let md = std::fs::read_to_string(&d).unwrap();
+    assert!(md.contains("| xbox62 | single |") && md.contains("| xbox62 | online |"), "{md}");
+    assert!(md.contains("GFLOP/s") && md.contains("### xbox62, online"));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(json["rows"].as_array().unwrap().len(), 2);
+    run(&["experiments", "estimate", "--frames", "2", "--seq-len", "2", "--cameras", "xbox62", "--gpu-seqs", "1", "--work-dir", w, "--out", e.to_str().unwrap()]);
+    let md = std::fs::read_to_string(&e).unwrap();
+    assert!(md.contains("| xbox62 | single-frame | cpu | 2 |") && md.contains("| xbox62 | online | gpu, first 1 sequences | 2 |"), "{md}");
+    assert!(md.contains("*paper"));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(e.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(json["rows"].as_array().unwrap().len(), 4);
+}
