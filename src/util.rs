@@ -16,3 +16,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot rename into place", path.display()))?;
     Ok(())
 }
+
+/// An RGB image as PNG, written atomically (folders created).
+pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, image::ImageFormat::Png).with_context(|| format!("{}: cannot encode the PNG", path.display()))?;
+    write_atomic(path, &bytes.into_inner())
+}

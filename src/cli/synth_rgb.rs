@@ -2,7 +2,7 @@
 //! `synth contact-sheet` to look at them.
 
 use super::RobotArgs;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
@@ -10,7 +10,6 @@ use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
 use robokeygen::render::randomise::{RandomConfig, Randomiser};
 use robokeygen::render::sheet::contact_sheet;
 use robokeygen::render::Renderer;
-use robokeygen::util::write_atomic;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
@@ -132,9 +131,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
 
 pub fn sheet(c: ContactSheetArgs) -> Result<()> {
     let img = contact_sheet(&c.dir, c.n, c.cols, c.tile_width)?;
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the contact sheet")?;
-    write_atomic(&c.out, &bytes.into_inner())?;
+    robokeygen::util::write_png(&c.out, &img)?;
     eprintln!("contact-sheet: {}x{} -> {}", img.width(), img.height(), c.out.display());
     Ok(())
 }

@@ -225,9 +225,29 @@ pub fn read_predictions(path: &Path) -> Result<Vec<Prediction>> {
 pub struct PredictionWriter {
     path: PathBuf,
     file: std::fs::File,
+    /// Where [`PredictionWriter::finish`] moves the file (for [`PredictionWriter::staged`]).
+    dest: Option<PathBuf>,
 }
 
 impl PredictionWriter {
+    /// Writes to `OUT.partial` (lines flushed as they come, so a killed run keeps them);
+    /// [`PredictionWriter::finish`] moves it to `out` when the run completes.
+    pub fn staged(out: &Path) -> Result<PredictionWriter> {
+        let mut w = Self::create(&PathBuf::from(format!("{}.partial", out.display())))?;
+        w.dest = Some(out.to_path_buf());
+        Ok(w)
+    }
+
+    /// Closes the file and, when staged, moves it into place.
+    pub fn finish(self) -> Result<()> {
+        let PredictionWriter { path, file, dest } = self;
+        drop(file);
+        match dest {
+            Some(d) => std::fs::rename(&path, &d).with_context(|| format!("{}: cannot move into place", d.display())),
+            None => Ok(()),
+        }
+    }
+
     /// Starts a new file (an existing one is emptied).
     pub fn create(path: &Path) -> Result<PredictionWriter> {
         Self::open(path, false)
@@ -249,7 +269,7 @@ impl PredictionWriter {
             opts.write(true).create(true).truncate(true);
         }
         let file = opts.open(path).with_context(|| format!("{}: cannot open for writing", path.display()))?;
-        Ok(PredictionWriter { path: path.to_path_buf(), file })
+        Ok(PredictionWriter { path: path.to_path_buf(), file, dest: None })
     }
 
     pub fn write(&mut self, p: &Prediction) -> Result<()> {

@@ -66,11 +66,6 @@ impl CropBox {
         Intrinsics { fx: k.fx / a, fy: k.fy / a, cx: (k.cx - b.x) / a, cy: (k.cy - b.y) / a, width: s, height: s }
     }
 
-    /// This box in the pixel frame of a crop `outer` rendered at `s` pixels.
-    pub fn within(&self, outer: &CropBox, s: u32) -> CropBox {
-        let a = outer.side / s as f64;
-        CropBox { left: (self.left - outer.left) / a, top: (self.top - outer.top) / a, side: self.side / a }
-    }
 }
 
 /// Bilinear sample of an RGB image (row-major, 3 bytes a pixel) into an S x S crop,
@@ -151,6 +146,13 @@ pub fn prior_heatmap(points: &[DVec2], s: u32, sigma: f64) -> Vec<f32> {
         }
     }
     out
+}
+
+/// Network input (4, S, S) from an RGB crop (3, S, S) in [0, 1] and the prior channel.
+pub fn network_input(rgb01: &[f32], prior: &[f32]) -> Vec<f32> {
+    let mut x: Vec<f32> = rgb01.iter().map(|v| v - 0.5).collect();
+    x.extend_from_slice(prior);
+    x
 }
 
 #[cfg(test)]

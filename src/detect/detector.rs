@@ -6,18 +6,19 @@
 //! found. With a prior (online mode: the previous frame's keypoints) one pass: a crop
 //! around the prior, which also fills the prior channel.
 
-use super::crop::{prior_heatmap, sample_rgb, CropBox};
+use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use super::heatmap::{decode, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
 use crate::nn::weights::{load_into, paths, read_config, DetectorConfig};
 use crate::robot::RobotModel;
-use crate::train::detector_data::network_input;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use glam::DVec2;
+use crate::gpu::GpuContext;
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Where the network runs.
@@ -42,8 +43,14 @@ pub struct Detection {
 
 impl Detection {
     pub fn mean_confidence(&self) -> f32 {
-        self.confidence.iter().sum::<f32>() / self.confidence.len().max(1) as f32
+        mean_confidence(&self.confidence)
     }
+}
+
+/// Mean of keypoint confidences (0 for none): what the trackers compare with
+/// [`LOST_CONFIDENCE`].
+pub fn mean_confidence(c: &[f32]) -> f32 {
+    c.iter().sum::<f32>() / c.len().max(1) as f32
 }
 
 pub struct Detector {
@@ -59,6 +66,11 @@ pub struct Detector {
 impl Detector {
     /// `dir/detector.json` + `dir/detector.safetensors`, checked against the robot's points.
     pub fn load(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<Detector> {
+        Self::load_on_context(dir, robot, gpu_context(backend)?)
+    }
+
+    /// As [`Detector::load`] with the context already chosen (None: the CPU).
+    pub fn load_on_context(dir: &Path, robot: &RobotModel, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
         let (pj, ps) = paths(dir, "detector");
         let cfg: DetectorConfig = read_config(&pj)?;
         if cfg.kind != "detector" {
@@ -77,11 +89,11 @@ impl Detector {
         let net = DetectorNet::new(&cfg.arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
         load_into(&varmap, &ps)?;
         let program = net.fold()?;
-        Self::from_program(cfg, program, backend)
+        Self::from_program(cfg, program, ctx)
     }
 
-    pub fn from_program(cfg: DetectorConfig, program: Program, backend: Backend) -> Result<Detector> {
-        let engine = match gpu_context(backend)? {
+    pub fn from_program(cfg: DetectorConfig, program: Program, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
+        let engine = match ctx {
             Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };

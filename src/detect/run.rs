@@ -8,7 +8,7 @@ use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
 use crate::data::preds::PredictionWriter;
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DetectMode {
@@ -80,8 +80,7 @@ fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMo
 /// `OUT` when the run completes. `progress` is called once per frame.
 pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, mut progress: impl FnMut()) -> Result<DetectStats> {
     let ds = scan_dataset(run.dataset)?;
-    let partial = PathBuf::from(format!("{}.partial", run.out.display()));
-    let mut w = PredictionWriter::create(&partial)?;
+    let mut w = PredictionWriter::staged(run.out)?;
     let t0 = std::time::Instant::now();
     let mut stats = DetectStats { frames: ds.len(), ..Default::default() };
     let mut passes = 0usize;
@@ -122,8 +121,7 @@ pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, 
             progress();
         }
     }
-    drop(w);
-    std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
+    w.finish()?;
     let answered = (stats.frames - stats.failed).max(1) as f64;
     stats.mean_ms.iter_mut().for_each(|v| *v /= answered);
     stats.passes = passes as f64 / answered;

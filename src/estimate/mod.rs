@@ -78,8 +78,10 @@ impl Estimator {
     /// `weights_dir` holds detector.*, lift.* and angles.*; `robot_dir` robot.json + URDF.
     pub fn load(weights_dir: &Path, robot_dir: &Path, backend: Backend) -> Result<Estimator> {
         let robot = RobotModel::load(robot_dir, &PackageMap::from_env())?;
-        let detector = Detector::load(weights_dir, &robot, backend).with_context(|| format!("{}: the detector", weights_dir.display()))?;
-        let models = LiftModels::load_on(weights_dir, &robot, backend).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
+        // one device for both stages
+        let ctx = crate::lift::models::gpu_context(backend)?;
+        let detector = Detector::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the detector", weights_dir.display()))?;
+        let models = LiftModels::load_on_context(weights_dir, &robot, ctx).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
         Ok(Estimator { robot, detector, models, opts: LiftOptions::default() })
     }
 
@@ -150,8 +152,7 @@ impl Tracker<'_> {
         let prev = self.prev.take();
         let r = self.est.run(frame, prev.as_ref().map(|p| p.0.as_slice()), prev.as_ref().map(|p| &p.1));
         if let Ok(e) = &r {
-            let conf = e.confidence.iter().sum::<f32>() / e.confidence.len().max(1) as f32;
-            if conf >= self.lost_confidence && e.spread_m <= self.lost_spread_m && e.residual_px <= self.lost_residual_px {
+            if crate::detect::detector::mean_confidence(&e.confidence) >= self.lost_confidence && e.spread_m <= self.lost_spread_m && e.residual_px <= self.lost_residual_px {
                 self.prev = Some((e.keypoints_2d.clone(), TrackState { pose: e.pose, q: e.joints.clone() }));
             }
         }

@@ -117,8 +117,7 @@ fn truth(robot: &RobotModel, it: &Item, units: LengthUnit) -> Option<(DAffine3, 
 /// Estimates every frame of the input; `progress` is called once per frame.
 pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl FnMut()) -> Result<EstimateStats> {
     let list = items(run)?;
-    let partial = PathBuf::from(format!("{}.partial", run.out.display()));
-    let mut w = PredictionWriter::create(&partial)?;
+    let mut w = PredictionWriter::staged(run.out)?;
     let t0 = std::time::Instant::now();
     let mut stats = EstimateStats { frames: list.len(), ..Default::default() };
     let mut sums: Vec<(String, f64)> = Vec::new();
@@ -147,7 +146,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
                     let gt = truth(&est.robot, it, run.units);
                     let img = overlay(&f.rgb, &est.robot, &f.intrinsics, e, gt.as_ref().map(|(p, q)| (p, q.as_slice())));
                     let file = dir.join(format!("{}.png", it.name));
-                    write_png(&file, &img)?;
+                    crate::util::write_png(&file, &img)?;
                 }
             }
             _ => {
@@ -158,20 +157,9 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
         w.write(&line)?;
         progress();
     }
-    drop(w);
-    std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
+    w.finish()?;
     let answered = (stats.frames - stats.failed).max(1) as f64;
     stats.mean_ms = sums.into_iter().map(|(n, s)| (n, s / answered)).collect();
     stats.wall_s = t0.elapsed().as_secs_f64();
     Ok(stats)
-}
-
-/// PNG, atomically, creating folders.
-pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
-    if let Some(d) = path.parent() {
-        std::fs::create_dir_all(d).with_context(|| format!("{}: cannot create", d.display()))?;
-    }
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the overlay PNG")?;
-    crate::util::write_atomic(path, &bytes.into_inner())
 }

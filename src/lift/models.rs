@@ -121,8 +121,14 @@ impl LiftModels {
 
     /// Loads as [`LiftModels::load`] and puts the sampler on the chosen backend.
     pub fn load_on(dir: &Path, robot: &RobotModel, backend: Backend) -> Result<LiftModels> {
+        Self::load_on_context(dir, robot, gpu_context(backend)?)
+    }
+
+    /// As [`LiftModels::load_on`] with the context already chosen (None: the CPU), so that
+    /// several stages can share one device.
+    pub fn load_on_context(dir: &Path, robot: &RobotModel, ctx: Option<std::sync::Arc<crate::gpu::GpuContext>>) -> Result<LiftModels> {
         let mut m = LiftModels::load(dir, robot)?;
-        if let Some(ctx) = gpu_context(backend)? {
+        if let Some(ctx) = ctx {
             m.gpu = Some(crate::gpu::GpuSampler::load(ctx.clone(), dir)?.0);
             m.gpu_angles = Some(crate::gpu::GpuAngleNet::load(ctx, dir)?);
         }

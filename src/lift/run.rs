@@ -6,7 +6,7 @@ use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequenc
 use crate::data::preds::{Prediction, PredictionWriter};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// What a dataset run needs besides the lifter.
 pub struct DatasetRun<'a> {
@@ -65,8 +65,7 @@ fn read_input(robot: &RobotModel, seq: &Sequence, fr: &FrameRef, run: &DatasetRu
 pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut()) -> Result<RunStats> {
     let robot = lifter.robot;
     let ds = scan_dataset(run.dataset)?;
-    let partial = PathBuf::from(format!("{}.partial", run.out.display()));
-    let mut w = PredictionWriter::create(&partial)?;
+    let mut w = PredictionWriter::staged(run.out)?;
     let t0 = std::time::Instant::now();
     let mut stats = RunStats { frames: ds.len(), ..Default::default() };
     let (mut id, mut sums, mut answered, mut nfe) = (0u64, StageTimes::default(), 0usize, 0usize);
@@ -107,8 +106,7 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
             }
         }
     }
-    drop(w);
-    std::fs::rename(&partial, run.out).with_context(|| format!("{}: cannot move into place", run.out.display()))?;
+    w.finish()?;
     stats.mean_ms = sums.named().into_iter().map(|(n, s)| (n, s / answered.max(1) as f64)).collect();
     stats.wall_s = t0.elapsed().as_secs_f64();
     stats.nfe_per_frame = nfe as f64 / answered.max(1) as f64;

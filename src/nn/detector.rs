@@ -176,8 +176,9 @@ pub struct Program {
 impl Program {
     /// Buffers the steps use (input = 0, output = the last step's).
     pub fn buffers(&self) -> usize {
-        self.steps.iter().map(|s| s.output()).max().unwrap_or(0) + 1
+        buffer_count(&self.steps)
     }
+
 
     /// Candle reference: (B, 4, S, S) -> (B, K + 1, S/2, S/2).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -188,11 +189,14 @@ impl Program {
     }
 }
 
+fn buffer_count(steps: &[Step]) -> usize {
+    steps.iter().map(|s| s.output()).max().unwrap_or(0) + 1
+}
+
 /// Executes `steps` on `x`: `conv(step index, step, input)` gives a conv step's output
 /// before its residual and activation, which are added here; upsample steps run here.
 fn run_steps(steps: &[Step], x: &Tensor, conv: impl Fn(usize, &ConvStep, &Tensor) -> Result<Tensor>) -> Result<Tensor> {
-    let n = steps.iter().map(|s| s.output()).max().unwrap_or(0) + 1;
-    let mut bufs: Vec<Option<Tensor>> = vec![None; n];
+    let mut bufs: Vec<Option<Tensor>> = vec![None; buffer_count(steps)];
     bufs[0] = Some(x.clone());
     let get = |bufs: &Vec<Option<Tensor>>, i: usize| bufs[i].clone().ok_or_else(|| candle_core::Error::Msg(format!("detector: buffer {i} read before it is written")));
     let mut last = 0;

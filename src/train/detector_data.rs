@@ -4,7 +4,7 @@
 //! jittered and thinned, or nothing), and Gaussian heatmap and mask targets.
 
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
-use crate::detect::crop::{prior_heatmap, sample_labels, sample_rgb, CropBox};
+use crate::detect::crop::{network_input, prior_heatmap, sample_labels, sample_rgb, CropBox};
 use crate::detect::heatmap::{crop_to_heat, draw_gaussian};
 use crate::lift::input::frame_input;
 use crate::nn::detector::DetectorNetConfig;
@@ -100,12 +100,6 @@ pub fn prior_sigma(input: usize) -> f64 {
 /// Heatmap target sigma, heatmap pixels.
 pub const HEAT_SIGMA: f64 = 1.5;
 
-/// Network input (4, S, S) from an RGB crop (3, S, S) in [0, 1] and the prior channel.
-pub fn network_input(rgb01: &[f32], prior: &[f32]) -> Vec<f32> {
-    let mut x: Vec<f32> = rgb01.iter().map(|v| v - 0.5).collect();
-    x.extend_from_slice(prior);
-    x
-}
 
 /// One training batch, row-major.
 pub struct DetectorBatch {
