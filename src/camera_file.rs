@@ -48,14 +48,20 @@ fn from_ros(c: RosCameraInfo, f: &str) -> Result<Intrinsics> {
 
 /// Reads a camera file (`.yaml` / `.yml`: ROS camera_info; anything else: JSON).
 pub fn read_camera_file(path: &Path) -> Result<Intrinsics> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the camera file", path.display()))?;
+    parse_camera_file(&text, path)
+}
+
+/// Parses the text of a camera file; `path` picks the format by its extension (`.yaml` /
+/// `.yml`: ROS camera_info; anything else: JSON) and names the file in errors.
+pub fn parse_camera_file(text: &str, path: &Path) -> Result<Intrinsics> {
     let f = path.display().to_string();
-    let text = std::fs::read_to_string(path).with_context(|| format!("{f}: cannot read the camera file"))?;
     let yaml = matches!(path.extension().and_then(|e| e.to_str()), Some("yaml" | "yml"));
     let k = if yaml {
-        let c: RosCameraInfo = serde_yaml_ng::from_str(&text).with_context(|| format!("{f}: not a ROS camera_info YAML (image_width, image_height, camera_matrix)"))?;
+        let c: RosCameraInfo = serde_yaml_ng::from_str(text).with_context(|| format!("{f}: not a ROS camera_info YAML (image_width, image_height, camera_matrix)"))?;
         from_ros(c, &f)?
     } else {
-        let k: Intrinsics = serde_json::from_str(&text).with_context(|| format!("{f}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)"))?;
+        let k: Intrinsics = serde_json::from_str(text).with_context(|| format!("{f}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)"))?;
         k.validate(&f)?;
         k
     };

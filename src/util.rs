@@ -17,9 +17,54 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Removes the temp files of [`write_atomic`] that a killed process left in `dir` (ours,
+/// of this process, are left alone). Returns how many were removed.
+pub fn remove_stale_temps(dir: &Path) -> usize {
+    let ours = format!(".{}.tmp", std::process::id());
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    entries
+        .flatten()
+        .filter(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n.starts_with('.') && n.ends_with(".tmp") && !n.ends_with(&ours)
+        })
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}
+
 /// An RGB image as PNG, written atomically (folders created).
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut bytes = std::io::Cursor::new(Vec::new());
     img.write_to(&mut bytes, image::ImageFormat::Png).with_context(|| format!("{}: cannot encode the PNG", path.display()))?;
     write_atomic(path, &bytes.into_inner())
+}
+
+/// Largest image side accepted when decoding, pixels.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+/// Largest buffer one image decode may allocate, bytes (a corrupt header cannot ask for more).
+pub const MAX_IMAGE_ALLOC: u64 = 1 << 30;
+
+/// Decodes an image (format guessed from the bytes) to RGB, within [`MAX_IMAGE_SIDE`] and
+/// [`MAX_IMAGE_ALLOC`]; `path` names the file in errors.
+pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<image::RgbImage> {
+    let f = path.display();
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .with_context(|| format!("{f}: cannot read the image"))?;
+    if reader.format().is_none() {
+        anyhow::bail!("{f}: not an image in a known format (expected PNG or JPEG)");
+    }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(MAX_IMAGE_ALLOC);
+    reader.limits(limits);
+    let img = reader.decode().with_context(|| format!("{f}: cannot decode the image"))?;
+    Ok(img.to_rgb8())
+}
+
+/// Reads and decodes an image file to RGB as [`decode_rgb`] does.
+pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the image", path.display()))?;
+    decode_rgb(&bytes, path)
 }

@@ -119,7 +119,7 @@ fn shipped_detector_runs_a_rendered_set_in_both_modes() {
     for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
         let out = dir.join(format!("{name}.jsonl"));
         let copy = dir.join(format!("{name}-dream"));
-        let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&copy), units: LengthUnit::M };
+        let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
         let st = detect_dataset(&robot, &det, &run, || {}).unwrap();
         assert_eq!((st.frames, st.failed), (4, 0));
         let lines = read_keypoint_lines(&out).unwrap();
@@ -169,7 +169,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         resume: false,
         command: "test".into(),
     };
-    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), mask_weight: 0.5, coord_weight: 0.2, init: None, opts };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts };
     let weights = dir.join("weights");
     let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap();
     assert_eq!(cfg.training.steps, 2);

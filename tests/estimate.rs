@@ -42,7 +42,7 @@ fn estimates_every_frame_in_both_modes_with_overlays() {
     for (mode, name) in [(EstimateMode::Single, "single"), (EstimateMode::Online, "online")] {
         let out = dir.join(format!("{name}.jsonl"));
         let ov = dir.join(format!("{name}-overlay"));
-        let run = EstimateRun { input: &data, camera: None, out: &out, mode, overlay: Some(&ov), units: LengthUnit::M };
+        let run = EstimateRun { input: &data, camera: None, out: &out, mode, overlay: Some(&ov), units: LengthUnit::M, output: Default::default() };
         let st = estimate_dataset(&est, &run, || {}).unwrap();
         assert_eq!((st.frames, st.failed), (6, 1), "{name}");
         let lines = read_predictions(&out).unwrap();
@@ -61,7 +61,7 @@ fn estimates_every_frame_in_both_modes_with_overlays() {
     std::fs::create_dir_all(&imgs).unwrap();
     std::fs::copy(data.join("seq0000/000000.rgb.jpg"), imgs.join("a.jpg")).unwrap();
     let out = dir.join("images.jsonl");
-    let run = EstimateRun { input: &imgs, camera: Some(K), out: &out, mode: EstimateMode::Online, overlay: None, units: LengthUnit::M };
+    let run = EstimateRun { input: &imgs, camera: Some(K), out: &out, mode: EstimateMode::Online, overlay: None, units: LengthUnit::M, output: Default::default() };
     estimate_dataset(&est, &run, || {}).unwrap();
     let lines = read_predictions(&out).unwrap();
     assert_eq!(lines.len(), 1);

@@ -164,7 +164,7 @@ fn dataset_run_writes_one_line_per_frame() {
     let mask = point_mask(&robot, "metric").unwrap();
     let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, k: 2, steps: 2, ..Default::default() }).unwrap();
     let out = dir.join("preds.jsonl");
-    let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4, known_joints: false };
+    let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4, known_joints: false, output: Default::default() };
     let stats = lift_dataset(&lifter, &run, || {}).unwrap();
     // The broken frame fails; a tiny untrained model may fail others too, but every frame
     // gets its line.

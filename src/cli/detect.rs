@@ -1,7 +1,7 @@
 //! `train-detector`, `detect`, `eval-2d`: the 2D keypoint stage.
 
 use super::train::CommonTrain;
-use super::RobotArgs;
+use super::{OutputArgs, RobotArgs};
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
@@ -10,7 +10,7 @@ use robokeygen::detect::Detector;
 use robokeygen::eval::keypoints2d::evaluate_2d;
 use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::nn::detector::DetectorNetConfig;
-use robokeygen::train::detector::{train_detector as run_detector, DetectorTraining};
+use robokeygen::train::detector::{train_detector as run_detector, DetectorLoss, DetectorTraining};
 use robokeygen::train::detector_data::DetectorAugment;
 use std::path::PathBuf;
 
@@ -34,6 +34,12 @@ pub struct TrainDetectorArgs {
     pub head: usize,
     #[arg(long, default_value_t = 0.5)]
     pub mask_weight: f64,
+    /// Extra weight of the heatmap pixels near each peak (target above 0.1).
+    #[arg(long, default_value_t = 0.0)]
+    pub peak_weight: f64,
+    /// Target Gaussian sigma in heatmap pixels.
+    #[arg(long, default_value_t = 1.5)]
+    pub heat_sigma: f64,
     /// Weight of the soft-argmax L1 loss on keypoint coordinates (heatmap pixels).
     #[arg(long, default_value_t = 0.0)]
     pub coord_weight: f64,
@@ -50,7 +56,7 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 32,64,128"))?;
     let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head };
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, mask_weight: a.mask_weight, coord_weight: a.coord_weight, init: a.init.clone(), opts: a.common.options() };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init: a.init.clone(), opts: a.common.options() };
     let cfg = run_detector(&robot, &t, &a.common.out)?;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
@@ -86,10 +92,13 @@ pub struct DetectArgs {
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
     #[command(flatten)]
+    pub output: OutputArgs,
+    #[command(flatten)]
     pub robot: RobotArgs,
 }
 
 pub fn detect(a: DetectArgs) -> Result<()> {
+    let output = a.output.options(&a.out)?;
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let detector = Detector::load(&weights, &robot, a.backend)?;
@@ -99,7 +108,7 @@ pub fn detect(a: DetectArgs) -> Result<()> {
     };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("detect [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
-    let run = DetectRun { dataset: &a.dataset, out: &a.out, mode, dream_out: a.write_dream.as_deref(), units: a.units };
+    let run = DetectRun { dataset: &a.dataset, out: &a.out, mode, dream_out: a.write_dream.as_deref(), units: a.units, output };
     let st = detect_dataset(&robot, &detector, &run, || bar.inc(1))?;
     bar.finish_and_clear();
     outln!(

@@ -1,7 +1,7 @@
 //! `estimate`: RGB frames to pose and joint angles; `demo`: the built-in Panda end to end.
 
 use super::synth_rgb::{read_intrinsics, synth, SynthArgs};
-use super::RobotArgs;
+use super::{OutputArgs, RobotArgs};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
@@ -49,6 +49,12 @@ pub struct EstimateArgs {
     pub weights: Option<PathBuf>,
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
+    /// Refuse answers that reproject worse than this after refinement, pixels per 640 px
+    /// of width: the frame gets `ok: false` with the residual in its reason (0 = off).
+    #[arg(long, default_value_t = robokeygen::lift::LiftOptions::default().max_residual_px)]
+    pub max_residual_px: f64,
+    #[command(flatten)]
+    pub output: OutputArgs,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -68,9 +74,11 @@ fn run_estimate(est: &Estimator, run: &EstimateRun) -> Result<EstimateStats> {
 }
 
 pub fn estimate(a: EstimateArgs) -> Result<()> {
-    let est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
+    let output = a.output.options(&a.out)?;
     let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
-    let run = EstimateRun { input: &a.input, camera, out: &a.out, mode: a.mode.into(), overlay: a.overlay.as_deref(), units: a.units };
+    let mut est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
+    est.opts.max_residual_px = a.max_residual_px;
+    let run = EstimateRun { input: &a.input, camera, out: &a.out, mode: a.mode.into(), overlay: a.overlay.as_deref(), units: a.units, output };
     run_estimate(&est, &run).map(|_| ())
 }
 
@@ -106,12 +114,14 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         plain: false,
         no_msaa: false,
         crop: None,
+        // the same --out renders the same clip: a second demo reuses it
+        resume: true,
         robot: robot_args.clone(),
     })?;
     let est = Estimator::load(&builtin_weights_dir(), &robot_dir(&robot_args), a.backend)?;
     let preds = a.out.join("preds.jsonl");
     let overlays = a.out.join("overlay");
-    let run = EstimateRun { input: &clip, camera: None, out: &preds, mode: EstimateMode::Online, overlay: Some(&overlays), units: LengthUnit::M };
+    let run = EstimateRun { input: &clip, camera: None, out: &preds, mode: EstimateMode::Online, overlay: Some(&overlays), units: LengthUnit::M, output: Default::default() };
     run_estimate(&est, &run)?;
     let (s, _) = robokeygen::eval::evaluate(&clip, &preds, LengthUnit::M, &est.robot.keypoints.metric_names)?;
     outln!("demo: {} frames online, AUC@0.1 {:.2}, median ADD {:.1} mm, {} missed", s.frames, s.auc, s.median * 1e3, s.misses);

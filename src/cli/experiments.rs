@@ -110,11 +110,11 @@ fn targets(a: TargetsArgs) -> Result<()> {
                 let k = if kp == "metric" { a.k_metric } else { a.k };
                 for mode in [Mode::Single, Mode::Online] {
                     for refine in [true, false] {
-                        let opts = LiftOptions { mode, k, steps: a.steps, refine, ..Default::default() };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, max_residual_px: 0.0, ..Default::default() };
                         let lifter = Lifter::new(&robot, &models, opts)?;
                         let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
                         let out = a.work_dir.join(format!("{name}.jsonl"));
-                        let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false };
+                        let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false, output: Default::default() };
                         let stats = lift_dataset(&lifter, &run, || {})?;
                         let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
                         let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, if refine { "+ refine" } else { "(paper pipeline, no refine)" });
@@ -130,7 +130,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
     }
     let mut bench_shipped = Vec::new();
     for k in [10, a.k] {
-        let shipped = LiftOptions { k, steps: a.steps, ..Default::default() };
+        let shipped = LiftOptions { k, steps: a.steps, max_residual_px: 0.0, ..Default::default() };
         bench_shipped.extend(bench_lift(&robot, &models, &shipped, &[1, 64], 2)?);
     }
     let paper_models = LiftModels::random(
@@ -138,7 +138,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
         ScoreNetConfig::paper(robot.keypoints.len()),
         AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] },
     )?;
-    let paper = LiftOptions { k: 10, steps: 50, ..Default::default() };
+    let paper = LiftOptions { k: 10, steps: 50, max_residual_px: 0.0, ..Default::default() };
     let bench_paper = bench_lift(&robot, &paper_models, &paper, &[1, 64], 1)?;
     write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }

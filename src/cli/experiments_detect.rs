@@ -74,6 +74,8 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         plain: false,
         no_msaa: false,
         crop: None,
+        // a set already rendered with these settings is reused
+        resume: true,
         robot: robot.clone(),
     })?;
     Ok(out)
@@ -104,7 +106,7 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
     for (cam, data) in a.sets.each(&a.robot)? {
         for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
             let out = a.sets.work_dir.join(format!("detect-{cam}-{name}.jsonl"));
-            let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&a.sets.work_dir.join(format!("detected-{cam}-{name}"))), units: LengthUnit::M };
+            let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&a.sets.work_dir.join(format!("detected-{cam}-{name}"))), units: LengthUnit::M, output: Default::default() };
             let st = detect_dataset(&robot, &det, &run, || {})?;
             let e: Eval2d = evaluate_2d(&robot, &data, &out, LengthUnit::M)?;
             let r = &e.all;

@@ -59,7 +59,7 @@ struct Row {
 }
 
 fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str) -> Result<Row> {
-    let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M };
+    let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M, output: Default::default() };
     let st = estimate_dataset(est, &run, || {})?;
     let (s, _) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
     let mode = if mode == EstimateMode::Online { "online" } else { "single-frame" };

@@ -178,7 +178,7 @@ impl Ctx<'_> {
         let k = (opts.opt_starts == 0 && models.regress.is_none()).then_some(opts.k);
         let lifter = Lifter::new(self.robot, models, opts)?;
         let out = self.a.work_dir.join(format!("{name}.jsonl"));
-        let run = DatasetRun { dataset: &ts.dir, out: &out, units: LengthUnit::M, mask: &self.all, batch: 64, known_joints };
+        let run = DatasetRun { dataset: &ts.dir, out: &out, units: LengthUnit::M, mask: &self.all, batch: 64, known_joints, output: Default::default() };
         let stats = lift_dataset(&lifter, &run, || {})?;
         let (s, per_frame) = robokeygen::eval::evaluate(&ts.dir, &out, LengthUnit::M, &self.robot.keypoints.metric_names)?;
         let total = stats.mean_ms.iter().find(|(n, _)| n == "total").map(|x| x.1);
@@ -247,7 +247,8 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
     let shipped = LiftModels::load(&weights, &robot)?;
     let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
     let mut cx = Ctx { a: &a, robot: &robot, all: point_mask(&robot, "all")?, rows: Vec::new() };
-    let base = LiftOptions { k: a.k, steps: a.steps, ..Default::default() };
+    // the paper's tables answer every frame (a failure is a miss): no residual gate
+    let base = LiftOptions { k: a.k, steps: a.steps, max_residual_px: 0.0, ..Default::default() };
     let no_refine = LiftOptions { refine: false, ..base.clone() };
 
     // --- Table A: generation vs regression vs optimisation only

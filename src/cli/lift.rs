@@ -1,6 +1,6 @@
 //! `lift`, `eval`: 2D keypoints of a DREAM folder to poses and joints, and their metrics.
 
-use super::RobotArgs;
+use super::{OutputArgs, RobotArgs};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
@@ -93,6 +93,12 @@ pub struct LiftArgs {
     /// Length unit of the dataset's locations (DREAM's synthetic sets are in cm).
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
+    /// Refuse answers that reproject worse than this after refinement, pixels per 640 px
+    /// of width: the frame gets `ok: false` with the residual in its reason (0 = off).
+    #[arg(long, default_value_t = LiftOptions::default().max_residual_px)]
+    pub max_residual_px: f64,
+    #[command(flatten)]
+    pub output: OutputArgs,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -109,6 +115,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         SamplerArg::Ode if a.ode_rtol > 0.0 && a.ode_atol > 0.0 => Sampler::Ode { rtol: a.ode_rtol, atol: a.ode_atol },
         SamplerArg::Ode => anyhow::bail!("--ode-rtol / --ode-atol: expected numbers > 0"),
     };
+    let output = a.output.options(&a.out)?;
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let mut models = LiftModels::load_on(&weights, &robot, a.backend)?;
@@ -132,13 +139,14 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         select_px_per_m: a.select_px_per_m,
         opt_starts: a.opt_starts,
         rescue_starts: a.rescue_starts,
+        max_residual_px: a.max_residual_px,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;
     let mask = point_mask(&robot, &a.keypoints)?;
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("lift [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
-    let run = DatasetRun { dataset: &a.dataset, out: &a.out, units: a.units, mask: &mask, batch: a.batch, known_joints: a.joints_from_dataset };
+    let run = DatasetRun { dataset: &a.dataset, out: &a.out, units: a.units, mask: &mask, batch: a.batch, known_joints: a.joints_from_dataset, output };
     let stats = lift_dataset(&lifter, &run, || bar.inc(1))?;
     bar.finish_and_clear();
     eprintln!("lift: {} frames, {} failed, {:.1} s -> {}", stats.frames, stats.failed, stats.wall_s, a.out.display());

@@ -62,6 +62,31 @@ impl RobotArgs {
     }
 }
 
+/// How a batch command writes its lines.
+#[derive(clap::Args, Debug, Clone)]
+pub struct OutputArgs {
+    /// Go on from the lines a killed (or finished) run left in OUT.partial (or OUT): their
+    /// frames are skipped, and the result equals an unbroken run.
+    #[arg(long)]
+    pub resume: bool,
+    /// Write each frame's time per stage (`ms`) into its line; off, lines are
+    /// byte-identical between runs with the same seed and input.
+    #[arg(long)]
+    pub timings: bool,
+}
+
+impl OutputArgs {
+    /// The options for a run writing `out`; a killed run's `OUT.partial` is never thrown
+    /// away without being asked.
+    pub fn options(&self, out: &std::path::Path) -> Result<robokeygen::data::resume::OutputOptions> {
+        let partial = robokeygen::data::resume::partial_path(out);
+        if !self.resume && partial.exists() {
+            anyhow::bail!("{}: lines of an unfinished run are here; pass --resume to go on from them, or remove the file to start again", partial.display());
+        }
+        Ok(robokeygen::data::resume::OutputOptions { resume: self.resume, timings: self.timings })
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
     /// Train the score network (lifting 2D keypoints to 3D).

@@ -2,7 +2,7 @@
 //! `synth contact-sheet` to look at them.
 
 use super::RobotArgs;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
@@ -28,9 +28,14 @@ pub struct SynthArgs {
     pub seq_len: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output folder (runs resume: complete frames are kept).
+    /// Output folder; its `synth.json` records the settings it was rendered with.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Complete a set a killed run left: frames already written (their JSON is written
+    /// last) are kept, and every frame draws from its own seed, so the set equals an
+    /// unbroken run. The settings must be the ones in OUT/synth.json.
+    #[arg(long)]
+    pub resume: bool,
     /// Folder of images (png, jpg) to crop backgrounds from, besides procedural ones.
     #[arg(long)]
     pub backgrounds: Option<PathBuf>,
@@ -73,13 +78,42 @@ pub struct ContactSheetArgs {
     pub tile_width: u32,
 }
 
+/// The settings that decide a rendered set's content (OUT/synth.json).
+fn set_settings(a: &SynthArgs) -> serde_json::Value {
+    serde_json::json!({"camera": a.camera, "frames": a.frames, "seq_len": a.seq_len, "seed": a.seed, "backgrounds": a.backgrounds, "props": a.props, "plain": a.plain, "no_msaa": a.no_msaa, "crop": a.crop, "robot": a.robot.robot})
+}
+
+/// A new set needs an empty folder; `--resume` needs the same settings as the set there.
+fn claim_output(out: &Path, a: &SynthArgs) -> Result<()> {
+    let file = out.join("synth.json");
+    let ours = set_settings(a);
+    let has_frames = robokeygen::render::dataset::sequence_dir(out, 0).exists();
+    if file.is_file() || has_frames {
+        if !a.resume {
+            bail!("{}: already holds a rendered set; pass --resume to complete it, or choose a new folder", out.display());
+        }
+        if file.is_file() {
+            let text = std::fs::read_to_string(&file).with_context(|| format!("{}: cannot read", file.display()))?;
+            let theirs: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", file.display()))?;
+            for (k, v) in ours.as_object().into_iter().flatten() {
+                if theirs.get(k) != Some(v) {
+                    bail!("{}: {k} is {}; this run asks for {v}: --resume completes a set with the settings it was started with", file.display(), theirs.get(k).unwrap_or(&serde_json::Value::Null));
+                }
+            }
+        }
+    }
+    robokeygen::util::write_atomic(&file, serde_json::to_string_pretty(&ours)?.as_bytes())
+}
+
 /// FILE.json with fx, fy, cx, cy, width, height (or a ROS camera_info YAML).
 pub fn read_intrinsics(path: &Path) -> Result<Intrinsics> {
     robokeygen::camera_file::read_camera_file(path)
 }
 
 fn rig_for(camera: &str) -> Result<CameraRig> {
-    if camera.ends_with(".json") || Path::new(camera).is_file() {
+    // A name with a file extension is a file, so that a mistyped path says "cannot read"
+    // rather than "not a preset".
+    if [".json", ".yaml", ".yml"].iter().any(|e| camera.ends_with(e)) || Path::new(camera).is_file() {
         let mut rig = CameraRig::default();
         rig.intrinsics = IntrinsicsSource::Fixed(read_intrinsics(Path::new(camera))?);
         return Ok(rig);
@@ -107,6 +141,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         None => None,
     };
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), crop };
+    claim_output(&out, &a)?;
     let mut renderer = Renderer::new(&robot)?;
     renderer.msaa = !a.no_msaa;
     eprintln!("synth: {} triangles on {}", renderer.triangles(), renderer.context().describe());

@@ -47,6 +47,11 @@ impl KeypointLine {
 /// Every line of a keypoint file; errors name the file and line.
 pub fn read_keypoint_lines(path: &Path) -> Result<Vec<KeypointLine>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    parse_keypoint_lines(&text, path)
+}
+
+/// Every line of the text of a keypoint file; `path` names the file in errors.
+pub fn parse_keypoint_lines(text: &str, path: &Path) -> Result<Vec<KeypointLine>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let l: KeypointLine = serde_json::from_str(line).with_context(|| format!("{}: line {}: expected a keypoint line {{\"frame\", \"ok\", \"keypoints\"}}", path.display(), i + 1))?;

@@ -4,9 +4,13 @@
 //! {"frame": "seq00/000012", "ok": true,
 //!  "pose": {"quaternion_xyzw": [x, y, z, w], "translation": [x, y, z]},
 //!  "joints": {"panda_joint1": 0.1, ...}, "keypoints": {"panda_link0": [x, y, z], ...},
-//!  "spread_m": 0.004, "residual_px": 1.2, "ms": {"sampler": 3.1, ...}}
+//!  "spread_m": 0.004, "residual_px": 1.2}
 //! {"frame": "seq00/000013", "ok": false, "error": "..."}
 //! ```
+//! `spread_m` (how far the lifted candidates disagree) and `residual_px` (RMS reprojection
+//! error after refinement) are the quality figures a user can threshold; `estimate` adds
+//! `keypoints_2d` and `confidence` (the detector's mean). `ms` (time per stage) is written
+//! only with `--timings`, so that the same seed and input give byte-identical lines.
 //! `pose` is T_cam_base: the plain rotation R_cam_base as a quaternion (not DREAM's Unreal
 //! convention) and the base origin in the camera frame, metres. `keypoints` are camera-frame
 //! points, metres. Maps keep the order they were written in.
@@ -52,6 +56,9 @@ pub struct Prediction {
     /// Reprojection residual, pixels.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_px: Option<f64>,
+    /// Mean confidence of the detected 2D keypoints, 0-1 (`estimate` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
     /// Time per stage, milliseconds.
     #[serde(default, skip_serializing_if = "Option::is_none", with = "ordered")]
     pub ms: Option<Vec<(String, f64)>>,
@@ -72,6 +79,7 @@ impl Prediction {
             keypoints_2d: None,
             spread_m: None,
             residual_px: None,
+            confidence: None,
             ms: None,
             error: None,
         }
@@ -88,6 +96,7 @@ impl Prediction {
             keypoints_2d: None,
             spread_m: None,
             residual_px: None,
+            confidence: None,
             ms: None,
             error: Some(error.to_string()),
         }
@@ -132,7 +141,7 @@ impl Prediction {
         if let Some((n, _)) = self.keypoints_2d.iter().flatten().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
             return Err(bad(&format!("keypoints_2d.{n}")));
         }
-        for (field, v) in [("spread_m", self.spread_m), ("residual_px", self.residual_px)] {
+        for (field, v) in [("spread_m", self.spread_m), ("residual_px", self.residual_px), ("confidence", self.confidence)] {
             if v.is_some_and(|v| !v.is_finite()) {
                 return Err(bad(field));
             }
@@ -206,7 +215,7 @@ pub fn read_predictions(path: &Path) -> Result<Vec<Prediction>> {
         if line.trim().is_empty() {
             continue;
         }
-        match serde_json::from_str::<Prediction>(line) {
+        match super::fields::from_json::<Prediction>(line) {
             Ok(p) => {
                 if p.ok && p.error.is_some() {
                     bail!("{}: line {}: frame {:?}: ok is true but error is set; expected one or the other", path.display(), i + 1, p.frame);
@@ -214,7 +223,7 @@ pub fn read_predictions(path: &Path) -> Result<Vec<Prediction>> {
                 out.push(p);
             }
             Err(_) if !complete && i + 1 == lines.len() => {}
-            Err(e) => bail!("{}: line {}: not a prediction line: {e}", path.display(), i + 1),
+            Err(e) => bail!("{}: line {}: not a prediction line: {e:#}", path.display(), i + 1),
         }
     }
     Ok(out)
@@ -222,6 +231,7 @@ pub fn read_predictions(path: &Path) -> Result<Vec<Prediction>> {
 
 /// Appends prediction lines, one write and one flush per line, so that a killed run keeps
 /// every line it finished.
+#[derive(Debug)]
 pub struct PredictionWriter {
     path: PathBuf,
     file: std::fs::File,
@@ -233,7 +243,15 @@ impl PredictionWriter {
     /// Writes to `OUT.partial` (lines flushed as they come, so a killed run keeps them);
     /// [`PredictionWriter::finish`] moves it to `out` when the run completes.
     pub fn staged(out: &Path) -> Result<PredictionWriter> {
-        let mut w = Self::create(&PathBuf::from(format!("{}.partial", out.display())))?;
+        let mut w = Self::create(&super::resume::partial_path(out))?;
+        w.dest = Some(out.to_path_buf());
+        Ok(w)
+    }
+
+    /// As [`PredictionWriter::staged`], appending to an `OUT.partial` a killed run left
+    /// (see [`super::resume::open_output`]).
+    pub fn staged_append(out: &Path) -> Result<PredictionWriter> {
+        let mut w = Self::append(&super::resume::partial_path(out))?;
         w.dest = Some(out.to_path_buf());
         Ok(w)
     }

@@ -4,7 +4,7 @@
 
 use crate::camera::Intrinsics;
 use crate::robot::RobotModel;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use glam::{DAffine3, DMat3, DVec2, DVec3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -48,7 +48,8 @@ impl CameraRig {
     pub fn from_camera_arg(arg: &str) -> Result<CameraRig> {
         let mut rig = CameraRig::default();
         if arg != "random" {
-            rig.intrinsics = IntrinsicsSource::Fixed(Intrinsics::preset(arg)?);
+            let k = Intrinsics::preset(arg).with_context(|| format!("--camera {arg:?}: expected a camera preset or \"random\""))?;
+            rig.intrinsics = IntrinsicsSource::Fixed(k);
         }
         Ok(rig)
     }

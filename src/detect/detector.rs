@@ -198,6 +198,8 @@ impl<'a> DetectTracker<'a> {
         self.prev = None;
     }
 
+    /// Detects in `rgb`, around the previous keypoints while tracking. The next frame
+    /// follows this one when its mean confidence is at least `lost_below`.
     pub fn detect(&mut self, rgb: &image::RgbImage) -> Result<Detection> {
         let d = self.detector.detect(rgb, self.prev.as_deref());
         self.prev = match &d {
@@ -205,5 +207,18 @@ impl<'a> DetectTracker<'a> {
             _ => None,
         };
         d
+    }
+
+    /// Follows a written line instead (the run loop, and a resumed run): the same rule on
+    /// the line's numbers, which are the detection's exactly (f64 pixels, f32 confidences
+    /// widened), so an unbroken and a resumed run track alike.
+    pub fn follow(&mut self, line: &crate::data::keypoints2d::KeypointLine) {
+        self.prev = match (&line.keypoints, line.ok) {
+            (Some(kps), true) if kps.len() == self.detector.arch().keypoints => {
+                let conf: Vec<f32> = kps.iter().map(|(_, k)| k.confidence as f32).collect();
+                (mean_confidence(&conf) >= self.lost_below).then(|| kps.iter().map(|(_, k)| DVec2::new(k.uv[0], k.uv[1])).collect())
+            }
+            _ => None,
+        };
     }
 }

@@ -5,7 +5,7 @@
 use super::{DetectTracker, Detection, Detector};
 use crate::data::dream::{image_path, read_frame, scan_dataset, write_frame, DreamFrame, LengthUnit, CAMERA_SETTINGS};
 use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
-use crate::data::preds::PredictionWriter;
+use crate::data::resume::{open_output, OutputOptions};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -25,6 +25,7 @@ pub struct DetectRun<'a> {
     /// Write a copy of the dataset's frame files with the detections as `projected_location`.
     pub dream_out: Option<&'a Path>,
     pub units: LengthUnit,
+    pub output: OutputOptions,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -38,8 +39,8 @@ pub struct DetectStats {
     pub wall_s: f64,
 }
 
-/// The line of one frame.
-pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>) -> KeypointLine {
+/// The line of one frame; `timings` keeps its time per step.
+pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>, timings: bool) -> KeypointLine {
     match d {
         Ok(d) => KeypointLine {
             frame: name.into(),
@@ -47,7 +48,7 @@ pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>) -> K
             keypoints: Some(
                 robot.keypoints.points.iter().zip(d.uv.iter().zip(&d.confidence)).map(|(p, (uv, c))| (p.names[0].clone(), Keypoint2d { uv: [uv.x, uv.y], confidence: *c as f64 })).collect(),
             ),
-            ms: Some(vec![("crop".into(), d.ms[0]), ("network".into(), d.ms[1]), ("decode".into(), d.ms[2])]),
+            ms: timings.then(|| vec![("crop".into(), d.ms[0]), ("network".into(), d.ms[1]), ("decode".into(), d.ms[2])]),
             error: None,
         },
         Err(e) => KeypointLine::failed(name, &format!("{e:#}")),
@@ -69,7 +70,7 @@ pub fn with_detections(robot: &RobotModel, mut frame: DreamFrame, d: &Detection)
 }
 
 fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMode, path: &Path) -> Result<Detection> {
-    let rgb = image::open(path).with_context(|| format!("{}: cannot read the image", path.display()))?.to_rgb8();
+    let rgb = crate::util::read_rgb(path)?;
     match mode {
         DetectMode::Single => detector.detect(&rgb, None),
         DetectMode::Online => tracker.detect(&rgb),
@@ -77,10 +78,13 @@ fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMo
 }
 
 /// Detects every frame; lines stream into `OUT.partial` (flushed per line) and move to
-/// `OUT` when the run completes. `progress` is called once per frame.
+/// `OUT` when the run completes. With `output.resume` the frames a killed run wrote are
+/// skipped and online tracking follows the last written line. `progress` is called once
+/// per frame.
 pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, mut progress: impl FnMut()) -> Result<DetectStats> {
     let ds = scan_dataset(run.dataset)?;
-    let mut w = PredictionWriter::staged(run.out)?;
+    let (mut w, done) = open_output(run.out, run.output.resume)?;
+    done.check_frames(ds.frames().map(|(_, f)| f.name.as_str()))?;
     let t0 = std::time::Instant::now();
     let mut stats = DetectStats { frames: ds.len(), ..Default::default() };
     let mut passes = 0usize;
@@ -101,21 +105,32 @@ pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, 
             None => None,
         };
         for fr in &seq.frames {
-            let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
-            if d.is_err() {
-                tracker.reset();
+            if let Some(line) = done.get::<KeypointLine>(&fr.name)? {
+                tracker.follow(&line);
+                stats.failed += !line.ok as usize;
+                progress();
+                continue;
             }
-            let line = keypoint_line(robot, &fr.name, &d);
-            if let Ok(det) = &d {
-                stats.mean_ms.iter_mut().zip(det.ms).for_each(|(a, b)| *a += b);
-                passes += det.passes;
-                if let Some(dir) = &dream_dir {
+            let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
+            let mut line = keypoint_line(robot, &fr.name, &d, run.output.timings);
+            if let (Ok(det), Some(dir)) = (&d, &dream_dir) {
+                // a frame file that cannot be copied fails that frame, not the run
+                let copy = || -> Result<()> {
                     let frame = read_frame(&fr.path, run.units)?;
                     let file = dir.join(fr.path.file_name().context("frame file name")?);
-                    write_frame(&file, &with_detections(robot, frame, det))?;
+                    write_frame(&file, &with_detections(robot, frame, det))
+                };
+                if let Err(e) = copy() {
+                    line = KeypointLine::failed(&fr.name, &format!("--write-dream: {e:#}"));
                 }
-            } else {
-                stats.failed += 1;
+            }
+            tracker.follow(&line);
+            match &d {
+                Ok(det) if line.ok => {
+                    stats.mean_ms.iter_mut().zip(det.ms).for_each(|(a, b)| *a += b);
+                    passes += det.passes;
+                }
+                _ => stats.failed += 1,
             }
             w.write_line(&line)?;
             progress();

@@ -151,11 +151,26 @@ impl Tracker<'_> {
     pub fn estimate(&mut self, frame: &Frame) -> Result<Estimate> {
         let prev = self.prev.take();
         let r = self.est.run(frame, prev.as_ref().map(|p| p.0.as_slice()), prev.as_ref().map(|p| &p.1));
-        if let Ok(e) = &r {
-            if crate::detect::detector::mean_confidence(&e.confidence) >= self.lost_confidence && e.spread_m <= self.lost_spread_m && e.residual_px <= self.lost_residual_px {
-                self.prev = Some((e.keypoints_2d.clone(), TrackState { pose: e.pose, q: e.joints.clone() }));
-            }
-        }
+        self.follow(&run::estimate_line(&self.est.robot, "", &r, false));
         r
+    }
+
+    /// Takes the next frame's start from a prediction line (what [`Tracker::estimate`] does
+    /// with its own answer, and what a resumed run does with the last line written): the
+    /// line's numbers are the ones that are carried, so an unbroken and a resumed run track
+    /// alike. Tracking is lost on a failed frame or one past a threshold.
+    pub fn follow(&mut self, line: &crate::data::preds::Prediction) {
+        self.prev = (|| {
+            let keep = line.confidence? as f32 >= self.lost_confidence && line.spread_m? <= self.lost_spread_m && line.residual_px? <= self.lost_residual_px;
+            if !keep {
+                return None;
+            }
+            let kps = line.keypoints_2d.as_ref()?;
+            if kps.len() != self.est.robot.keypoints.len() {
+                return None;
+            }
+            let uv = kps.iter().map(|(_, p)| DVec2::new(p[0], p[1])).collect();
+            Some((uv, TrackState::from_line(&self.est.robot, line)?))
+        })();
     }
 }

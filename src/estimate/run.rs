@@ -1,13 +1,15 @@
 //! Estimating a whole input: a DREAM folder (intrinsics from its camera settings, ground
 //! truth drawn on overlays when present) or a folder of images with one camera. One
 //! prediction line per frame, failures recorded and skipped; lines stream to
-//! `OUT.partial` (flushed per line) and move to `OUT` at the end.
+//! `OUT.partial` (flushed per line) and move to `OUT` at the end. A resumed run skips the
+//! frames already written and tracks on from the last line.
 
 use super::overlay::overlay;
 use super::{Estimate, Estimator, Frame};
 use crate::camera::Intrinsics;
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
-use crate::data::preds::{Prediction, PredictionWriter};
+use crate::data::preds::Prediction;
+use crate::data::resume::{open_output, OutputOptions};
 use crate::lift::input::frame_joints;
 use crate::robot::RobotModel;
 use anyhow::{bail, Context, Result};
@@ -29,6 +31,7 @@ pub struct EstimateRun<'a> {
     /// Write `NAME.png` overlays here (folders mirrored).
     pub overlay: Option<&'a Path>,
     pub units: LengthUnit,
+    pub output: OutputOptions,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -82,8 +85,8 @@ fn items(run: &EstimateRun) -> Result<Vec<Item>> {
         .collect())
 }
 
-/// The prediction line of an estimate.
-pub fn estimate_line(robot: &RobotModel, name: &str, r: &Result<Estimate>) -> Prediction {
+/// The prediction line of an estimate; `timings` keeps its time per stage.
+pub fn estimate_line(robot: &RobotModel, name: &str, r: &Result<Estimate>, timings: bool) -> Prediction {
     match r {
         Ok(e) => {
             let joints = robot.chain.dof_names().into_iter().zip(e.joints.iter().copied()).collect();
@@ -92,7 +95,8 @@ pub fn estimate_line(robot: &RobotModel, name: &str, r: &Result<Estimate>) -> Pr
             p.keypoints_2d = Some(robot.keypoints.points.iter().zip(&e.keypoints_2d).map(|(pt, uv)| (pt.names[0].clone(), uv.to_array())).collect());
             p.spread_m = Some(e.spread_m);
             p.residual_px = Some(e.residual_px);
-            p.ms = Some(e.ms.clone());
+            p.confidence = Some(crate::detect::detector::mean_confidence(&e.confidence) as f64);
+            p.ms = timings.then(|| e.ms.clone());
             match p.check_finite() {
                 Ok(()) => p,
                 Err(err) => Prediction::failed(name, &format!("no finite answer: {err:#}")),
@@ -103,8 +107,9 @@ pub fn estimate_line(robot: &RobotModel, name: &str, r: &Result<Estimate>) -> Pr
 }
 
 fn load_frame(it: &Item) -> Result<Frame> {
-    let path = it.image.as_ref().with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", it.name))?;
-    let rgb = image::open(path).with_context(|| format!("{}: cannot read the image", path.display()))?.to_rgb8();
+    let frame = || it.frame_file.as_ref().map_or_else(|| it.name.clone(), |p| p.display().to_string());
+    let path = it.image.as_ref().with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", frame()))?;
+    let rgb = crate::util::read_rgb(path)?;
     Ok(Frame { rgb, intrinsics: it.intrinsics })
 }
 
@@ -117,7 +122,8 @@ fn truth(robot: &RobotModel, it: &Item, units: LengthUnit) -> Option<(DAffine3, 
 /// Estimates every frame of the input; `progress` is called once per frame.
 pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl FnMut()) -> Result<EstimateStats> {
     let list = items(run)?;
-    let mut w = PredictionWriter::staged(run.out)?;
+    let (mut w, done) = open_output(run.out, run.output.resume)?;
+    done.check_frames(list.iter().map(|it| it.name.as_str()))?;
     let t0 = std::time::Instant::now();
     let mut stats = EstimateStats { frames: list.len(), ..Default::default() };
     let mut sums: Vec<(String, f64)> = Vec::new();
@@ -128,12 +134,21 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
             tracker.reset();
             seq = it.seq;
         }
+        if let Some(line) = done.get::<Prediction>(&it.name)? {
+            tracker.follow(&line);
+            stats.failed += !line.ok as usize;
+            progress();
+            continue;
+        }
         let frame = load_frame(it);
         let r = frame.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")).and_then(|f| match run.mode {
             EstimateMode::Single => est.estimate(f),
             EstimateMode::Online => tracker.estimate(f),
         });
-        let line = estimate_line(&est.robot, &it.name, &r);
+        let line = estimate_line(&est.robot, &it.name, &r, run.output.timings);
+        if run.mode == EstimateMode::Online {
+            tracker.follow(&line);
+        }
         match (&r, line.ok) {
             (Ok(e), true) => {
                 for (n, v) in &e.ms {
@@ -149,10 +164,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
                     crate::util::write_png(&file, &img)?;
                 }
             }
-            _ => {
-                stats.failed += 1;
-                tracker.reset();
-            }
+            _ => stats.failed += 1,
         }
         w.write(&line)?;
         progress();

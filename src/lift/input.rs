@@ -7,6 +7,11 @@ use crate::data::dream::DreamFrame;
 use crate::robot::RobotModel;
 use anyhow::{bail, Context, Result};
 
+/// How far outside the image (in image sizes) a `projected_location` may lie. Further out,
+/// a point sits within a fraction of a degree of the image plane: no pose fits it, and such
+/// a number is a sign of a wrong field or unit (e.g. 1e30), not of an arm out of view.
+pub const MAX_OUTSIDE_IMAGE_SIZES: f64 = 100.0;
+
 /// Which model points a run may use (e.g. only the metric/DREAM ones).
 pub fn point_mask(robot: &RobotModel, spec: &str) -> Result<Vec<bool>> {
     let n = robot.keypoints.len();
@@ -49,9 +54,33 @@ pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFra
             p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.projected_location))
         })
         .collect::<Vec<_>>();
+    check_in_reach(intrinsics, frame, robot, use_point)?;
     if uv.iter().flatten().count() == 0 {
         let names: Vec<&str> = robot.keypoints.points.iter().map(|p| p.names[0].as_str()).collect();
         bail!("objects[0].keypoints: none of the model's keypoints {names:?} has a projected_location");
     }
     Ok(FrameInput { intrinsics: *intrinsics, uv, id, joints: None })
+}
+
+/// Whether pixel `p` lies more than [`MAX_OUTSIDE_IMAGE_SIZES`] image sizes outside the image.
+pub fn out_of_reach(k: &Intrinsics, p: glam::DVec2) -> bool {
+    let reach = MAX_OUTSIDE_IMAGE_SIZES * k.width.max(k.height) as f64;
+    let (w, h) = (k.width as f64, k.height as f64);
+    p.x < -reach || p.x > w + reach || p.y < -reach || p.y > h + reach
+}
+
+/// Every used keypoint's `projected_location` lies within [`MAX_OUTSIDE_IMAGE_SIZES`] image
+/// sizes of the image; errors name the keypoint's field.
+fn check_in_reach(k: &Intrinsics, frame: &DreamFrame, robot: &RobotModel, use_point: &[bool]) -> Result<()> {
+    for (i, kp) in frame.keypoints.iter().enumerate() {
+        let Some(p) = kp.projected_location else { continue };
+        let used = robot.keypoints.find(&kp.name).is_some_and(|m| use_point.get(m).copied().unwrap_or(false));
+        if used && out_of_reach(k, p) {
+            bail!(
+                "objects[0].keypoints[{i}].projected_location: [{}, {}] ({:?}) lies more than {MAX_OUTSIDE_IMAGE_SIZES} image sizes outside the {}x{} image; expected pixel coordinates",
+                p.x, p.y, kp.name, k.width, k.height
+            );
+        }
+    }
+    Ok(())
 }

@@ -84,7 +84,15 @@ pub struct LiftOptions {
     /// Frames whose answer reprojects worse than `relock_px` also get the optimisation-only
     /// search from this many random starts; the lower reprojection error wins (0 = off).
     pub rescue_starts: usize,
+    /// Answers reprojecting worse than this after refinement (pixels per 640 px of width)
+    /// are refused: the frame fails with the residual in its reason, since no pose of the
+    /// robot explains those keypoints (0 = answer every frame).
+    pub max_residual_px: f64,
 }
+
+/// Observed keypoints spanning less than this (pixels per 640 px of width) are refused: no
+/// pose of the arm puts them all at one point.
+pub const MIN_EXTENT_PX: f64 = 2.0;
 
 impl Default for LiftOptions {
     fn default() -> Self {
@@ -111,6 +119,7 @@ impl Default for LiftOptions {
             relock_px: 3.0,
             opt_starts: 0,
             rescue_starts: 0,
+            max_residual_px: 50.0,
         }
     }
 }
@@ -176,6 +185,20 @@ pub struct TrackState {
     pub q: Vec<f64>,
 }
 
+impl TrackState {
+    /// What a written prediction line carries to the next frame (the pose through its
+    /// quaternion, the joints by name); None for a failed frame. Online runs follow the
+    /// line rather than the in-memory answer, so a resumed run goes on exactly as an
+    /// unbroken one.
+    pub fn from_line(robot: &RobotModel, p: &crate::data::preds::Prediction) -> Option<TrackState> {
+        if !p.ok {
+            return None;
+        }
+        let q = robot.chain.dof_names().iter().map(|n| p.joint(n)).collect::<Option<Vec<f64>>>()?;
+        Some(TrackState { pose: p.pose()?, q })
+    }
+}
+
 pub struct Lifter<'a> {
     pub robot: &'a RobotModel,
     pub models: &'a LiftModels,
@@ -207,6 +230,16 @@ impl<'a> Lifter<'a> {
         if seen < 4 {
             bail!("only {seen} keypoints observed; at least 4 are needed");
         }
+        let k = &f.intrinsics;
+        let name = |i: usize| self.robot.keypoints.points[i].names[0].as_str();
+        if let Some((i, p)) = f.uv.iter().enumerate().find_map(|(i, p)| p.filter(|p| input::out_of_reach(k, *p)).map(|p| (i, p))) {
+            bail!("keypoint {:?} at ({}, {}) px lies more than {} image sizes outside the {}x{} image: no view of the robot puts it there", name(i), p.x, p.y, input::MAX_OUTSIDE_IMAGE_SIZES, k.width, k.height);
+        }
+        let (lo, hi) = f.uv.iter().flatten().fold((DVec2::INFINITY, DVec2::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        let extent = (hi - lo).max_element();
+        if extent < k.noise_px(MIN_EXTENT_PX) {
+            bail!("the {seen} observed keypoints span {extent:.2} px (under {:.2} px): no pose of the robot puts them all at one point", k.noise_px(MIN_EXTENT_PX));
+        }
         if let Some(q) = &f.joints {
             if q.len() != self.robot.dof() || q.iter().any(|v| !v.is_finite()) {
                 bail!("known joints: expected {} finite angles, got {:?}", self.robot.dof(), q);
@@ -220,7 +253,7 @@ impl<'a> Lifter<'a> {
     pub fn lift(&self, frames: &[FrameInput], prev: &[Option<TrackState>]) -> Vec<Result<Lifted>> {
         assert_eq!(frames.len(), prev.len(), "one track state per frame");
         if self.opts.opt_starts > 0 {
-            return frames.iter().map(|f| self.check(f).and_then(|_| self.optimise_only(f, self.opts.opt_starts))).collect();
+            return frames.iter().map(|f| self.refuse_unexplained(self.check(f).and_then(|_| self.optimise_only(f, self.opts.opt_starts)), f)).collect();
         }
         let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
         // Frames that start from noise and frames that start from their previous estimate
@@ -251,7 +284,21 @@ impl<'a> Lifter<'a> {
         }
         self.relock(frames, &groups[1], &mut out);
         self.rescue(frames, &mut out);
-        out.into_iter().map(|r| r.expect("every frame answered")).collect()
+        out.into_iter().zip(frames).map(|(r, f)| self.refuse_unexplained(r.expect("every frame answered"), f)).collect()
+    }
+
+    /// An answer whose residual after refinement is far beyond any noise level is no answer.
+    fn refuse_unexplained(&self, r: Result<Lifted>, f: &FrameInput) -> Result<Lifted> {
+        let limit = f.intrinsics.noise_px(self.opts.max_residual_px);
+        match r {
+            Ok(l) if self.opts.max_residual_px > 0.0 && !(l.residual_px <= limit) => bail!(
+                "reprojection residual {:.1} px after refinement is beyond the limit of {limit:.1} px ({} px per 640 px of width; spread {:.3} m): no pose of the robot explains these keypoints",
+                l.residual_px,
+                self.opts.max_residual_px,
+                l.spread_m
+            ),
+            r => r,
+        }
     }
 
     /// Online frames whose answer reprojects worse than `relock_px` (per 640 px of width)

@@ -9,22 +9,28 @@ use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
 
-/// Per-frame ADD (metres; +inf where the frame cannot be refined) in dataset order.
+/// Per-frame ADD (metres; +inf where the frame cannot be refined) in dataset order; a frame
+/// that cannot be read or lacks its ground truth (pose, joints, metric locations) is an error.
 pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool], huber_px: f64) -> Result<Vec<(String, f64)>> {
     let ds = scan_dataset(dataset)?;
     let mut out = Vec::with_capacity(ds.len());
     let cfg = RefineConfig { huber_px, ..Default::default() };
     for (seq, fr) in ds.frames() {
+        // A frame that cannot be read, or lacks the ground truth the oracle starts from, is
+        // bad input (an error naming the file and field); one the solver cannot refine is a miss.
+        let frame = read_frame(&fr.path, units)?;
+        let pose = frame.pose().with_context(|| format!("{}: objects[0]: the oracle needs location and quaternion_xyzw", fr.path.display()))?;
+        let q = frame_joints(robot, &frame, &fr.path)?;
+        let gt = robot
+            .keypoints
+            .metric_names
+            .iter()
+            .map(|n| frame.keypoint(n).and_then(|k| k.location).with_context(|| format!("{}: objects[0].keypoints: {n:?} has no location; expected every metric keypoint's ground truth", fr.path.display())))
+            .collect::<Result<Vec<_>>>()?;
         let add = (|| -> Result<f64> {
-            let frame = read_frame(&fr.path, units)?;
-            let pose = frame.pose().with_context(|| format!("{}: objects[0]: the oracle needs location and quaternion_xyzw", fr.path.display()))?;
-            let q = frame_joints(robot, &frame, &fr.path)?;
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
             let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
             let r = refine(robot, &obs, pose, &q, None, &cfg)?;
-            let gt = robot.keypoints.metric_names.iter().map(|n| {
-                frame.keypoint(n).and_then(|k| k.location).with_context(|| format!("{}: keypoint {n:?} has no location", fr.path.display()))
-            }).collect::<Result<Vec<_>>>()?;
             Ok(crate::eval::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();
         out.push((fr.name.clone(), add.unwrap_or(f64::INFINITY)));

@@ -3,7 +3,8 @@
 
 use super::{frame_input, frame_joints, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
-use crate::data::preds::{Prediction, PredictionWriter};
+use crate::data::preds::Prediction;
+use crate::data::resume::{open_output, OutputOptions};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -19,6 +20,7 @@ pub struct DatasetRun<'a> {
     pub batch: usize,
     /// Take the joint angles from the dataset (`sim_state.joints`): only the pose is estimated.
     pub known_joints: bool,
+    pub output: OutputOptions,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -31,7 +33,8 @@ pub struct RunStats {
     pub nfe_per_frame: f64,
 }
 
-pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>) -> Prediction {
+/// The line of one frame; `timings` keeps its time per stage.
+pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>, timings: bool) -> Prediction {
     match r {
         Ok(l) => {
             let joints = robot.chain.dof_names().into_iter().zip(l.q.iter().copied()).collect();
@@ -39,7 +42,7 @@ pub fn prediction_line(robot: &RobotModel, name: &str, r: &Result<Lifted>) -> Pr
             let mut p = Prediction::from_pose(name, &l.pose, joints, kps);
             p.spread_m = Some(l.spread_m);
             p.residual_px = Some(l.residual_px);
-            p.ms = Some(l.ms.named());
+            p.ms = timings.then(|| l.ms.named());
             // An answer with a non-finite number in it is no answer (e.g. a pose that puts
             // the robot behind the camera): the frame is recorded as failed.
             match p.check_finite() {
@@ -61,11 +64,15 @@ fn read_input(robot: &RobotModel, seq: &Sequence, fr: &FrameRef, run: &DatasetRu
 }
 
 /// Lifts every frame of the dataset; lines stream into `OUT.partial` (flushed per line) and
-/// move to `OUT` when the run completes. `progress` is called once per frame.
+/// move to `OUT` when the run completes. With `output.resume`, frames a killed run already
+/// wrote are skipped: single-frame batches keep their bounds (a batch with some lines
+/// missing runs whole, only those lines are written), and online mode follows the last
+/// written line, so the result equals an unbroken run. `progress` is called once per frame.
 pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut()) -> Result<RunStats> {
     let robot = lifter.robot;
     let ds = scan_dataset(run.dataset)?;
-    let mut w = PredictionWriter::staged(run.out)?;
+    let (mut w, done) = open_output(run.out, run.output.resume)?;
+    done.check_frames(ds.frames().map(|(_, f)| f.name.as_str()))?;
     let t0 = std::time::Instant::now();
     let mut stats = RunStats { frames: ds.len(), ..Default::default() };
     let (mut id, mut sums, mut answered, mut nfe) = (0u64, StageTimes::default(), 0usize, 0usize);
@@ -73,6 +80,16 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
         let chunk = if lifter.opts.mode == Mode::Online { 1 } else { run.batch.max(1) };
         let mut state: Option<TrackState> = None;
         for frames in seq.frames.chunks(chunk) {
+            if frames.iter().all(|fr| done.contains(&fr.name)) {
+                for fr in frames {
+                    id += 1;
+                    let line: Prediction = done.get(&fr.name)?.expect("checked above");
+                    state = TrackState::from_line(robot, &line);
+                    stats.failed += !line.ok as usize;
+                    progress();
+                }
+                continue;
+            }
             let inputs: Vec<(&FrameRef, Result<FrameInput>)> = frames
                 .iter()
                 .map(|fr| {
@@ -88,20 +105,21 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
                     Ok(_) => lifted.next().expect("one result per input"),
                     Err(e) => Err(e),
                 };
-                let line = prediction_line(robot, &fr.name, &res);
+                let line = prediction_line(robot, &fr.name, &res, run.output.timings);
+                // online mode follows the written line (not the in-memory answer): a
+                // resumed run starts from exactly what an unbroken one carried
+                state = TrackState::from_line(robot, &line);
                 match (&res, line.ok) {
                     (Ok(l), true) => {
-                        state = Some(l.state());
                         answered += 1;
                         nfe += l.nfe;
                         sums += l.ms;
                     }
-                    _ => {
-                        state = None;
-                        stats.failed += 1;
-                    }
+                    _ => stats.failed += 1,
                 }
-                w.write(&line)?;
+                if !done.contains(&fr.name) {
+                    w.write(&line)?;
+                }
                 progress();
             }
         }

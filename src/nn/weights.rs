@@ -99,7 +99,12 @@ pub fn paths(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
 
 pub fn read_config<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read weights config", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a valid weights config", path.display()))
+    parse_config(&text, path)
+}
+
+/// Parses the text of a weights config; `path` names the file in errors.
+pub fn parse_config<T: DeserializeOwned>(text: &str, path: &Path) -> Result<T> {
+    serde_json::from_str(text).with_context(|| format!("{}: not a valid weights config", path.display()))
 }
 
 pub fn write_config<T: Serialize>(path: &Path, cfg: &T) -> Result<()> {
@@ -110,30 +115,107 @@ pub fn write_config<T: Serialize>(path: &Path, cfg: &T) -> Result<()> {
 
 /// Loads tensors into an already-built VarMap, checking names, shapes and dtype.
 pub fn load_into(varmap: &VarMap, path: &Path) -> Result<()> {
-    let f = path.display();
-    let bytes = std::fs::read(path).with_context(|| format!("{f}: cannot read weights"))?;
-    let loaded = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-        .map_err(|e| anyhow::anyhow!("{f}: not a valid safetensors file: {e}"))?;
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read weights", path.display()))?;
+    load_buffer_into(varmap, &bytes, path)
+}
+
+/// The tensors of a safetensors buffer; `path` names the file in errors.
+pub fn parse_safetensors(bytes: &[u8], path: &Path) -> Result<HashMap<String, Tensor>> {
+    candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid safetensors file: {e}", path.display()))
+}
+
+/// A loaded tensor must have the shape the architecture declares, dtype F32 and finite values.
+fn check_tensor(f: &str, name: &str, t: &Tensor, want: &[usize]) -> Result<()> {
+    if t.dims() != want {
+        bail!("{f}: tensor {name:?}: shape {:?}, expected {want:?} from the config", t.dims());
+    }
+    if t.dtype() != DType::F32 {
+        bail!("{f}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
+    }
+    if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|v| !v.is_finite()) {
+        bail!("{f}: tensor {name:?}: contains non-finite values");
+    }
+    Ok(())
+}
+
+/// [`load_into`] from the bytes of a safetensors file; `path` names the file in errors.
+pub fn load_buffer_into(varmap: &VarMap, bytes: &[u8], path: &Path) -> Result<()> {
+    let f = path.display().to_string();
+    let loaded = parse_safetensors(bytes, path)?;
     let data = varmap.data().lock().expect("varmap lock");
     for (name, var) in data.iter() {
         let t = loaded
             .get(name)
             .with_context(|| format!("{f}: tensor {name:?} is missing; expected shape {:?} (does the .json config match?)", var.dims()))?;
-        if t.dims() != var.dims() {
-            bail!("{f}: tensor {name:?}: shape {:?}, expected {:?} from the config", t.dims(), var.dims());
-        }
-        if t.dtype() != DType::F32 {
-            bail!("{f}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
-        }
-        if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|v| !v.is_finite()) {
-            bail!("{f}: tensor {name:?}: contains non-finite values");
-        }
+        check_tensor(&f, name, t, var.dims())?;
         var.set(t)?;
     }
     if let Some(extra) = loaded.keys().find(|k| !data.contains_key(*k)) {
         bail!("{f}: tensor {extra:?} is not part of the architecture in the config");
     }
     Ok(())
+}
+
+/// The tensors of one file, handed to a network as it asks for them (checked as
+/// [`load_buffer_into`] checks them), each request recorded.
+struct CheckedTensors {
+    file: String,
+    tensors: HashMap<String, Tensor>,
+    used: std::sync::Arc<std::sync::Mutex<Vec<(String, Tensor)>>>,
+}
+
+impl candle_nn::var_builder::SimpleBackend for CheckedTensors {
+    fn get(&self, s: candle_core::Shape, name: &str, _: candle_nn::Init, _: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        let msg = |e: anyhow::Error| candle_core::Error::Msg(format!("{e:#}"));
+        let t = self.tensors.get(name).ok_or_else(|| {
+            candle_core::Error::Msg(format!("{}: tensor {name:?} is missing; expected shape {:?} (does the .json config match?)", self.file, s.dims()))
+        })?;
+        check_tensor(&self.file, name, t, s.dims()).map_err(msg)?;
+        let t = t.to_device(dev)?;
+        let mut used = self.used.lock().expect("tensor list lock");
+        if !used.iter().any(|(n, _)| n == name) {
+            used.push((name.to_string(), t.clone()));
+        }
+        Ok(t)
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        let t = self.tensors.get(name).ok_or_else(|| candle_core::Error::Msg(format!("{}: tensor {name:?} is missing", self.file)))?;
+        t.to_device(dev)
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+}
+
+/// Builds a network (`make`) straight from the tensors of a safetensors buffer: every
+/// tensor it asks for must be there with the shape it asks for, dtype F32 and finite values,
+/// and the buffer may hold no other tensors. Nothing is initialised or allocated beyond the
+/// buffer's own tensors, so a config that asks for a huge network fails at its first
+/// tensor instead of allocating it. The VarMap holds the same tensors (for GPU uploads).
+pub fn build_from_buffer<T>(bytes: &[u8], path: &Path, device: &Device, make: impl FnOnce(candle_nn::VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
+    let f = path.display().to_string();
+    let tensors = parse_safetensors(bytes, path)?;
+    let names: Vec<String> = tensors.keys().cloned().collect();
+    let used = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let backend = CheckedTensors { file: f.clone(), tensors, used: used.clone() };
+    let vb = candle_nn::VarBuilder::from_backend(Box::new(backend), DType::F32, device.clone());
+    // The backend's messages already name the file and tensor.
+    let net = make(vb).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let used = std::mem::take(&mut *used.lock().expect("tensor list lock"));
+    if let Some(extra) = names.iter().find(|n| !used.iter().any(|(u, _)| u == *n)) {
+        bail!("{f}: tensor {extra:?} is not part of the architecture in the config");
+    }
+    let varmap = VarMap::new();
+    {
+        let mut data = varmap.data().lock().expect("varmap lock");
+        for (name, t) in used {
+            data.insert(name, candle_core::Var::from_tensor(&t)?);
+        }
+    }
+    Ok((net, varmap))
 }
 
 /// Saves tensors atomically.
@@ -157,4 +239,93 @@ pub fn inference_vb(varmap: &VarMap, device: &Device) -> candle_nn::VarBuilder<'
 
 pub fn varmap_tensors(varmap: &VarMap) -> HashMap<String, Tensor> {
     varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
+}
+
+/// A weights config of any kind, as its `kind` field names it.
+#[derive(Debug, Clone)]
+pub enum AnyConfig {
+    Lift(LiftConfig),
+    Angles(AngleConfig),
+    Detector(DetectorConfig),
+    Regress(RegressConfig),
+}
+
+/// Largest width, point count, block count or group count a config may ask for: far above
+/// any real network, and it keeps the size arithmetic of the constructors from overflowing.
+pub const MAX_ARCH: usize = 1 << 16;
+
+fn check_sizes(path: &Path, sizes: &[(&str, usize)]) -> Result<()> {
+    for &(field, v) in sizes {
+        if v > MAX_ARCH {
+            bail!("{}: {field} = {v}: expected at most {MAX_ARCH}", path.display());
+        }
+    }
+    Ok(())
+}
+
+fn check_point_names(path: &Path, names: &[Vec<String>], arch_points: usize) -> Result<()> {
+    if names.len() != arch_points || names.iter().any(|n| n.is_empty()) {
+        bail!("{}: points: {} entries, arch.points {arch_points}; expected one non-empty name list per model point", path.display(), names.len());
+    }
+    Ok(())
+}
+
+/// Checks a weights config (its text) against its tensors (the bytes of the safetensors
+/// file), without touching disk: the config must parse as the kind it names, describe a
+/// buildable network, and every tensor of that network must be in the buffer with the right
+/// shape, dtype F32 and finite values, with no tensor left over. The paths name the files
+/// in errors.
+pub fn check_weights(config_text: &str, config_path: &Path, weights: &[u8], weights_path: &Path) -> Result<AnyConfig> {
+    #[derive(Deserialize)]
+    struct Kind {
+        kind: String,
+    }
+    let p = config_path;
+    let kind: Kind = parse_config(config_text, p)?;
+    let dev = Device::Cpu;
+    match kind.kind.as_str() {
+        "lift" => {
+            let cfg: LiftConfig = parse_config(config_text, p)?;
+            let a = &cfg.arch;
+            check_sizes(p, &[("arch.points", a.points), ("arch.hidden", a.hidden), ("arch.time_dim", a.time_dim), ("arch.blocks", a.blocks), ("arch.groups", a.groups)])?;
+            check_point_names(p, &cfg.points, a.points)?;
+            if a.groups == 0 || a.hidden % a.groups != 0 {
+                bail!("{}: arch.groups = {}: expected a divisor of arch.hidden = {}", p.display(), a.groups, a.hidden);
+            }
+            build_from_buffer(weights, weights_path, &dev, |vb| super::score::ScoreNet::new(a, vb))?;
+            Ok(AnyConfig::Lift(cfg))
+        }
+        "angles" => {
+            let cfg: AngleConfig = parse_config(config_text, p)?;
+            let a = &cfg.arch;
+            check_sizes(p, &[("arch.points", a.points), ("arch.dof", a.dof), ("arch.hidden (layers)", a.hidden.len())])?;
+            for (i, &h) in a.hidden.iter().enumerate() {
+                check_sizes(p, &[(&format!("arch.hidden[{i}]"), h)])?;
+            }
+            check_point_names(p, &cfg.points, a.points)?;
+            if cfg.joints.len() != a.dof {
+                bail!("{}: joints: {} names, arch.dof {}; expected one name per joint", p.display(), cfg.joints.len(), a.dof);
+            }
+            build_from_buffer(weights, weights_path, &dev, |vb| super::angles::AngleNet::new(a, vb))?;
+            Ok(AnyConfig::Angles(cfg))
+        }
+        "detector" => {
+            let cfg: DetectorConfig = parse_config(config_text, p)?;
+            let a = &cfg.arch;
+            check_sizes(p, &[("arch.input", a.input), ("arch.stem", a.stem), ("arch.widths[0]", a.widths[0]), ("arch.widths[1]", a.widths[1]), ("arch.widths[2]", a.widths[2]), ("arch.keypoints", a.keypoints), ("arch.head", a.head)])?;
+            a.check().with_context(|| p.display().to_string())?;
+            check_point_names(p, &cfg.points, a.keypoints)?;
+            build_from_buffer(weights, weights_path, &dev, |vb| super::detector::DetectorNet::new(a, vb))?;
+            Ok(AnyConfig::Detector(cfg))
+        }
+        "regress" => {
+            let cfg: RegressConfig = parse_config(config_text, p)?;
+            let a = &cfg.arch;
+            check_sizes(p, &[("arch.points", a.points), ("arch.hidden", a.hidden), ("arch.blocks", a.blocks)])?;
+            check_point_names(p, &cfg.points, a.points)?;
+            build_from_buffer(weights, weights_path, &dev, |vb| super::regress::RegressNet::new(a, vb))?;
+            Ok(AnyConfig::Regress(cfg))
+        }
+        other => bail!("{}: kind {other:?}: expected \"lift\", \"angles\", \"detector\" or \"regress\"", p.display()),
+    }
 }

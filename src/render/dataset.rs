@@ -187,6 +187,7 @@ pub fn write_rgb_dataset(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetS
                 let len = left.min(spec.seq_len);
                 left -= len;
                 let dir = sequence_dir(out, s);
+                crate::util::remove_stale_temps(&dir); // what a killed run was writing
                 let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();
                 if files.iter().all(complete) && dir.join(CAMERA_SETTINGS).is_file() {
                     report.skipped += len;

@@ -80,7 +80,7 @@ impl RobotGeometry {
         let mut files: HashMap<std::path::PathBuf, Vec<MeshPart>> = HashMap::new();
         let mut has_visual = vec![false; chain.links.len()];
         for (vi, v) in chain.visuals.iter().enumerate() {
-            let what = format!("link {:?} visual {vi}", chain.links[v.link]);
+            let what = format!("robot {}: link {:?} visual {vi}", robot.dir.display(), chain.links[v.link]);
             let part = visual_mesh(v, &mut files).with_context(|| what.clone())?;
             if part.triangles() == 0 {
                 bail!("{what}: the geometry has no triangles");
@@ -137,9 +137,16 @@ struct MeshPart {
 }
 
 fn load_file(path: &Path) -> Result<Vec<MeshPart>> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the mesh", path.display()))?;
+    parse_mesh(&bytes, path)
+}
+
+/// The parts of one mesh file from its bytes; the format comes from `path`'s extension
+/// (`.dae`, `.stl`, `.obj`; an OBJ's material files are read beside `path`).
+fn parse_mesh(bytes: &[u8], path: &Path) -> Result<Vec<MeshPart>> {
     let loader = mesh_loader::Loader::default();
     // mesh-loader panics on some malformed files; a bad mesh must be an error, not a crash.
-    let scene = std::panic::catch_unwind(|| loader.load(path))
+    let scene = std::panic::catch_unwind(|| loader.load_from_slice(bytes, path))
         .map_err(|_| anyhow::anyhow!("{}: the mesh loader crashed on this file (malformed mesh?)", path.display()))?
         .with_context(|| format!("{}: cannot load the mesh (expected COLLADA .dae, STL or OBJ)", path.display()))?;
     let mut parts = Vec::new();
@@ -160,6 +167,18 @@ fn load_file(path: &Path) -> Result<Vec<MeshPart>> {
         });
     }
     Ok(parts)
+}
+
+/// One mesh file's triangles in the file's frame (no origin, unit scale, slot 0), converted
+/// as [`RobotGeometry::load`] converts a visual's mesh; `path` picks the format by its
+/// extension (`.dae`, `.stl`, `.obj`) and names the file in errors.
+pub fn mesh_from_bytes(bytes: &[u8], path: &Path) -> Result<TriMesh> {
+    let parts = parse_mesh(bytes, path)?;
+    let mesh = transform_parts(&parts, &DAffine3::IDENTITY, None, 0);
+    if mesh.triangles() == 0 {
+        bail!("{}: the mesh has no triangles", path.display());
+    }
+    Ok(mesh)
 }
 
 fn to_f32(v: DVec3) -> [f32; 3] {

@@ -159,7 +159,7 @@ impl Randomiser {
     pub fn background<R: Rng>(&self, w: u32, h: u32, rng: &mut R) -> Result<RgbImage> {
         if !self.backgrounds.is_empty() && rng.random_bool(self.cfg.folder_prob.clamp(0.0, 1.0)) {
             let p = &self.backgrounds[rng.random_range(0..self.backgrounds.len())];
-            let img = image::open(p).with_context(|| format!("{}: cannot read the background image", p.display()))?.to_rgb8();
+            let img = crate::util::read_rgb(p).context("cannot read the background image")?;
             return Ok(random_crop(&img, w, h, rng));
         }
         Ok(procedural_background(w, h, rng))

@@ -75,7 +75,7 @@ pub fn contact_sheet(dir: &std::path::Path, n: usize, cols: u32, tile_w: u32) ->
     for i in 0..n {
         let (seq, fr) = frames[i * frames.len() / n];
         let img_path = image_path(fr).with_context(|| format!("{}: no image beside the frame", fr.path.display()))?;
-        let mut img = image::open(&img_path).with_context(|| format!("{}: cannot read the image", img_path.display()))?.to_rgb8();
+        let mut img = crate::util::read_rgb(&img_path)?;
         let frame = read_frame(&fr.path, LengthUnit::M)?;
         let markers: Vec<Marker> = frame
             .keypoints
@@ -96,13 +96,13 @@ pub fn contact_sheet(dir: &std::path::Path, n: usize, cols: u32, tile_w: u32) ->
 /// Image files tiled as they are, `cols` per row, tiles `tile_w` px wide (the first image's
 /// aspect ratio).
 pub fn contact_sheet_of(files: &[std::path::PathBuf], cols: u32, tile_w: u32) -> anyhow::Result<RgbImage> {
-    use anyhow::{bail, Context};
+    use anyhow::bail;
     if files.is_empty() || cols == 0 || tile_w < 8 {
         bail!("contact sheet: expected at least one image, cols >= 1 and a tile width >= 8 px");
     }
     let images = files
         .iter()
-        .map(|p| image::open(p).map(|i| i.to_rgb8()).with_context(|| format!("{}: cannot read the image", p.display())))
+        .map(|p| crate::util::read_rgb(p))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let tile_h = ((tile_w as f64 * images[0].height() as f64 / images[0].width() as f64).round() as u32).max(1);
     Ok(tile(&images, cols, tile_w, tile_h))

@@ -1,7 +1,8 @@
 //! Training the keypoint detector on rendered crops: heatmap MSE (summed over pixels,
-//! averaged over keypoints) plus binary cross-entropy on the robot mask.
+//! averaged over keypoints, the peaks weighted up), binary cross-entropy on the robot mask
+//! and a soft-argmax L1 on the coordinates.
 
-use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch, HEAT_SIGMA};
+use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch};
 use super::loop_::{train, TrainOptions};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig};
@@ -16,13 +17,31 @@ pub struct DetectorTraining {
     /// DREAM folders of crops (`robokeygen synth --crop SIZE`).
     pub data: Vec<PathBuf>,
     pub augment: DetectorAugment,
-    /// Weight of the mask loss.
-    pub mask_weight: f64,
-    /// Weight of the soft-argmax coordinate loss (L1, heatmap pixels); 0: heatmaps only.
-    pub coord_weight: f64,
+    pub loss: DetectorLoss,
     /// Start from these weights (`detector.safetensors` of an earlier run) instead of at random.
     pub init: Option<PathBuf>,
     pub opts: TrainOptions,
+}
+
+/// The terms of the training loss and the heatmap target.
+#[derive(Clone, Debug)]
+pub struct DetectorLoss {
+    /// Target Gaussian sigma, heatmap pixels.
+    pub heat_sigma: f64,
+    /// Extra weight of heatmap pixels where the target exceeds 0.1: w = 1 + peak_weight.
+    /// Sparse peaks are a few pixels of each map; unweighted, predicting ~0 everywhere is
+    /// a deep local minimum (the faint blobs of the first runs).
+    pub peak_weight: f64,
+    /// Weight of the mask BCE.
+    pub mask_weight: f64,
+    /// Weight of the soft-argmax coordinate loss (L1, heatmap pixels); 0: heatmaps only.
+    pub coord_weight: f64,
+}
+
+impl Default for DetectorLoss {
+    fn default() -> Self {
+        DetectorLoss { heat_sigma: 1.5, peak_weight: 0.0, mask_weight: 0.5, coord_weight: 0.0 }
+    }
 }
 
 /// Soft-argmax of (B, K, H, H) maps: the mean (x, y) under weights relu(h)^3, (B, K, 2).
@@ -40,12 +59,17 @@ pub fn soft_argmax(heat: &Tensor) -> candle_core::Result<Tensor> {
     wts.matmul(&grid)?.broadcast_div(&total)?.reshape((b, k, 2))
 }
 
-/// The loss of one batch: heatmap MSE (summed over pixels, averaged over maps), mask BCE,
-/// and the soft-argmax L1 on keypoints that lie on the map.
-pub fn detector_loss(out: &Tensor, t: &BatchTensors, keypoints: usize, mask_weight: f64, coord_weight: f64) -> candle_core::Result<Tensor> {
+/// The loss of one batch: heatmap MSE (summed over pixels, averaged over maps, peaks
+/// weighted), mask BCE, and the soft-argmax L1 on keypoints that lie on the map.
+pub fn detector_loss(out: &Tensor, t: &BatchTensors, keypoints: usize, w: &DetectorLoss) -> candle_core::Result<Tensor> {
+    let (mask_weight, coord_weight) = (w.mask_weight, w.coord_weight);
     let pred_heat = out.narrow(1, 0, keypoints)?;
     let logit = out.narrow(1, keypoints, 1)?;
-    let l_heat = (&pred_heat - &t.heat)?.sqr()?.sum(D::Minus1)?.sum(D::Minus1)?.mean_all()?;
+    let mut sq = (&pred_heat - &t.heat)?.sqr()?;
+    if w.peak_weight > 0.0 {
+        sq = (&sq * ((t.heat.ge(0.1)?.to_dtype(DType::F32)? * w.peak_weight)? + 1.0)?)?;
+    }
+    let l_heat = sq.sum(D::Minus1)?.sum(D::Minus1)?.mean_all()?;
     // BCE with logits, stable: max(z, 0) - z y + ln(1 + exp(-|z|))
     let bce = ((logit.relu()? - (&logit * &t.mask)?)? + (logit.abs()?.neg()?.exp()? + 1.0)?.log()?)?.mean_all()?;
     let mut loss = (l_heat + (bce * mask_weight)?)?;
@@ -100,15 +124,15 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     }
     let (b, k) = (t.opts.batch, t.arch.keypoints);
     let outcome = train(&varmap, "detector", &t.opts, |_, rng| {
-        let bt = BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, b, rng)?, &t.arch, b, &dev)?;
-        Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, t.mask_weight, t.coord_weight)?)
+        let bt = BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?;
+        Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?)
     })?;
     let cfg = DetectorConfig {
         kind: "detector".into(),
         points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
         arch: t.arch.clone(),
         prior_sigma: prior_sigma(t.arch.input),
-        heat_sigma: HEAT_SIGMA,
+        heat_sigma: t.loss.heat_sigma,
         training: outcome.record,
     };
     let (pj, ps) = paths(out_dir, "detector");

@@ -41,7 +41,7 @@ pub fn load_crops(robot: &RobotModel, root: &Path) -> Result<Vec<CropSample>> {
             let frame = read_frame(&f.path, LengthUnit::M)?;
             let input = frame_input(robot, &k, &frame, &all, 0).with_context(|| f.path.display().to_string())?;
             let img_path = image_path(f).with_context(|| format!("{}: no image beside the frame", f.path.display()))?;
-            let rgb = image::open(&img_path).with_context(|| format!("{}: cannot read the image", img_path.display()))?.to_rgb8();
+            let rgb = crate::util::read_rgb(&img_path)?;
             let mask_path = f.path.with_extension("mask.png");
             let mask = image::open(&mask_path).with_context(|| format!("{}: cannot read the mask", mask_path.display()))?.to_luma16();
             if rgb.dimensions() != (k.width, k.height) || mask.dimensions() != (k.width, k.height) {
@@ -97,9 +97,6 @@ pub fn prior_sigma(input: usize) -> f64 {
     8.0 * input as f64 / 384.0
 }
 
-/// Heatmap target sigma, heatmap pixels.
-pub const HEAT_SIGMA: f64 = 1.5;
-
 
 /// One training batch, row-major.
 pub struct DetectorBatch {
@@ -115,8 +112,8 @@ pub struct DetectorBatch {
     pub valid: Vec<f32>,
 }
 
-/// One batch of `b` samples.
-pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, b: usize, rng: &mut R) -> Result<DetectorBatch> {
+/// One batch of `b` samples; Gaussian targets of `heat_sigma` heatmap pixels.
+pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, heat_sigma: f64, b: usize, rng: &mut R) -> Result<DetectorBatch> {
     let (s, h, k) = (cfg.input as u32, cfg.heat_size(), cfg.keypoints);
     let stride = DetectorNetConfig::STRIDE;
     let (mut x, mut heat, mut mask) = (Vec::new(), vec![0f32; b * k * h * h], Vec::with_capacity(b * h * h));
@@ -172,7 +169,7 @@ pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug:
         for (j, p) in pts.iter().enumerate() {
             let o = (bi * k + j) * h * h;
             let q = crop_to_heat(*p, stride);
-            draw_gaussian(&mut heat[o..o + h * h], h, q, HEAT_SIGMA);
+            draw_gaussian(&mut heat[o..o + h * h], h, q, heat_sigma);
             if q.is_finite() && q.min_element() >= -0.5 && q.max_element() <= h as f64 - 0.5 {
                 valid[bi * k + j] = 1.0;
                 coords[(bi * k + j) * 2] = q.x as f32;

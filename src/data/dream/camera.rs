@@ -24,8 +24,17 @@ fn read_size(c: &Ctx, v: &Value, at: &str) -> Result<(u32, u32)> {
 /// wins. `hfov` is not read (fx and the width define it). A non-zero skew `s` is an error:
 /// no stage models skew.
 pub fn read_camera_settings(path: &Path) -> Result<Intrinsics> {
+    camera_settings_from_json(read_json(path)?, path)
+}
+
+/// Parses the text of a `_camera_settings.json` as [`read_camera_settings`] reads it; `path`
+/// names the file in errors.
+pub fn parse_camera_settings(text: &str, path: &Path) -> Result<Intrinsics> {
+    camera_settings_from_json(super::frame::parse_json(text, path)?, path)
+}
+
+fn camera_settings_from_json(root: Value, path: &Path) -> Result<Intrinsics> {
     let c = Ctx { file: path };
-    let root = read_json(path)?;
     c.object(&root, "(top level)")?;
     let list = c.field(&root, "", "camera_settings", "an array with one camera")?;
     let list = c.array(list, "camera_settings")?;

@@ -1,0 +1,3 @@
+image_width: 64
+image_height: 64
+camera_name: cam
