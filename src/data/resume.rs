@@ -71,6 +71,17 @@ impl Done {
     }
 }
 
+/// A batch run stops on device loss (every later frame would fail too, and failed lines
+/// would be skipped on resume): the error says where the lines written so far are.
+pub fn stop_on_device_loss<T>(r: &Result<T>, out: &Path) -> Result<()> {
+    match r {
+        Err(e) if crate::gpu::is_device_lost(e) => {
+            Err(anyhow::anyhow!("{e:#}").context(format!("the run stopped; the lines written so far are kept in {}: rerun with --resume on a working device", partial_path(out).display())))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// `OUT.partial`, where a run's lines stream before the finished file moves to `OUT`.
 pub fn partial_path(out: &Path) -> PathBuf {
     PathBuf::from(format!("{}.partial", out.display()))

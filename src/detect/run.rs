@@ -5,7 +5,7 @@
 use super::{DetectTracker, Detection, Detector};
 use crate::data::dream::{image_path, read_frame, scan_dataset, write_frame, DreamFrame, LengthUnit, CAMERA_SETTINGS};
 use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
-use crate::data::resume::{open_output, OutputOptions};
+use crate::data::resume::{open_output, stop_on_device_loss, OutputOptions};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -112,6 +112,7 @@ pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, 
                 continue;
             }
             let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
+            stop_on_device_loss(&d, run.out)?;
             let mut line = keypoint_line(robot, &fr.name, &d, run.output.timings);
             if let (Ok(det), Some(dir)) = (&d, &dream_dir) {
                 // a frame file that cannot be copied fails that frame, not the run

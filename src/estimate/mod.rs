@@ -72,6 +72,8 @@ pub struct Estimator {
     pub models: LiftModels,
     /// Lifting options for single frames; the tracker uses the same with `Mode::Online`.
     pub opts: LiftOptions,
+    /// The device both stages run on (None: the CPU).
+    gpu: Option<std::sync::Arc<crate::gpu::GpuContext>>,
 }
 
 impl Estimator {
@@ -81,8 +83,14 @@ impl Estimator {
         // one device for both stages
         let ctx = crate::lift::models::gpu_context(backend)?;
         let detector = Detector::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the detector", weights_dir.display()))?;
-        let models = LiftModels::load_on_context(weights_dir, &robot, ctx).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
-        Ok(Estimator { robot, detector, models, opts: LiftOptions::default() })
+        let models = LiftModels::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
+        Ok(Estimator { robot, detector, models, opts: LiftOptions::default(), gpu: ctx })
+    }
+
+    /// The GPU both stages run on, when the GPU backend was chosen. After device loss every
+    /// call fails with [`crate::gpu::DEVICE_LOST`] in its error: load a new Estimator.
+    pub fn gpu_context(&self) -> Option<&std::sync::Arc<crate::gpu::GpuContext>> {
+        self.gpu.as_ref()
     }
 
     /// A frame on its own.

@@ -9,7 +9,7 @@ use super::{Estimate, Estimator, Frame};
 use crate::camera::Intrinsics;
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::Prediction;
-use crate::data::resume::{open_output, OutputOptions};
+use crate::data::resume::{open_output, stop_on_device_loss, OutputOptions};
 use crate::lift::input::frame_joints;
 use crate::robot::RobotModel;
 use anyhow::{bail, Context, Result};
@@ -145,6 +145,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
             EstimateMode::Single => est.estimate(f),
             EstimateMode::Online => tracker.estimate(f),
         });
+        stop_on_device_loss(&r, run.out)?;
         let line = estimate_line(&est.robot, &it.name, &r, run.output.timings);
         if run.mode == EstimateMode::Online {
             tracker.follow(&line);

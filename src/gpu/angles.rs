@@ -128,7 +128,8 @@ impl GpuAngleNet {
             if plans.len() >= MAX_PLANS {
                 plans.clear();
             }
-            plans.insert(rows, self.plan(rows)?);
+            let plan = self.plan(rows).and_then(|p| self.ctx.check("allocating the angle network's buffers").map(|_| p));
+            plans.insert(rows, plan.with_context(|| format!("GPU angle network: buffers for a batch of {rows} rows: use a smaller --batch or --k"))?);
         }
         let plan = &plans[&rows];
         let ctx = &self.ctx;

@@ -472,7 +472,8 @@ impl GpuDetector {
             if plans.len() >= MAX_PLANS {
                 plans.clear();
             }
-            let plan = self.plan(batch).with_context(|| format!("detector: making the plan for batch {batch}"))?;
+            let plan = self.plan(batch).and_then(|p| self.ctx.check("allocating the detector's buffers").map(|_| p));
+            let plan = plan.with_context(|| format!("GPU detector: buffers for a batch of {batch} crops: use a smaller batch"))?;
             plans.insert(batch, plan);
         }
         let plan = &plans[&batch];

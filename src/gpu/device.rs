@@ -268,7 +268,7 @@ impl GpuContext {
             let _ = self.device.poll(wgpu::PollType::Poll);
         }
         if let Some(l) = self.lost.lock().unwrap_or_else(|e| e.into_inner()).clone() {
-            bail!("GPU device {} was lost while {doing} ({l}); make a new GpuContext to go on", self.info.name);
+            bail!("{DEVICE_LOST}: {} was lost while {doing} ({l}); make a new GpuContext (a new Estimator) to go on", self.info.name);
         }
         let mut errs = self.errors.lock().unwrap_or_else(|e| e.into_inner());
         if !errs.is_empty() {
@@ -277,6 +277,16 @@ impl GpuContext {
             bail!("GPU error while {doing} on {}: {all}", self.info.name);
         }
         Ok(())
+    }
+
+    /// The error for a failed wait or mapping: device loss when the device is gone (a
+    /// pending loss callback gets its chance first), else `what`.
+    fn failure(&self, doing: &str, what: String) -> anyhow::Error {
+        let _ = self.device.poll(wgpu::PollType::Poll);
+        match self.check(doing) {
+            Err(e) if self.is_lost() => e,
+            _ => anyhow::anyhow!("{what}"),
+        }
     }
 
     /// Whether the device was lost (every later call fails).
@@ -347,7 +357,7 @@ impl GpuContext {
     pub fn submit_wait(&self, encoder: wgpu::CommandEncoder, doing: &str) -> Result<()> {
         self.check(doing)?;
         self.queue.submit([encoder.finish()]);
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while {doing}: {e:?}"))?;
+        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| self.failure(doing, format!("GPU wait failed while {doing}: {e:?}")))?;
         self.check(doing)
     }
 }
@@ -392,7 +402,7 @@ impl Readback {
         // lavapipe): poll again until it has fired, within a deadline.
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
         let result = loop {
-            ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| anyhow::anyhow!("GPU wait failed while reading back: {e:?}"))?;
+            ctx.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| ctx.failure("reading results back", format!("GPU wait failed while reading back: {e:?}")))?;
             ctx.check("reading results back")?;
             if let Some(r) = done.lock().unwrap_or_else(|e| e.into_inner()).take() {
                 break r;
@@ -403,7 +413,7 @@ impl Readback {
             std::thread::sleep(std::time::Duration::from_millis(1));
         };
         if let Err(e) = result {
-            bail!("GPU read-back failed: {e}");
+            return Err(ctx.failure("reading results back", format!("GPU read-back failed: {e}")));
         }
         let out = {
             let view = slice.get_mapped_range().map_err(|e| anyhow::anyhow!("GPU read-back: cannot map: {e:?}"))?;
@@ -412,6 +422,16 @@ impl Readback {
         self.staging.unmap();
         Ok(out)
     }
+}
+
+/// Words every device-loss error carries, so that a batch run can tell loss (stop, keep
+/// the lines written, resume on a working device) from one frame's failure (record it, go
+/// on), whatever context was wrapped around the error on its way up.
+pub const DEVICE_LOST: &str = "GPU device lost";
+
+/// Whether `e` (or an error it wraps) is device loss.
+pub fn is_device_lost(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.to_string().contains(DEVICE_LOST))
 }
 
 /// For tests and benches: a context, or None with a printed reason when no adapter fits;

@@ -9,7 +9,7 @@ use super::score::{GpuScoreNet, NetPlan};
 use crate::diffusion::{DdimConfig, VpSchedule};
 use crate::nn::cond::COND_PER_POINT;
 use crate::nn::weights::{paths, read_config, LiftConfig};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -104,7 +104,8 @@ impl GpuSampler {
             if plans.len() >= MAX_PLANS {
                 plans.clear();
             }
-            plans.insert(key, self.plan(f, k, cfg.steps)?);
+            let plan = self.plan(f, k, cfg.steps).and_then(|p| ctx.check("allocating the sampler's buffers").map(|_| p));
+            plans.insert(key, plan.with_context(|| format!("GPU sampler: buffers for a batch of {f} frames x {k} candidates ({} rows): use a smaller --batch or --k", f * k))?);
         }
         let plan = &plans[&key];
 

@@ -233,7 +233,7 @@ impl<'a> Lifter<'a> {
         let k = &f.intrinsics;
         let name = |i: usize| self.robot.keypoints.points[i].names[0].as_str();
         if let Some((i, p)) = f.uv.iter().enumerate().find_map(|(i, p)| p.filter(|p| input::out_of_reach(k, *p)).map(|p| (i, p))) {
-            bail!("keypoint {:?} at ({}, {}) px lies more than {} image sizes outside the {}x{} image: no view of the robot puts it there", name(i), p.x, p.y, input::MAX_OUTSIDE_IMAGE_SIZES, k.width, k.height);
+            bail!("keypoint {:?} at ({:e}, {:e}) px lies more than {} image sizes outside the {}x{} image: no view of the robot puts it there", name(i), p.x, p.y, input::MAX_OUTSIDE_IMAGE_SIZES, k.width, k.height);
         }
         let (lo, hi) = f.uv.iter().flatten().fold((DVec2::INFINITY, DVec2::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
         let extent = (hi - lo).max_element();

@@ -4,7 +4,7 @@
 use super::{frame_input, frame_joints, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
 use crate::data::preds::Prediction;
-use crate::data::resume::{open_output, OutputOptions};
+use crate::data::resume::{open_output, stop_on_device_loss, OutputOptions};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -105,6 +105,7 @@ pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut(
                     Ok(_) => lifted.next().expect("one result per input"),
                     Err(e) => Err(e),
                 };
+                stop_on_device_loss(&res, run.out)?;
                 let line = prediction_line(robot, &fr.name, &res, run.output.timings);
                 // online mode follows the written line (not the in-memory answer): a
                 // resumed run starts from exactly what an unbroken one carried

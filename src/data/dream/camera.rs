@@ -30,7 +30,7 @@ pub fn read_camera_settings(path: &Path) -> Result<Intrinsics> {
 /// Parses the text of a `_camera_settings.json` as [`read_camera_settings`] reads it; `path`
 /// names the file in errors.
 pub fn parse_camera_settings(text: &str, path: &Path) -> Result<Intrinsics> {
-    camera_settings_from_json(super::frame::parse_json(text, path)?, path)
+    camera_settings_from_json(parse_text(text, path)?, path)
 }
 
 fn camera_settings_from_json(root: Value, path: &Path) -> Result<Intrinsics> {

@@ -3,7 +3,7 @@
 use super::json::*;
 use super::{LengthUnit, R_UE};
 use crate::util::write_atomic;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use glam::{DAffine3, DMat3, DQuat, DVec2, DVec3};
 use serde::ser::{SerializeMap, Serializer};
 use serde::Serialize;
@@ -66,16 +66,10 @@ pub fn read_frame(path: &Path, unit: LengthUnit) -> Result<DreamFrame> {
     frame_from_json(read_json(path)?, path, unit)
 }
 
-/// The text of a JSON file, with `read_json`'s message, so that both entry points report a
-/// bad file alike.
-pub(super) fn parse_json(text: &str, path: &Path) -> Result<Value> {
-    serde_json::from_str(text).with_context(|| format!("{}: not valid JSON (NaN and Infinity are not JSON numbers)", path.display()))
-}
-
 /// Parses the text of one frame file as [`read_frame`] reads it; `path` names the file in
 /// errors, `unit` is the unit of its `location` fields.
 pub fn parse_frame(text: &str, path: &Path, unit: LengthUnit) -> Result<DreamFrame> {
-    frame_from_json(parse_json(text, path)?, path, unit)
+    frame_from_json(parse_text(text, path)?, path, unit)
 }
 
 fn frame_from_json(root: Value, path: &Path, unit: LengthUnit) -> Result<DreamFrame> {
