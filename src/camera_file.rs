@@ -61,7 +61,7 @@ pub fn parse_camera_file(text: &str, path: &Path) -> Result<Intrinsics> {
         let c: RosCameraInfo = serde_yaml_ng::from_str(text).with_context(|| format!("{f}: not a ROS camera_info YAML (image_width, image_height, camera_matrix)"))?;
         from_ros(c, &f)?
     } else {
-        let k: Intrinsics = serde_json::from_str(text).with_context(|| format!("{f}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)"))?;
+        let k: Intrinsics = crate::data::fields::from_json(text).with_context(|| format!("{f}: expected a JSON object with fx, fy, cx, cy (numbers), width, height (whole numbers)"))?;
         k.validate(&f)?;
         k
     };

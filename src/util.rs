@@ -48,6 +48,9 @@ pub const MAX_IMAGE_ALLOC: u64 = 1 << 30;
 /// [`MAX_IMAGE_ALLOC`]; `path` names the file in errors.
 pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<image::RgbImage> {
     let f = path.display();
+    if bytes.is_empty() {
+        anyhow::bail!("{f}: the file is empty (0 bytes); expected a PNG or JPEG image");
+    }
     let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .with_context(|| format!("{f}: cannot read the image"))?;
@@ -60,7 +63,9 @@ pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<image::RgbImage> {
     limits.max_alloc = Some(MAX_IMAGE_ALLOC);
     reader.limits(limits);
     let img = reader.decode().with_context(|| format!("{f}: cannot decode the image"))?;
-    Ok(img.to_rgb8())
+    // into_rgb8: no second buffer when the file is RGB8 already (the decode limit does not
+    // count the conversion, which adds at most width x height x 3 bytes).
+    Ok(img.into_rgb8())
 }
 
 /// Reads and decodes an image file to RGB as [`decode_rgb`] does.

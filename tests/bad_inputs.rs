@@ -8,9 +8,8 @@
 //! `OUT.partial`). Inputs that cannot be committed as text (empty folders, weights with a
 //! wrong tensor) are made at test time in a temp folder.
 //!
-//! A case whose message needs a fix in a file being edited elsewhere carries a
-//! `// NEEDS FIX in FILE: ...` note; only its message fragment is non-fatal (printed as a
-//! list at the end), its exit code and no-panic checks stay fatal.
+//! Some cases also check that the message names the JSON field of a mistyped value (the
+//! `*_fields` tables): serde alone reports only a line and column.
 
 use candle_core::{DType, Device, Tensor};
 use serde_json::Value;
@@ -106,11 +105,11 @@ impl Fail {
     }
 }
 
-/// Collected results: fatal problems, and fragments waiting for a fix elsewhere.
+/// Collected results: problems, and messages that do not name their field.
 #[derive(Default)]
 struct Report {
     problems: Vec<String>,
-    needs_fix: Vec<String>,
+    unnamed: Vec<String>,
     runs: usize,
 }
 
@@ -143,7 +142,7 @@ impl Report {
         }
         for w in &c.wish {
             if !o.stderr.contains(w.fragment) {
-                self.needs_fix.push(format!("{}: stderr lacks {:?} ({})\n    stderr: {}", c.what, w.fragment, w.note, o.stderr.trim()));
+                self.unnamed.push(format!("{}: stderr lacks {:?} ({})\n    stderr: {}", c.what, w.fragment, w.note, o.stderr.trim()));
             }
         }
         for p in &c.outputs {
@@ -311,14 +310,12 @@ const CAMERA_FILES: &[(&str, &[&str])] = &[
 ];
 
 /// JSON camera files whose serde message does not name the field.
-fn camera_file_wish(file: &str) -> Option<(&'static str, &'static str)> {
-    // NEEDS FIX in src/camera_file.rs: read JSON camera files through a serde_json::Value and
-    // check each of fx, fy, cx, cy, width, height by name, so that these errors name the field.
+fn camera_file_fields(file: &str) -> Option<(&'static str, &'static str)> {
     match file {
-        "fx_string.json" => Some(("fx: expected", "NEEDS FIX in src/camera_file.rs: name the field of a mistyped value")),
-        "nan.json" => Some(("NaN", "NEEDS FIX in src/camera_file.rs: say that NaN is not JSON, name field cx")),
-        "overflow.json" => Some(("fx:", "NEEDS FIX in src/camera_file.rs: name the field whose number overflows")),
-        "negative_height.json" => Some(("height:", "NEEDS FIX in src/camera_file.rs: name the field")),
+        "fx_string.json" => Some(("field `fx`", "name the field of a mistyped value")),
+        "nan.json" => Some(("NaN", "say that NaN is not JSON, name field cx")),
+        "overflow.json" => Some(("field `fx`", "name the field whose number overflows")),
+        "negative_height.json" => Some(("field `height`", "name the field")),
         _ => None,
     }
 }
@@ -349,12 +346,10 @@ const KEYPOINT_FILES: &[(&str, &[&str])] = &[
 ];
 
 /// Keypoint-line errors whose serde message does not name the field.
-fn keypoint_file_wish(file: &str) -> Option<(&'static str, &'static str)> {
-    // NEEDS FIX in src/data/keypoints2d.rs: parse each line as a serde_json::Value first and
-    // check `keypoints.NAME.uv` (2 finite numbers) and `.confidence` by name.
+fn keypoint_file_fields(file: &str) -> Option<(&'static str, &'static str)> {
     match file {
-        "uv_string.jsonl" | "uv_three.jsonl" | "overflow.jsonl" => Some(("keypoints.kp00.uv", "NEEDS FIX in src/data/keypoints2d.rs: name the keypoint and field")),
-        "nan.jsonl" => Some(("NaN", "NEEDS FIX in src/data/keypoints2d.rs: say that NaN is not JSON, name keypoints.kp00.uv")),
+        "uv_string.jsonl" | "uv_three.jsonl" | "overflow.jsonl" => Some(("keypoints.kp00.uv", "name the keypoint and field")),
+        "nan.jsonl" => Some(("NaN", "say that NaN is not JSON, name keypoints.kp00.uv")),
         _ => None,
     }
 }
@@ -369,12 +364,10 @@ const PRED_FILES: &[(&str, &[&str])] = &[
     ("pose_mistyped.jsonl", &["line 1", "expected an array of length 4"]),
 ];
 
-fn pred_file_wish(file: &str) -> Option<(&'static str, &'static str)> {
-    // NEEDS FIX in src/data/preds.rs: read_predictions should name the field of a serde error
-    // (check `ok`, `pose.quaternion_xyzw`, `pose.translation` through a serde_json::Value).
+fn pred_file_fields(file: &str) -> Option<(&'static str, &'static str)> {
     match file {
-        "ok_string.jsonl" => Some(("field `ok`", "NEEDS FIX in src/data/preds.rs: name the field")),
-        "pose_mistyped.jsonl" => Some(("pose.quaternion_xyzw", "NEEDS FIX in src/data/preds.rs: name the field")),
+        "ok_string.jsonl" => Some(("field `ok`", "name the field")),
+        "pose_mistyped.jsonl" => Some(("pose.quaternion_xyzw", "name the field")),
         _ => None,
     }
 }
@@ -399,31 +392,27 @@ fn every_command_over_the_broken_input_corpus() {
     let image_lines: &[(&str, Option<&[&str]>)] = &[
         ("000000", Some(&["000000.rgb.png", "cannot decode the image", "unexpected end of file"])),
         ("000001", Some(&["000001.rgb.jpg", "cannot decode the image", "Jpeg"])),
-        ("000002", Some(&["000002.png", "not an image in a known format"])),
+        ("000002", Some(&["000002.png", "the file is empty (0 bytes)"])),
         ("000003", Some(&["000003.jpg", "not an image in a known format (expected PNG or JPEG)"])),
         ("000004", Some(&["000004", "no image beside the frame"])),
     ];
     r.batch("detect over dream/images", args!["detect", c("dream/images"), "--out", &out, "--backend", "cpu"], &out, image_lines);
     r.batch("detect --mode single over dream/images", args!["detect", c("dream/images"), "--out", &out, "--backend", "cpu", "--mode", "single"], &out, image_lines);
     let got = r.batch("estimate over dream/images", args!["estimate", c("dream/images"), "--out", &out, "--backend", "cpu"], &out, image_lines);
-    // NEEDS FIX in src/util.rs (decode_rgb): a zero-byte file is "empty (0 bytes)", not "not
-    // an image in a known format".
     if let Some(l) = got.iter().find(|l| l["frame"] == "000002") {
         if !l["error"].as_str().unwrap_or("").contains("empty") {
-            r.needs_fix.push(format!("estimate over dream/images, frame 000002 (zero bytes): error lacks \"empty\" (NEEDS FIX in src/util.rs decode_rgb)\n    error: {}", l["error"]));
+            r.unnamed.push(format!("estimate over dream/images, frame 000002 (zero bytes): error lacks \"empty\"\n    error: {}", l["error"]));
         }
     }
-    // NEEDS FIX in src/estimate/run.rs (load_frame): name the frame file, not only the frame:
-    // `it.frame_file.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| it.name.clone())`
     if let Some(l) = got.iter().find(|l| l["frame"] == "000004") {
         if !l["error"].as_str().unwrap_or("").contains("000004.json") {
-            r.needs_fix.push(format!("estimate over dream/images, frame 000004: error lacks \"000004.json\" (NEEDS FIX in src/estimate/run.rs load_frame)\n    error: {}", l["error"]));
+            r.unnamed.push(format!("estimate over dream/images, frame 000004: error lacks \"000004.json\"\n    error: {}", l["error"]));
         }
     }
     let folder_lines: &[(&str, Option<&[&str]>)] = &[
         ("000000.rgb", Some(&["000000.rgb.png", "cannot decode the image"])),
         ("000001.rgb", Some(&["000001.rgb.jpg", "cannot decode the image"])),
-        ("000002", Some(&["000002.png", "not an image in a known format"])),
+        ("000002", Some(&["000002.png", "the file is empty (0 bytes)"])),
         ("000003", Some(&["000003.jpg", "not an image in a known format"])),
     ];
     for cam in ["camera/good.json", "camera/good.yaml"] {
@@ -478,7 +467,7 @@ fn every_command_over_the_broken_input_corpus() {
         let mut m = vec![*f];
         m.extend(frags.iter());
         let mut case = fail(&format!("eval-2d keypoints/{f}"), args!["eval-2d", c("dream/images"), c(&format!("keypoints/{f}")), "--json", &sheet], 1, &m).out(&sheet);
-        if let Some((frag, note)) = keypoint_file_wish(f) {
+        if let Some((frag, note)) = keypoint_file_fields(f) {
             case = case.wish(frag, note);
         }
         r.check(case);
@@ -497,7 +486,7 @@ fn every_command_over_the_broken_input_corpus() {
         let mut m = vec![*f];
         m.extend(frags.iter());
         let mut case = fail(&format!("eval preds/{f}"), args!["eval", c("dream/images"), c(&format!("preds/{f}"))], 1, &m);
-        if let Some((frag, note)) = pred_file_wish(f) {
+        if let Some((frag, note)) = pred_file_fields(f) {
             case = case.wish(frag, note);
         }
         r.check(case);
@@ -512,7 +501,7 @@ fn every_command_over_the_broken_input_corpus() {
         let file = c(&format!("camera/{f}"));
         let mut m = vec![*f];
         m.extend(frags.iter());
-        let wish = camera_file_wish(f);
+        let wish = camera_file_fields(f);
         let mut e = fail(&format!("estimate --camera camera/{f}"), args!["estimate", c("dream/images"), "--camera", &file, "--out", &out, "--backend", "cpu"], 1, &m).out(&out);
         let mut s = fail(&format!("synth --camera camera/{f}"), args!["synth", "--camera", &file, "--frames", "1", "--out", &synth_out], 1, &m).out(&synth_out);
         if let Some((frag, note)) = wish {
@@ -626,10 +615,6 @@ fn every_command_over_the_broken_input_corpus() {
     r.check(fail("estimate --backend quantum", args!["estimate", c("dream/images"), "--out", &out, "--backend", "quantum"], 2, &["--backend", "quantum"]).out(&out));
     r.check(fail("lift --k not-a-number", args!["lift", c("dream/frames"), "--out", &out, "--k", "many"], 2, &["--k", "many"]).out(&out));
     r.check(fail("an unknown command", args!["lift-off"], 2, &["lift-off"]));
-
-    // NEEDS FIX in src/render/randomise.rs (Randomiser::new): decode (or at least read the
-    // header of) every background image up front, so that a broken one fails before
-    // anything is rendered or written, naming the file.
     {
         let _ = std::fs::remove_dir_all(&synth_out);
         let o = run(&args!["synth", "--backgrounds", c("dream/images"), "--frames", "1", "--out", &synth_out]);
@@ -639,17 +624,15 @@ fn every_command_over_the_broken_input_corpus() {
             r.problems.push(format!("synth --backgrounds dream/images: exit code {:?}, expected 1: {}", o.code, o.stderr.trim()));
         }
         if !o.stderr.contains("000000.rgb.png") || synth_out.exists() {
-            r.needs_fix.push(format!(
-                "synth --backgrounds dream/images: expected the first broken background (000000.rgb.png) named before rendering, and no {} (NEEDS FIX in src/render/randomise.rs Randomiser::new)\n    stderr: {}",
+            r.unnamed.push(format!(
+                "synth --backgrounds dream/images: expected the first broken background (000000.rgb.png) named before rendering, and no {}\n    stderr: {}",
                 synth_out.display(),
                 o.stderr.trim().lines().last().unwrap_or("")
             ));
         }
     }
 
-    eprintln!("bad inputs: {} runs, {} problems, {} waiting for a fix elsewhere", r.runs, r.problems.len(), r.needs_fix.len());
-    for n in &r.needs_fix {
-        eprintln!("NEEDS FIX: {n}");
-    }
+    eprintln!("bad inputs: {} runs, {} problems, {} messages without their field", r.runs, r.problems.len(), r.unnamed.len());
     assert!(r.problems.is_empty(), "{} problems:\n\n{}", r.problems.len(), r.problems.join("\n\n"));
+    assert!(r.unnamed.is_empty(), "{} messages do not name their field:\n\n{}", r.unnamed.len(), r.unnamed.join("\n\n"));
 }

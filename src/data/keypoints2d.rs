@@ -54,7 +54,7 @@ pub fn read_keypoint_lines(path: &Path) -> Result<Vec<KeypointLine>> {
 pub fn parse_keypoint_lines(text: &str, path: &Path) -> Result<Vec<KeypointLine>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let l: KeypointLine = serde_json::from_str(line).with_context(|| format!("{}: line {}: expected a keypoint line {{\"frame\", \"ok\", \"keypoints\"}}", path.display(), i + 1))?;
+        let l: KeypointLine = super::fields::from_json(line).with_context(|| format!("{}: line {}: expected a keypoint line {{\"frame\", \"ok\", \"keypoints\"}}", path.display(), i + 1))?;
         for (name, k) in l.keypoints.iter().flatten() {
             if !(k.uv.iter().all(|v| v.is_finite()) && k.confidence.is_finite()) {
                 bail!("{}: line {}: keypoint {name:?}: expected finite uv and confidence", path.display(), i + 1);

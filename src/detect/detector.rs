@@ -10,11 +10,10 @@ use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use super::heatmap::{decode, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
-use crate::nn::weights::{load_into, paths, read_config, DetectorConfig};
+use crate::nn::weights::{paths, read_config, DetectorConfig};
 use crate::robot::RobotModel;
 use anyhow::{bail, Context, Result};
-use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::{Device, Tensor};
 use glam::DVec2;
 use crate::gpu::GpuContext;
 use std::path::Path;
@@ -85,9 +84,10 @@ impl Detector {
         if !(cfg.prior_sigma.is_finite() && cfg.prior_sigma > 0.0) {
             bail!("{}: prior_sigma {}: expected a finite number > 0", pj.display(), cfg.prior_sigma);
         }
-        let varmap = VarMap::new();
-        let net = DetectorNet::new(&cfg.arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
-        load_into(&varmap, &ps)?;
+        // built straight from the file's tensors: a config asking for a huge network fails
+        // at its first tensor instead of allocating it
+        let bytes = std::fs::read(&ps).with_context(|| format!("{}: cannot read weights", ps.display()))?;
+        let (net, _) = crate::nn::weights::build_from_buffer(&bytes, &ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
         let program = net.fold()?;
         Self::from_program(cfg, program, ctx)
     }

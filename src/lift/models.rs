@@ -3,9 +3,9 @@
 use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
 use crate::nn::regress::RegressNet;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
-use crate::nn::weights::{inference_vb, load_into, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
+use crate::nn::weights::{inference_vb, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
 use crate::robot::RobotModel;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use std::path::{Path, PathBuf};
@@ -139,13 +139,21 @@ impl LiftModels {
 /// Builds a network over a fresh VarMap (declaring and randomly initialising its
 /// variables), fills them from `weights` when given, and builds it again on detached copies
 /// for inference. The VarMap comes back for uploads to the GPU.
+/// A network from its weights file (built straight from the file's tensors, so a config
+/// asking for a huge network fails at its first tensor instead of allocating it), or
+/// freshly initialised when there is no file.
 fn build_net<T>(device: &Device, weights: Option<&Path>, make: impl Fn(VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
-    let vm = VarMap::new();
-    make(VarBuilder::from_varmap(&vm, DType::F32, device))?;
-    if let Some(path) = weights {
-        load_into(&vm, path)?;
+    match weights {
+        Some(path) => {
+            let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read weights", path.display()))?;
+            crate::nn::weights::build_from_buffer(&bytes, path, device, make)
+        }
+        None => {
+            let vm = VarMap::new();
+            make(VarBuilder::from_varmap(&vm, DType::F32, device))?;
+            Ok((make(inference_vb(&vm, device))?, vm))
+        }
     }
-    Ok((make(inference_vb(&vm, device))?, vm))
 }
 
 /// A weights config must name the robot's model points, in order.

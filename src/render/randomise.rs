@@ -97,6 +97,11 @@ impl Randomiser {
             }
             // read_dir order is not defined: sort so that a seed picks the same files
             backgrounds.sort();
+            // a broken image is named now (decoded whole: a cut file has a good header), not
+            // when a frame first draws it mid-run
+            for p in &backgrounds {
+                crate::util::read_rgb(p).context("a background image")?;
+            }
         }
         for (what, r) in [("intensity", cfg.intensity), ("ambient", cfg.ambient), ("specular", cfg.specular), ("shininess", cfg.shininess), ("noise", cfg.noise_std), ("blur sigma", cfg.blur_sigma)] {
             if !(r.0.is_finite() && r.1.is_finite() && r.0 >= 0.0 && r.0 <= r.1) {

@@ -19,8 +19,8 @@ mod frame;
 mod json;
 mod scan;
 
-pub use camera::{read_camera_settings, write_camera_settings};
-pub use frame::{read_frame, write_frame, DreamFrame, FrameKeypoint};
+pub use camera::{parse_camera_settings, read_camera_settings, write_camera_settings};
+pub use frame::{parse_frame, read_frame, write_frame, DreamFrame, FrameKeypoint};
 pub use scan::{image_path, scan_dataset, Dataset, FrameRef, Sequence, CAMERA_SETTINGS};
 
 use anyhow::{bail, Result};
