@@ -71,7 +71,11 @@ for t in "${targets[@]}"; do
         result="stopped (exit $rc): $(grep -a -m1 -E 'ERROR: libFuzzer|panicked at|deadly signal|out-of-memory|timeout' "$log" | tr '|' '/' | cut -c1-160 || true)"
     fi
     seconds=$(awk -v a="$start" -v b="$end" 'BEGIN {printf "%.0f", b - a}')
-    new_artifacts=$(ls -t "$artifacts" | head -n "$crashes" | tr '\n' ' ')
+    new_artifacts=""
+    if [ "$crashes" -gt 0 ]; then
+        # (head closing the pipe early must not trip pipefail)
+        new_artifacts=$(ls -t "$artifacts" | head -n "$crashes" | tr '\n' ' ' || true)
+    fi
     tmp=fuzz/results/.$t.txt.tmp
     {
         echo "target=$t"

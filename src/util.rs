@@ -62,7 +62,11 @@ pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<image::RgbImage> {
     limits.max_image_height = Some(MAX_IMAGE_SIDE);
     limits.max_alloc = Some(MAX_IMAGE_ALLOC);
     reader.limits(limits);
-    let img = reader.decode().with_context(|| format!("{f}: cannot decode the image"))?;
+    // the JPEG decoder panics on some corrupt streams (found by fuzzing, zune-jpeg 0.5):
+    // a bad file must be an error, not a crash
+    let img = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode()))
+        .map_err(|_| anyhow::anyhow!("{f}: the image decoder crashed on this file (a corrupt image)"))?
+        .with_context(|| format!("{f}: cannot decode the image"))?;
     // into_rgb8: no second buffer when the file is RGB8 already (the decode limit does not
     // count the conversion, which adds at most width x height x 3 bytes).
     Ok(img.into_rgb8())

@@ -273,3 +273,13 @@ fn mesh_loader_panics_are_errors_naming_the_file() {
         assert!(e.contains("fuzz-mesh") && e.contains("crashed"), "{name}: {e}");
     }
 }
+
+/// A corrupt JPEG on which the JPEG decoder (zune-jpeg 0.5) panics when overflow checks are
+/// on (found by the `image` target): an error naming the file, not a crash.
+#[test]
+fn a_jpeg_the_decoder_panics_on_is_an_error_naming_the_file() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/image-jpeg-bitstream-panic.input");
+    let bytes = std::fs::read(&path).unwrap();
+    let e = err_of(robokeygen::util::decode_rgb(&bytes, &path));
+    assert!(e.contains("image-jpeg-bitstream-panic.input"), "{e}");
+}
