@@ -9,7 +9,6 @@ use rand::SeedableRng;
 use robokeygen::data::synth::{sample_view, CameraRig};
 use robokeygen::lift::{builtin_weights_dir, Backend, FrameInput, LiftModels, LiftOptions, Lifter};
 use robokeygen::robot::{PackageMap, RobotModel};
-use std::process::Command;
 
 fn view(robot: &RobotModel, seed: u64) -> FrameInput {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
@@ -51,8 +50,7 @@ fn unexplainable_keypoints_are_refused_with_the_reason() {
 }
 
 fn run(args: &[&str]) {
-    let o = Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).output().unwrap();
-    assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    common::run_bin(args);
 }
 
 /// Runs the command twice into two files and returns both files' bytes.

@@ -23,12 +23,7 @@ fn run_to<'a>(set: &'a Path, out: &'a Path, resume: bool) -> EstimateRun<'a> {
 
 fn render_set(dir: &Path) -> PathBuf {
     let set = dir.join("set");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen"))
-        .args(["synth", "--camera", "xbox62", "--frames", "5", "--seq-len", "5", "--seed", "12", "--out"])
-        .arg(&set)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::run_bin(&["synth", "--camera", "xbox62", "--frames", "5", "--seq-len", "5", "--seed", "12", "--out", set.to_str().unwrap()]);
     set
 }
 

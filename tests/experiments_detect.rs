@@ -3,12 +3,7 @@
 
 mod common;
 
-fn run(args: &[&str]) -> String {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(out.status.success(), "{args:?}: {text}\n{}", String::from_utf8_lossy(&out.stderr));
-    text
-}
+use common::run_bin as run;
 
 #[test]
 fn tiny_detect_and_estimate_reports() {

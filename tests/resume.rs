@@ -17,8 +17,7 @@ fn partial(out: &Path) -> PathBuf {
 }
 
 fn run_ok(args: &[&str], out: &Path, extra: &[&str]) {
-    let o = bin().args(args).arg("--out").arg(out).args(extra).output().unwrap();
-    assert!(o.status.success(), "{args:?} {extra:?}: {}", String::from_utf8_lossy(&o.stderr));
+    common::run_bin(&[args, &["--out", out.to_str().unwrap()], extra].concat());
 }
 
 fn count_lines(p: &Path) -> usize {

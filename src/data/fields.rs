@@ -9,7 +9,7 @@ pub fn from_json<T: DeserializeOwned>(text: &str) -> anyhow::Result<T> {
     let v = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner();
-        let hint = if inner.is_syntax() && (text.contains("NaN") || text.contains("Infinity")) { " (NaN and Infinity are not JSON numbers)" } else { "" };
+        let hint = syntax_hint(text, &inner);
         if path.is_empty() || path == "." {
             anyhow::anyhow!("{inner}{hint}")
         } else {
@@ -18,6 +18,23 @@ pub fn from_json<T: DeserializeOwned>(text: &str) -> anyhow::Result<T> {
     })?;
     de.end().map_err(|e| anyhow::anyhow!("{e}: expected one JSON value"))?;
     Ok(v)
+}
+
+/// What a JSON syntax error most likely means, for the message: a file cut short, NaN or
+/// Infinity (which JSON has no spelling for), a number beyond f64.
+pub fn syntax_hint(text: &str, e: &serde_json::Error) -> &'static str {
+    if e.classify() == serde_json::error::Category::Eof {
+        return " (the file ends early: cut short?)";
+    }
+    if e.to_string().starts_with("number out of range") {
+        return " (a number too large for a 64-bit float)";
+    }
+    let line = text.lines().nth(e.line().saturating_sub(1)).unwrap_or("");
+    let at: String = line.chars().skip(e.column().saturating_sub(2)).take(10).collect();
+    if at.contains("NaN") || at.contains("Infinity") || at.contains("nan") || at.contains("inf") {
+        return " (NaN and Infinity are not JSON numbers)";
+    }
+    ""
 }
 
 #[cfg(test)]

@@ -45,7 +45,7 @@ impl Done {
     pub fn get<T: DeserializeOwned>(&self, frame: &str) -> Result<Option<T>> {
         match self.raw(frame) {
             None => Ok(None),
-            Some(line) => serde_json::from_str(line).map(Some).with_context(|| format!("{}: frame {frame:?}: not a line this command writes", self.path.display())),
+            Some(line) => super::fields::from_json(line).map(Some).with_context(|| format!("{}: frame {frame:?}: not a line this command writes", self.path.display())),
         }
     }
 

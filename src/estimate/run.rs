@@ -147,8 +147,9 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
         });
         stop_on_device_loss(&r, run.out)?;
         let line = estimate_line(&est.robot, &it.name, &r, run.output.timings);
-        if run.mode == EstimateMode::Online {
-            tracker.follow(&line);
+        if frame.is_err() {
+            // the tracker follows the frames it estimates; this one it never saw
+            tracker.reset();
         }
         match (&r, line.ok) {
             (Ok(e), true) => {

@@ -136,12 +136,10 @@ impl LiftModels {
     }
 }
 
-/// Builds a network over a fresh VarMap (declaring and randomly initialising its
-/// variables), fills them from `weights` when given, and builds it again on detached copies
-/// for inference. The VarMap comes back for uploads to the GPU.
 /// A network from its weights file (built straight from the file's tensors, so a config
 /// asking for a huge network fails at its first tensor instead of allocating it), or
-/// freshly initialised when there is no file.
+/// freshly initialised when there is no file (built again on detached copies for
+/// inference). The VarMap comes back for uploads to the GPU.
 fn build_net<T>(device: &Device, weights: Option<&Path>, make: impl Fn(VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
     match weights {
         Some(path) => {

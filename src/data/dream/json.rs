@@ -24,29 +24,12 @@ pub(super) fn read_json(path: &Path) -> Result<Value> {
 }
 
 /// The text of a JSON file as a value; errors name `path` and say what a syntax error most
-/// likely means (see [`syntax_hint`]).
+/// likely means (see [`crate::data::fields::syntax_hint`]).
 pub(super) fn parse_text(text: &str, path: &Path) -> Result<Value> {
     serde_json::from_str(text).map_err(|e| {
-        let hint = syntax_hint(text, &e);
+        let hint = crate::data::fields::syntax_hint(text, &e);
         anyhow::Error::new(e).context(format!("{}: not valid JSON{hint}", path.display()))
     })
-}
-
-/// What a JSON syntax error most likely means, for the message: a file cut short, NaN or
-/// Infinity (which JSON has no spelling for), a number beyond f64.
-pub(super) fn syntax_hint(text: &str, e: &serde_json::Error) -> &'static str {
-    if e.classify() == serde_json::error::Category::Eof {
-        return " (the file ends early: cut short?)";
-    }
-    if e.to_string().starts_with("number out of range") {
-        return " (a number too large for a 64-bit float)";
-    }
-    let line = text.lines().nth(e.line().saturating_sub(1)).unwrap_or("");
-    let at: String = line.chars().skip(e.column().saturating_sub(2)).take(10).collect();
-    if at.contains("NaN") || at.contains("Infinity") || at.contains("nan") || at.contains("inf") {
-        return " (NaN and Infinity are not JSON numbers)";
-    }
-    ""
 }
 
 pub(super) struct Ctx<'a> {
