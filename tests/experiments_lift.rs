@@ -36,7 +36,7 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
         "--regressor", s(&reg), "--single-nccs", s(&nccs), "--single-pixels", s(&pix),
     ]);
     let md = std::fs::read_to_string(&out).unwrap();
-    for section in ["## A.", "## B.", "## C.", "## D.", "## E.", "## Targets"] {
+    for section in ["## A.", "## B.", "## C.", "## D.", "## E.", "## F.", "## Targets"] {
         assert!(md.contains(section), "report lacks {section}:\n{md}");
     }
     for row in ["regression + refine", "optimisation only, R = 2", "w/o NCCS (raw pixels) + refine", "ODE (Dormand-Prince), online", "K = 2", "known joints, online", "*paper: regression*"] {
@@ -51,6 +51,17 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
         assert_eq!(r["frames"], 4, "every measured row covers the 4 test frames: {r}");
         let auc = r["auc"].as_f64().unwrap();
         assert!((0.0..=100.0).contains(&auc), "AUC in range: {r}");
+    }
+    // F: the stage errors on both rs70 sets, every figure a finite distance.
+    let stages = js["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 2, "Table F covers the exact and the noisy rs70 set");
+    for st in stages {
+        assert_eq!(st["errors"]["frames"], 4, "{st}");
+        for key in ["candidate", "best_candidate", "mean", "add_net_mean", "add_ik_truth"] {
+            let v = st["errors"][key].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite() && v >= 0.0, "Table F {key}: {st}");
+        }
+        assert!(st["errors"]["best_candidate"].as_f64() <= st["errors"]["candidate"].as_f64().map(|c| c + 1e-12), "the best candidate is no worse than the median one: {st}");
     }
     for png in ["results-lift-k.png", "results-lift-add.png"] {
         let img = image::open(dir.join("docs").join(png)).unwrap();

@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::data::synth::CameraRig;
 use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
+use robokeygen::eval::lift_stages::{lift_stage_errors, StageErrors};
 use robokeygen::eval::Summary;
 use robokeygen::lift::oracle::oracle_floor;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
@@ -144,6 +145,8 @@ struct Ctx<'a> {
     robot: &'a RobotModel,
     all: Vec<bool>,
     rows: Vec<Row>,
+    /// Table F: the paper pipeline's stage errors, per 2D condition.
+    stages: Vec<(String, StageErrors)>,
 }
 
 impl Ctx<'_> {
@@ -229,8 +232,10 @@ impl Ctx<'_> {
 }
 
 const GEN: &str = "generation (ours: DDIM + refine)";
-const GEN_RESCUE: &str = "generation + rescue (R = 20 starts where it reprojects badly)";
-const RESCUE: usize = 20;
+const GEN_RESCUE: &str = "generation + rescue (R = 50 random starts on every frame, lower residual kept)";
+/// The rescue's starts: as many as the largest baseline, on every frame (its wrong minima
+/// reproject within 1-3 px, below any threshold that would leave noisy frames alone).
+const RESCUE: usize = 50;
 const GEN_PAPER: &str = "generation, paper pipeline (no refine)";
 const REG: &str = "regression + refine";
 const DDIM_ONLINE_2: &str = "DDIM, online, 2 steps";
@@ -246,7 +251,7 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let shipped = LiftModels::load(&weights, &robot)?;
     let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
-    let mut cx = Ctx { a: &a, robot: &robot, all: point_mask(&robot, "all")?, rows: Vec::new() };
+    let mut cx = Ctx { a: &a, robot: &robot, all: point_mask(&robot, "all")?, rows: Vec::new(), stages: Vec::new() };
     // the paper's tables answer every frame (a failure is a miss): no residual gate
     let base = LiftOptions { k: a.k, steps: a.steps, max_residual_px: 0.0, ..Default::default() };
     let no_refine = LiftOptions { refine: false, ..base.clone() };
@@ -257,7 +262,7 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
             let ts = cx.test_set(cam, noisy)?;
             cx.oracle("A", &ts)?;
             cx.run("A", &ts, GEN, &shipped, base.clone(), false)?;
-            cx.run("A", &ts, GEN_RESCUE, &shipped, LiftOptions { rescue_starts: RESCUE, ..base.clone() }, false)?;
+            cx.run("A", &ts, GEN_RESCUE, &shipped, LiftOptions { rescue_starts: RESCUE, rescue_px: 0.0, ..base.clone() }, false)?;
             cx.run("A", &ts, GEN_PAPER, &shipped, no_refine.clone(), false)?;
             cx.run("A", &ts, REG, &regress, base.clone(), false)?;
             cx.run("A", &ts, REG_PAPER, &regress, no_refine.clone(), false)?;
@@ -322,8 +327,50 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
         cx.rows.push(Row::paper("E", cam, "their detector's 2D", "known joints, online", o.0, o.1, o.2));
     }
 
+    // --- Table F: where the paper pipeline loses (rs70, the first frames of each set)
+    for noisy in [false, true] {
+        let ts = cx.test_set("rs70", noisy)?;
+        let s = lift_stage_errors(&robot, &shipped, &ts.dir, STAGE_FRAMES, a.k, a.steps)?;
+        cx.stages.push((cx.cond_name(noisy), s));
+    }
+
     let plots = draw_plots(&cx)?;
     write_report(&cx, &shipped, &plots)
+}
+
+/// Frames of Table F per condition.
+const STAGE_FRAMES: usize = 100;
+
+/// Table F: one row per stage figure, one column per 2D condition.
+fn stage_table(md: &mut String, cx: &Ctx) -> Result<()> {
+    write!(md, "| stage (median over frames) |")?;
+    for (c, _) in &cx.stages {
+        write!(md, " {c} |")?;
+    }
+    writeln!(md, "\n|---|{}", "---|".repeat(cx.stages.len()))?;
+    let rows: [(&str, fn(&StageErrors) -> f64, f64, &str); 12] = [
+        ("a candidate's distance to the true points", |s| s.candidate, 1e3, "mm"),
+        ("the same, each candidate scaled to the true depth", |s| s.candidate_true_depth, 1e3, "mm"),
+        ("the best of the K candidates", |s| s.best_candidate, 1e3, "mm"),
+        ("the candidates' mean (the paper's lifted answer)", |s| s.mean, 1e3, "mm"),
+        ("the mean's depth error", |s| s.mean_depth, 1e3, "mm"),
+        ("angle network on the true points: joint error", |s| s.angles_on_truth_rad, 1.0, "rad"),
+        ("ADD, true points, angle network + rigid fit", |s| s.add_net_truth, 1e3, "mm"),
+        ("ADD, true points, closed-form IK + rigid fit", |s| s.add_ik_truth, 1e3, "mm"),
+        ("ADD, mean, angle network + rigid fit (the paper's pipeline)", |s| s.add_net_mean, 1e3, "mm"),
+        ("ADD, mean, closed-form IK + rigid fit", |s| s.add_ik_mean, 1e3, "mm"),
+        ("ADD, best candidate, angle network + rigid fit", |s| s.add_net_best, 1e3, "mm"),
+        ("ADD, best candidate, closed-form IK + rigid fit", |s| s.add_ik_best, 1e3, "mm"),
+    ];
+    for (name, get, scale, unit) in rows {
+        write!(md, "| {name} ({unit}) |")?;
+        for (_, s) in &cx.stages {
+            write!(md, " {:.*} |", if unit == "rad" { 3 } else { 1 }, get(s) * scale)?;
+        }
+        writeln!(md)?;
+    }
+    writeln!(md)?;
+    Ok(())
 }
 
 /// AUC against K (Table D) and the ADD cumulative curves of Table A's noisy rs70 rows.
@@ -416,6 +463,10 @@ fn write_report(cx: &Ctx, shipped: &LiftModels, plots: &[PathBuf; 2]) -> Result<
     writeln!(md, "## E. Known joint angles (`robokeygen lift --joints-from-dataset`), noisy 2D\n")?;
     table(&mut md, cx, "E", false)?;
 
+    writeln!(md, "## F. Where the paper's pipeline (no refinement) loses, rs70\n")?;
+    writeln!(md, "The first {STAGE_FRAMES} frames of each rs70 set, single-frame DDIM, K = {}, {} steps; distances are means over all model points, ADD over the 7 DREAM keypoints. \
+        The best candidate is chosen with the truth (an upper bound on any selection).\n", a.k, a.steps)?;
+    stage_table(&mut md, cx)?;
     writeln!(md, "## Targets\n\n| target | measured | met |\n|---|---|---|")?;
     let check = |md: &mut String, t: String, m: String, ok: bool| writeln!(md, "| {t} | {m} | {} |", if ok { "yes" } else { "**no**" });
     let r_max = a.starts.iter().copied().max().unwrap_or(0);
@@ -457,7 +508,7 @@ fn write_report(cx: &Ctx, shipped: &LiftModels, plots: &[PathBuf; 2]) -> Result<
         }
     }
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": cx.rows.iter().map(|r| { let mut r = r.clone(); r.adds.clear(); r }).collect::<Vec<_>>()});
+    let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": cx.rows.iter().map(|r| { let mut r = r.clone(); r.adds.clear(); r }).collect::<Vec<_>>(), "stages": cx.stages.iter().map(|(c, s)| json!({"cond": c, "errors": s})).collect::<Vec<_>>()});
     robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
     eprintln!("wrote {}, its .json and {} plots", a.out.display(), plots.len());
     Ok(())

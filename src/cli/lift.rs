@@ -83,10 +83,14 @@ pub struct LiftArgs {
     /// many random starts, the lowest reprojection error kept.
     #[arg(long, default_value_t = 0)]
     pub opt_starts: usize,
-    /// Frames whose answer reprojects worse than --relock-px also get the random-start
+    /// Frames whose answer reprojects worse than --rescue-px also get the random-start
     /// search with this many starts; the lower reprojection error wins (0 = off).
     #[arg(long, default_value_t = 0)]
     pub rescue_starts: usize,
+    /// Reprojection error, pixels per 640 px of width, above which the rescue search runs
+    /// (0 = every frame).
+    #[arg(long, default_value_t = 3.0)]
+    pub rescue_px: f64,
     /// Take the joint angles from the dataset (sim_state.joints) and estimate the pose alone.
     #[arg(long)]
     pub joints_from_dataset: bool,
@@ -139,6 +143,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         select_px_per_m: a.select_px_per_m,
         opt_starts: a.opt_starts,
         rescue_starts: a.rescue_starts,
+        rescue_px: a.rescue_px,
         max_residual_px: a.max_residual_px,
         ..Default::default()
     };

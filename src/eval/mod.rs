@@ -2,6 +2,7 @@
 //! ADD per frame, AUC of the ADD curve up to 0.1 m (x100), median and mean ADD.
 
 pub mod keypoints2d;
+pub mod lift_stages;
 
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::read_predictions;

@@ -81,9 +81,13 @@ pub struct LiftOptions {
     /// The optimisation-only baseline instead of lifting: the refinement solver from this
     /// many random starts (0 = off: lift).
     pub opt_starts: usize,
-    /// Frames whose answer reprojects worse than `relock_px` also get the optimisation-only
+    /// Frames whose answer reprojects worse than `rescue_px` also get the optimisation-only
     /// search from this many random starts; the lower reprojection error wins (0 = off).
     pub rescue_starts: usize,
+    /// Reprojection error (pixels per 640 px of width) above which the rescue search runs
+    /// (0 = on every frame: a wrong minimum can reproject within a pixel or two, below any
+    /// threshold that leaves noisy frames alone; see docs/results-lift.md).
+    pub rescue_px: f64,
     /// Answers reprojecting worse than this after refinement (pixels per 640 px of width)
     /// are refused: the frame fails with the residual in its reason, since no pose of the
     /// robot explains those keypoints (0 = answer every frame).
@@ -119,6 +123,7 @@ impl Default for LiftOptions {
             relock_px: 3.0,
             opt_starts: 0,
             rescue_starts: 0,
+            rescue_px: 3.0,
             max_residual_px: 50.0,
         }
     }
@@ -425,10 +430,9 @@ impl Lifter<'_> {
         if self.opts.rescue_starts == 0 {
             return;
         }
-        let px = if self.opts.relock_px > 0.0 { self.opts.relock_px } else { LiftOptions::default().relock_px };
         for (f, slot) in frames.iter().zip(out.iter_mut()) {
             let Some(Ok(l)) = slot else { continue };
-            if l.residual_px <= f.intrinsics.noise_px(px) || f.joints.is_some() {
+            if l.residual_px <= f.intrinsics.noise_px(self.opts.rescue_px) || f.joints.is_some() {
                 continue;
             }
             let Ok(r) = self.optimise_only(f, self.opts.rescue_starts) else { continue };

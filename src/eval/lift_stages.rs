@@ -1,0 +1,135 @@
+//! Where the paper's pipeline (no refinement) loses its accuracy, stage by stage, on the
+//! frames of a DREAM test set: how far the K lifted candidates and their mean lie from the
+//! true model points, and what the rigid pose fit makes of true points, of the mean and of
+//! the best candidate with joint angles from the angle network or from the closed-form IK.
+//! Every figure is a median over frames, metres (angles: radians).
+
+use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
+use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
+use crate::fit::{fit_pose, SequentialIk, DEFAULT_POSE_FIT};
+use crate::lift::{frame_input, frame_joints, LiftModels};
+use crate::nn::cond::condition_row_in;
+use crate::robot::RobotModel;
+use anyhow::{Context, Result};
+use candle_core::Tensor;
+use glam::DVec3;
+use std::path::Path;
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StageErrors {
+    pub frames: usize,
+    pub k: usize,
+    /// Mean distance over all model points of a candidate to the truth.
+    pub candidate: f64,
+    /// The same after scaling each candidate about the camera to the true mean depth.
+    pub candidate_true_depth: f64,
+    /// The candidate nearest the truth, per frame.
+    pub best_candidate: f64,
+    /// The candidates' mean (the paper's answer).
+    pub mean: f64,
+    /// |mean depth of the candidates' mean - true mean depth|.
+    pub mean_depth: f64,
+    /// Mean absolute joint error of the angle network on the true points.
+    pub angles_on_truth_rad: f64,
+    /// ADD (metric points) of the rigid fit, by input points and joint source.
+    pub add_net_truth: f64,
+    pub add_ik_truth: f64,
+    pub add_net_mean: f64,
+    pub add_ik_mean: f64,
+    pub add_net_best: f64,
+    pub add_ik_best: f64,
+}
+
+fn mean_dist(a: &[DVec3], b: &[DVec3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (*x - *y).length()).sum::<f64>() / a.len() as f64
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn mean_depth(p: &[DVec3]) -> f64 {
+    p.iter().map(|p| p.z).sum::<f64>() / p.len() as f64
+}
+
+/// The stage errors on the first `frames` frames of `dataset` (single-frame DDIM, K
+/// candidates, `steps` steps, seed 0; every model point observed).
+pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, frames: usize, k: usize, steps: usize) -> Result<StageErrors> {
+    let ds = scan_dataset(dataset)?;
+    let n = robot.keypoints.len();
+    let all = vec![true; n];
+    let (mut cond, mut truth, mut metric) = (Vec::new(), Vec::new(), Vec::new());
+    for (seq, fr) in ds.frames().take(frames) {
+        let frame = read_frame(&fr.path, LengthUnit::M)?;
+        let pose = frame.pose().with_context(|| format!("{}: objects[0]: expected the ground-truth pose", fr.path.display()))?;
+        let q = frame_joints(robot, &frame, &fr.path)?;
+        let input = frame_input(robot, &seq.intrinsics, &frame, &all, 0)?;
+        condition_row_in(m.lift_cfg.cond, &input.intrinsics, &input.uv, &mut cond);
+        truth.push(robot.model_points_cam(&pose, &q));
+        metric.push((robot.metric_points_cam(&pose, &q), q));
+    }
+    let f = truth.len();
+    anyhow::ensure!(f > 0, "{}: no frames", dataset.display());
+    let cfg = DdimConfig { steps, eta: 1.0, k, t_start: 1.0, seed: 0 };
+    let ids: Vec<u64> = (0..f as u64).collect();
+    let cond = Tensor::from_vec(cond, (f, 3 * n), &m.device)?;
+    let xs: Vec<f32> = ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, SampleInit::Noise, &cfg, &ids)?.flatten_all()?.to_vec1()?;
+    let norm = m.lift_cfg.norm();
+    let ik = SequentialIk::new(robot);
+    let q_net = |x: &[DVec3]| -> Result<Vec<f64>> {
+        let mut inp = Vec::new();
+        m.angle_frame.input(x, &mut inp);
+        let raw: Vec<f32> = m.angles.forward(&Tensor::from_vec(inp, (1, 3 * n), &m.device)?)?.flatten_all()?.to_vec1()?;
+        Ok(m.angle_frame.joints(&raw))
+    };
+    let q_ik = |x: &[DVec3]| -> Result<Vec<f64>> {
+        let q0 = q_net(x)?;
+        Ok(ik.solve(robot, x, &q0).map(|(_, q)| q).unwrap_or(q0))
+    };
+    // ADD of the rigid fit of the model at joints q onto the points x.
+    let add_fit = |x: &[DVec3], q: &[f64], gt: &[DVec3]| match fit_pose(DEFAULT_POSE_FIT, &robot.model_points_base(q), x, &all) {
+        Some(p) => mean_dist(&robot.metric_points_cam(&p, q), gt),
+        None => f64::INFINITY,
+    };
+    let mut col: [Vec<f64>; 12] = Default::default();
+    for (fi, (t, (gt, q_true))) in truth.iter().zip(&metric).enumerate() {
+        let cs: Vec<Vec<DVec3>> = xs[fi * k * 3 * n..(fi + 1) * k * 3 * n].chunks_exact(3 * n).map(|r| norm.denormalise(r)).collect();
+        let errs: Vec<f64> = cs.iter().map(|c| mean_dist(c, t)).collect();
+        col[0].extend(&errs);
+        for c in &cs {
+            let s = mean_depth(t) / mean_depth(c);
+            col[1].push(mean_dist(&c.iter().map(|p| *p * s).collect::<Vec<_>>(), t));
+        }
+        let bi = (0..k).min_by(|&a, &b| errs[a].total_cmp(&errs[b])).expect("k >= 1");
+        col[2].push(errs[bi]);
+        let mean: Vec<DVec3> = (0..n).map(|p| cs.iter().map(|c| c[p]).sum::<DVec3>() / k as f64).collect();
+        col[3].push(mean_dist(&mean, t));
+        col[4].push((mean_depth(&mean) - mean_depth(t)).abs());
+        let qt = q_net(t)?;
+        col[5].push(qt.iter().zip(q_true).map(|(a, b)| (a - b).abs()).sum::<f64>() / qt.len() as f64);
+        col[6].push(add_fit(t, &qt, gt));
+        col[7].push(add_fit(t, &q_ik(t)?, gt));
+        col[8].push(add_fit(&mean, &q_net(&mean)?, gt));
+        col[9].push(add_fit(&mean, &q_ik(&mean)?, gt));
+        col[10].push(add_fit(&cs[bi], &q_net(&cs[bi])?, gt));
+        col[11].push(add_fit(&cs[bi], &q_ik(&cs[bi])?, gt));
+    }
+    let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11] = col.map(median);
+    Ok(StageErrors {
+        frames: f,
+        k,
+        candidate: c0,
+        candidate_true_depth: c1,
+        best_candidate: c2,
+        mean: c3,
+        mean_depth: c4,
+        angles_on_truth_rad: c5,
+        add_net_truth: c6,
+        add_ik_truth: c7,
+        add_net_mean: c8,
+        add_ik_mean: c9,
+        add_net_best: c10,
+        add_ik_best: c11,
+    })
+}
