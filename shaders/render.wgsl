@@ -4,8 +4,9 @@
 // table moves them into the camera frame (OpenCV axes: x right, y down, z forward).
 // Projection: a camera point (x, y, z) lands at pixel (fx x/z + cx, fy y/z + cy) with pixel
 // i's centre at coordinate i (OpenCV), i.e. framebuffer coordinate u + 0.5.
-// Two passes: vs_main + fs_rgb (lit colour, MSAA target) and vs_label + fs_label (slot
-// mask id and camera depth in metres, single-sample targets).
+// With MSAA, two passes: vs_main + fs_rgb (lit colour, MSAA target) and vs_label +
+// fs_label (slot mask id and camera depth in metres, single-sample targets). Without, one:
+// vs_all + fs_all writes all three.
 
 struct Camera {
     // (2 fx / W, 2 (cx + 0.5) / W - 1, -2 fy / H, 1 - 2 (cy + 0.5) / H)
@@ -64,8 +65,9 @@ fn clip_of(p: vec3<f32>) -> vec4<f32> {
     );
 }
 
-@vertex
-fn vs_main(v: VertexIn, @builtin(instance_index) inst: u32) -> VertexOut {
+// The colour pass's vertex work, shared by vs_main and vs_all (entry points cannot call
+// each other).
+fn colour_vertex(v: VertexIn, inst: u32) -> VertexOut {
     // props are drawn with first_instance = their slot; the robot with instance 0
     let k = select(v.slot, inst, inst != 0u);
     let s = slots[k];
@@ -78,6 +80,11 @@ fn vs_main(v: VertexIn, @builtin(instance_index) inst: u32) -> VertexOut {
     return out;
 }
 
+@vertex
+fn vs_main(v: VertexIn, @builtin(instance_index) inst: u32) -> VertexOut {
+    return colour_vertex(v, inst);
+}
+
 // The camera-frame point of a fragment, from its framebuffer position and depth (the
 // inverse of clip_of), so that it need not be interpolated.
 fn camera_point(frag: vec4<f32>) -> vec3<f32> {
@@ -88,16 +95,16 @@ fn camera_point(frag: vec4<f32>) -> vec3<f32> {
     return vec3<f32>((ndc.x - cam.proj.y) / cam.proj.x * z, (ndc.y - cam.proj.w) / cam.proj.z * z, z);
 }
 
-@fragment
-fn fs_rgb(f: VertexOut) -> @location(0) vec4<f32> {
-    let view = normalize(-camera_point(f.clip));
-    var n = normalize(f.n_cam);
+// Lit colour of a robot or prop fragment: two-sided Blinn-Phong under the frame's lights.
+fn shade(frag: vec4<f32>, n_cam: vec3<f32>, look: u32) -> vec4<f32> {
+    let view = normalize(-camera_point(frag));
+    var n = normalize(n_cam);
     // two-sided: meshes need not be closed or consistently wound
     if (dot(n, view) < 0.0) {
         n = -n;
     }
-    let albedo = unpack4x8unorm(f.look).xyz;
-    let s = slots[f.look >> 24u];
+    let albedo = unpack4x8unorm(look).xyz;
+    let s = slots[look >> 24u];
     let spec = s.tint.w;
     let shininess = max(s.shade.x, 1.0);
     var diffuse = cam.ambient.xyz;
@@ -116,6 +123,11 @@ fn fs_rgb(f: VertexOut) -> @location(0) vec4<f32> {
     let rgb = clamp(albedo * diffuse + specular, vec3<f32>(0.0), vec3<f32>(1.0));
     // alpha 1 on the robot; the MSAA resolve turns it into coverage for compositing
     return vec4<f32>(rgb, 1.0);
+}
+
+@fragment
+fn fs_rgb(f: VertexOut) -> @location(0) vec4<f32> {
+    return shade(f.clip, f.n_cam, f.look);
 }
 
 struct LabelVertexOut {
@@ -145,6 +157,42 @@ struct LabelOut {
 fn fs_label(f: LabelVertexOut) -> LabelOut {
     var out: LabelOut;
     out.id = f.id;
+    out.depth = f.z;
+    return out;
+}
+
+// Single-sample images in one pass (lavapipe's cost is per triangle, so one geometry pass
+// instead of two nearly halves a frame): colour, mask id and camera depth together.
+struct AllVertexOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) n_cam: vec3<f32>,
+    @location(1) z: f32,
+    @location(2) @interpolate(flat) look: u32,
+}
+
+@vertex
+fn vs_all(v: VertexIn, @builtin(instance_index) inst: u32) -> AllVertexOut {
+    let m = colour_vertex(v, inst);
+    var out: AllVertexOut;
+    out.clip = m.clip;
+    out.n_cam = m.n_cam;
+    out.look = m.look;
+    // camera z = the clip w of clip_of
+    out.z = m.clip.w;
+    return out;
+}
+
+struct AllOut {
+    @location(0) rgb: vec4<f32>,
+    @location(1) id: u32,
+    @location(2) depth: f32,
+}
+
+@fragment
+fn fs_all(f: AllVertexOut) -> AllOut {
+    var out: AllOut;
+    out.rgb = shade(f.clip, f.n_cam, f.look);
+    out.id = slots[f.look >> 24u].id.x;
     out.depth = f.z;
     return out;
 }

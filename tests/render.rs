@@ -173,6 +173,17 @@ fn same_scene_gives_the_same_bytes() {
     assert!(c.mask == a.mask && c.depth == a.depth && c.keypoints == a.keypoints);
     let differ = c.rgb.pixels().zip(a.rgb.pixels()).filter(|(p, q)| p != q).count();
     assert!(differ > 0 && differ < a.mask.iter().filter(|&&m| m != 0).count(), "{differ} pixels differ");
+    // back faces culled: the Panda's meshes are closed and wound alike, so the robot looks
+    // the same (a few pixels where a mesh is open) and the sphere prop is still drawn
+    let mut culled = Renderer::with_geometry(r.context().clone(), &robot, r.geometry().clone()).unwrap();
+    (culled.msaa, culled.cull_back_faces) = (false, true);
+    let d = culled.render(&scene).unwrap();
+    let robot_px = c.mask.iter().filter(|&&m| m != 0).count();
+    let changed = d.mask.iter().zip(&c.mask).filter(|(x, y)| x != y).count();
+    assert!(changed * 500 <= robot_px, "culling changed {changed} of {robot_px} mask pixels");
+    assert_eq!(d.keypoints, c.keypoints, "culling changed keypoint labels");
+    let prop_px = |f: &robokeygen::render::Frame| f.depth.iter().zip(&f.mask).filter(|(z, m)| **z > 0.0 && **m == 0).count();
+    assert!(prop_px(&d) > 0 && prop_px(&d) == prop_px(&c), "the prop's pixels: {} culled, {} not", prop_px(&d), prop_px(&c));
 }
 
 #[test]
@@ -349,16 +360,19 @@ fn synth_and_contact_sheet_commands_run() {
 fn throughput_640x480() {
     let Some(ctx) = robokeygen::gpu::context_or_skip("render").unwrap() else { return };
     let mut r = Renderer::with_context(Arc::new(ctx), &panda()).unwrap();
-    r.msaa = std::env::var("ROBOKEYGEN_RENDER_MSAA").map_or(true, |v| v != "0");
     let robot = panda();
     let rig = CameraRig::from_camera_arg("xbox62").unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let scenes: Vec<Scene> = (0..40).map(|_| sample_view(&robot, &rig, &mut rng).unwrap()).map(|v| Scene::new(v.intrinsics, v.t_cam_base, v.q)).collect();
-    r.render(&scenes[0]).unwrap();
-    let t = std::time::Instant::now();
-    for s in &scenes {
-        r.render(s).unwrap();
+    // MSAA (two geometry passes), one pass, one pass with back faces culled
+    for (msaa, cull) in [(true, false), (false, false), (false, true)] {
+        (r.msaa, r.cull_back_faces) = (msaa, cull);
+        r.render(&scenes[0]).unwrap();
+        let t = std::time::Instant::now();
+        for s in &scenes {
+            r.render(s).unwrap();
+        }
+        let dt = t.elapsed().as_secs_f64();
+        eprintln!("render: {} frames 640x480, {} triangles, msaa {msaa}, cull {cull}: {:.2} images/s on {}", scenes.len(), r.triangles(), scenes.len() as f64 / dt, r.context().describe());
     }
-    let dt = t.elapsed().as_secs_f64();
-    eprintln!("render: {} frames 640x480, {} triangles, msaa {}, {:.2} images/s on {}", scenes.len(), r.triangles(), r.msaa, scenes.len() as f64 / dt, r.context().describe());
 }

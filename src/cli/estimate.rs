@@ -113,6 +113,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         props: 2,
         plain: false,
         no_msaa: false,
+        cull_back_faces: false,
         crop: None,
         // the same --out renders the same clip: a second demo reuses it
         resume: true,

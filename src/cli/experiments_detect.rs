@@ -73,6 +73,7 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         props: 3,
         plain: false,
         no_msaa: false,
+        cull_back_faces: false,
         crop: None,
         // a set already rendered with these settings is reused
         resume: true,

@@ -45,9 +45,14 @@ pub struct SynthArgs {
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
-    /// One colour sample per pixel instead of MSAA 4x (hard edges; about 1.5x faster on lavapipe).
+    /// One colour sample per pixel instead of MSAA 4x (hard edges; one geometry pass instead
+    /// of two: about 2x faster on lavapipe).
     #[arg(long)]
     pub no_msaa: bool,
+    /// Skip back faces: only for meshes that are closed and consistently wound, as the
+    /// Panda's are (about 17% faster on lavapipe).
+    #[arg(long)]
+    pub cull_back_faces: bool,
     /// Render SIZE x SIZE crops around the arm instead of whole images (detector training
     /// data: one box per sequence, margin 1.35-1.8 or, one time in five, 1.8-3.5).
     #[arg(long, value_name = "SIZE")]
@@ -80,7 +85,12 @@ pub struct ContactSheetArgs {
 
 /// The settings that decide a rendered set's content (OUT/synth.json).
 fn set_settings(a: &SynthArgs) -> serde_json::Value {
-    serde_json::json!({"camera": a.camera, "frames": a.frames, "seq_len": a.seq_len, "seed": a.seed, "backgrounds": a.backgrounds, "props": a.props, "plain": a.plain, "no_msaa": a.no_msaa, "crop": a.crop, "robot": a.robot.robot})
+    let mut v = serde_json::json!({"camera": a.camera, "frames": a.frames, "seq_len": a.seq_len, "seed": a.seed, "backgrounds": a.backgrounds, "props": a.props, "plain": a.plain, "no_msaa": a.no_msaa, "crop": a.crop, "robot": a.robot.robot});
+    // Recorded only when on, so that sets rendered before the option existed still resume.
+    if a.cull_back_faces {
+        v["cull_back_faces"] = serde_json::Value::Bool(true);
+    }
+    v
 }
 
 /// A new set needs an empty folder; `--resume` needs the same settings as the set there.
@@ -95,9 +105,12 @@ fn claim_output(out: &Path, a: &SynthArgs) -> Result<()> {
         if file.is_file() {
             let text = std::fs::read_to_string(&file).with_context(|| format!("{}: cannot read", file.display()))?;
             let theirs: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", file.display()))?;
-            for (k, v) in ours.as_object().into_iter().flatten() {
-                if theirs.get(k) != Some(v) {
-                    bail!("{}: {k} is {}; this run asks for {v}: --resume completes a set with the settings it was started with", file.display(), theirs.get(k).unwrap_or(&serde_json::Value::Null));
+            let keys = ours.as_object().into_iter().chain(theirs.as_object()).flat_map(|o| o.keys());
+            for k in keys {
+                let null = serde_json::Value::Null;
+                let (mine, set) = (ours.get(k).unwrap_or(&null), theirs.get(k).unwrap_or(&null));
+                if mine != set {
+                    bail!("{}: {k} is {set}; this run asks for {mine}: --resume completes a set with the settings it was started with", file.display());
                 }
             }
         }
@@ -144,6 +157,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     claim_output(&out, &a)?;
     let mut renderer = Renderer::new(&robot)?;
     renderer.msaa = !a.no_msaa;
+    renderer.cull_back_faces = a.cull_back_faces;
     eprintln!("synth: {} triangles on {}", renderer.triangles(), renderer.context().describe());
     let bar = ProgressBar::new(a.frames as u64);
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}") {

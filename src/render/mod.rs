@@ -160,6 +160,10 @@ pub struct Renderer {
     pub rule: VisibilityRule,
     /// MSAA 4x on the colour image (default); off: one sample per pixel, faster.
     pub msaa: bool,
+    /// Skip back faces (off by default: a URDF's meshes need not be closed or consistently
+    /// wound). The Panda's are: on 10 views its masks change by at most 5 of ~20k pixels,
+    /// and a frame renders about 17% faster (docs/synth.md).
+    pub cull_back_faces: bool,
 }
 
 fn mat4(t: &DAffine3) -> [[f32; 4]; 4] {
@@ -193,7 +197,7 @@ impl Renderer {
     /// On `ctx`, with visuals already loaded (for several renderers of one robot).
     pub fn with_geometry(ctx: Arc<GpuContext>, robot: &RobotModel, geometry: RobotGeometry) -> Result<Renderer> {
         let raster = Raster::new(ctx, &geometry.mesh, robot.chain.links.len())?;
-        Ok(Renderer { robot: robot.clone(), geometry, raster, rule: VisibilityRule::default(), msaa: true })
+        Ok(Renderer { robot: robot.clone(), geometry, raster, rule: VisibilityRule::default(), msaa: true, cull_back_faces: false })
     }
 
     pub fn geometry(&self) -> &RobotGeometry {
@@ -284,7 +288,7 @@ impl Renderer {
             slots[slot] = SlotData { model: mat4(&t), normal: normal4(&t.matrix3), tint, shade, id: [0; 4] };
             draws.push(Draw { shape, slot: slot as u32 });
         }
-        let raw = self.raster.render(w, h, &cam, &slots, &draws, self.msaa)?;
+        let raw = self.raster.render(w, h, &cam, &slots, &draws, self.msaa, self.cull_back_faces)?;
         let rgb = composite(&raw.rgba, &scene.background, w, h);
         let points = self.robot.model_points_cam(&scene.t_cam_base, &scene.q);
         let keypoints = points

@@ -1,5 +1,5 @@
-//! The GPU side of the renderer: buffers, the two pipelines of `shaders/render.wgsl`
-//! (MSAA colour; single-sample mask and depth), render targets sized per image, and
+//! The GPU side of the renderer: buffers, the pipelines of `shaders/render.wgsl` (MSAA
+//! colour and single-sample mask and depth as two passes, or all three in one pass), render targets sized per image, and
 //! read-back into CPU images.
 
 use super::geometry::{shape_mesh, unit_box, unit_cylinder, unit_sphere, TriMesh, Vertex};
@@ -95,10 +95,11 @@ pub struct RawImages {
 pub struct Raster {
     pub ctx: Arc<GpuContext>,
     _layout: wgpu::BindGroupLayout,
-    rgb: wgpu::RenderPipeline,
-    /// The colour pipeline without MSAA (the fast path).
-    rgb1: wgpu::RenderPipeline,
-    label: wgpu::RenderPipeline,
+    // Each pipeline twice: [all faces, back faces culled].
+    rgb: [wgpu::RenderPipeline; 2],
+    /// Colour, mask id and depth in one single-sample pass (the fast path, without MSAA).
+    all1: [wgpu::RenderPipeline; 2],
+    label: [wgpu::RenderPipeline; 2],
     vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
     robot_indices: u32,
@@ -172,13 +173,15 @@ impl Raster {
         let playout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("render"), bind_group_layouts: &[Some(&layout)], immediate_size: 0 });
         let attrs = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Uint32];
         let vlayout = wgpu::VertexBufferLayout { array_stride: std::mem::size_of::<Vertex>() as u64, step_mode: wgpu::VertexStepMode::Vertex, attributes: &attrs };
-        let make = |vs: &str, entry: &str, samples: u32, targets: &[Option<wgpu::ColorTargetState>]| -> Result<wgpu::RenderPipeline> {
+        let make1 = |vs: &str, entry: &str, samples: u32, targets: &[Option<wgpu::ColorTargetState>], cull: bool| -> Result<wgpu::RenderPipeline> {
             let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
             let p = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(entry),
                 layout: Some(&playout),
                 vertex: wgpu::VertexState { module: &module, entry_point: Some(vs), compilation_options: Default::default(), buffers: &[Some(vlayout.clone())] },
-                primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, cull_mode: None, ..Default::default() },
+                // Front faces wind counter-clockwise on screen (the convention of COLLADA, STL
+                // and OBJ, and of the unit shapes), given the y flip of clip_of.
+                primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, front_face: wgpu::FrontFace::Ccw, cull_mode: cull.then_some(wgpu::Face::Back), ..Default::default() },
                 depth_stencil: Some(wgpu::DepthStencilState { format: DEPTH_FORMAT, depth_write_enabled: Some(true), depth_compare: Some(wgpu::CompareFunction::Less), stencil: Default::default(), bias: Default::default() }),
                 multisample: wgpu::MultisampleState { count: samples, mask: !0, alpha_to_coverage_enabled: false },
                 fragment: Some(wgpu::FragmentState { module: &module, entry_point: Some(entry), compilation_options: Default::default(), targets }),
@@ -190,12 +193,15 @@ impl Raster {
             }
             Ok(p)
         };
+        let make = |vs: &str, entry: &str, samples: u32, targets: &[Option<wgpu::ColorTargetState>]| -> Result<[wgpu::RenderPipeline; 2]> {
+            Ok([make1(vs, entry, samples, targets, false)?, make1(vs, entry, samples, targets, true)?])
+        };
         let target = |format| Some(wgpu::ColorTargetState { format, blend: None, write_mask: wgpu::ColorWrites::ALL });
         let rgb = make("vs_main", "fs_rgb", MSAA, &[target(COLOR_FORMAT)])?;
-        let rgb1 = make("vs_main", "fs_rgb", 1, &[target(COLOR_FORMAT)])?;
+        let all1 = make("vs_all", "fs_all", 1, &[target(COLOR_FORMAT), target(ID_FORMAT), target(ZCAM_FORMAT)])?;
         let label = make("vs_label", "fs_label", 1, &[target(ID_FORMAT), target(ZCAM_FORMAT)])?;
         ctx.check("making the renderer's buffers and pipelines")?;
-        Ok(Raster { ctx, _layout: layout, rgb, rgb1, label, vertices, indices, robot_indices, shapes, camera, slots, n_slots, bind, targets: Mutex::new(None) })
+        Ok(Raster { ctx, _layout: layout, rgb, all1, label, vertices, indices, robot_indices, shapes, camera, slots, n_slots, bind, targets: Mutex::new(None) })
     }
 
     fn make_targets(&self, w: u32, h: u32) -> Result<Targets> {
@@ -242,8 +248,10 @@ impl Raster {
     }
 
     /// Draws the robot (slot data for every slot) and `props`, and reads the images back.
-    /// With `msaa` false the colour pass takes one sample per pixel (hard edges, faster).
-    pub fn render(&self, w: u32, h: u32, camera: &CameraUniform, slots: &[SlotData], props: &[Draw], msaa: bool) -> Result<RawImages> {
+    /// With `msaa` false the colour pass takes one sample per pixel (hard edges, faster);
+    /// with `cull` back faces are skipped (for consistently wound meshes).
+    pub fn render(&self, w: u32, h: u32, camera: &CameraUniform, slots: &[SlotData], props: &[Draw], msaa: bool, cull: bool) -> Result<RawImages> {
+        let c = cull as usize;
         if slots.len() != self.n_slots {
             bail!("render: {} slots given, the renderer has {}", slots.len(), self.n_slots);
         }
@@ -260,33 +268,28 @@ impl Raster {
         ctx.queue.write_buffer(&self.slots, 0, bytemuck::cast_slice(slots));
         let mut enc = ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("render") });
         let clear0 = wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT), store: wgpu::StoreOp::Store };
-        {
-            let (view, resolve_target, depth) = if msaa { (&t.msaa_color, Some(&t.resolve_view), &t.msaa_depth) } else { (&t.resolve_view, None, &t.depth_view) };
-            let store = if msaa { wgpu::StoreOp::Discard } else { wgpu::StoreOp::Store };
-            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("render colour"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment { view, depth_slice: None, resolve_target, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT), store } })],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment { view: depth, depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }), stencil_ops: None }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(if msaa { &self.rgb } else { &self.rgb1 });
+        let id_targets = [
+            Some(wgpu::RenderPassColorAttachment { view: &t.id_view, depth_slice: None, resolve_target: None, ops: clear0 }),
+            Some(wgpu::RenderPassColorAttachment { view: &t.zcam_view, depth_slice: None, resolve_target: None, ops: clear0 }),
+        ];
+        let depth_of = |view| Some(wgpu::RenderPassDepthStencilAttachment { view, depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }), stencil_ops: None });
+        if msaa {
+            // MSAA colour, resolved; then the integer mask and the depth at one sample per
+            // pixel (integer targets cannot be resolved).
+            {
+                let colour = wgpu::RenderPassColorAttachment { view: &t.msaa_color, depth_slice: None, resolve_target: Some(&t.resolve_view), ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT), store: wgpu::StoreOp::Discard } };
+                let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor { label: Some("render colour"), color_attachments: &[Some(colour)], depth_stencil_attachment: depth_of(&t.msaa_depth), timestamp_writes: None, occlusion_query_set: None, multiview_mask: None });
+                pass.set_pipeline(&self.rgb[c]);
+                self.draw_all(&mut pass, props);
+            }
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor { label: Some("render labels"), color_attachments: &id_targets, depth_stencil_attachment: depth_of(&t.depth_view), timestamp_writes: None, occlusion_query_set: None, multiview_mask: None });
+            pass.set_pipeline(&self.label[c]);
             self.draw_all(&mut pass, props);
-        }
-        {
-            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("render labels"),
-                color_attachments: &[
-                    Some(wgpu::RenderPassColorAttachment { view: &t.id_view, depth_slice: None, resolve_target: None, ops: clear0 }),
-                    Some(wgpu::RenderPassColorAttachment { view: &t.zcam_view, depth_slice: None, resolve_target: None, ops: clear0 }),
-                ],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment { view: &t.depth_view, depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }), stencil_ops: None }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(&self.label);
+        } else {
+            let colour = Some(wgpu::RenderPassColorAttachment { view: &t.resolve_view, depth_slice: None, resolve_target: None, ops: clear0 });
+            let [id, zcam] = id_targets;
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor { label: Some("render all"), color_attachments: &[colour, id, zcam], depth_stencil_attachment: depth_of(&t.depth_view), timestamp_writes: None, occlusion_query_set: None, multiview_mask: None });
+            pass.set_pipeline(&self.all1[c]);
             self.draw_all(&mut pass, props);
         }
         let extent = wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 };
