@@ -43,7 +43,7 @@ fn render_set(out: &Path, frames: usize, crop: Option<u32>, seed: u64) -> bool {
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
     let crop = crop.map(|size| CropSpec { size, ..CropSpec::detector_default() });
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 2, seed, randomiser: Some(&rz), crop };
-    write_rgb_dataset(r, &robot, &spec, out, || {}).unwrap();
+    write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, out, || {}).unwrap();
     true
 }
 

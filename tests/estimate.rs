@@ -25,7 +25,7 @@ fn render(out: &Path, frames: usize) -> bool {
     let rig = CameraRig { intrinsics: IntrinsicsSource::Fixed(K), ..CameraRig::default() };
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 3, seed: 21, randomiser: Some(&rz), crop: None };
-    write_rgb_dataset(&r, &robot, &spec, out, || {}).unwrap();
+    write_rgb_dataset(std::slice::from_ref(&r), &robot, &spec, out, || {}).unwrap();
     true
 }
 

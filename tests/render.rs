@@ -279,7 +279,7 @@ fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz), crop: None };
     let out = tmp_dir("rgbset");
-    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    let rep = write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, &out, || {}).unwrap();
     assert_eq!((rep.sequences, rep.rendered, rep.skipped), (3, 5, 0));
     let ds = scan_dataset(&out).unwrap();
     assert_eq!(ds.len(), 5);
@@ -317,14 +317,28 @@ fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
     // resume: nothing rendered again; a removed frame comes back byte for byte
     let [jpg, _, json] = frame_files(&sequence_dir(&out, 1), 1);
     let before = (std::fs::read(&jpg).unwrap(), std::fs::read(&json).unwrap());
-    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    let rep = write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, &out, || {}).unwrap();
     assert_eq!((rep.rendered, rep.skipped), (0, 5));
     std::fs::remove_file(&json).unwrap();
     std::fs::remove_file(&jpg).unwrap();
-    let rep = write_rgb_dataset(r, &robot, &spec, &out, || {}).unwrap();
+    let rep = write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, &out, || {}).unwrap();
     assert_eq!((rep.rendered, rep.skipped), (1, 4));
     assert!(before == (std::fs::read(&jpg).unwrap(), std::fs::read(&json).unwrap()), "the re-rendered frame differs");
+    // two renderers on two devices share the sequences out and write the same bytes
+    let ctx2 = robokeygen::gpu::context_or_skip("render").unwrap().unwrap();
+    let r2 = Renderer::with_geometry(Arc::new(ctx2), &robot, r.geometry().clone()).unwrap();
+    let out2 = tmp_dir("rgbset-two");
+    let rep = write_rgb_dataset(&[Renderer::with_geometry(r.context().clone(), &robot, r.geometry().clone()).unwrap(), r2], &robot, &spec, &out2, || {}).unwrap();
+    assert_eq!((rep.sequences, rep.rendered, rep.skipped), (3, 5, 0));
+    for s in 0..3 {
+        for f in 0..if s < 2 { 2 } else { 1 } {
+            for (a, b) in frame_files(&sequence_dir(&out, s), f).iter().zip(frame_files(&sequence_dir(&out2, s), f)) {
+                assert!(std::fs::read(a).unwrap() == std::fs::read(&b).unwrap(), "{} differs with two renderers", b.display());
+            }
+        }
+    }
     std::fs::remove_dir_all(&out).unwrap();
+    std::fs::remove_dir_all(&out2).unwrap();
 }
 
 /// The command line: a FILE.json camera, then a contact sheet of the result.
@@ -376,3 +390,4 @@ fn throughput_640x480() {
         eprintln!("render: {} frames 640x480, {} triangles, msaa {msaa}, cull {cull}: {:.2} images/s on {}", scenes.len(), r.triangles(), scenes.len() as f64 / dt, r.context().describe());
     }
 }
+

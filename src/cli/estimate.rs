@@ -114,6 +114,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         plain: false,
         no_msaa: false,
         cull_back_faces: false,
+        renderers: 0,
         crop: None,
         // the same --out renders the same clip: a second demo reuses it
         resume: true,

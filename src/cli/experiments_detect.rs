@@ -74,6 +74,7 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         plain: false,
         no_msaa: false,
         cull_back_faces: false,
+        renderers: 0,
         crop: None,
         // a set already rendered with these settings is reused
         resume: true,

@@ -53,6 +53,11 @@ pub struct SynthArgs {
     /// Panda's are (about 17% faster on lavapipe).
     #[arg(long)]
     pub cull_back_faces: bool,
+    /// Renderers (GPU devices) working at once; 0 = one per CPU core (at most 4) on a
+    /// software adapter such as lavapipe, whose vertex stage runs on one core per device,
+    /// and 1 on a hardware GPU. The files do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub renderers: usize,
     /// Render SIZE x SIZE crops around the arm instead of whole images (detector training
     /// data: one box per sequence, margin 1.35-1.8 or, one time in five, 1.8-3.5).
     #[arg(long, value_name = "SIZE")]
@@ -81,6 +86,26 @@ pub struct ContactSheetArgs {
     /// Tile width in pixels.
     #[arg(long, default_value_t = 320)]
     pub tile_width: u32,
+}
+
+/// `--renderers` renderers, each on its own device, sharing the loaded meshes.
+fn make_renderers(robot: &robokeygen::robot::RobotModel, a: &SynthArgs) -> Result<Vec<Renderer>> {
+    let first = Renderer::new(robot)?;
+    let n = match a.renderers {
+        0 if first.context().info.device_type == wgpu::DeviceType::Cpu => std::thread::available_parallelism().map_or(1, |n| n.get()).min(4),
+        0 => 1,
+        n => n,
+    };
+    let mut all = vec![first];
+    for _ in 1..n {
+        let ctx = std::sync::Arc::new(robokeygen::gpu::GpuContext::new()?);
+        all.push(Renderer::with_geometry(ctx, robot, all[0].geometry().clone())?);
+    }
+    for r in &mut all {
+        r.msaa = !a.no_msaa;
+        r.cull_back_faces = a.cull_back_faces;
+    }
+    Ok(all)
 }
 
 /// The settings that decide a rendered set's content (OUT/synth.json).
@@ -155,16 +180,15 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     };
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), crop };
     claim_output(&out, &a)?;
-    let mut renderer = Renderer::new(&robot)?;
-    renderer.msaa = !a.no_msaa;
-    renderer.cull_back_faces = a.cull_back_faces;
-    eprintln!("synth: {} triangles on {}", renderer.triangles(), renderer.context().describe());
+    let renderers = make_renderers(&robot, &a)?;
+    let renderer = &renderers[0];
+    eprintln!("synth: {} triangles on {} ({} renderers)", renderer.triangles(), renderer.context().describe(), renderers.len());
     let bar = ProgressBar::new(a.frames as u64);
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}") {
         bar.set_style(style);
     }
     let t = std::time::Instant::now();
-    let report = write_rgb_dataset(&renderer, &robot, &spec, &out, || bar.inc(1))?;
+    let report = write_rgb_dataset(&renderers, &robot, &spec, &out, || bar.inc(1))?;
     bar.finish_and_clear();
     let dt = t.elapsed().as_secs_f64();
     eprintln!(

@@ -164,64 +164,100 @@ fn write_job(job: Job) -> Result<()> {
     write_frame(&job.files[2], &job.dream)
 }
 
+/// What a render worker hands the writer.
+enum Done {
+    Rendered(Box<Job>),
+    Skipped(usize),
+}
+
 /// Renders and writes the set under `out` (`seqNNNN/` folders); `progress` is called once
-/// per frame, rendered or skipped.
-pub fn write_rgb_dataset(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, mut progress: impl FnMut()) -> Result<RgbSetReport> {
+/// per frame, rendered or skipped. Sequences are dealt out to the `renderers` (sequence s
+/// to renderer s mod n), each on its own thread: on lavapipe each device runs its vertex
+/// stage on one core, so two devices render nearly twice as fast as one. Every frame draws
+/// from its own seed, so the files do not depend on how many renderers there are. The
+/// calling thread encodes and writes.
+pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbSetSpec, out: &Path, mut progress: impl FnMut()) -> Result<RgbSetReport> {
     if spec.seq_len == 0 || spec.frames == 0 {
         bail!("frames and seq-len must be at least 1");
     }
+    if renderers.is_empty() {
+        bail!("write_rgb_dataset: no renderer");
+    }
     let n_seq = spec.frames.div_ceil(spec.seq_len);
     let mut report = RgbSetReport { sequences: n_seq, ..Default::default() };
-    // JPEG and PNG encoding run on a second thread while the next frame renders
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(2);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Done>(2 * renderers.len());
     std::thread::scope(|scope| -> Result<()> {
-        let writer = scope.spawn(move || -> Result<()> {
-            for job in rx {
-                write_job(job)?;
-            }
-            Ok(())
-        });
-        let produced = (|| -> Result<()> {
-            let mut left = spec.frames;
-            for s in 0..n_seq {
-                let len = left.min(spec.seq_len);
-                left -= len;
-                let dir = sequence_dir(out, s);
-                crate::util::remove_stale_temps(&dir); // what a killed run was writing
-                let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();
-                if files.iter().all(complete) && dir.join(CAMERA_SETTINGS).is_file() {
-                    report.skipped += len;
-                    (0..len).for_each(|_| progress());
-                    continue;
-                }
-                let mut views = sequence_views(robot, spec, s, len)?;
-                if let Some(c) = &spec.crop {
-                    let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed ^ CROP_SALT, s, 0));
-                    views = c.apply(views, &mut rng)?;
-                }
-                write_camera_settings(&dir.join(CAMERA_SETTINGS), &views[0].intrinsics, spec.camera_name)?;
-                for (f, v) in views.iter().enumerate() {
-                    if complete(&files[f]) {
-                        report.skipped += 1;
+        let workers: Vec<_> = renderers
+            .iter()
+            .enumerate()
+            .map(|(w, renderer)| {
+                let tx = tx.clone();
+                scope.spawn(move || render_sequences(renderer, robot, spec, out, (w, renderers.len()), &tx))
+            })
+            .collect();
+        drop(tx);
+        // On a write error the receiver is dropped: the workers' next send fails and they stop.
+        let written = (|| -> Result<()> {
+            for done in rx {
+                match done {
+                    Done::Rendered(job) => {
+                        write_job(*job)?;
+                        report.rendered += 1;
                         progress();
-                        continue;
                     }
-                    let (scene, sensor) = frame_scene(robot, spec, v, s, f)?;
-                    let frame = renderer.render(&scene).with_context(|| format!("rendering {}", files[f][2].display()))?;
-                    let dream = dream_frame(robot, v, &frame);
-                    if tx.send(Job { files: files[f].clone(), frame, dream, sensor }).is_err() {
-                        return Ok(()); // the writer stopped on an error, reported below
+                    Done::Skipped(n) => {
+                        report.skipped += n;
+                        (0..n).for_each(|_| progress());
                     }
-                    report.rendered += 1;
-                    progress();
                 }
             }
             Ok(())
         })();
-        drop(tx);
-        let written = writer.join().map_err(|_| anyhow::anyhow!("the frame writer thread panicked"))?;
-        produced?;
-        written
+        let mut first_err = written.err();
+        for w in workers {
+            let r = w.join().map_err(|_| anyhow::anyhow!("a render worker thread panicked")).and_then(|r| r);
+            if let (None, Err(e)) = (&first_err, r) {
+                first_err = Some(e);
+            }
+        }
+        first_err.map_or(Ok(()), Err)
     })?;
     Ok(report)
+}
+
+/// Worker `w` of `n`: renders sequences w, w + n, ... and sends their frames to the writer.
+fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, (w, n): (usize, usize), tx: &std::sync::mpsc::SyncSender<Done>) -> Result<()> {
+    let n_seq = spec.frames.div_ceil(spec.seq_len);
+    for s in (w..n_seq).step_by(n) {
+        let len = spec.seq_len.min(spec.frames - s * spec.seq_len);
+        let dir = sequence_dir(out, s);
+        crate::util::remove_stale_temps(&dir); // what a killed run was writing
+        let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();
+        if files.iter().all(complete) && dir.join(CAMERA_SETTINGS).is_file() {
+            if tx.send(Done::Skipped(len)).is_err() {
+                return Ok(()); // the writer stopped on an error, reported by the caller
+            }
+            continue;
+        }
+        let mut views = sequence_views(robot, spec, s, len)?;
+        if let Some(c) = &spec.crop {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed ^ CROP_SALT, s, 0));
+            views = c.apply(views, &mut rng)?;
+        }
+        write_camera_settings(&dir.join(CAMERA_SETTINGS), &views[0].intrinsics, spec.camera_name)?;
+        for (f, v) in views.iter().enumerate() {
+            let done = if complete(&files[f]) {
+                Done::Skipped(1)
+            } else {
+                let (scene, sensor) = frame_scene(robot, spec, v, s, f)?;
+                let frame = renderer.render(&scene).with_context(|| format!("rendering {}", files[f][2].display()))?;
+                let dream = dream_frame(robot, v, &frame);
+                Done::Rendered(Box::new(Job { files: files[f].clone(), frame, dream, sensor }))
+            };
+            if tx.send(done).is_err() {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
 }
