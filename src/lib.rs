@@ -10,6 +10,7 @@ pub mod eval;
 pub mod fit;
 pub mod robot;
 pub mod util;
+pub mod draw;
 pub mod diffusion;
 pub mod nn;
 pub mod train;

@@ -57,7 +57,7 @@ fn losing_the_device_mid_run_keeps_the_lines_and_a_new_estimator_resumes() {
     let kept = std::fs::read_to_string(partial(&out)).unwrap();
     assert_eq!(kept.lines().count(), 2, "the frames done before the loss are kept");
     // every later call on the lost device fails the same way
-    assert!(robokeygen::gpu::is_device_lost(&est.estimate(&robokeygen::estimate::Frame { rgb: image::RgbImage::new(640, 480), intrinsics: robokeygen::camera::Intrinsics::preset("xbox62").unwrap() }).unwrap_err()));
+    assert!(robokeygen::gpu::is_device_lost(&est.estimate(&robokeygen::estimate::Frame { rgb: image::RgbImage::new(640, 480), intrinsics: robokeygen::camera::Intrinsics::preset("xbox62").unwrap(), id: 0 }).unwrap_err()));
     drop(est);
 
     // a new Estimator (a new device) goes on from the kept lines

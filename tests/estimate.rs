@@ -71,7 +71,7 @@ fn estimates_every_frame_in_both_modes_with_overlays() {
 #[test]
 fn a_frame_whose_size_disagrees_with_its_camera_is_an_error() {
     let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Cpu).unwrap();
-    let f = Frame { rgb: image::RgbImage::new(100, 80), intrinsics: K };
+    let f = Frame { rgb: image::RgbImage::new(100, 80), intrinsics: K, id: 0 };
     let e = format!("{:#}", est.estimate(&f).err().unwrap());
     assert!(e.contains("100x80") && e.contains("320x240"), "{e}");
 }

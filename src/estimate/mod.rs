@@ -9,7 +9,7 @@
 //! let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Auto)?;
 //! let rgb = image::open("frame.png")?.to_rgb8();
 //! let k = robokeygen::camera::Intrinsics::preset("xbox62")?;
-//! let e = est.estimate(&Frame { rgb, intrinsics: k })?;
+//! let e = est.estimate(&Frame { rgb, intrinsics: k, id: 0 })?;
 //! println!("base at {:?}, joints {:?}, residual {:.1} px", e.pose.translation, e.joints, e.residual_px);
 //!
 //! // online: each frame starts from the previous one's 2D and 3D estimates
@@ -41,6 +41,9 @@ use std::time::Instant;
 pub struct Frame {
     pub rgb: image::RgbImage,
     pub intrinsics: Intrinsics,
+    /// Identity of the frame for its sampler noise (e.g. its index in a dataset): frames
+    /// with different ids draw independent noise, and one id always the same.
+    pub id: u64,
 }
 
 /// What the pipeline says about a frame.
@@ -116,7 +119,7 @@ impl Estimator {
         let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mode = if prev.is_some() { Mode::Online } else { Mode::Single };
         let lifter = Lifter::new(&self.robot, &self.models, LiftOptions { mode, ..self.opts.clone() })?;
-        let input = FrameInput { intrinsics: frame.intrinsics, uv: det.uv.iter().map(|p| Some(*p)).collect(), id: 0, joints: None };
+        let input = FrameInput { intrinsics: frame.intrinsics, uv: det.uv.iter().map(|p| Some(*p)).collect(), id: frame.id, joints: None };
         let lifted = lifter.lift(std::slice::from_ref(&input), &[prev.cloned()]).pop().context("lifter: no result")??;
         let mut ms = vec![("detect".to_string(), detect_ms)];
         ms.extend(lifted.ms.named().into_iter().filter(|(n, _)| n != "total"));

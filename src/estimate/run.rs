@@ -106,11 +106,12 @@ pub fn estimate_line(robot: &RobotModel, name: &str, r: &Result<Estimate>, timin
     }
 }
 
-fn load_frame(it: &Item) -> Result<Frame> {
+/// Frame `it` of the input, with its position in the input (from 1) as its id.
+fn load_frame(it: &Item, id: u64) -> Result<Frame> {
     let frame = || it.frame_file.as_ref().map_or_else(|| it.name.clone(), |p| p.display().to_string());
     let path = it.image.as_ref().with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", frame()))?;
     let rgb = crate::util::read_rgb(path)?;
-    Ok(Frame { rgb, intrinsics: it.intrinsics })
+    Ok(Frame { rgb, intrinsics: it.intrinsics, id })
 }
 
 fn truth(robot: &RobotModel, it: &Item, units: LengthUnit) -> Option<(DAffine3, Vec<f64>)> {
@@ -129,7 +130,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
     let mut sums: Vec<(String, f64)> = Vec::new();
     let mut tracker = est.tracker();
     let mut seq = usize::MAX;
-    for it in &list {
+    for (i, it) in list.iter().enumerate() {
         if it.seq != seq {
             tracker.reset();
             seq = it.seq;
@@ -140,7 +141,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
             progress();
             continue;
         }
-        let frame = load_frame(it);
+        let frame = load_frame(it, i as u64 + 1);
         let r = frame.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")).and_then(|f| match run.mode {
             EstimateMode::Single => est.estimate(f),
             EstimateMode::Online => tracker.estimate(f),

@@ -17,27 +17,11 @@ pub fn marker_color(visible: bool) -> Rgb<u8> {
 
 /// Draws a ring (radius and line width in pixels) with a centre dot at each marker.
 pub fn draw_markers(img: &mut RgbImage, markers: &[Marker], radius: f64, width: f64) {
-    let (w, h) = (img.width() as i64, img.height() as i64);
+    let w = width.max(1.0);
     for m in markers {
-        if !(m.u.is_finite() && m.v.is_finite()) {
-            continue;
-        }
-        let c = marker_color(m.visible);
-        let r = radius.max(1.0);
-        let (cx, cy) = (m.u.round() as i64, m.v.round() as i64);
-        let ri = r.ceil() as i64 + 1;
-        for dy in -ri..=ri {
-            for dx in -ri..=ri {
-                let (x, y) = (cx + dx, cy + dy);
-                if x < 0 || y < 0 || x >= w || y >= h {
-                    continue;
-                }
-                let d = ((dx * dx + dy * dy) as f64).sqrt();
-                if (d - r).abs() < width.max(1.0) * 0.5 || d < width.max(1.0) {
-                    img.put_pixel(x as u32, y as u32, c);
-                }
-            }
-        }
+        let (p, c) = (glam::DVec2::new(m.u, m.v), marker_color(m.visible));
+        crate::draw::ring(img, p, radius.max(1.0), w, c);
+        crate::draw::dot(img, p, w, c);
     }
 }
 
