@@ -56,6 +56,18 @@ fn estimates_every_frame_in_both_modes_with_overlays() {
         }
         assert!(st.mean_ms.iter().any(|(n, v)| n == "detect" && *v > 0.0));
     }
+    // the tracker carries each frame to the next under the default limits, and a limit
+    // every frame passes drops the track each time
+    let seq: Vec<Frame> = (0..3)
+        .map(|f| Frame { rgb: image::open(data.join(format!("seq0000/{f:06}.rgb.jpg"))).unwrap().to_rgb8(), intrinsics: K, id: f as u64 + 1 })
+        .collect();
+    let mut tr = est.tracker();
+    let tracked: Vec<bool> = seq.iter().map(|f| tr.estimate(f).unwrap().tracked).collect();
+    assert_eq!(tracked, [false, true, true], "default limits: the track is kept");
+    tr.limits.spread_m = 0.0;
+    tr.reset();
+    let tracked: Vec<bool> = seq.iter().map(|f| tr.estimate(f).unwrap().tracked).collect();
+    assert_eq!(tracked, [false, false, false], "a zero spread limit drops every track");
     // a folder of plain images with a camera
     let imgs = dir.join("images");
     std::fs::create_dir_all(&imgs).unwrap();

@@ -53,6 +53,14 @@ pub struct EstimateArgs {
     /// of width: the frame gets `ok: false` with the residual in its reason (0 = off).
     #[arg(long, default_value_t = robokeygen::lift::LiftOptions::default().max_residual_px)]
     pub max_residual_px: f64,
+    /// Online: drop the track when the fitted robot reprojects worse than this, pixels per
+    /// 640 px of width (the next frame starts afresh).
+    #[arg(long, default_value_t = robokeygen::estimate::TrackLimits::default().residual_px)]
+    pub lost_residual_px: f64,
+    /// Online: drop the track when the lifted candidates spread wider than this, metres
+    /// (default: never; see `TrackLimits::spread_m`).
+    #[arg(long, default_value_t = f64::INFINITY)]
+    pub lost_spread_m: f64,
     #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
@@ -78,6 +86,8 @@ pub fn estimate(a: EstimateArgs) -> Result<()> {
     let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
     let mut est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
     est.opts.max_residual_px = a.max_residual_px;
+    est.track.residual_px = a.lost_residual_px;
+    est.track.spread_m = a.lost_spread_m;
     let run = EstimateRun { input: &a.input, camera, out: &a.out, mode: a.mode.into(), overlay: a.overlay.as_deref(), units: a.units, output };
     run_estimate(&est, &run).map(|_| ())
 }

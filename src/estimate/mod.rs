@@ -75,8 +75,33 @@ pub struct Estimator {
     pub models: LiftModels,
     /// Lifting options for single frames; the tracker uses the same with `Mode::Online`.
     pub opts: LiftOptions,
+    /// When the tracker drops its track.
+    pub track: TrackLimits,
     /// The device both stages run on (None: the CPU).
     gpu: Option<std::sync::Arc<crate::gpu::GpuContext>>,
+}
+
+/// When online estimation drops its track, so that the next frame starts afresh.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackLimits {
+    /// Mean detector confidence below this.
+    pub confidence: f32,
+    /// Candidates spread wider than this, metres. Off by default: the shipped score
+    /// network's candidates spread 0.2-0.27 m even where the refined answer is right
+    /// (docs/results-lift.md, Table F), so with a 5 cm limit no frame was ever tracked.
+    pub spread_m: f64,
+    /// Reprojection residual above this, pixels per 640 px of width. The default is the
+    /// lifter's own refusal limit ([`LiftOptions::max_residual_px`]): on the rendered test
+    /// sets the residual against detected keypoints has a median of 12-14 and a 90th
+    /// percentile of 27-33 px per 640, and dropping at 40 lost accuracy (AUC 1.58 against
+    /// 2.01 never dropping, xbox62 online).
+    pub residual_px: f64,
+}
+
+impl Default for TrackLimits {
+    fn default() -> Self {
+        TrackLimits { confidence: crate::detect::detector::LOST_CONFIDENCE, spread_m: f64::INFINITY, residual_px: LiftOptions::default().max_residual_px }
+    }
 }
 
 impl Estimator {
@@ -87,7 +112,7 @@ impl Estimator {
         let ctx = crate::lift::models::gpu_context(backend)?;
         let detector = Detector::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the detector", weights_dir.display()))?;
         let models = LiftModels::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
-        Ok(Estimator { robot, detector, models, opts: LiftOptions::default(), gpu: ctx })
+        Ok(Estimator { robot, detector, models, opts: LiftOptions::default(), track: TrackLimits::default(), gpu: ctx })
     }
 
     /// The GPU both stages run on, when the GPU backend was chosen. After device loss every
@@ -103,7 +128,7 @@ impl Estimator {
 
     /// Online estimation over a sequence.
     pub fn tracker(&self) -> Tracker<'_> {
-        Tracker { est: self, prev: None, lost_confidence: crate::detect::detector::LOST_CONFIDENCE, lost_spread_m: 0.05, lost_residual_px: 20.0 }
+        Tracker { est: self, prev: None, limits: self.track }
     }
 
     fn run(&self, frame: &Frame, prior_2d: Option<&[DVec2]>, prev: Option<&TrackState>) -> Result<Estimate> {
@@ -145,9 +170,7 @@ impl Estimator {
 pub struct Tracker<'a> {
     est: &'a Estimator,
     prev: Option<(Vec<DVec2>, TrackState)>,
-    pub lost_confidence: f32,
-    pub lost_spread_m: f64,
-    pub lost_residual_px: f64,
+    pub limits: TrackLimits,
 }
 
 impl Tracker<'_> {
@@ -162,7 +185,7 @@ impl Tracker<'_> {
     pub fn estimate(&mut self, frame: &Frame) -> Result<Estimate> {
         let prev = self.prev.take();
         let r = self.est.run(frame, prev.as_ref().map(|p| p.0.as_slice()), prev.as_ref().map(|p| &p.1));
-        self.follow(&run::estimate_line(&self.est.robot, "", &r, false));
+        self.follow(&run::estimate_line(&self.est.robot, "", &r, false), &frame.intrinsics);
         r
     }
 
@@ -170,9 +193,11 @@ impl Tracker<'_> {
     /// with its own answer, and what a resumed run does with the last line written): the
     /// line's numbers are the ones that are carried, so an unbroken and a resumed run track
     /// alike. Tracking is lost on a failed frame or one past a threshold.
-    pub fn follow(&mut self, line: &crate::data::preds::Prediction) {
+    /// `intrinsics` are the frame's (the residual limit is per 640 px of its width).
+    pub fn follow(&mut self, line: &crate::data::preds::Prediction, intrinsics: &Intrinsics) {
+        let l = self.limits;
         self.prev = (|| {
-            let keep = line.confidence? as f32 >= self.lost_confidence && line.spread_m? <= self.lost_spread_m && line.residual_px? <= self.lost_residual_px;
+            let keep = line.confidence? as f32 >= l.confidence && line.spread_m? <= l.spread_m && line.residual_px? <= intrinsics.noise_px(l.residual_px);
             if !keep {
                 return None;
             }

@@ -136,7 +136,7 @@ pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl F
             seq = it.seq;
         }
         if let Some(line) = done.get::<Prediction>(&it.name)? {
-            tracker.follow(&line);
+            tracker.follow(&line, &it.intrinsics);
             stats.failed += !line.ok as usize;
             progress();
             continue;
