@@ -91,10 +91,11 @@ pub struct TrackLimits {
     /// (docs/results-lift.md, Table F), so with a 5 cm limit no frame was ever tracked.
     pub spread_m: f64,
     /// Reprojection residual above this, pixels per 640 px of width. The default is the
-    /// lifter's own refusal limit ([`LiftOptions::max_residual_px`]): on the rendered test
-    /// sets the residual against detected keypoints has a median of 12-14 and a 90th
-    /// percentile of 27-33 px per 640, and dropping at 40 lost accuracy (AUC 1.58 against
-    /// 2.01 never dropping, xbox62 online).
+    /// lifter's own refusal limit ([`LiftOptions::max_residual_px`]), so the track follows
+    /// the answers the lifter gives: on the rendered test sets the residual against
+    /// detected keypoints has a median of 12-14 and a 90th percentile of 27-33 px per 640
+    /// (xbox62 online AUC: 1.58 dropping at 40, 1.66 at 50, 2.01 never dropping; all of it
+    /// within the current detector's noise).
     pub residual_px: f64,
 }
 
