@@ -1,8 +1,9 @@
 #!/bin/sh
 # Device check for the GPU path: builds, runs the GPU parity tests with
 # ROBOKEYGEN_REQUIRE_GPU=1 (no adapter = failure), the kernel benches (matmul GFLOP/s,
-# sampler frames/s at K = 10 for 1, 16 and 256 frames, shipped and paper sizes) and, when
-# the CLI has it, `robokeygen bench lift --backend gpu`. Everything goes to the folder
+# sampler frames/s at K = 10 for 1, 16 and 256 frames, shipped and paper sizes), when
+# the CLI has it `robokeygen bench lift --backend gpu`, the renderer's throughput and
+# `robokeygen bench detect --backend gpu`. Everything goes to the folder
 # given as $1 (or $OUT): one log per step, device.txt, summary.txt with each step's status.
 #
 #   scripts/device-check.sh results/h100
@@ -53,6 +54,10 @@ if ./target/release/robokeygen bench lift --help 2>/dev/null | grep -q -- '--bac
 else
     echo "bench_lift_gpu: skipped: robokeygen bench lift has no --backend" >> "$SUMMARY"
 fi
+# the renderer's images/s at 640x480 with the full Panda (MSAA, one pass, culled) and the
+# detector's speed
+step render_throughput cargo test --release --test render throughput -- --ignored --nocapture
+step bench_detect_gpu ./target/release/robokeygen bench detect --backend gpu
 # the device line the benches printed, and criterion's throughput lines
 grep -h "device:" "$DIR"/bench_kernels.log > "$DIR/device_used.txt" 2>/dev/null
 grep -h -B2 "thrpt:" "$DIR"/bench_kernels*.log > "$DIR/throughput.txt" 2>/dev/null
