@@ -389,5 +389,14 @@ fn throughput_640x480() {
         let dt = t.elapsed().as_secs_f64();
         eprintln!("render: {} frames 640x480, {} triangles, msaa {msaa}, cull {cull}: {:.2} images/s on {}", scenes.len(), r.triangles(), scenes.len() as f64 / dt, r.context().describe());
     }
+    // the same frames with the robot 16x smaller on screen: what is left is the cost per
+    // triangle (vertex and setup), not per pixel
+    let small: Vec<Scene> = scenes.iter().map(|s| Scene::new(Intrinsics { fx: s.intrinsics.fx / 16.0, fy: s.intrinsics.fy / 16.0, ..s.intrinsics }, s.t_cam_base, s.q.clone())).collect();
+    let t = std::time::Instant::now();
+    for s in &small {
+        r.render(s).unwrap();
+    }
+    let dt = t.elapsed().as_secs_f64() / small.len() as f64;
+    eprintln!("render: robot 16x smaller, one pass, culled: {:.1} ms/frame, {:.2} M triangles/s", dt * 1e3, r.triangles() as f64 / dt / 1e6);
 }
 
