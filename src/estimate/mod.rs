@@ -73,7 +73,8 @@ pub struct Estimator {
     pub robot: RobotModel,
     pub detector: Detector,
     pub models: LiftModels,
-    /// Lifting options for single frames; the tracker uses the same with `Mode::Online`.
+    /// Lifting options for single frames; the tracker uses the same with `Mode::Online`
+    /// (relock off, see [`Estimator::load`]).
     pub opts: LiftOptions,
     /// When the tracker drops its track.
     pub track: TrackLimits,
@@ -113,7 +114,12 @@ impl Estimator {
         let ctx = crate::lift::models::gpu_context(backend)?;
         let detector = Detector::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the detector", weights_dir.display()))?;
         let models = LiftModels::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the lifting networks", weights_dir.display()))?;
-        Ok(Estimator { robot, detector, models, opts: LiftOptions::default(), track: TrackLimits::default(), gpu: ctx })
+        // No relock: with detected keypoints the lifter's 3 px relock fired on nearly every
+        // tracked frame, lifting it a second time from noise, and bought nothing (online
+        // xbox62 / rs70: AUC 3.14 / 2.47 with it, 3.20 / 2.86 without, at 6.1 / 5.7 against
+        // 12.5 / 11.8 frames/s). A lost track is dropped by the tracker's own limits.
+        let opts = LiftOptions { relock_px: 0.0, ..LiftOptions::default() };
+        Ok(Estimator { robot, detector, models, opts, track: TrackLimits::default(), gpu: ctx })
     }
 
     /// The GPU both stages run on, when the GPU backend was chosen. After device loss every
