@@ -86,8 +86,7 @@ impl Detector {
         }
         // built straight from the file's tensors: a config asking for a huge network fails
         // at its first tensor instead of allocating it
-        let bytes = std::fs::read(&ps).with_context(|| format!("{}: cannot read weights", ps.display()))?;
-        let (net, _) = crate::nn::weights::build_from_buffer(&bytes, &ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
+        let (net, _) = crate::nn::weights::build_from_file(&ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
         let program = net.fold()?;
         Self::from_program(cfg, program, ctx)
     }

@@ -5,7 +5,7 @@ use crate::nn::regress::RegressNet;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
 use crate::nn::weights::{inference_vb, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
 use crate::robot::RobotModel;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
 use std::path::{Path, PathBuf};
@@ -142,10 +142,7 @@ impl LiftModels {
 /// inference). The VarMap comes back for uploads to the GPU.
 fn build_net<T>(device: &Device, weights: Option<&Path>, make: impl Fn(VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
     match weights {
-        Some(path) => {
-            let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read weights", path.display()))?;
-            crate::nn::weights::build_from_buffer(&bytes, path, device, make)
-        }
+        Some(path) => crate::nn::weights::build_from_file(path, device, make),
         None => {
             let vm = VarMap::new();
             make(VarBuilder::from_varmap(&vm, DType::F32, device))?;

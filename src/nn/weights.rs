@@ -190,6 +190,12 @@ impl candle_nn::var_builder::SimpleBackend for CheckedTensors {
     }
 }
 
+/// [`build_from_buffer`] on the bytes of the safetensors file at `path`.
+pub fn build_from_file<T>(path: &Path, device: &Device, make: impl FnOnce(candle_nn::VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read weights", path.display()))?;
+    build_from_buffer(&bytes, path, device, make)
+}
+
 /// Builds a network (`make`) straight from the tensors of a safetensors buffer: every
 /// tensor it asks for must be there with the shape it asks for, dtype F32 and finite values,
 /// and the buffer may hold no other tensors. Nothing is initialised or allocated beyond the
