@@ -168,6 +168,8 @@ fn write_job(job: Job) -> Result<()> {
 enum Done {
     Rendered(Box<Job>),
     Skipped(usize),
+    /// The worker stopped on this error: the writer stops too, and so do the other workers.
+    Failed(anyhow::Error),
 }
 
 /// Renders and writes the set under `out` (`seqNNNN/` folders); `progress` is called once
@@ -192,11 +194,15 @@ pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbS
             .enumerate()
             .map(|(w, renderer)| {
                 let tx = tx.clone();
-                scope.spawn(move || render_sequences(renderer, robot, spec, out, (w, renderers.len()), &tx))
+                scope.spawn(move || {
+                    if let Err(e) = render_sequences(renderer, robot, spec, out, (w, renderers.len()), &tx) {
+                        let _ = tx.send(Done::Failed(e));
+                    }
+                })
             })
             .collect();
         drop(tx);
-        // On a write error the receiver is dropped: the workers' next send fails and they stop.
+        // On an error the receiver is dropped: the workers' next send fails and they stop.
         let written = (|| -> Result<()> {
             for done in rx {
                 match done {
@@ -209,23 +215,24 @@ pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbS
                         report.skipped += n;
                         (0..n).for_each(|_| progress());
                     }
+                    Done::Failed(e) => return Err(e),
                 }
             }
             Ok(())
         })();
-        let mut first_err = written.err();
-        for w in workers {
-            let r = w.join().map_err(|_| anyhow::anyhow!("a render worker thread panicked")).and_then(|r| r);
-            if let (None, Err(e)) = (&first_err, r) {
-                first_err = Some(e);
-            }
+        // every worker joined (a scope re-raises the panic of one left unjoined)
+        let panicked = workers.into_iter().map(|w| w.join()).filter(Result::is_err).count() > 0;
+        written?;
+        if panicked {
+            bail!("a render worker thread panicked");
         }
-        first_err.map_or(Ok(()), Err)
+        Ok(())
     })?;
     Ok(report)
 }
 
-/// Worker `w` of `n`: renders sequences w, w + n, ... and sends their frames to the writer.
+/// Worker `w` of `n`: renders sequences w, w + n, ... and sends their frames to the writer;
+/// returns early, with no error, once the writer has stopped.
 fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, (w, n): (usize, usize), tx: &std::sync::mpsc::SyncSender<Done>) -> Result<()> {
     let n_seq = spec.frames.div_ceil(spec.seq_len);
     for s in (w..n_seq).step_by(n) {
@@ -235,7 +242,7 @@ fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, 
         let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();
         if files.iter().all(complete) && dir.join(CAMERA_SETTINGS).is_file() {
             if tx.send(Done::Skipped(len)).is_err() {
-                return Ok(()); // the writer stopped on an error, reported by the caller
+                return Ok(());
             }
             continue;
         }
