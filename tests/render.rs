@@ -399,4 +399,3 @@ fn throughput_640x480() {
     let dt = t.elapsed().as_secs_f64() / small.len() as f64;
     eprintln!("render: robot 16x smaller, one pass, culled: {:.1} ms/frame, {:.2} M triangles/s", dt * 1e3, r.triangles() as f64 / dt / 1e6);
 }
-

@@ -59,7 +59,7 @@ pub struct EstimateArgs {
     pub lost_residual_px: f64,
     /// Online: drop the track when the lifted candidates spread wider than this, metres
     /// (default: never; see `TrackLimits::spread_m`).
-    #[arg(long, default_value_t = f64::INFINITY)]
+    #[arg(long, default_value_t = robokeygen::estimate::TrackLimits::default().spread_m)]
     pub lost_spread_m: f64,
     #[command(flatten)]
     pub output: OutputArgs,

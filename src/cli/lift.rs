@@ -89,7 +89,7 @@ pub struct LiftArgs {
     pub rescue_starts: usize,
     /// Reprojection error, pixels per 640 px of width, above which the rescue search runs
     /// (0 = every frame).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = LiftOptions::default().rescue_px)]
     pub rescue_px: f64,
     /// Take the joint angles from the dataset (sim_state.joints) and estimate the pose alone.
     #[arg(long)]

@@ -50,7 +50,7 @@ pub struct SynthArgs {
     #[arg(long)]
     pub no_msaa: bool,
     /// Skip back faces: only for meshes that are closed and consistently wound, as the
-    /// Panda's are (about 17% faster on lavapipe).
+    /// Panda's are (about 7% faster on lavapipe).
     #[arg(long)]
     pub cull_back_faces: bool,
     /// Renderers (GPU devices) working at once; 0 = one per CPU core (at most 4) on a

@@ -162,7 +162,8 @@ pub struct Renderer {
     pub msaa: bool,
     /// Skip back faces (off by default: a URDF's meshes need not be closed or consistently
     /// wound). The Panda's are: on 10 views its masks change by at most 5 of ~20k pixels,
-    /// and a frame renders about 17% faster (docs/synth.md).
+    /// and a single-pass frame renders about 7% faster on lavapipe (6.02 -> 6.46 images/s,
+    /// the throughput test in tests/render.rs).
     pub cull_back_faces: bool,
 }
 

@@ -1,6 +1,6 @@
 //! The GPU side of the renderer: buffers, the pipelines of `shaders/render.wgsl` (MSAA
-//! colour and single-sample mask and depth as two passes, or all three in one pass), render targets sized per image, and
-//! read-back into CPU images.
+//! colour and single-sample mask and depth as two passes, or all three in one pass),
+//! render targets sized per image, and read-back into CPU images.
 
 use super::geometry::{shape_mesh, unit_box, unit_cylinder, unit_sphere, TriMesh, Vertex};
 use crate::camera::Intrinsics;
