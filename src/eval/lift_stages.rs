@@ -83,14 +83,17 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         let raw: Vec<f32> = m.angles.forward(&Tensor::from_vec(inp, (1, 3 * n), &m.device)?)?.flatten_all()?.to_vec1()?;
         Ok(m.angle_frame.joints(&raw))
     };
-    let q_ik = |x: &[DVec3]| -> Result<Vec<f64>> {
-        let q0 = q_net(x)?;
-        Ok(ik.solve(robot, x, &q0).map(|(_, q)| q).unwrap_or(q0))
-    };
     // ADD of the rigid fit of the model at joints q onto the points x.
     let add_fit = |x: &[DVec3], q: &[f64], gt: &[DVec3]| match fit_pose(DEFAULT_POSE_FIT, &robot.model_points_base(q), x, &all) {
         Some(p) => mean_dist(&robot.metric_points_cam(&p, q), gt),
         None => f64::INFINITY,
+    };
+    // The rigid fit's ADD on points x with the network's joints and with the IK started
+    // from them, and the network's joints.
+    let fits = |x: &[DVec3], gt: &[DVec3]| -> Result<(f64, f64, Vec<f64>)> {
+        let qn = q_net(x)?;
+        let qi = ik.solve(robot, x, &qn).map(|(_, q)| q).unwrap_or_else(|| qn.clone());
+        Ok((add_fit(x, &qn, gt), add_fit(x, &qi, gt), qn))
     };
     let mut col: [Vec<f64>; 12] = Default::default();
     for (fi, (t, (gt, q_true))) in truth.iter().zip(&metric).enumerate() {
@@ -106,14 +109,16 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         let mean: Vec<DVec3> = (0..n).map(|p| cs.iter().map(|c| c[p]).sum::<DVec3>() / k as f64).collect();
         col[3].push(mean_dist(&mean, t));
         col[4].push((mean_depth(&mean) - mean_depth(t)).abs());
-        let qt = q_net(t)?;
+        let (net, by_ik, qt) = fits(t, gt)?;
         col[5].push(qt.iter().zip(q_true).map(|(a, b)| (a - b).abs()).sum::<f64>() / qt.len() as f64);
-        col[6].push(add_fit(t, &qt, gt));
-        col[7].push(add_fit(t, &q_ik(t)?, gt));
-        col[8].push(add_fit(&mean, &q_net(&mean)?, gt));
-        col[9].push(add_fit(&mean, &q_ik(&mean)?, gt));
-        col[10].push(add_fit(&cs[bi], &q_net(&cs[bi])?, gt));
-        col[11].push(add_fit(&cs[bi], &q_ik(&cs[bi])?, gt));
+        col[6].push(net);
+        col[7].push(by_ik);
+        let (net, by_ik, _) = fits(&mean, gt)?;
+        col[8].push(net);
+        col[9].push(by_ik);
+        let (net, by_ik, _) = fits(&cs[bi], gt)?;
+        col[10].push(net);
+        col[11].push(by_ik);
     }
     let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11] = col.map(median);
     Ok(StageErrors {
