@@ -208,6 +208,12 @@ pub mod ordered {
 /// frame counts as unanswered.
 pub fn read_predictions(path: &Path) -> Result<Vec<Prediction>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read the prediction file", path.display()))?;
+    parse_predictions(&text, path)
+}
+
+/// Parses the text of a prediction file as [`read_predictions`] reads it; `path` names the
+/// file in errors.
+pub fn parse_predictions(text: &str, path: &Path) -> Result<Vec<Prediction>> {
     let complete = text.ends_with('\n');
     let lines: Vec<&str> = text.lines().collect();
     let mut out = Vec::with_capacity(lines.len());
