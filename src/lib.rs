@@ -5,6 +5,7 @@
 
 pub mod camera;
 pub mod camera_file;
+pub mod cpu;
 pub mod data;
 pub mod eval;
 pub mod fit;

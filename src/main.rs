@@ -5,6 +5,7 @@ mod cli;
 use clap::Parser;
 
 fn main() {
+    robokeygen::cpu::tune_process();
     let args = cli::Cli::parse();
     if let Err(e) = cli::run(args) {
         eprintln!("error: {e:#}");

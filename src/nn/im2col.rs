@@ -36,10 +36,10 @@ fn contiguous<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     Ok(&s.as_slice::<f32>()?[a..b])
 }
 
-/// Runs `f(b, chunk)` over the batch on up to 2 threads (the work is per image).
+/// Runs `f(b, chunk)` over the batch on [`crate::cpu::threads`] threads (the work is per image).
 fn per_image(out: &mut [f32], b: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
     let per = out.len() / b.max(1);
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(b).max(1);
+    let threads = crate::cpu::threads().min(b).max(1);
     let chunk = b.div_ceil(threads);
     std::thread::scope(|s| {
         for (t, part) in out.chunks_mut(per * chunk).enumerate() {
