@@ -1,5 +1,6 @@
 //! `experiments detect` and `experiments estimate` on a tiny set (2 frames, one camera):
-//! the reports and their JSON are written with one row per camera and mode.
+//! the reports and their JSON are written with one row per camera and mode (and the
+//! estimate report's floor row).
 
 mod common;
 
@@ -23,6 +24,10 @@ fn tiny_detect_and_estimate_reports() {
     let md = std::fs::read_to_string(&e).unwrap();
     assert!(md.contains("| xbox62 | single-frame | cpu | 2 |") && md.contains("| xbox62 | online | gpu, first 1 sequences | 2 |"), "{md}");
     assert!(md.contains("*paper"));
+    // the detector's floor: its online keypoints refined from the truth, one row per camera
+    assert!(md.contains("| xbox62 | online, floor: detected 2D refined from the truth | cpu | 2 |"), "{md}");
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(e.with_extension("json")).unwrap()).unwrap();
-    assert_eq!(json["rows"].as_array().unwrap().len(), 4);
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 5);
+    assert!(rows[4]["fps"].is_null() && rows[4]["auc"].as_f64().is_some(), "{:?}", rows[4]);
 }

@@ -6,10 +6,13 @@ use super::experiments_detect::RgbTestSets;
 use super::{command_line, RobotArgs};
 use anyhow::{Context, Result};
 use robokeygen::data::dream::LengthUnit;
+use robokeygen::detect::run::{detect_dataset, DetectMode, DetectRun};
 use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
 use robokeygen::estimate::Estimator;
 use robokeygen::eval::evaluate;
-use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::eval::Summary;
+use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::lift::{builtin_weights_dir, Backend, LiftOptions};
 use robokeygen::robot::RobotModel;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -58,6 +61,22 @@ struct Row {
     ms: Vec<(String, f64)>,
 }
 
+/// The floor the detector leaves: its online keypoints (written into a copy of the set),
+/// refined from the ground-truth pose and joints, each frame on its own. A single-frame
+/// fit of those keypoints does no better on average; the online pipeline can, a little,
+/// because its pull toward the previous frame averages the detector's noise.
+fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Result<Row> {
+    let copy = work.join(format!("floor-{camera}-online"));
+    let lines = work.join(format!("floor-{camera}-online.jsonl"));
+    let run = DetectRun { dataset: data, out: &lines, mode: DetectMode::Online, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
+    detect_dataset(&est.robot, &est.detector, &run, || {})?;
+    let all = vec![true; est.robot.keypoints.points.len()];
+    let adds: Vec<f64> = oracle_floor(&est.robot, &copy, LengthUnit::M, &all, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+    let s = Summary::from_adds(&adds);
+    eprintln!("experiments estimate: {camera} floor of the online detections: AUC {:.2}", s.auc);
+    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, auc: s.auc, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
+}
+
 fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str) -> Result<Row> {
     let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M, output: Default::default() };
     let st = estimate_dataset(est, &run, || {})?;
@@ -86,6 +105,7 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
                 rows.push(measure(g, &sub, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs))?);
             }
         }
+        rows.push(detector_floor(&cpu, &data, &a.sets.work_dir, cam)?);
     }
     let gpu_name = gpu.as_ref().map(|g| g.detector.backend_name()).unwrap_or_else(|| "none".into());
     let mut md = String::new();
@@ -104,12 +124,20 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     writeln!(md, "|{}", "---|".repeat(8 + stages.len()))?;
     for r in &rows {
         let ms: Vec<String> = stages.iter().map(|s| r.ms.iter().find(|(n, _)| n == s).map_or("-".into(), |(_, v)| format!("{v:.1}"))).collect();
-        writeln!(md, "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, r.fps, ms.join(" | "))?;
+        let fps = if r.fps.is_finite() { format!("{:.1}", r.fps) } else { "-".into() };
+        writeln!(md, "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {fps} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, ms.join(" | "))?;
     }
     writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | *18 (12 single-frame)* | |")?;
-    writeln!(md, "\nTarget (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
+    writeln!(
+        md,
+        "\nThe *floor* rows refine the online detections from the ground-truth pose and joints, each frame on its own: a single-frame fit of those keypoints \
+         does no better on average (the online pipeline can, a little: its pull toward the previous frame averages the detector's noise). So the gap \
+         from the floor to 99.99 is what the detector loses, and the gap from the online row to the floor what the lifting loses. \
+         How much 2D noise the lifting tolerates is in [docs/results-lift.md](results-lift.md) (Table A's oracle rows, noise 1.5 px per 640 px).\n"
+    )?;
+    writeln!(md, "Target (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": r.fps, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
+    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
     let mut text = serde_json::to_string_pretty(&serde_json::json!({"command": command_line(), "rows": json}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
