@@ -6,6 +6,8 @@
 //! use robokeygen::lift::{builtin_weights_dir, Backend};
 //! use robokeygen::robot::RobotModel;
 //!
+//! // first thing in main, before other threads: the CPU path's thread count and allocator
+//! robokeygen::cpu::tune_process();
 //! let est = Estimator::load(&builtin_weights_dir(), &RobotModel::builtin_panda_dir(), Backend::Auto)?;
 //! let rgb = image::open("frame.png")?.to_rgb8();
 //! let k = robokeygen::camera::Intrinsics::preset("xbox62")?;
