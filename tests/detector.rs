@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
 use robokeygen::data::keypoints2d::{read_keypoint_lines, Keypoint2d, KeypointLine};
-use robokeygen::data::preds::PredictionWriter;
+use robokeygen::data::resume::PredictionWriter;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
 use robokeygen::detect::run::{detect_dataset, DetectMode, DetectRun};
 use robokeygen::detect::Detector;

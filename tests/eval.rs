@@ -5,7 +5,8 @@ use common::{dream_fixture, scratch};
 
 use glam::DVec3;
 use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
-use robokeygen::data::preds::{read_predictions, Prediction, PredictionWriter};
+use robokeygen::data::preds::{read_predictions, Prediction};
+use robokeygen::data::resume::PredictionWriter;
 use robokeygen::eval::{add, auc, evaluate, Summary};
 use robokeygen::robot::{PackageMap, RobotModel};
 

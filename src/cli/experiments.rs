@@ -7,7 +7,7 @@ use robokeygen::data::synth::CameraRig;
 use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
-use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::eval::oracle::oracle_adds;
 use robokeygen::lift::bench::{bench_lift, bench_table, BenchRow};
 use robokeygen::lift::run::{lift_dataset, DatasetRun, RunStats};
 use robokeygen::nn::angles::AngleNetConfig;
@@ -105,7 +105,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
             }
             for kp in ["all", "metric"] {
                 let mask = point_mask(&robot, kp)?;
-                let adds: Vec<f64> = oracle_floor(&robot, &dir, LengthUnit::M, &mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+                let adds: Vec<f64> = oracle_adds(&robot, &dir, LengthUnit::M, &mask)?;
                 rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), k: 0, s: Summary::from_adds(&adds), stats: None });
                 let k = if kp == "metric" { a.k_metric } else { a.k };
                 for mode in [Mode::Single, Mode::Online] {

@@ -11,8 +11,8 @@ use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
 use robokeygen::estimate::Estimator;
 use robokeygen::eval::evaluate;
 use robokeygen::eval::Summary;
-use robokeygen::lift::oracle::oracle_floor;
-use robokeygen::lift::{builtin_weights_dir, Backend, LiftOptions};
+use robokeygen::eval::oracle::oracle_adds;
+use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::robot::RobotModel;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -71,7 +71,7 @@ fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Re
     let run = DetectRun { dataset: data, out: &lines, mode: DetectMode::Online, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
     detect_dataset(&est.robot, &est.detector, &run, || {})?;
     let all = vec![true; est.robot.keypoints.points.len()];
-    let adds: Vec<f64> = oracle_floor(&est.robot, &copy, LengthUnit::M, &all, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+    let adds: Vec<f64> = oracle_adds(&est.robot, &copy, LengthUnit::M, &all)?;
     let s = Summary::from_adds(&adds);
     eprintln!("experiments estimate: {camera} floor of the online detections: AUC {:.2}", s.auc);
     Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, auc: s.auc, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })

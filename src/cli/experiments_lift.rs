@@ -12,7 +12,7 @@ use robokeygen::data::synth::CameraRig;
 use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
 use robokeygen::eval::lift_stages::{lift_stage_errors, StageErrors};
 use robokeygen::eval::Summary;
-use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::eval::oracle::oracle_adds;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
 use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode, Sampler};
 use robokeygen::plot::{line_chart_png, Chart, Series};
@@ -218,7 +218,7 @@ impl Ctx<'_> {
     }
 
     fn oracle(&mut self, table: &str, ts: &TestSet) -> Result<()> {
-        let adds: Vec<f64> = oracle_floor(self.robot, &ts.dir, LengthUnit::M, &self.all, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+        let adds: Vec<f64> = oracle_adds(self.robot, &ts.dir, LengthUnit::M, &self.all)?;
         let s = Summary::from_adds(&adds);
         let row = self.measured(table, ts, "oracle floor (refine from ground truth)", &s, adds);
         self.rows.push(row);

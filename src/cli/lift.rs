@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
-use robokeygen::lift::oracle::oracle_floor;
+use robokeygen::eval::oracle::oracle_adds;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
 use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler};
 use std::path::PathBuf;
@@ -183,7 +183,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let summary = if a.oracle_floor {
         let mask = point_mask(&robot, &a.keypoints)?;
-        let adds: Vec<f64> = oracle_floor(&robot, &a.dataset, a.units, &mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect();
+        let adds: Vec<f64> = oracle_adds(&robot, &a.dataset, a.units, &mask)?;
         Summary::from_adds(&adds)
     } else {
         let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;

@@ -20,8 +20,7 @@ use glam::{DAffine3, DMat3, DQuat, DVec3};
 use serde::de::{Deserializer, MapAccess, Visitor};
 use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Base pose in the camera frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -235,84 +234,3 @@ pub fn parse_predictions(text: &str, path: &Path) -> Result<Vec<Prediction>> {
     Ok(out)
 }
 
-/// Appends prediction lines, one write and one flush per line, so that a killed run keeps
-/// every line it finished.
-#[derive(Debug)]
-pub struct PredictionWriter {
-    path: PathBuf,
-    file: std::fs::File,
-    /// Where [`PredictionWriter::finish`] moves the file (for [`PredictionWriter::staged`]).
-    dest: Option<PathBuf>,
-}
-
-impl PredictionWriter {
-    /// Writes to `OUT.partial` (lines flushed as they come, so a killed run keeps them);
-    /// [`PredictionWriter::finish`] moves it to `out` when the run completes.
-    pub fn staged(out: &Path) -> Result<PredictionWriter> {
-        let mut w = Self::create(&super::resume::partial_path(out))?;
-        w.dest = Some(out.to_path_buf());
-        Ok(w)
-    }
-
-    /// As [`PredictionWriter::staged`], appending to an `OUT.partial` a killed run left
-    /// (see [`super::resume::open_output`]).
-    pub fn staged_append(out: &Path) -> Result<PredictionWriter> {
-        let mut w = Self::append(&super::resume::partial_path(out))?;
-        w.dest = Some(out.to_path_buf());
-        Ok(w)
-    }
-
-    /// Closes the file and, when staged, moves it into place.
-    pub fn finish(self) -> Result<()> {
-        let PredictionWriter { path, file, dest } = self;
-        drop(file);
-        match dest {
-            Some(d) => std::fs::rename(&path, &d).with_context(|| format!("{}: cannot move into place", d.display())),
-            None => Ok(()),
-        }
-    }
-
-    /// Starts a new file (an existing one is emptied).
-    pub fn create(path: &Path) -> Result<PredictionWriter> {
-        Self::open(path, false)
-    }
-
-    /// Appends to a file (created when absent), e.g. to resume a killed run.
-    pub fn append(path: &Path) -> Result<PredictionWriter> {
-        Self::open(path, true)
-    }
-
-    fn open(path: &Path, append: bool) -> Result<PredictionWriter> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create folder", dir.display()))?;
-        }
-        let mut opts = std::fs::OpenOptions::new();
-        if append {
-            opts.append(true).create(true);
-        } else {
-            opts.write(true).create(true).truncate(true);
-        }
-        let file = opts.open(path).with_context(|| format!("{}: cannot open for writing", path.display()))?;
-        Ok(PredictionWriter { path: path.to_path_buf(), file, dest: None })
-    }
-
-    pub fn write(&mut self, p: &Prediction) -> Result<()> {
-        p.check_finite().with_context(|| format!("{}: not written", self.path.display()))?;
-        self.write_line(p)
-    }
-
-    /// Any serialisable line (e.g. the detector's keypoint lines), flushed.
-    pub fn write_line<T: Serialize>(&mut self, p: &T) -> Result<()> {
-        let mut line = serde_json::to_vec(p).context("cannot encode a line")?;
-        line.push(b'\n');
-        // One write_all of the whole line: a kill leaves at most one partial last line.
-        self.file
-            .write_all(&line)
-            .and_then(|_| self.file.flush())
-            .with_context(|| format!("{}: cannot write", self.path.display()))
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-}

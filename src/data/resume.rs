@@ -1,15 +1,18 @@
-//! Resuming a batch run that was killed: the lines it left in `OUT.partial` are kept, a
-//! last line cut short is dropped, and the run goes on appending from there.
+//! A batch run's output: one JSON line per frame ([`PredictionWriter`]), streamed into
+//! `OUT.partial` and flushed as it goes, moved to `OUT` when the run completes; and
+//! resuming a run that was killed: the lines it left are kept, a last line cut short is
+//! dropped, and the run goes on appending from there.
 //!
-//! Every batch command (`lift`, `detect`, `estimate`) writes one line per frame, flushed as it
-//! goes. A run started with `resume` reads the lines already there ([`Done`]), skips their
-//! frames, and takes whatever an online tracker carries from the last of them, so that a
-//! resumed run writes the same lines as one that was never stopped.
+//! Every batch command (`lift`, `detect`, `estimate`) writes this way. A run started with
+//! `resume` reads the lines already there ([`Done`]), skips their frames, and takes
+//! whatever an online tracker carries from the last of them, so that a resumed run writes
+//! the same lines as one that was never stopped.
 
-use super::preds::PredictionWriter;
+use super::preds::Prediction;
 use anyhow::{bail, Context, Result};
 use serde::de::DeserializeOwned;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -71,17 +74,87 @@ impl Done {
     }
 }
 
-/// A batch run stops on device loss (every later frame would fail too, and failed lines
-/// would be skipped on resume): the error says where the lines written so far are.
-pub fn stop_on_device_loss<T>(r: &Result<T>, out: &Path) -> Result<()> {
-    match r {
-        Err(e) if crate::gpu::is_device_lost(e) => {
-            Err(anyhow::anyhow!("{e:#}").context(format!("the run stopped; the lines written so far are kept in {}: rerun with --resume on a working device", partial_path(out).display())))
-        }
-        _ => Ok(()),
-    }
+/// Appends prediction lines, one write and one flush per line, so that a killed run keeps
+/// every line it finished.
+#[derive(Debug)]
+pub struct PredictionWriter {
+    path: PathBuf,
+    file: std::fs::File,
+    /// Where [`PredictionWriter::finish`] moves the file (for [`PredictionWriter::staged`]).
+    dest: Option<PathBuf>,
 }
 
+impl PredictionWriter {
+    /// Writes to `OUT.partial` (lines flushed as they come, so a killed run keeps them);
+    /// [`PredictionWriter::finish`] moves it to `out` when the run completes.
+    pub fn staged(out: &Path) -> Result<PredictionWriter> {
+        let mut w = Self::create(&partial_path(out))?;
+        w.dest = Some(out.to_path_buf());
+        Ok(w)
+    }
+
+    /// As [`PredictionWriter::staged`], appending to an `OUT.partial` a killed run left
+    /// (see [`open_output`]).
+    pub fn staged_append(out: &Path) -> Result<PredictionWriter> {
+        let mut w = Self::append(&partial_path(out))?;
+        w.dest = Some(out.to_path_buf());
+        Ok(w)
+    }
+
+    /// Closes the file and, when staged, moves it into place.
+    pub fn finish(self) -> Result<()> {
+        let PredictionWriter { path, file, dest } = self;
+        drop(file);
+        match dest {
+            Some(d) => std::fs::rename(&path, &d).with_context(|| format!("{}: cannot move into place", d.display())),
+            None => Ok(()),
+        }
+    }
+
+    /// Starts a new file (an existing one is emptied).
+    pub fn create(path: &Path) -> Result<PredictionWriter> {
+        Self::open(path, false)
+    }
+
+    /// Appends to a file (created when absent), e.g. to resume a killed run.
+    pub fn append(path: &Path) -> Result<PredictionWriter> {
+        Self::open(path, true)
+    }
+
+    fn open(path: &Path, append: bool) -> Result<PredictionWriter> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        }
+        let mut opts = std::fs::OpenOptions::new();
+        if append {
+            opts.append(true).create(true);
+        } else {
+            opts.write(true).create(true).truncate(true);
+        }
+        let file = opts.open(path).with_context(|| format!("{}: cannot open for writing", path.display()))?;
+        Ok(PredictionWriter { path: path.to_path_buf(), file, dest: None })
+    }
+
+    pub fn write(&mut self, p: &Prediction) -> Result<()> {
+        p.check_finite().with_context(|| format!("{}: not written", self.path.display()))?;
+        self.write_line(p)
+    }
+
+    /// Any serialisable line (e.g. the detector's keypoint lines), flushed.
+    pub fn write_line<T: Serialize>(&mut self, p: &T) -> Result<()> {
+        let mut line = serde_json::to_vec(p).context("cannot encode a line")?;
+        line.push(b'\n');
+        // One write_all of the whole line: a kill leaves at most one partial last line.
+        self.file
+            .write_all(&line)
+            .and_then(|_| self.file.flush())
+            .with_context(|| format!("{}: cannot write", self.path.display()))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
 /// `OUT.partial`, where a run's lines stream before the finished file moves to `OUT`.
 pub fn partial_path(out: &Path) -> PathBuf {
     PathBuf::from(format!("{}.partial", out.display()))

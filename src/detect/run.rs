@@ -5,7 +5,8 @@
 use super::{DetectTracker, Detection, Detector};
 use crate::data::dream::{image_path, read_frame, scan_dataset, write_frame, DreamFrame, LengthUnit, CAMERA_SETTINGS};
 use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
-use crate::data::resume::{open_output, stop_on_device_loss, OutputOptions};
+use crate::data::resume::{open_output, OutputOptions};
+use crate::gpu::stop_on_device_loss;
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;

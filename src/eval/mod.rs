@@ -3,6 +3,7 @@
 
 pub mod keypoints2d;
 pub mod lift_stages;
+pub mod oracle;
 
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::read_predictions;

@@ -434,6 +434,17 @@ pub fn is_device_lost(e: &anyhow::Error) -> bool {
     e.chain().any(|c| c.to_string().contains(DEVICE_LOST))
 }
 
+/// A batch run stops on device loss (every later frame would fail too, and failed lines
+/// would be skipped on resume): the error says where the lines written so far are.
+pub fn stop_on_device_loss<T>(r: &Result<T>, out: &std::path::Path) -> Result<()> {
+    match r {
+        Err(e) if is_device_lost(e) => {
+            Err(anyhow::anyhow!("{e:#}").context(format!("the run stopped; the lines written so far are kept in {}: rerun with --resume on a working device", crate::data::resume::partial_path(out).display())))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// For tests and benches: a context, or None with a printed reason when no adapter fits;
 /// with `ROBOKEYGEN_REQUIRE_GPU=1` (CI) a missing adapter is an error instead.
 pub fn context_or_skip(what: &str) -> Result<Option<GpuContext>> {

@@ -24,7 +24,7 @@ pub mod shaders;
 
 pub use angles::GpuAngleNet;
 pub use detector::GpuDetector;
-pub use device::{context_or_skip, is_device_lost, AdapterChoice, GpuContext, MatmulKernel, DEVICE_LOST};
+pub use device::{context_or_skip, is_device_lost, stop_on_device_loss, AdapterChoice, GpuContext, MatmulKernel, DEVICE_LOST};
 pub use kernels::Act;
 pub use sampler::{GpuSampler, GpuSamples};
 pub use score::GpuScoreNet;

@@ -7,7 +7,6 @@
 pub mod input;
 pub mod models;
 pub mod bench;
-pub mod oracle;
 pub mod run;
 mod select;
 

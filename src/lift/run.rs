@@ -4,7 +4,8 @@
 use super::{frame_input, frame_joints, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
 use crate::data::preds::Prediction;
-use crate::data::resume::{open_output, stop_on_device_loss, OutputOptions};
+use crate::data::resume::{open_output, OutputOptions};
+use crate::gpu::stop_on_device_loss;
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;

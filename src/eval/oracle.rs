@@ -2,7 +2,7 @@
 //! on the same 2D keypoints. Its ADD is the accuracy the 2D noise leaves to any method
 //! that minimises reprojection error; every results table shows it beside our rows.
 
-use super::{frame_input, frame_joints};
+use crate::lift::{frame_input, frame_joints, LiftOptions};
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::fit::{refine, Observation, RefineConfig};
 use crate::robot::RobotModel;
@@ -31,9 +31,15 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
             let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
             let r = refine(robot, &obs, pose, &q, None, &cfg)?;
-            Ok(crate::eval::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
+            Ok(super::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();
         out.push((fr.name.clone(), add.unwrap_or(f64::INFINITY)));
     }
     Ok(out)
+}
+
+/// The oracle floor's ADDs alone, at the lifter's default Huber threshold (what every
+/// results table compares with).
+pub fn oracle_adds(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool]) -> Result<Vec<f64>> {
+    Ok(oracle_floor(robot, dataset, units, mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect())
 }
