@@ -7,6 +7,8 @@
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
 use crate::fit::{fit_pose, SequentialIk, DEFAULT_POSE_FIT};
+use super::add;
+use crate::lift::select::{angles, mean_points};
 use crate::lift::{frame_input, frame_joints, LiftModels};
 use crate::nn::cond::condition_row_in;
 use crate::robot::RobotModel;
@@ -38,10 +40,6 @@ pub struct StageErrors {
     pub add_ik_mean: f64,
     pub add_net_best: f64,
     pub add_ik_best: f64,
-}
-
-fn mean_dist(a: &[DVec3], b: &[DVec3]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (*x - *y).length()).sum::<f64>() / a.len() as f64
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -77,15 +75,11 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
     let xs: Vec<f32> = ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, SampleInit::Noise, &cfg, &ids)?.flatten_all()?.to_vec1()?;
     let norm = m.lift_cfg.norm();
     let ik = SequentialIk::new(robot);
-    let q_net = |x: &[DVec3]| -> Result<Vec<f64>> {
-        let mut inp = Vec::new();
-        m.angle_frame.input(x, &mut inp);
-        let raw: Vec<f32> = m.angles.forward(&Tensor::from_vec(inp, (1, 3 * n), &m.device)?)?.flatten_all()?.to_vec1()?;
-        Ok(m.angle_frame.joints(&raw))
-    };
+    // the lifter's own angle-network call, one point set at a time
+    let q_net = |x: &[DVec3]| -> Result<Vec<f64>> { Ok(angles(m, &[vec![x.to_vec()]])?.swap_remove(0).swap_remove(0)) };
     // ADD of the rigid fit of the model at joints q onto the points x.
     let add_fit = |x: &[DVec3], q: &[f64], gt: &[DVec3]| match fit_pose(DEFAULT_POSE_FIT, &robot.model_points_base(q), x, &all) {
-        Some(p) => mean_dist(&robot.metric_points_cam(&p, q), gt),
+        Some(p) => add(&robot.metric_points_cam(&p, q), gt),
         None => f64::INFINITY,
     };
     // The rigid fit's ADD on points x with the network's joints and with the IK started
@@ -98,16 +92,16 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
     let mut col: [Vec<f64>; 12] = Default::default();
     for (fi, (t, (gt, q_true))) in truth.iter().zip(&metric).enumerate() {
         let cs: Vec<Vec<DVec3>> = xs[fi * k * 3 * n..(fi + 1) * k * 3 * n].chunks_exact(3 * n).map(|r| norm.denormalise(r)).collect();
-        let errs: Vec<f64> = cs.iter().map(|c| mean_dist(c, t)).collect();
+        let errs: Vec<f64> = cs.iter().map(|c| add(c, t)).collect();
         col[0].extend(&errs);
         for c in &cs {
             let s = mean_depth(t) / mean_depth(c);
-            col[1].push(mean_dist(&c.iter().map(|p| *p * s).collect::<Vec<_>>(), t));
+            col[1].push(add(&c.iter().map(|p| *p * s).collect::<Vec<_>>(), t));
         }
         let bi = (0..k).min_by(|&a, &b| errs[a].total_cmp(&errs[b])).expect("k >= 1");
         col[2].push(errs[bi]);
-        let mean: Vec<DVec3> = (0..n).map(|p| cs.iter().map(|c| c[p]).sum::<DVec3>() / k as f64).collect();
-        col[3].push(mean_dist(&mean, t));
+        let mean = mean_points(&cs);
+        col[3].push(add(&mean, t));
         col[4].push((mean_depth(&mean) - mean_depth(t)).abs());
         let (net, by_ik, qt) = fits(t, gt)?;
         col[5].push(qt.iter().zip(q_true).map(|(a, b)| (a - b).abs()).sum::<f64>() / qt.len() as f64);

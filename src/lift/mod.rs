@@ -8,7 +8,7 @@ pub mod input;
 pub mod models;
 pub mod bench;
 pub mod run;
-mod select;
+pub(crate) mod select;
 
 pub use input::{frame_input, frame_joints, point_mask};
 pub use models::{builtin_weights_dir, Backend, LiftModels};

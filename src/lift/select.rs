@@ -15,7 +15,8 @@ use candle_core::Tensor;
 use glam::{DAffine3, DVec3};
 use std::time::Instant;
 
-fn mean_points(cands: &[Vec<DVec3>]) -> Vec<DVec3> {
+/// The candidates' mean, point by point (the paper's lifted answer).
+pub(crate) fn mean_points(cands: &[Vec<DVec3>]) -> Vec<DVec3> {
     let n = cands[0].len();
     (0..n).map(|p| cands.iter().map(|c| c[p]).sum::<DVec3>() / cands.len() as f64).collect()
 }
