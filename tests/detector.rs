@@ -171,7 +171,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
     };
     let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts };
     let weights = dir.join("weights");
-    let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap();
+    let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap().cfg;
     assert_eq!(cfg.training.steps, 2);
     assert!(cfg.training.final_loss.is_finite());
     let det = Detector::load(&weights, &robot, Backend::Cpu).unwrap();

@@ -15,6 +15,8 @@ pub enum Bench {
     Lift(BenchLiftArgs),
     /// The keypoint detector: network crops/s per batch size, frames/s online and first-frame.
     Detect(BenchDetectArgs),
+    /// A trainer: steps/s, samples/s, GFLOP/s and the time of each phase of a step.
+    Train(super::bench_train::BenchTrainArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -77,6 +79,7 @@ pub fn run(b: Bench) -> Result<()> {
     match b {
         Bench::Lift(a) => run_lift_bench(a),
         Bench::Detect(a) => run_detect_bench(a),
+        Bench::Train(a) => super::bench_train::run(a),
     }
 }
 

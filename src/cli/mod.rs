@@ -16,6 +16,7 @@ macro_rules! outln {
 
 
 mod bench;
+mod bench_train;
 mod estimate;
 mod experiments;
 mod detect;

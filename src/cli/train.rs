@@ -11,7 +11,7 @@ use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::train::regress::{train_regress as run_regress, RegressTraining};
 use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
 use robokeygen::train::batch::CondAugment;
-use robokeygen::train::lift::{train_lift as run_lift, LiftTraining};
+use robokeygen::train::lift::{train_lift as run_lift, LiftEngine, LiftTraining};
 use robokeygen::train::TrainOptions;
 use std::path::PathBuf;
 
@@ -49,19 +49,9 @@ impl CommonTrain {
             std::env::set_var("RAYON_NUM_THREADS", t.to_string());
         }
         TrainOptions {
-            steps: self.steps,
-            batch: self.batch,
-            lr: self.lr,
-            lr_min: self.lr * 0.01,
-            warmup: 100.min(self.steps / 10),
-            weight_decay: 0.0,
-            clip: 1.0,
-            ema_decay: 0.999,
-            seed: self.seed,
-            work_dir: self.work_dir.clone(),
-            ckpt_every: self.ckpt_every,
             resume: self.resume,
             command: command_line(),
+            ..TrainOptions::with_defaults(self.steps, self.batch, self.lr, self.seed, self.work_dir.clone(), self.ckpt_every)
         }
     }
 }
@@ -80,6 +70,29 @@ pub struct TrainLiftArgs {
     pub dropout: f32,
     #[command(flatten)]
     pub data: LiftData,
+    /// Start from an earlier run's lift.safetensors (same architecture), e.g. the weights
+    /// a session committed, to continue a run on a new machine.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Which implementation computes the steps: the hand-written pass (fast) or candle's
+    /// autograd (the reference).
+    #[arg(long, value_enum, default_value_t = EngineArg::Backprop)]
+    pub engine: EngineArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EngineArg {
+    Backprop,
+    Candle,
+}
+
+impl EngineArg {
+    pub fn engine(self) -> LiftEngine {
+        match self {
+            EngineArg::Backprop => LiftEngine::Backprop,
+            EngineArg::Candle => LiftEngine::Candle,
+        }
+    }
 }
 
 /// What the lifting networks are trained on.
@@ -107,17 +120,17 @@ pub enum CondArg {
 }
 
 impl LiftData {
-    fn rig(&self) -> Result<CameraRig> {
+    pub fn rig(&self) -> Result<CameraRig> {
         CameraRig::from_camera_arg(&self.camera)
     }
-    fn cond(&self) -> Result<CondSpace> {
+    pub fn cond(&self) -> Result<CondSpace> {
         match self.cond {
             CondArg::Nccs => Ok(CondSpace::Nccs),
             CondArg::Pixels if self.pixel_scale.is_finite() && self.pixel_scale > 0.0 => Ok(CondSpace::Pixels { scale: self.pixel_scale }),
             CondArg::Pixels => anyhow::bail!("--pixel-scale {}: expected a number > 0", self.pixel_scale),
         }
     }
-    fn augment(&self) -> CondAugment {
+    pub fn augment(&self) -> CondAugment {
         CondAugment { noise_px_max: self.noise_px, ..Default::default() }
     }
 }
@@ -132,8 +145,10 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         augment: a.data.augment(),
         cond: a.data.cond()?,
         opts: a.common.options(),
+        engine: a.engine.engine(),
+        init: a.init.clone(),
     };
-    let cfg = run_lift(&robot, &t, &a.common.out)?;
+    let cfg = run_lift(&robot, &t, &a.common.out)?.cfg;
     outln!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
 }

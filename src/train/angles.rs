@@ -1,7 +1,7 @@
 //! Training the joint-angle network on lifted-like 3D points: exact FK points in random
 //! camera poses plus noise of the size the lifting leaves, L1 loss on the angles.
 
-use super::loop_::{train, TrainOptions};
+use super::loop_::{timed, train, TrainOptions};
 use crate::data::synth::{sample_view, CameraRig};
 use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, AngleConfig};
@@ -29,20 +29,20 @@ pub fn train_angles(robot: &RobotModel, t: &AngleTraining, out_dir: &Path) -> Re
     let net = AngleNet::new(&t.arch, vb)?;
     let frame = AngleFrame::new(robot);
     let (b, n3, dof) = (t.opts.batch, 3 * t.arch.points, t.arch.dof);
-    let outcome = train(&varmap, "angles", &t.opts, |_, rng| {
-        let (mut xs, mut qs) = (Vec::with_capacity(b * n3), Vec::with_capacity(b * dof));
-        for _ in 0..b {
-            let v = sample_view(robot, &t.rig, rng)?;
-            let sigma = rng.random_range(0.0..=t.noise_m_max);
-            let n = Normal::new(0.0, sigma.max(1e-12))?;
-            let noisy: Vec<DVec3> = v.points_cam.iter().map(|p| *p + DVec3::new(n.sample(rng), n.sample(rng), n.sample(rng))).collect();
-            frame.input(&noisy, &mut xs);
-            qs.extend(v.q.iter().map(|&q| q as f32));
-        }
-        let x = Tensor::from_vec(xs, (b, n3), &dev)?;
-        let q = Tensor::from_vec(qs, (b, dof), &dev)?;
-        let pred = frame.joints_tensor(&net.forward(&x)?)?;
-        Ok((pred - q)?.abs()?.mean_all()?)
+    let outcome = train(&varmap, "angles", &t.opts, |_, rng, prof| {
+        let (x, q) = timed(&mut prof.batch, || -> Result<(Tensor, Tensor)> {
+            let (mut xs, mut qs) = (Vec::with_capacity(b * n3), Vec::with_capacity(b * dof));
+            for _ in 0..b {
+                let v = sample_view(robot, &t.rig, rng)?;
+                let sigma = rng.random_range(0.0..=t.noise_m_max);
+                let n = Normal::new(0.0, sigma.max(1e-12))?;
+                let noisy: Vec<DVec3> = v.points_cam.iter().map(|p| *p + DVec3::new(n.sample(rng), n.sample(rng), n.sample(rng))).collect();
+                frame.input(&noisy, &mut xs);
+                qs.extend(v.q.iter().map(|&q| q as f32));
+            }
+            Ok((Tensor::from_vec(xs, (b, n3), &dev)?, Tensor::from_vec(qs, (b, dof), &dev)?))
+        })?;
+        timed(&mut prof.forward, || Ok((frame.joints_tensor(&net.forward(&x)?)? - q)?.abs()?.mean_all()?))
     })?;
     let cfg = AngleConfig {
         kind: "angles".into(),

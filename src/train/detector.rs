@@ -3,7 +3,7 @@
 //! and a soft-argmax L1 on the coordinates.
 
 use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch};
-use super::loop_::{train, TrainOptions};
+use super::loop_::{timed, train, Trained, TrainOptions};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig};
 use crate::robot::RobotModel;
@@ -105,7 +105,7 @@ impl BatchTensors {
 }
 
 /// Trains and writes `out_dir/detector.safetensors` (EMA weights) and `out_dir/detector.json`.
-pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) -> Result<DetectorConfig> {
+pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) -> Result<Trained<DetectorConfig>> {
     t.arch.check()?;
     let dev = Device::Cpu;
     let mut data = Vec::new();
@@ -123,9 +123,9 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
         eprintln!("train-detector: starting from {}", init.display());
     }
     let (b, k) = (t.opts.batch, t.arch.keypoints);
-    let outcome = train(&varmap, "detector", &t.opts, |_, rng| {
-        let bt = BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?;
-        Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?)
+    let outcome = train(&varmap, "detector", &t.opts, |_, rng, prof| {
+        let bt = timed(&mut prof.batch, || -> Result<BatchTensors> { Ok(BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?) })?;
+        timed(&mut prof.forward, || Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?))
     })?;
     let cfg = DetectorConfig {
         kind: "detector".into(),
@@ -138,7 +138,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     let (pj, ps) = paths(out_dir, "detector");
     save_tensors(&outcome.ema, &ps)?;
     write_config(&pj, &cfg)?;
-    Ok(cfg)
+    Ok(Trained { cfg, profile: outcome.profile })
 }
 
 #[cfg(test)]

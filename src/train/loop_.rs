@@ -1,10 +1,14 @@
-//! The training loop shared by both networks: AdamW with cosine decay, gradient clipping,
-//! EMA, a progress bar, a JSONL loss log, checkpoints and resume.
+//! The training loops: AdamW with cosine decay, gradient clipping, EMA, a progress bar, a
+//! JSONL loss log, checkpoints and resume. [`train`] steps candle `Var`s through candle's
+//! autograd; [`train_flat`] steps one flat buffer whose gradient a hand-written pass fills
+//! (the score network's). Both share the schedule, the log and the checkpoint files, and
+//! both time each phase of a step ([`StepProfile`]).
 //!
 //! Each step draws its batch from an RNG seeded by (seed, step), so a resumed run sees the
 //! same data as an uninterrupted one. Adam's moments are not checkpointed: a resumed run
 //! restarts them (a short warm-up follows).
 
+use super::flat::{self, ParamLayout};
 use crate::nn::weights::{save_tensors, TrainRecord};
 use anyhow::{Context, Result};
 use candle_core::{Tensor, Var};
@@ -15,7 +19,7 @@ use rand::SeedableRng;
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
@@ -36,10 +40,92 @@ pub struct TrainOptions {
     pub command: String,
 }
 
-/// What a finished run gives back: EMA weights and the record for the config.
+impl TrainOptions {
+    /// The project's defaults around the settings a run names: cosine decay to a
+    /// hundredth of `lr` after a warm-up of min(100, steps / 10), clipping at 1, EMA 0.999,
+    /// no weight decay, a checkpoint every `ckpt_every` steps, no resume.
+    pub fn with_defaults(steps: usize, batch: usize, lr: f64, seed: u64, work_dir: PathBuf, ckpt_every: usize) -> Self {
+        TrainOptions {
+            steps,
+            batch,
+            lr,
+            lr_min: lr * 0.01,
+            warmup: 100.min(steps / 10),
+            weight_decay: 0.0,
+            clip: 1.0,
+            ema_decay: 0.999,
+            seed,
+            work_dir,
+            ckpt_every,
+            resume: false,
+            command: String::new(),
+        }
+    }
+}
+
+/// Where the time of the steps went, summed over the steps run after a run's first one,
+/// whose time (allocation, first page faults) is kept apart in `warmup`.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StepProfile {
+    pub steps: usize,
+    pub warmup: Duration,
+    /// Drawing the batch (sampling, kinematics, image reads, augmentation).
+    pub batch: Duration,
+    pub forward: Duration,
+    pub backward: Duration,
+    /// Gradient norm, clipping and the optimiser step.
+    pub optimiser: Duration,
+    pub ema: Duration,
+    /// Progress, the loss log and checkpoints.
+    pub log: Duration,
+}
+
+impl StepProfile {
+    /// (phase, seconds) in step order.
+    pub fn phases(&self) -> [(&'static str, f64); 6] {
+        [
+            ("batch", self.batch.as_secs_f64()),
+            ("forward", self.forward.as_secs_f64()),
+            ("backward", self.backward.as_secs_f64()),
+            ("optimiser", self.optimiser.as_secs_f64()),
+            ("ema", self.ema.as_secs_f64()),
+            ("log", self.log.as_secs_f64()),
+        ]
+    }
+
+    pub fn total(&self) -> f64 {
+        self.phases().iter().map(|p| p.1).sum()
+    }
+
+    /// Counts a finished step; after the run's first, restarts the sums.
+    fn step_done(&mut self, first_of_run: bool) {
+        if first_of_run {
+            *self = StepProfile { warmup: Duration::from_secs_f64(self.total()), ..Default::default() };
+        } else {
+            self.steps += 1;
+        }
+    }
+}
+
+/// A trained network's config and where its steps' time went.
+pub struct Trained<C> {
+    pub cfg: C,
+    pub profile: StepProfile,
+}
+
+/// Runs `f` and adds its time to `slot`.
+pub fn timed<T>(slot: &mut Duration, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let r = f();
+    *slot += t.elapsed();
+    r
+}
+
+/// What a finished run gives back: EMA weights, the record for the config and the profile.
 pub struct TrainOutcome {
     pub ema: HashMap<String, Tensor>,
     pub record: TrainRecord,
+    pub profile: StepProfile,
 }
 
 fn lr_at(o: &TrainOptions, step: usize) -> f64 {
@@ -50,6 +136,16 @@ fn lr_at(o: &TrainOptions, step: usize) -> f64 {
     o.lr_min + 0.5 * (o.lr - o.lr_min) * (1.0 + (std::f64::consts::PI * p).cos())
 }
 
+/// The EMA's decay at a step: a warm-up so early steps do not freeze the average at init.
+fn ema_decay_at(o: &TrainOptions, step: usize) -> f64 {
+    o.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64))
+}
+
+/// The step's RNG: seeded by (seed, step), so a resumed run draws the same batches.
+fn step_rng(o: &TrainOptions, step: usize) -> StdRng {
+    StdRng::seed_from_u64(o.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}
+
 #[derive(serde::Serialize, serde::Deserialize)]
 struct CkptState {
     step: usize,
@@ -57,57 +153,132 @@ struct CkptState {
     recent: Vec<f64>,
 }
 
-fn ckpt_paths(dir: &Path, name: &str) -> (PathBuf, PathBuf, PathBuf) {
-    (dir.join(format!("{name}.ckpt.safetensors")), dir.join(format!("{name}.ema.safetensors")), dir.join(format!("{name}.ckpt.json")))
+/// The checkpoint files of run `name` in `dir`: parameters, EMA, state.
+struct Ckpt {
+    params: PathBuf,
+    ema: PathBuf,
+    state: PathBuf,
 }
 
-/// Runs `loss_fn(step, rng)` for `opts.steps` steps over the variables of `varmap`.
+impl Ckpt {
+    fn new(dir: &Path, name: &str) -> Self {
+        Ckpt { params: dir.join(format!("{name}.ckpt.safetensors")), ema: dir.join(format!("{name}.ema.safetensors")), state: dir.join(format!("{name}.ckpt.json")) }
+    }
+
+    /// The saved state, parameters and EMA when resuming and a checkpoint exists.
+    fn load(&self, opts: &TrainOptions) -> Result<Option<(CkptState, HashMap<String, Tensor>, HashMap<String, Tensor>)>> {
+        if !(opts.resume && self.state.is_file()) {
+            return Ok(None);
+        }
+        let st: CkptState = serde_json::from_str(&std::fs::read_to_string(&self.state)?).with_context(|| format!("{}: bad checkpoint state", self.state.display()))?;
+        let p = candle_core::safetensors::load(&self.params, &candle_core::Device::Cpu).with_context(|| format!("{}: cannot read", self.params.display()))?;
+        let e = candle_core::safetensors::load(&self.ema, &candle_core::Device::Cpu).with_context(|| format!("{}: cannot read", self.ema.display()))?;
+        Ok(Some((st, p, e)))
+    }
+
+    fn save(&self, params: &HashMap<String, Tensor>, ema: &HashMap<String, Tensor>, st: &CkptState) -> Result<()> {
+        save_tensors(params, &self.params)?;
+        save_tensors(ema, &self.ema)?;
+        crate::util::write_atomic(&self.state, serde_json::to_string(st)?.as_bytes())
+    }
+}
+
+/// The progress bar, the JSONL log, the running loss and the summary lines of one run.
+struct RunLog {
+    bar: ProgressBar,
+    log: std::fs::File,
+    recent: Vec<f64>,
+    summary: Vec<String>,
+    t0: Instant,
+    wall0: f64,
+}
+
+impl RunLog {
+    fn open(name: &str, opts: &TrainOptions, start: usize, wall0: f64, recent: Vec<f64>) -> Result<Self> {
+        let log_path = opts.work_dir.join(format!("{name}.log.jsonl"));
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).with_context(|| format!("{}: cannot open", log_path.display()))?;
+        let bar = ProgressBar::new(opts.steps as u64);
+        bar.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})").expect("template"));
+        bar.set_prefix(name.to_string());
+        bar.set_position(start as u64);
+        Ok(RunLog { bar, log, recent, summary: Vec::new(), t0: Instant::now(), wall0 })
+    }
+
+    fn wall(&self) -> f64 {
+        self.wall0 + self.t0.elapsed().as_secs_f64()
+    }
+
+    /// Records a step's loss; true when a checkpoint is due after it.
+    fn step(&mut self, opts: &TrainOptions, step: usize, loss: f64, grad_norm: f64) -> Result<bool> {
+        self.recent.push(loss);
+        if self.recent.len() > 100 {
+            self.recent.remove(0);
+        }
+        let avg = self.recent.iter().sum::<f64>() / self.recent.len() as f64;
+        self.bar.set_position(step as u64 + 1);
+        self.bar.set_message(format!("loss {avg:.4}"));
+        let wall = self.wall();
+        if step % 50 == 0 || step + 1 == opts.steps {
+            writeln!(self.log, "{}", serde_json::json!({"step": step, "loss": loss, "loss_avg100": avg, "lr": lr_at(opts, step), "grad_norm": grad_norm, "wall_s": wall}))?;
+        }
+        if (step + 1) % (opts.steps / 10).max(1) == 0 {
+            self.summary.push(format!("step {}: loss(avg100) {avg:.5}, {wall:.0} s", step + 1));
+        }
+        Ok((step + 1) % opts.ckpt_every == 0 || step + 1 == opts.steps)
+    }
+
+    fn state(&self, step: usize) -> CkptState {
+        CkptState { step, wall_s: self.wall(), recent: self.recent.clone() }
+    }
+
+    fn finish(self, opts: &TrainOptions) -> TrainRecord {
+        self.bar.finish();
+        let wall = self.wall();
+        let final_loss = if self.recent.is_empty() { f64::NAN } else { self.recent.iter().sum::<f64>() / self.recent.len() as f64 };
+        TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.steps, batch: opts.batch, wall_s: wall, final_loss, log_summary: self.summary }
+    }
+}
+
+fn check_finite(name: &str, loss: f64, step: usize) -> Result<()> {
+    if !loss.is_finite() {
+        anyhow::bail!("{name}: loss became {loss} at step {step}; lower the learning rate");
+    }
+    Ok(())
+}
+
+/// Runs `loss_fn(step, rng, profile)` for `opts.steps` steps over the variables of
+/// `varmap`; the closure times its own batch and forward phases in `profile`.
 pub fn train<F>(varmap: &VarMap, name: &str, opts: &TrainOptions, mut loss_fn: F) -> Result<TrainOutcome>
 where
-    F: FnMut(usize, &mut StdRng) -> Result<Tensor>,
+    F: FnMut(usize, &mut StdRng, &mut StepProfile) -> Result<Tensor>,
 {
     std::fs::create_dir_all(&opts.work_dir).with_context(|| format!("{}: cannot create", opts.work_dir.display()))?;
-    let (p_ckpt, p_ema, p_state) = ckpt_paths(&opts.work_dir, name);
+    let ckpt = Ckpt::new(&opts.work_dir, name);
     let mut vars: Vec<(String, Var)> = varmap.data().lock().expect("varmap").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let mut ema: Vec<Tensor> = vars.iter().map(|(_, v)| v.as_tensor().detach().copy()).collect::<candle_core::Result<_>>()?;
     let (mut start, mut wall0, mut recent) = (0usize, 0.0, Vec::new());
-    if opts.resume && p_state.is_file() {
-        let st: CkptState = serde_json::from_str(&std::fs::read_to_string(&p_state)?).with_context(|| format!("{}: bad checkpoint state", p_state.display()))?;
-        crate::nn::weights::load_into(varmap, &p_ckpt)?;
-        let e = candle_core::safetensors::load(&p_ema, &candle_core::Device::Cpu)?;
+    if let Some((st, _, e)) = ckpt.load(opts)? {
+        // names, shapes and dtype checked against the VarMap
+        crate::nn::weights::load_into(varmap, &ckpt.params)?;
         for (i, (k, _)) in vars.iter().enumerate() {
-            ema[i] = e.get(k).with_context(|| format!("{}: missing {k}", p_ema.display()))?.clone();
+            ema[i] = e.get(k).with_context(|| format!("{}: missing {k}", ckpt.ema.display()))?.clone();
         }
         (start, wall0, recent) = (st.step, st.wall_s, st.recent);
         eprintln!("resuming {name} at step {start}");
     }
     let params = ParamsAdamW { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() };
     let mut opt = AdamW::new(vars.iter().map(|(_, v)| v.clone()).collect(), params)?;
-    let log_path = opts.work_dir.join(format!("{name}.log.jsonl"));
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
-    let bar = ProgressBar::new(opts.steps as u64);
-    bar.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})").expect("template"));
-    bar.set_prefix(name.to_string());
-    bar.set_position(start as u64);
-    let t0 = Instant::now();
-    let mut summary = Vec::new();
-    let save = |step: usize, ema: &[Tensor], recent: &[f64], wall: f64| -> Result<()> {
-        save_tensors(&crate::nn::weights::varmap_tensors(varmap), &p_ckpt)?;
-        let m: HashMap<String, Tensor> = vars.iter().zip(ema).map(|((k, _), t)| (k.clone(), t.clone())).collect();
-        save_tensors(&m, &p_ema)?;
-        let st = CkptState { step, wall_s: wall, recent: recent.to_vec() };
-        crate::util::write_atomic(&p_state, serde_json::to_string(&st)?.as_bytes())
-    };
+    let mut run = RunLog::open(name, opts, start, wall0, recent)?;
+    let mut prof = StepProfile::default();
     for step in start..opts.steps {
-        let mut rng = StdRng::seed_from_u64(opts.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = step_rng(opts, step);
         opt.set_learning_rate(lr_at(opts, step));
-        let loss = loss_fn(step, &mut rng)?;
+        let loss = loss_fn(step, &mut rng, &mut prof)?;
         let lv = loss.to_scalar::<f32>()? as f64;
-        if !lv.is_finite() {
-            anyhow::bail!("{name}: loss became {lv} at step {step}; lower the learning rate");
-        }
-        let mut grads = loss.backward()?;
+        check_finite(name, lv, step)?;
+        let mut grads = timed(&mut prof.backward, || loss.backward())?;
+        let t = Instant::now();
         let mut sq = 0.0f64;
         for (_, v) in &vars {
             if let Some(g) = grads.get(v.as_tensor()) {
@@ -123,34 +294,65 @@ where
             }
         }
         opt.step(&grads)?;
-        // EMA with a warm-up so early steps do not freeze the average at init.
-        let d = opts.ema_decay.min((1.0 + step as f64) / (10.0 + step as f64));
+        prof.optimiser += t.elapsed();
+        let t = Instant::now();
+        let d = ema_decay_at(opts, step);
         for (i, (_, v)) in vars.iter().enumerate() {
             // detach: the average must not hold the autograd history of every step
             ema[i] = ((&ema[i] * d)? + (v.as_tensor().detach() * (1.0 - d))?)?.detach();
         }
-        recent.push(lv);
-        if recent.len() > 100 {
-            recent.remove(0);
+        prof.ema += t.elapsed();
+        let t = Instant::now();
+        if run.step(opts, step, lv, norm)? {
+            let m: HashMap<String, Tensor> = vars.iter().zip(&ema).map(|((k, _), t)| (k.clone(), t.clone())).collect();
+            ckpt.save(&crate::nn::weights::varmap_tensors(varmap), &m, &run.state(step + 1))?;
         }
-        let avg = recent.iter().sum::<f64>() / recent.len() as f64;
-        bar.set_position(step as u64 + 1);
-        bar.set_message(format!("loss {avg:.4}"));
-        let wall = wall0 + t0.elapsed().as_secs_f64();
-        if step % 50 == 0 || step + 1 == opts.steps {
-            writeln!(log, "{}", serde_json::json!({"step": step, "loss": lv, "loss_avg100": avg, "lr": lr_at(opts, step), "grad_norm": norm, "wall_s": wall}))?;
-        }
-        if (step + 1) % (opts.steps / 10).max(1) == 0 {
-            summary.push(format!("step {}: loss(avg100) {avg:.5}, {wall:.0} s", step + 1));
-        }
-        if (step + 1) % opts.ckpt_every == 0 || step + 1 == opts.steps {
-            save(step + 1, &ema, &recent, wall)?;
-        }
+        prof.log += t.elapsed();
+        prof.step_done(step == start);
     }
-    bar.finish();
-    let wall = wall0 + t0.elapsed().as_secs_f64();
-    let final_loss = if recent.is_empty() { f64::NAN } else { recent.iter().sum::<f64>() / recent.len() as f64 };
     let ema = vars.iter().zip(ema).map(|((k, _), t)| (k.clone(), t)).collect();
-    let record = TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.steps, batch: opts.batch, wall_s: wall, final_loss, log_summary: summary };
-    Ok(TrainOutcome { ema, record })
+    Ok(TrainOutcome { ema, record: run.finish(opts), profile: prof })
+}
+
+/// Runs `grad_fn(step, rng, params, grad, profile)` for `opts.steps` steps over one flat
+/// parameter buffer laid out by `layout` and starting at `init`: the closure returns the
+/// batch's loss, writes its gradient into `grad` and times its own phases.
+pub fn train_flat<F>(layout: &ParamLayout, init: Vec<f32>, name: &str, opts: &TrainOptions, mut grad_fn: F) -> Result<TrainOutcome>
+where
+    F: FnMut(usize, &mut StdRng, &[f32], &mut [f32], &mut StepProfile) -> Result<f64>,
+{
+    std::fs::create_dir_all(&opts.work_dir).with_context(|| format!("{}: cannot create", opts.work_dir.display()))?;
+    let ckpt = Ckpt::new(&opts.work_dir, name);
+    let mut params = init;
+    anyhow::ensure!(params.len() == layout.len(), "{name}: {} initial parameters for a layout of {}", params.len(), layout.len());
+    let mut ema = params.clone();
+    let (mut start, mut wall0, mut recent) = (0usize, 0.0, Vec::new());
+    if let Some((st, p, e)) = ckpt.load(opts)? {
+        params = layout.buffer_from(&p, &ckpt.params)?;
+        ema = layout.buffer_from(&e, &ckpt.ema)?;
+        (start, wall0, recent) = (st.step, st.wall_s, st.recent);
+        eprintln!("resuming {name} at step {start}");
+    }
+    let mut grad = vec![0f32; layout.len()];
+    let mut opt = flat::AdamW::new(layout.len(), opts.weight_decay);
+    let mut run = RunLog::open(name, opts, start, wall0, recent)?;
+    let mut prof = StepProfile::default();
+    for step in start..opts.steps {
+        let mut rng = step_rng(opts, step);
+        let lv = grad_fn(step, &mut rng, &params, &mut grad, &mut prof)?;
+        check_finite(name, lv, step)?;
+        let t = Instant::now();
+        let norm = flat::grad_norm(&grad);
+        let scale = if norm > opts.clip { opts.clip / norm } else { 1.0 };
+        opt.step(&mut params, &grad, lr_at(opts, step), scale);
+        prof.optimiser += t.elapsed();
+        timed(&mut prof.ema, || flat::ema_update(&mut ema, &params, ema_decay_at(opts, step)));
+        let t = Instant::now();
+        if run.step(opts, step, lv, norm)? {
+            ckpt.save(&layout.tensors(&params)?, &layout.tensors(&ema)?, &run.state(step + 1))?;
+        }
+        prof.log += t.elapsed();
+        prof.step_done(step == start);
+    }
+    Ok(TrainOutcome { ema: layout.tensors(&ema)?, record: run.finish(opts), profile: prof })
 }

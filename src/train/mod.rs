@@ -3,10 +3,12 @@
 
 pub mod angles;
 pub mod batch;
+pub mod bench;
 pub mod detector;
 pub mod detector_data;
+pub mod flat;
 pub mod lift;
 mod loop_;
 pub mod regress;
 
-pub use loop_::TrainOptions;
+pub use loop_::{StepProfile, TrainOptions, TrainOutcome, Trained};

@@ -2,7 +2,7 @@
 //! corruption of the 2D as the score network, an L2 loss on the normalised 3D points.
 
 use super::batch::{lift_batch, point_stats, CondAugment};
-use super::loop_::{train, TrainOptions};
+use super::loop_::{timed, train, TrainOptions};
 use crate::data::synth::CameraRig;
 use crate::nn::cond::CondSpace;
 use crate::nn::regress::{RegressNet, RegressNetConfig};
@@ -31,11 +31,11 @@ pub fn train_regress(robot: &RobotModel, t: &RegressTraining, out_dir: &Path) ->
     let varmap = VarMap::new();
     let net = RegressNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
     let (b, n3) = (t.opts.batch, 3 * t.arch.points);
-    let outcome = train(&varmap, "regress", &t.opts, |_, rng| {
-        let (x0, cond) = lift_batch(robot, &t.rig, &t.augment, &norm, t.cond, b, rng)?;
+    let outcome = train(&varmap, "regress", &t.opts, |_, rng, prof| {
+        let (x0, cond) = timed(&mut prof.batch, || lift_batch(robot, &t.rig, &t.augment, &norm, t.cond, b, rng))?;
         let x0 = Tensor::from_vec(x0, (b, n3), &dev)?;
         let cond = Tensor::from_vec(cond, (b, n3), &dev)?;
-        Ok((net.forward(&cond, true)? - x0)?.sqr()?.mean_all()?)
+        timed(&mut prof.forward, || Ok((net.forward(&cond, true)? - x0)?.sqr()?.mean_all()?))
     })?;
     let cfg = RegressConfig {
         kind: "regress".into(),

@@ -1,0 +1,46 @@
+//! The score network's two training engines learn alike: from the same initial weights
+//! and seed, the hand-written pass and candle's autograd draw the same batches and reach
+//! the same loss and weights, to float rounding.
+
+mod common;
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use robokeygen::data::synth::CameraRig;
+use robokeygen::nn::score::{ScoreNet, ScoreNetConfig};
+use robokeygen::nn::weights::{save_tensors, varmap_tensors};
+use robokeygen::robot::{PackageMap, RobotModel};
+use robokeygen::train::lift::{train_lift, LiftEngine, LiftTraining};
+use robokeygen::train::TrainOptions;
+
+#[test]
+fn backprop_and_candle_engines_reach_the_same_loss() {
+    let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
+    let dir = common::scratch("train_engines", "same_loss");
+    let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 64, time_dim: 32, blocks: 2, groups: 8, dropout: 0.0 };
+    let varmap = VarMap::new();
+    ScoreNet::new(&arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
+    let init = dir.join("init.safetensors");
+    save_tensors(&varmap_tensors(&varmap), &init).unwrap();
+    let run = |engine: LiftEngine, name: &str| {
+        let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(40, 64, 2e-3, 5, dir.join(name).join("work"), 1000) };
+        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()) };
+        train_lift(&robot, &t, &dir.join(name)).unwrap().cfg
+    };
+    let ours = run(LiftEngine::Backprop, "backprop");
+    let reference = run(LiftEngine::Candle, "candle");
+    let (a, b) = (ours.training.final_loss, reference.training.final_loss);
+    assert!((a - b).abs() < 2e-3 * b, "final loss {a} (backprop) against {b} (candle)");
+    // the run learned something: its last logged loss is well below its first
+    let log = std::fs::read_to_string(dir.join("candle/work/lift.log.jsonl")).unwrap();
+    let losses: Vec<f64> = log.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["loss"].as_f64().unwrap()).collect();
+    assert!(losses.len() >= 2 && losses[losses.len() - 1] < 0.8 * losses[0], "losses {losses:?}");
+    // and the shipped EMA weights agree
+    let wa = candle_core::safetensors::load(dir.join("backprop/lift.safetensors"), &Device::Cpu).unwrap();
+    let wb = candle_core::safetensors::load(dir.join("candle/lift.safetensors"), &Device::Cpu).unwrap();
+    assert_eq!(wa.len(), wb.len());
+    for (k, x) in &wa {
+        let d = (x - &wb[k]).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(d < 1e-3, "{k}: EMA weights differ by {d}");
+    }
+}
