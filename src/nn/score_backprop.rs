@@ -64,6 +64,9 @@ struct Workspace {
     out: Vec<Vec<f32>>,
     /// per sub-layer (B, H): dropout's keep mask times 1 / (1 - p); empty without dropout
     keep: Vec<Vec<f32>>,
+    /// per sub-layer (B, H): d output / d (affine-normalised) input, keep x silu'(a),
+    /// kept so the backward pass computes no exponentials
+    dact: Vec<Vec<f32>>,
     /// per block: (B, H) its input h_b; then the last block's output
     h: Vec<Vec<f32>>,
     /// (B, 3N)
@@ -207,6 +210,7 @@ impl ScoreBackprop {
             rstd: (0..s).map(|_| z(b * g)).collect(),
             out: (0..s).map(|_| z(b * h)).collect(),
             keep: vec![Vec::new(); s],
+            dact: (0..s).map(|_| z(b * h)).collect(),
             h: (0..=self.cfg.blocks).map(|_| z(b * h)).collect(),
             eps: z(b * n3),
             dh: z(b * h),
@@ -294,9 +298,9 @@ impl ScoreBackprop {
             let cg = h / groups;
             y.par_chunks_mut(h)
                 .zip(ws.rstd[j].par_chunks_mut(groups))
-                .zip(ws.out[j].par_chunks_mut(h))
+                .zip(ws.out[j].par_chunks_mut(h).zip(ws.dact[j].par_chunks_mut(h)))
                 .enumerate()
-                .for_each(|(r, ((yr, rr), or))| {
+                .for_each(|(r, ((yr, rr), (or, dr)))| {
                     let tcr = &tc[r * s * h + j * h..r * s * h + (j + 1) * h];
                     for c in 0..h {
                         yr[c] += bias[c] + tcr[c];
@@ -311,8 +315,10 @@ impl ScoreBackprop {
                     }
                     for c in 0..h {
                         let a = yr[c] * gamma[c] + beta[c];
-                        let o = a * sigmoid(a);
-                        or[c] = if keep.is_empty() { o } else { o * keep[r * h + c] };
+                        let sg = sigmoid(a);
+                        let k = if keep.is_empty() { 1.0 } else { keep[r * h + c] };
+                        or[c] = a * sg * k;
+                        dr[c] = k * sg * (1.0 + a * (1.0 - sg));
                     }
                 });
             if j == 0 {
@@ -349,12 +355,13 @@ impl ScoreBackprop {
         for j in (0..s).rev() {
             let sp = &self.subs[j];
             let dout: &[f32] = if j == 0 || j % 2 == 0 { &ws.dh } else { &ws.dmid };
-            let (gamma, beta) = (&p[sp.norm_w.clone()], &p[sp.norm_b.clone()]);
-            let (normed, rstd, keep) = (&ws.normed[j], &ws.rstd[j], &ws.keep[j]);
+            let gamma = &p[sp.norm_w.clone()];
+            let (normed, rstd, dact) = (&ws.normed[j], &ws.rstd[j], &ws.dact[j]);
             let cg = h / groups;
-            // per row: da = dout keep silu'(a); dn = da gamma; dy = rstd (dn - mean dn - n mean(dn n))
-            // dgamma and dbeta need da n and da summed over rows: kept in dy_all's slot
-            // first is not possible (dy overwrites it), so they are summed per row block.
+            // per row: da = dout keep silu'(a) (= dout dact); dn = da gamma;
+            // dy = rstd (dn - mean dn - n mean(dn n))
+            // dgamma and dbeta (da n and da summed over rows) are summed per row block as
+            // the rows go, then added up
             let parts: Vec<(Vec<f32>, Vec<f32>)> = dy_all
                 .par_chunks_mut(s * h)
                 .enumerate()
@@ -364,10 +371,9 @@ impl ScoreBackprop {
                         let dyr = &mut row[j * h..(j + 1) * h];
                         let nr = &normed[r * h..(r + 1) * h];
                         let dr = &dout[r * h..(r + 1) * h];
+                        let ar = &dact[r * h..(r + 1) * h];
                         for c in 0..h {
-                            let a = nr[c] * gamma[c] + beta[c];
-                            let k = if keep.is_empty() { 1.0 } else { keep[r * h + c] };
-                            let da = dr[c] * k * silu_grad(a);
+                            let da = dr[c] * ar[c];
                             dg[c] += da * nr[c];
                             dbt[c] += da;
                             dyr[c] = da * gamma[c];
