@@ -5,6 +5,17 @@
 //!   time (about 1700 reads per detector training step). [`tune_process`] sets the variable
 //!   once, to the count candle would have chosen, so the behaviour is the same without the
 //!   reads.
+//! - **candle's element-wise pool.** candle runs its element-wise and broadcast ops on a
+//!   pool of its own (sized by `CANDLE_NUM_THREADS`, else the thread count above) whose
+//!   workers and caller spin at a barrier after every op. Any other busy process (a build,
+//!   a second run) turns those spins into most of the time: a detector training step spent
+//!   38 % of its samples in the barrier's wait. [`tune_process`] sets
+//!   `CANDLE_NUM_THREADS=1`, so those ops run on the calling thread; matrix products keep
+//!   every thread (gemm's rayon pool). Measured side by side on this 2-core machine while
+//!   another build ran (load 4-6): a detector training step (batch 16) 2263 -> 840 ms,
+//!   the detector network at batch 1 38 -> 100 crops/s, single-frame lifting of 16 frames
+//!   5.2 -> 54 frames/s (`robokeygen bench train --net detector`, `bench detect --backend
+//!   cpu`, `bench lift --backend cpu`), and nothing slower.
 //! - **Allocator.** glibc serves blocks above its mmap threshold (128 KiB at first) with
 //!   fresh mappings and returns them at free, so every large temporary tensor costs page
 //!   faults and zeroing. Raising the threshold and the trim threshold keeps them in the
@@ -32,13 +43,16 @@ pub fn threads() -> usize {
 }
 
 /// Applies the settings above. Call it first thing in `main`, before any other thread
-/// exists (it sets an environment variable); the `robokeygen` binary does. A user's
-/// `RAYON_NUM_THREADS` is left as it is.
+/// exists (it sets environment variables); the `robokeygen` binary does. A user's
+/// `RAYON_NUM_THREADS` and `CANDLE_NUM_THREADS` are left as they are.
 pub fn tune_process() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // the count candle would have picked itself (one read of /proc/cpuinfo)
         let n = candle_core::utils::get_num_threads();
         std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+    }
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
