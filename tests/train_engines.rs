@@ -10,8 +10,8 @@ use robokeygen::data::synth::CameraRig;
 use robokeygen::nn::score::{ScoreNet, ScoreNetConfig};
 use robokeygen::nn::weights::{save_tensors, varmap_tensors};
 use robokeygen::robot::{PackageMap, RobotModel};
-use robokeygen::train::lift::{train_lift, LiftEngine, LiftTraining};
-use robokeygen::train::TrainOptions;
+use robokeygen::train::lift::{train_lift, LiftTraining};
+use robokeygen::train::{Engine, TrainOptions};
 
 #[test]
 fn backprop_and_candle_engines_reach_the_same_loss() {
@@ -22,13 +22,13 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
     ScoreNet::new(&arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
     let init = dir.join("init.safetensors");
     save_tensors(&varmap_tensors(&varmap), &init).unwrap();
-    let run = |engine: LiftEngine, name: &str| {
+    let run = |engine: Engine, name: &str| {
         let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(40, 64, 2e-3, 5, dir.join(name).join("work"), 1000) };
         let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()) };
         train_lift(&robot, &t, &dir.join(name)).unwrap().cfg
     };
-    let ours = run(LiftEngine::Backprop, "backprop");
-    let reference = run(LiftEngine::Candle, "candle");
+    let ours = run(Engine::Backprop, "backprop");
+    let reference = run(Engine::Candle, "candle");
     let (a, b) = (ours.training.final_loss, reference.training.final_loss);
     assert!((a - b).abs() < 2e-3 * b, "final loss {a} (backprop) against {b} (candle)");
     // the run learned something: its last logged loss is well below its first

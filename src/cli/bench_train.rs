@@ -36,7 +36,7 @@ pub struct BenchTrainArgs {
     /// (hidden 1024, time 512, 2 blocks).
     #[arg(long, default_value = "shipped")]
     pub arch: String,
-    /// The lift trainer's engine.
+    /// The trainer's engine.
     #[arg(long, value_enum, default_value_t = EngineArg::Backprop)]
     pub engine: EngineArg,
     /// Detector: DREAM folders of crops (`robokeygen synth --crop 160 ...`).
@@ -53,6 +53,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let scratch = std::env::temp_dir().join(format!("robokeygen-bench-train-{}", std::process::id()));
     let opts = |batch: usize| TrainOptions { command: "bench train".into(), ..TrainOptions::with_defaults(a.steps + 1, batch, 1e-3, 0, scratch.join("work"), usize::MAX) };
+    let engine = format!("{:?}", a.engine).to_lowercase();
     let result = match a.net {
         NetArg::Lift => {
             let arch = match a.arch.as_str() {
@@ -63,9 +64,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
             let batch = a.batch.unwrap_or(1024);
             let flops = ScoreBackprop::new(&arch).flops_per_step(batch);
             let t = LiftTraining { arch, schedule: VpSchedule::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(batch), engine: a.engine.engine(), init: None };
-            let trained = train_lift(&robot, &t, &scratch.join("out"));
-            let engine = format!("{:?}", a.engine).to_lowercase();
-            trained.map(|r| TrainBench::new("lift", &engine, batch, &r.profile, flops))
+            train_lift(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("lift", &engine, batch, &r.profile, flops))
         }
         NetArg::Detector => {
             if a.data.is_empty() {
@@ -76,8 +75,8 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
             let flops = 3.0 * arch.flops() as f64 * batch as f64;
             // the loss settings of the shipped detector's last run
             let loss = DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
-            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch) };
-            train_detector(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("detector", "candle", batch, &r.profile, flops))
+            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch), engine: a.engine.engine() };
+            train_detector(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("detector", &engine, batch, &r.profile, flops))
         }
     };
     let _ = std::fs::remove_dir_all(&scratch);

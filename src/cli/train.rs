@@ -11,7 +11,8 @@ use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::train::regress::{train_regress as run_regress, RegressTraining};
 use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
 use robokeygen::train::batch::CondAugment;
-use robokeygen::train::lift::{train_lift as run_lift, LiftEngine, LiftTraining};
+use robokeygen::train::lift::{train_lift as run_lift, LiftTraining};
+use robokeygen::train::Engine;
 use robokeygen::train::TrainOptions;
 use std::path::PathBuf;
 
@@ -87,10 +88,10 @@ pub enum EngineArg {
 }
 
 impl EngineArg {
-    pub fn engine(self) -> LiftEngine {
+    pub fn engine(self) -> Engine {
         match self {
-            EngineArg::Backprop => LiftEngine::Backprop,
-            EngineArg::Candle => LiftEngine::Candle,
+            EngineArg::Backprop => Engine::Backprop,
+            EngineArg::Candle => Engine::Candle,
         }
     }
 }

@@ -67,7 +67,7 @@ impl DetectorNetConfig {
     }
 
     /// The steps of the folded network, without weights (for FLOP counts and buffer sizes).
-    fn program_shape(&self) -> Vec<Step> {
+    pub(crate) fn program_shape(&self) -> Vec<Step> {
         let c = self.chans();
         let s = self.input;
         let mut steps = Vec::new();

@@ -3,7 +3,8 @@
 //! and a soft-argmax L1 on the coordinates.
 
 use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch};
-use super::loop_::{timed, train, Trained, TrainOptions};
+use super::loop_::{timed, train, train_flat, Engine, Trained, TrainOptions};
+use crate::nn::detector_backprop::{nchw_to_nhwc, DetectorBackprop};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig};
 use crate::robot::RobotModel;
@@ -21,6 +22,8 @@ pub struct DetectorTraining {
     /// Start from these weights (`detector.safetensors` of an earlier run) instead of at random.
     pub init: Option<PathBuf>,
     pub opts: TrainOptions,
+    /// The hand-written pass (default) or candle's autograd (the reference).
+    pub engine: Engine,
 }
 
 /// The terms of the training loss and the heatmap target.
@@ -122,11 +125,35 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
         crate::nn::weights::load_into(&varmap, init)?;
         eprintln!("train-detector: starting from {}", init.display());
     }
-    let (b, k) = (t.opts.batch, t.arch.keypoints);
-    let outcome = train(&varmap, "detector", &t.opts, |_, rng, prof| {
-        let bt = timed(&mut prof.batch, || -> Result<BatchTensors> { Ok(BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?) })?;
-        timed(&mut prof.forward, || Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?))
-    })?;
+    let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
+    let outcome = match t.engine {
+        Engine::Candle => train(&varmap, "detector", &t.opts, |_, rng, prof| {
+            let bt = timed(&mut prof.batch, || -> Result<BatchTensors> { Ok(BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?) })?;
+            timed(&mut prof.forward, || Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?))
+        })?,
+        Engine::Backprop => {
+            let mut pass = DetectorBackprop::new(&t.arch);
+            let init = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
+            let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
+            train_flat(&layout, init, &frozen, "detector", &t.opts, |_, rng, params, grad, prof| {
+                let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
+                    let db = detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;
+                    Ok((nchw_to_nhwc(&db.x, b, 4, s), BatchTensors::new(db, &t.arch, b, &dev)?))
+                })?;
+                // forward, then the loss and its gradient at the output through candle
+                let (loss, dout) = timed(&mut prof.forward, || -> Result<_> {
+                    let out = candle_core::Var::from_slice(pass.forward(params, &x, b), (b, h * h, k + 1), &dev)?;
+                    let maps = out.as_tensor().transpose(1, 2)?.reshape((b, k + 1, h, h))?;
+                    let loss = detector_loss(&maps, &bt, k, &t.loss)?;
+                    let grads = loss.backward()?;
+                    let dout = grads.get(out.as_tensor()).ok_or_else(|| anyhow::anyhow!("detector loss: no gradient at the output"))?;
+                    Ok((loss.to_scalar::<f32>()? as f64, dout.flatten_all()?.to_vec1::<f32>()?))
+                })?;
+                timed(&mut prof.backward, || pass.backward(params, &dout, grad));
+                Ok(loss)
+            })?
+        }
+    };
     let cfg = DetectorConfig {
         kind: "detector".into(),
         points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),

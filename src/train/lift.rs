@@ -1,13 +1,13 @@
 //! Training the score network: denoising score matching under the VP-SDE, epsilon
 //! prediction, on 2D-3D pairs drawn fresh from the synthetic sampler over many cameras.
 //!
-//! Two engines compute the same step: [`LiftEngine::Backprop`] (the default) runs the
+//! Two engines compute the same step: [`Engine::Backprop`] (the default) runs the
 //! hand-written pass of [`crate::nn::score_backprop`] over flat buffers;
-//! [`LiftEngine::Candle`] runs candle's autograd on [`ScoreNet`], the reference, which
+//! [`Engine::Candle`] runs candle's autograd on [`ScoreNet`], the reference, which
 //! the tests hold the other to.
 
 use super::batch::{lift_batch, point_stats, CondAugment};
-use super::loop_::{timed, train, train_flat, Trained, TrainOptions};
+use super::loop_::{timed, train, train_flat, Engine, Trained, TrainOptions};
 use crate::data::synth::CameraRig;
 use crate::diffusion::VpSchedule;
 use crate::nn::cond::CondSpace;
@@ -22,16 +22,6 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 
-/// Which implementation computes the training step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum LiftEngine {
-    /// Hand-written forward and backward on flat buffers.
-    #[default]
-    Backprop,
-    /// candle's autograd on the reference network.
-    Candle,
-}
-
 pub struct LiftTraining {
     pub arch: ScoreNetConfig,
     pub schedule: VpSchedule,
@@ -40,7 +30,7 @@ pub struct LiftTraining {
     /// The 2D space of the condition (NCCS unless ablating it).
     pub cond: CondSpace,
     pub opts: TrainOptions,
-    pub engine: LiftEngine,
+    pub engine: Engine,
     /// Start from these weights (`lift.safetensors` of an earlier run) instead of at random.
     pub init: Option<PathBuf>,
 }
@@ -89,7 +79,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     }
     let (b, n3) = (t.opts.batch, 3 * t.arch.points);
     let outcome = match t.engine {
-        LiftEngine::Candle => train(&varmap, "lift", &t.opts, |_, rng, prof| {
+        Engine::Candle => train(&varmap, "lift", &t.opts, |_, rng, prof| {
             let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
             timed(&mut prof.forward, || {
                 let xt = Tensor::from_vec(d.xt, (b, n3), &dev)?;
@@ -100,12 +90,12 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
                 Ok((eps - z)?.sqr()?.mean_all()?)
             })
         })?,
-        LiftEngine::Backprop => {
+        Engine::Backprop => {
             let mut pass = ScoreBackprop::new(&t.arch);
             let init = pass.layout.buffer_from(&varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let layout = pass.layout.clone();
             let p = t.arch.dropout;
-            train_flat(&layout, init, "lift", &t.opts, |_, rng, params, grad, prof| {
+            train_flat(&layout, init, &[], "lift", &t.opts, |_, rng, params, grad, prof| {
                 let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
                 let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z };
                 // forward and backward are one call; its time is booked as forward

@@ -314,12 +314,24 @@ where
     Ok(TrainOutcome { ema, record: run.finish(opts), profile: prof })
 }
 
+/// Which implementation computes a network's training step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Engine {
+    /// The hand-written forward and backward pass on flat buffers ([`train_flat`]).
+    #[default]
+    Backprop,
+    /// candle's autograd on the reference network ([`train`]).
+    Candle,
+}
+
 /// Runs `grad_fn(step, rng, params, grad, profile)` for `opts.steps` steps over one flat
 /// parameter buffer laid out by `layout` and starting at `init`: the closure returns the
-/// batch's loss, writes its gradient into `grad` and times its own phases.
-pub fn train_flat<F>(layout: &ParamLayout, init: Vec<f32>, name: &str, opts: &TrainOptions, mut grad_fn: F) -> Result<TrainOutcome>
+/// batch's loss, writes its gradient into `grad` and times its own phases. The `frozen`
+/// ranges (a batch norm's running statistics) are left to the closure, which may update
+/// them in place: the optimiser does not move them.
+pub fn train_flat<F>(layout: &ParamLayout, init: Vec<f32>, frozen: &[std::ops::Range<usize>], name: &str, opts: &TrainOptions, mut grad_fn: F) -> Result<TrainOutcome>
 where
-    F: FnMut(usize, &mut StdRng, &[f32], &mut [f32], &mut StepProfile) -> Result<f64>,
+    F: FnMut(usize, &mut StdRng, &mut [f32], &mut [f32], &mut StepProfile) -> Result<f64>,
 {
     std::fs::create_dir_all(&opts.work_dir).with_context(|| format!("{}: cannot create", opts.work_dir.display()))?;
     let ckpt = Ckpt::new(&opts.work_dir, name);
@@ -339,12 +351,16 @@ where
     let mut prof = StepProfile::default();
     for step in start..opts.steps {
         let mut rng = step_rng(opts, step);
-        let lv = grad_fn(step, &mut rng, &params, &mut grad, &mut prof)?;
+        let lv = grad_fn(step, &mut rng, &mut params, &mut grad, &mut prof)?;
         check_finite(name, lv, step)?;
         let t = Instant::now();
         let norm = flat::grad_norm(&grad);
         let scale = if norm > opts.clip { opts.clip / norm } else { 1.0 };
+        let kept: Vec<Vec<f32>> = frozen.iter().map(|r| params[r.clone()].to_vec()).collect();
         opt.step(&mut params, &grad, lr_at(opts, step), scale);
+        for (r, v) in frozen.iter().zip(kept) {
+            params[r.clone()].copy_from_slice(&v);
+        }
         prof.optimiser += t.elapsed();
         timed(&mut prof.ema, || flat::ema_update(&mut ema, &params, ema_decay_at(opts, step)));
         let t = Instant::now();
