@@ -31,6 +31,8 @@ pub enum Experiments {
     Detect(super::experiments_detect::DetectExpArgs),
     /// Images to pose and joints on rendered test sets, single-frame and online, CPU and GPU: docs/results-estimate.md.
     Estimate(super::experiments_estimate::EstimateExpArgs),
+    /// Both trainers timed before and after, beside PyTorch on the same networks: docs/training.md.
+    Training(super::experiments_training::TrainingExpArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -75,6 +77,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Backends(a) => super::experiments_backends::run(a),
         Experiments::Detect(a) => super::experiments_detect::run(a),
         Experiments::Estimate(a) => super::experiments_estimate::run(a),
+        Experiments::Training(a) => super::experiments_training::run(a),
     }
 }
 

@@ -24,6 +24,7 @@ mod experiments_backends;
 mod experiments_detect;
 mod experiments_estimate;
 mod experiments_lift;
+mod experiments_training;
 mod lift;
 mod synth;
 mod synth_rgb;
