@@ -169,7 +169,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         resume: false,
         command: "test".into(),
     };
-    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts, engine: Default::default() };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts, engine: Default::default(), validation: None };
     let weights = dir.join("weights");
     let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap().cfg;
     assert_eq!(cfg.training.steps, 2);

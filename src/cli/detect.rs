@@ -54,13 +54,20 @@ pub struct TrainDetectorArgs {
     /// autograd (the reference).
     #[arg(long, value_enum, default_value_t = super::train::EngineArg::Backprop)]
     pub engine: super::train::EngineArg,
+    /// A DREAM folder of whole frames never trained on (`robokeygen synth`): the EMA
+    /// weights' single-frame median px and PCK go to WORK_DIR/detector.val.jsonl every
+    /// --val-every steps, with the run's wall and CPU seconds.
+    #[arg(long)]
+    pub val_data: Option<PathBuf>,
+    #[arg(long, default_value_t = 250)]
+    pub val_every: usize,
 }
 
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 32,64,128"))?;
     let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head };
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init: a.init.clone(), opts: a.common.options(), engine: a.engine.engine() };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init: a.init.clone(), opts: a.common.options(), engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }) };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

@@ -3,10 +3,11 @@
 //! and a soft-argmax L1 on the coordinates.
 
 use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch};
-use super::loop_::{timed, train, train_flat, Engine, Trained, TrainOptions};
+use super::loop_::{timed, train, train_flat, Engine, StepProfile, Trained, TrainOptions, Validation};
+use std::collections::HashMap;
 use crate::nn::detector_backprop::{nchw_to_nhwc, DetectorBackprop};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
-use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig};
+use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig, TrainRecord};
 use crate::robot::RobotModel;
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor, D};
@@ -24,6 +25,29 @@ pub struct DetectorTraining {
     pub opts: TrainOptions,
     /// The hand-written pass (default) or candle's autograd (the reference).
     pub engine: Engine,
+    /// Measure the EMA weights on a fixed DREAM folder of whole frames every so many
+    /// steps (hand-written engine): `detector.val.jsonl` in the work folder.
+    pub validation: Option<DetectorValidation>,
+}
+
+/// A fixed validation set for learning curves.
+#[derive(Clone, Debug)]
+pub struct DetectorValidation {
+    /// A DREAM folder of whole frames (`robokeygen synth`), never trained on.
+    pub data: PathBuf,
+    pub every: usize,
+}
+
+/// Single-frame detection on `data` with the given weights: median px (per 640 px of
+/// width), PCK@2/5/10 and misses over all keypoints, as `eval-2d` reports them.
+pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
+    let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
+    let det = crate::detect::Detector::from_program(cfg.clone(), net.fold()?, None)?;
+    let out = scratch.join("detector.val.detections.jsonl");
+    let run = crate::detect::run::DetectRun { dataset: data, out: &out, mode: crate::detect::run::DetectMode::Single, dream_out: None, units: crate::data::dream::LengthUnit::M, output: Default::default() };
+    crate::detect::run::detect_dataset(robot, &det, &run, || {})?;
+    let e = crate::eval::keypoints2d::evaluate_2d(robot, data, &out, crate::data::dream::LengthUnit::M)?;
+    Ok(serde_json::json!({"frames": e.frames, "median_px": e.all.median_px, "mean_px": e.all.mean_px, "pck2": e.all.pck[0], "pck5": e.all.pck[1], "pck10": e.all.pck[2], "misses": e.all.misses}))
 }
 
 /// The terms of the training loss and the heatmap target.
@@ -107,6 +131,17 @@ impl BatchTensors {
     }
 }
 
+fn detector_config(robot: &RobotModel, t: &DetectorTraining, training: TrainRecord) -> DetectorConfig {
+    DetectorConfig {
+        kind: "detector".into(),
+        points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
+        arch: t.arch.clone(),
+        prior_sigma: prior_sigma(t.arch.input),
+        heat_sigma: t.loss.heat_sigma,
+        training,
+    }
+}
+
 /// Trains and writes `out_dir/detector.safetensors` (EMA weights) and `out_dir/detector.json`.
 pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) -> Result<Trained<DetectorConfig>> {
     t.arch.check()?;
@@ -135,7 +170,13 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
             let mut pass = DetectorBackprop::new(&t.arch);
             let init = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
-            train_flat(&layout, init, &frozen, "detector", &t.opts, |_, rng, params, grad, prof| {
+            let cfg = detector_config(robot, t, TrainRecord::default());
+            let mut run_val = |w: &HashMap<String, Tensor>| match &t.validation {
+                Some(v) => validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir),
+                None => Ok(serde_json::Value::Null),
+            };
+            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: &mut run_val });
+            train_flat(&layout, init, &frozen, "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
                     let db = detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;
                     Ok((nchw_to_nhwc(&db.x, b, 4, s), BatchTensors::new(db, &t.arch, b, &dev)?))
@@ -154,14 +195,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
             })?
         }
     };
-    let cfg = DetectorConfig {
-        kind: "detector".into(),
-        points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
-        arch: t.arch.clone(),
-        prior_sigma: prior_sigma(t.arch.input),
-        heat_sigma: t.loss.heat_sigma,
-        training: outcome.record,
-    };
+    let cfg = detector_config(robot, t, outcome.record);
     let (pj, ps) = paths(out_dir, "detector");
     save_tensors(&outcome.ema, &ps)?;
     write_config(&pj, &cfg)?;

@@ -95,7 +95,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
             let init = pass.layout.buffer_from(&varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let layout = pass.layout.clone();
             let p = t.arch.dropout;
-            train_flat(&layout, init, &[], "lift", &t.opts, |_, rng, params, grad, prof| {
+            train_flat(&layout, init, &[], "lift", &t.opts, None, |_, rng, params, grad, prof| {
                 let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
                 let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z };
                 // forward and backward are one call; its time is booked as forward

@@ -150,6 +150,9 @@ fn step_rng(o: &TrainOptions, step: usize) -> StdRng {
 struct CkptState {
     step: usize,
     wall_s: f64,
+    /// CPU seconds of the run so far (absent in checkpoints written before it was kept)
+    #[serde(default)]
+    cpu_s: f64,
     recent: Vec<f64>,
 }
 
@@ -191,17 +194,19 @@ struct RunLog {
     summary: Vec<String>,
     t0: Instant,
     wall0: f64,
+    /// CPU seconds before this process resumed the run
+    cpu_before: f64,
 }
 
 impl RunLog {
-    fn open(name: &str, opts: &TrainOptions, start: usize, wall0: f64, recent: Vec<f64>) -> Result<Self> {
+    fn open(name: &str, opts: &TrainOptions, start: usize, wall0: f64, cpu_before: f64, recent: Vec<f64>) -> Result<Self> {
         let log_path = opts.work_dir.join(format!("{name}.log.jsonl"));
         let log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).with_context(|| format!("{}: cannot open", log_path.display()))?;
         let bar = ProgressBar::new(opts.steps as u64);
         bar.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})").expect("template"));
         bar.set_prefix(name.to_string());
         bar.set_position(start as u64);
-        Ok(RunLog { bar, log, recent, summary: Vec::new(), t0: Instant::now(), wall0 })
+        Ok(RunLog { bar, log, recent, summary: Vec::new(), t0: Instant::now(), wall0, cpu_before })
     }
 
     fn wall(&self) -> f64 {
@@ -227,8 +232,27 @@ impl RunLog {
         Ok((step + 1) % opts.ckpt_every == 0 || step + 1 == opts.steps)
     }
 
-    fn state(&self, step: usize) -> CkptState {
-        CkptState { step, wall_s: self.wall(), recent: self.recent.clone() }
+    /// CPU seconds of the run: before this process, plus this process's since `cpu0`.
+    fn cpu(&self, cpu0: f64) -> f64 {
+        self.cpu_before + crate::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0)
+    }
+
+    fn state(&self, step: usize, cpu0: f64) -> CkptState {
+        CkptState { step, wall_s: self.wall(), cpu_s: self.cpu(cpu0), recent: self.recent.clone() }
+    }
+
+    /// Appends a validation line and shows it on the bar.
+    fn validation(&mut self, name: &str, opts: &TrainOptions, step: usize, cpu0: f64, mut figures: serde_json::Value) -> Result<()> {
+        let path = opts.work_dir.join(format!("{name}.val.jsonl"));
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("{}: cannot open", path.display()))?;
+        if let Some(m) = figures.as_object_mut() {
+            m.insert("step".into(), (step + 1).into());
+            m.insert("wall_s".into(), self.wall().into());
+            m.insert("cpu_s".into(), self.cpu(cpu0).into());
+        }
+        writeln!(f, "{figures}")?;
+        self.bar.println(format!("{name} validation at step {}: {figures}", step + 1));
+        Ok(())
     }
 
     fn finish(self, opts: &TrainOptions) -> TrainRecord {
@@ -257,19 +281,20 @@ where
     let mut vars: Vec<(String, Var)> = varmap.data().lock().expect("varmap").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let mut ema: Vec<Tensor> = vars.iter().map(|(_, v)| v.as_tensor().detach().copy()).collect::<candle_core::Result<_>>()?;
-    let (mut start, mut wall0, mut recent) = (0usize, 0.0, Vec::new());
+    let (mut start, mut wall0, mut cpu_before, mut recent) = (0usize, 0.0, 0.0, Vec::new());
     if let Some((st, _, e)) = ckpt.load(opts)? {
         // names, shapes and dtype checked against the VarMap
         crate::nn::weights::load_into(varmap, &ckpt.params)?;
         for (i, (k, _)) in vars.iter().enumerate() {
             ema[i] = e.get(k).with_context(|| format!("{}: missing {k}", ckpt.ema.display()))?.clone();
         }
-        (start, wall0, recent) = (st.step, st.wall_s, st.recent);
+        (start, wall0, cpu_before, recent) = (st.step, st.wall_s, st.cpu_s, st.recent);
         eprintln!("resuming {name} at step {start}");
     }
     let params = ParamsAdamW { lr: opts.lr, weight_decay: opts.weight_decay, ..Default::default() };
     let mut opt = AdamW::new(vars.iter().map(|(_, v)| v.clone()).collect(), params)?;
-    let mut run = RunLog::open(name, opts, start, wall0, recent)?;
+    let cpu0 = crate::cpu::process_cpu_seconds().unwrap_or(0.0);
+    let mut run = RunLog::open(name, opts, start, wall0, cpu_before, recent)?;
     let mut prof = StepProfile::default();
     for step in start..opts.steps {
         let mut rng = step_rng(opts, step);
@@ -305,7 +330,7 @@ where
         let t = Instant::now();
         if run.step(opts, step, lv, norm)? {
             let m: HashMap<String, Tensor> = vars.iter().zip(&ema).map(|((k, _), t)| (k.clone(), t.clone())).collect();
-            ckpt.save(&crate::nn::weights::varmap_tensors(varmap), &m, &run.state(step + 1))?;
+            ckpt.save(&crate::nn::weights::varmap_tensors(varmap), &m, &run.state(step + 1, cpu0))?;
         }
         prof.log += t.elapsed();
         prof.step_done(step == start);
@@ -324,12 +349,24 @@ pub enum Engine {
     Candle,
 }
 
+/// A validation run on the EMA weights: named tensors in, figures out (a JSON object).
+pub type Validate<'a> = &'a mut dyn FnMut(&HashMap<String, Tensor>) -> Result<serde_json::Value>;
+
+/// How often and how a run measures itself on a fixed validation set; every line of
+/// `NAME.val.jsonl` holds the step, wall and CPU seconds (the run's, carried over a
+/// resume) and the figures.
+pub struct Validation<'a> {
+    pub every: usize,
+    pub run: Validate<'a>,
+}
+
 /// Runs `grad_fn(step, rng, params, grad, profile)` for `opts.steps` steps over one flat
 /// parameter buffer laid out by `layout` and starting at `init`: the closure returns the
 /// batch's loss, writes its gradient into `grad` and times its own phases. The `frozen`
 /// ranges (a batch norm's running statistics) are left to the closure, which may update
 /// them in place: the optimiser does not move them.
-pub fn train_flat<F>(layout: &ParamLayout, init: Vec<f32>, frozen: &[std::ops::Range<usize>], name: &str, opts: &TrainOptions, mut grad_fn: F) -> Result<TrainOutcome>
+#[allow(clippy::too_many_arguments)]
+pub fn train_flat<F>(layout: &ParamLayout, init: Vec<f32>, frozen: &[std::ops::Range<usize>], name: &str, opts: &TrainOptions, mut validation: Option<Validation>, mut grad_fn: F) -> Result<TrainOutcome>
 where
     F: FnMut(usize, &mut StdRng, &mut [f32], &mut [f32], &mut StepProfile) -> Result<f64>,
 {
@@ -338,16 +375,17 @@ where
     let mut params = init;
     anyhow::ensure!(params.len() == layout.len(), "{name}: {} initial parameters for a layout of {}", params.len(), layout.len());
     let mut ema = params.clone();
-    let (mut start, mut wall0, mut recent) = (0usize, 0.0, Vec::new());
+    let (mut start, mut wall0, mut cpu_before, mut recent) = (0usize, 0.0, 0.0, Vec::new());
     if let Some((st, p, e)) = ckpt.load(opts)? {
         params = layout.buffer_from(&p, &ckpt.params)?;
         ema = layout.buffer_from(&e, &ckpt.ema)?;
-        (start, wall0, recent) = (st.step, st.wall_s, st.recent);
+        (start, wall0, cpu_before, recent) = (st.step, st.wall_s, st.cpu_s, st.recent);
         eprintln!("resuming {name} at step {start}");
     }
     let mut grad = vec![0f32; layout.len()];
     let mut opt = flat::AdamW::new(layout.len(), opts.weight_decay);
-    let mut run = RunLog::open(name, opts, start, wall0, recent)?;
+    let cpu0 = crate::cpu::process_cpu_seconds().unwrap_or(0.0);
+    let mut run = RunLog::open(name, opts, start, wall0, cpu_before, recent)?;
     let mut prof = StepProfile::default();
     for step in start..opts.steps {
         let mut rng = step_rng(opts, step);
@@ -365,7 +403,13 @@ where
         timed(&mut prof.ema, || flat::ema_update(&mut ema, &params, ema_decay_at(opts, step)));
         let t = Instant::now();
         if run.step(opts, step, lv, norm)? {
-            ckpt.save(&layout.tensors(&params)?, &layout.tensors(&ema)?, &run.state(step + 1))?;
+            ckpt.save(&layout.tensors(&params)?, &layout.tensors(&ema)?, &run.state(step + 1, cpu0))?;
+        }
+        if let Some(v) = validation.as_mut() {
+            if (step + 1) % v.every.max(1) == 0 || step + 1 == opts.steps {
+                let figures = (v.run)(&layout.tensors(&ema)?)?;
+                run.validation(name, opts, step, cpu0, figures)?;
+            }
         }
         prof.log += t.elapsed();
         prof.step_done(step == start);

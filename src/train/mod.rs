@@ -11,4 +11,4 @@ pub mod lift;
 mod loop_;
 pub mod regress;
 
-pub use loop_::{Engine, StepProfile, TrainOptions, TrainOutcome, Trained};
+pub use loop_::{Engine, StepProfile, TrainOptions, TrainOutcome, Trained, Validate, Validation};
