@@ -26,6 +26,7 @@ mod experiments_estimate;
 mod experiments_lift;
 mod experiments_training;
 mod lift;
+mod plot_curve;
 mod synth;
 mod synth_rgb;
 mod train;
@@ -118,6 +119,8 @@ pub enum Cmd {
     Lift(lift::LiftArgs),
     /// ADD / AUC@0.1 of predictions against a DREAM folder's ground truth.
     Eval(lift::EvalArgs),
+    /// Validation figures of training runs (NAME.val.jsonl) against CPU hours, as a PNG.
+    PlotCurve(plot_curve::PlotCurveArgs),
     /// Speed figures (frames per second per stage).
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -142,6 +145,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Experiments(e) => experiments::run(e),
+        Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),
     }
 }

@@ -242,16 +242,18 @@ impl RunLog {
     }
 
     /// Appends a validation line and shows it on the bar.
-    fn validation(&mut self, name: &str, opts: &TrainOptions, step: usize, cpu0: f64, mut figures: serde_json::Value) -> Result<()> {
+    /// `step` is the last step run (or, with `done` false, the number of steps run).
+    fn validation(&mut self, name: &str, opts: &TrainOptions, step: usize, cpu0: f64, mut figures: serde_json::Value, done: bool) -> Result<()> {
+        let step = if done { step + 1 } else { step };
         let path = opts.work_dir.join(format!("{name}.val.jsonl"));
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("{}: cannot open", path.display()))?;
         if let Some(m) = figures.as_object_mut() {
-            m.insert("step".into(), (step + 1).into());
+            m.insert("step".into(), step.into());
             m.insert("wall_s".into(), self.wall().into());
             m.insert("cpu_s".into(), self.cpu(cpu0).into());
         }
         writeln!(f, "{figures}")?;
-        self.bar.println(format!("{name} validation at step {}: {figures}", step + 1));
+        self.bar.println(format!("{name} validation after {step} steps: {figures}"));
         Ok(())
     }
 
@@ -386,6 +388,13 @@ where
     let mut opt = flat::AdamW::new(layout.len(), opts.weight_decay);
     let cpu0 = crate::cpu::process_cpu_seconds().unwrap_or(0.0);
     let mut run = RunLog::open(name, opts, start, wall0, cpu_before, recent)?;
+    if let Some(v) = validation.as_mut() {
+        // the curve's first point: the weights the run starts from
+        if !opts.work_dir.join(format!("{name}.val.jsonl")).exists() {
+            let figures = (v.run)(&layout.tensors(&ema)?)?;
+            run.validation(name, opts, start, cpu0, figures, false)?;
+        }
+    }
     let mut prof = StepProfile::default();
     for step in start..opts.steps {
         let mut rng = step_rng(opts, step);
@@ -408,7 +417,7 @@ where
         if let Some(v) = validation.as_mut() {
             if (step + 1) % v.every.max(1) == 0 || step + 1 == opts.steps {
                 let figures = (v.run)(&layout.tensors(&ema)?)?;
-                run.validation(name, opts, step, cpu0, figures)?;
+                run.validation(name, opts, step, cpu0, figures, true)?;
             }
         }
         prof.log += t.elapsed();
