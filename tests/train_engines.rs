@@ -24,7 +24,7 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
     save_tensors(&varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: Engine, name: &str| {
         let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(40, 64, 2e-3, 5, dir.join(name).join("work"), 1000) };
-        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()) };
+        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()), validation: None };
         train_lift(&robot, &t, &dir.join(name)).unwrap().cfg
     };
     let ours = run(Engine::Backprop, "backprop");

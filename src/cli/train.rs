@@ -11,7 +11,7 @@ use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::train::regress::{train_regress as run_regress, RegressTraining};
 use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
 use robokeygen::train::batch::CondAugment;
-use robokeygen::train::lift::{train_lift as run_lift, LiftTraining};
+use robokeygen::train::lift::{train_lift as run_lift, LiftTraining, LiftValidation};
 use robokeygen::train::Engine;
 use robokeygen::train::TrainOptions;
 use std::path::PathBuf;
@@ -79,6 +79,18 @@ pub struct TrainLiftArgs {
     /// autograd (the reference).
     #[arg(long, value_enum, default_value_t = EngineArg::Backprop)]
     pub engine: EngineArg,
+    /// A DREAM keypoint folder never trained on (`robokeygen synth-keypoints`): the EMA
+    /// weights' no-refine AUC and ADD (the paper's pipeline, shipped angle network) go to
+    /// WORK_DIR/lift.val.jsonl every --val-every steps, with the run's wall and CPU seconds.
+    #[arg(long)]
+    pub val_data: Option<PathBuf>,
+    #[arg(long, default_value_t = 250)]
+    pub val_every: usize,
+    /// Candidates and DDIM steps of the validation runs.
+    #[arg(long, default_value_t = 10)]
+    pub val_k: usize,
+    #[arg(long, default_value_t = 20)]
+    pub val_steps: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -148,6 +160,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         opts: a.common.options(),
         engine: a.engine.engine(),
         init: a.init.clone(),
+        validation: a.val_data.clone().map(|data| LiftValidation { data, every: a.val_every, k: a.val_k, steps: a.val_steps, angles: robokeygen::lift::builtin_weights_dir() }),
     };
     let cfg = run_lift(&robot, &t, &a.common.out)?.cfg;
     outln!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());

@@ -7,14 +7,14 @@
 //! the tests hold the other to.
 
 use super::batch::{lift_batch, point_stats, CondAugment};
-use super::loop_::{timed, train, train_flat, Engine, Trained, TrainOptions};
+use super::loop_::{timed, train, train_flat, Engine, StepProfile, Trained, TrainOptions, Validation};
 use crate::data::synth::CameraRig;
 use crate::diffusion::VpSchedule;
 use crate::nn::cond::CondSpace;
 use crate::nn::norm::PointNorm;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
 use crate::nn::score_backprop::{ScoreBackprop, ScoreBatch};
-use crate::nn::weights::{paths, save_tensors, varmap_tensors, write_config, LiftConfig};
+use crate::nn::weights::{paths, save_tensors, varmap_tensors, write_config, LiftConfig, TrainRecord};
 use crate::robot::RobotModel;
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor};
@@ -33,6 +33,42 @@ pub struct LiftTraining {
     pub engine: Engine,
     /// Start from these weights (`lift.safetensors` of an earlier run) instead of at random.
     pub init: Option<PathBuf>,
+    /// Measure the EMA weights on a fixed keypoint set every so many steps (hand-written
+    /// engine): `lift.val.jsonl` in the work folder.
+    pub validation: Option<LiftValidation>,
+}
+
+/// A fixed validation set for learning curves: the paper's pipeline (no refinement) on
+/// a DREAM keypoint folder, with the shipped angle network.
+#[derive(Clone, Debug)]
+pub struct LiftValidation {
+    /// A DREAM keypoint folder (`robokeygen synth-keypoints`), never trained on.
+    pub data: PathBuf,
+    pub every: usize,
+    /// Candidates and DDIM steps of the validation runs.
+    pub k: usize,
+    pub steps: usize,
+    /// The angle network's folder (`angles.*`).
+    pub angles: PathBuf,
+}
+
+/// The paper's pipeline (single-frame, K candidates, no refinement) with score-network
+/// weights `weights` on `v.data`: AUC@0.1, median and mean ADD, misses.
+pub fn validate_lift(robot: &RobotModel, cfg: &LiftConfig, weights: &std::collections::HashMap<String, Tensor>, v: &LiftValidation, scratch: &Path) -> Result<serde_json::Value> {
+    use crate::lift::{point_mask, LiftModels, LiftOptions, Lifter};
+    let dir = scratch.join("val-weights");
+    let (pj, ps) = paths(&dir, "lift");
+    save_tensors(weights, &ps)?;
+    write_config(&pj, cfg)?;
+    let models = LiftModels::load_mixed(&dir, &v.angles, robot)?;
+    let lifter = Lifter::new(robot, &models, LiftOptions { k: v.k, steps: v.steps, refine: false, max_residual_px: 0.0, ..Default::default() })?;
+    let mask = point_mask(robot, "all")?;
+    let out = scratch.join("lift.val.preds.jsonl");
+    let run = crate::lift::run::DatasetRun { dataset: &v.data, out: &out, units: crate::data::dream::LengthUnit::M, mask: &mask, batch: 64, known_joints: false, output: Default::default() };
+    crate::lift::run::lift_dataset(&lifter, &run, || {})?;
+    let (s, _) = crate::eval::evaluate(&v.data, &out, crate::data::dream::LengthUnit::M, &robot.keypoints.metric_names)?;
+    let num = |x: f64| if x.is_finite() { serde_json::json!(x) } else { serde_json::Value::Null };
+    Ok(serde_json::json!({"frames": s.frames, "auc_norefine": s.auc, "median_add_m": num(s.median), "mean_add_m": num(s.mean), "misses": s.misses}))
 }
 
 /// One step's samples, row-major: x_t = sqrt(ab) x0 + sqrt(1 - ab) z at times t.
@@ -65,6 +101,19 @@ pub fn diffusion_batch<R: Rng>(robot: &RobotModel, t: &LiftTraining, norm: &Poin
     Ok(DiffusionBatch { xt, t: ts, cond, z })
 }
 
+fn lift_config(robot: &RobotModel, t: &LiftTraining, norm: &PointNorm, training: TrainRecord) -> LiftConfig {
+    LiftConfig {
+        kind: "lift".into(),
+        points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
+        arch: t.arch.clone(),
+        norm_mean: norm.mean,
+        norm_std: norm.std,
+        schedule: t.schedule,
+        cond: t.cond,
+        training,
+    }
+}
+
 /// Trains and writes `out_dir/lift.safetensors` (EMA weights) and `out_dir/lift.json`.
 pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Result<Trained<LiftConfig>> {
     let dev = Device::Cpu;
@@ -95,7 +144,13 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
             let init = pass.layout.buffer_from(&varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let layout = pass.layout.clone();
             let p = t.arch.dropout;
-            train_flat(&layout, init, &[], "lift", &t.opts, None, |_, rng, params, grad, prof| {
+            let cfg = lift_config(robot, t, &norm, TrainRecord::default());
+            let mut run_val = |w: &std::collections::HashMap<String, Tensor>| match &t.validation {
+                Some(v) => validate_lift(robot, &cfg, w, v, &t.opts.work_dir),
+                None => Ok(serde_json::Value::Null),
+            };
+            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: &mut run_val });
+            train_flat(&layout, init, &[], "lift", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
                 let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z };
                 // forward and backward are one call; its time is booked as forward
@@ -103,16 +158,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
             })?
         }
     };
-    let cfg = LiftConfig {
-        kind: "lift".into(),
-        points: robot.keypoints.points.iter().map(|p| p.names.clone()).collect(),
-        arch: t.arch.clone(),
-        norm_mean: norm.mean,
-        norm_std: norm.std,
-        schedule: t.schedule,
-        cond: t.cond,
-        training: outcome.record,
-    };
+    let cfg = lift_config(robot, t, &norm, outcome.record);
     let (pj, ps) = paths(out_dir, "lift");
     save_tensors(&outcome.ema, &ps)?;
     write_config(&pj, &cfg)?;
