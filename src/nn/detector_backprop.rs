@@ -71,65 +71,48 @@ fn buffer_shapes(cfg: &DetectorNetConfig, steps: &[Step]) -> Vec<(usize, usize)>
     shapes
 }
 
-/// (B, H, W, C) -> (B, Ho, Wo, k, k, C) patches, zero padding k / 2.
-fn im2col(x: &[f32], b: usize, side: usize, c: usize, k: usize, stride: usize, out: &mut Vec<f32>) {
+/// Calls `f(image_offset, patch_offset)` for every in-image tap of one image's patches:
+/// the C values at `image_offset` of (H, W, C) are those at `patch_offset` of the
+/// (Ho, Wo, k, k, C) patch matrix (padding taps, outside the image, are skipped).
+fn for_each_tap_run(side: usize, c: usize, k: usize, stride: usize, mut f: impl FnMut(usize, usize)) {
     let so = side.div_ceil(stride);
-    let row = k * k * c;
-    out.clear();
-    out.resize(b * so * so * row, 0.0);
     let p = (k / 2) as isize;
-    out.par_chunks_mut(so * so * row).enumerate().for_each(|(bi, o)| {
-        let xi = &x[bi * side * side * c..(bi + 1) * side * side * c];
-        for oy in 0..so {
-            for ox in 0..so {
-                let base = (oy * so + ox) * row;
-                for ky in 0..k {
-                    let iy = (oy * stride + ky) as isize - p;
-                    if iy < 0 || iy >= side as isize {
-                        continue;
-                    }
-                    for kx in 0..k {
-                        let ix = (ox * stride + kx) as isize - p;
-                        if ix < 0 || ix >= side as isize {
-                            continue;
-                        }
-                        let src = (iy as usize * side + ix as usize) * c;
-                        let dst = base + (ky * k + kx) * c;
-                        o[dst..dst + c].copy_from_slice(&xi[src..src + c]);
+    for oy in 0..so {
+        for ox in 0..so {
+            let base = (oy * so + ox) * k * k * c;
+            for ky in 0..k {
+                let iy = (oy * stride + ky) as isize - p;
+                if iy < 0 || iy >= side as isize {
+                    continue;
+                }
+                for kx in 0..k {
+                    let ix = (ox * stride + kx) as isize - p;
+                    if ix >= 0 && ix < side as isize {
+                        f((iy as usize * side + ix as usize) * c, base + (ky * k + kx) * c);
                     }
                 }
             }
         }
+    }
+}
+
+/// (B, H, W, C) -> (B, Ho, Wo, k, k, C) patches, zero padding k / 2.
+fn im2col(x: &[f32], b: usize, side: usize, c: usize, k: usize, stride: usize, out: &mut Vec<f32>) {
+    let per = side.div_ceil(stride).pow(2) * k * k * c;
+    out.clear();
+    out.resize(b * per, 0.0);
+    out.par_chunks_mut(per).enumerate().for_each(|(bi, o)| {
+        let xi = &x[bi * side * side * c..(bi + 1) * side * side * c];
+        for_each_tap_run(side, c, k, stride, |i, p| o[p..p + c].copy_from_slice(&xi[i..i + c]));
     });
 }
 
 /// The adjoint of [`im2col`]: patch gradients summed back onto dx (B, H, W, C).
 fn col2im_add(cols: &[f32], b: usize, side: usize, c: usize, k: usize, stride: usize, dx: &mut [f32]) {
-    let so = side.div_ceil(stride);
-    let row = k * k * c;
-    let p = (k / 2) as isize;
+    let per = side.div_ceil(stride).pow(2) * k * k * c;
     dx.par_chunks_mut(side * side * c).enumerate().take(b).for_each(|(bi, d)| {
-        let ci = &cols[bi * so * so * row..(bi + 1) * so * so * row];
-        for oy in 0..so {
-            for ox in 0..so {
-                let base = (oy * so + ox) * row;
-                for ky in 0..k {
-                    let iy = (oy * stride + ky) as isize - p;
-                    if iy < 0 || iy >= side as isize {
-                        continue;
-                    }
-                    for kx in 0..k {
-                        let ix = (ox * stride + kx) as isize - p;
-                        if ix < 0 || ix >= side as isize {
-                            continue;
-                        }
-                        let dst = (iy as usize * side + ix as usize) * c;
-                        let src = base + (ky * k + kx) * c;
-                        d[dst..dst + c].iter_mut().zip(&ci[src..src + c]).for_each(|(a, v)| *a += v);
-                    }
-                }
-            }
-        }
+        let ci = &cols[bi * per..(bi + 1) * per];
+        for_each_tap_run(side, c, k, stride, |i, p| d[i..i + c].iter_mut().zip(&ci[p..p + c]).for_each(|(a, v)| *a += v));
     });
 }
 
