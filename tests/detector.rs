@@ -182,6 +182,41 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
     assert_eq!(det.detect(&img, Some(&d.uv)).unwrap().passes, 1);
 }
 
+/// The two training engines learn alike: from the same weights and seed they draw the same
+/// batches and reach the same loss, weights and running statistics, to float rounding.
+#[test]
+fn backprop_and_candle_engines_train_alike() {
+    let dir = common::scratch("detector", "engines");
+    let data = dir.join("crops");
+    if !render_set(&data, 4, Some(40), 6) {
+        return;
+    }
+    let robot = panda();
+    let varmap = candle_nn::VarMap::new();
+    robokeygen::nn::detector::DetectorNet::new(&tiny_arch(), candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &candle_core::Device::Cpu)).unwrap();
+    let init = dir.join("init.safetensors");
+    robokeygen::nn::weights::save_tensors(&robokeygen::nn::weights::varmap_tensors(&varmap), &init).unwrap();
+    let run = |engine: robokeygen::train::Engine, name: &str| {
+        let opts = robokeygen::train::TrainOptions { command: "test".into(), ..robokeygen::train::TrainOptions::with_defaults(12, 4, 2e-3, 2, dir.join(name).join("work"), 100) };
+        let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
+        let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None };
+        robokeygen::train::detector::train_detector(&robot, &t, &dir.join(name)).unwrap().cfg
+    };
+    let ours = run(robokeygen::train::Engine::Backprop, "backprop");
+    let reference = run(robokeygen::train::Engine::Candle, "candle");
+    let (a, b) = (ours.training.final_loss, reference.training.final_loss);
+    assert!((a - b).abs() < 2e-3 * b.abs(), "final loss {a} (backprop) against {b} (candle)");
+    let wa = candle_core::safetensors::load(dir.join("backprop/detector.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let wb = candle_core::safetensors::load(dir.join("candle/detector.safetensors"), &candle_core::Device::Cpu).unwrap();
+    assert_eq!(wa.len(), wb.len());
+    for (k, x) in &wa {
+        let y = &wb[k];
+        let d = (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let scale = y.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-2);
+        assert!(d / scale < 1e-3, "{k}: EMA weights differ by {d} (largest {scale})");
+    }
+}
+
 #[test]
 fn detector_load_names_the_bad_field() {
     let dir = common::scratch("detector", "bad");
