@@ -459,3 +459,34 @@ pub fn context_or_skip(what: &str) -> Result<Option<GpuContext>> {
         }
     }
 }
+
+/// Keeps a headless run's output clean of the Vulkan loader's complaint. Mesa's Vulkan
+/// drivers (lavapipe included) load their Wayland support at instance creation, and
+/// libwayland prints `error: XDG_RUNTIME_DIR is invalid or not set in the environment.`
+/// when there is no session folder, as on a server or in a container. Where the variable
+/// is unset or names no folder, it is pointed at a private one (mode 0700) under the temp
+/// folder; a set, valid value is left alone. Call it first in `main`, before other threads
+/// start (it sets an environment variable); the `robokeygen` binary does.
+pub fn quiet_headless_loader() {
+    let valid = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if valid {
+        return;
+    }
+    #[cfg(unix)]
+    let owner = {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata("/proc/self").map(|m| m.uid().to_string()).unwrap_or_else(|_| "user".into())
+    };
+    #[cfg(not(unix))]
+    let owner = "user".to_string();
+    let dir = std::env::temp_dir().join(format!("robokeygen-runtime-{owner}"));
+    if std::fs::create_dir_all(&dir).is_err() {
+        return; // then the driver complains, as it did before
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+    }
+    std::env::set_var("XDG_RUNTIME_DIR", &dir);
+}
