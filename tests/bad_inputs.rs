@@ -566,12 +566,13 @@ fn every_command_over_the_broken_input_corpus() {
     });
     let w_dtype = tmp.path("weights/lift_wrong_dtype");
     copy_weights(&w_dtype, &["detector", "lift", "angles"]);
-    let dtype_key = spoil(&w_dtype, "lift", |t| Some(t.to_dtype(DType::F16).unwrap()));
+    // F16 is how the weights ship (widened on load); F64 is refused
+    let dtype_key = spoil(&w_dtype, "lift", |t| Some(t.to_dtype(DType::F64).unwrap()));
     let w_missing = tmp.path("weights/angles_missing_tensor");
     copy_weights(&w_missing, &["detector", "lift", "angles"]);
     let missing_key = spoil(&w_missing, "angles", |_| None);
     let shape_msg = [format!("detector_wrong_shape/detector.safetensors"), format!("tensor {shape_key:?}: shape"), "expected".into()];
-    let dtype_msg = [format!("lift_wrong_dtype/lift.safetensors"), format!("tensor {dtype_key:?}: dtype F16"), "expected F32".into()];
+    let dtype_msg = [format!("lift_wrong_dtype/lift.safetensors"), format!("tensor {dtype_key:?}: dtype F64"), "expected F32 or F16".into()];
     let missing_msg = [format!("angles_missing_tensor/angles.safetensors"), format!("tensor {missing_key:?} is missing")];
     let strs = |v: &[String]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
     let mut weights: Vec<(&str, PathBuf, Vec<String>, Vec<&str>)> = vec![

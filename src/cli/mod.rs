@@ -27,6 +27,7 @@ mod lift;
 mod synth;
 mod synth_rgb;
 mod train;
+mod weights;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -122,6 +123,9 @@ pub enum Cmd {
     /// Measured experiments written to docs/.
     #[command(subcommand)]
     Experiments(experiments::Experiments),
+    /// Weight files: `weights half` stores shipped weights in half precision.
+    #[command(subcommand)]
+    Weights(weights::Weights),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -141,6 +145,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::Bench(b) => bench::run(b),
+        Cmd::Weights(w) => weights::run(w),
     }
 }
 

@@ -82,7 +82,7 @@ impl GpuAngleNet {
             bail!("{}: arch.dof is {}, but joints lists {} joints", aj.display(), cfg.arch.dof, cfg.joints.len());
         }
         let f = as_.display().to_string();
-        let tensors = candle_core::safetensors::load(&as_, &candle_core::Device::Cpu).map_err(|e| anyhow::anyhow!("{f}: cannot read weights: {e}"))?;
+        let tensors = crate::nn::weights::read_safetensors(&as_)?;
         Self::from_tensors(ctx, &cfg.arch, &tensors, &f).with_context(|| format!("loading the angle network of {}", aj.display()))
     }
 

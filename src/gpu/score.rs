@@ -143,7 +143,7 @@ impl GpuScoreNet {
     /// Reads a safetensors file (e.g. weights/ROBOT/lift.safetensors).
     pub fn from_safetensors(ctx: Arc<GpuContext>, cfg: &ScoreNetConfig, path: &Path) -> Result<GpuScoreNet> {
         let f = path.display().to_string();
-        let tensors = candle_core::safetensors::load(path, &candle_core::Device::Cpu).map_err(|e| anyhow::anyhow!("{f}: cannot read weights: {e}"))?;
+        let tensors = crate::nn::weights::read_safetensors(path)?;
         Self::from_tensors(ctx, cfg, &tensors, &f)
     }
 

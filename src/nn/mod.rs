@@ -5,6 +5,7 @@
 pub mod angles;
 pub mod cond;
 pub mod detector;
+pub mod half;
 pub mod im2col;
 pub mod layers;
 pub mod norm;

@@ -119,19 +119,35 @@ pub fn load_into(varmap: &VarMap, path: &Path) -> Result<()> {
     load_buffer_into(varmap, &bytes, path)
 }
 
-/// The tensors of a safetensors buffer; `path` names the file in errors.
+/// The tensors of a safetensors buffer; `path` names the file in errors. F16 tensors (the
+/// shipped weights are stored in half precision, see [`super::half`]) come back as F32:
+/// compute is always f32.
 pub fn parse_safetensors(bytes: &[u8], path: &Path) -> Result<HashMap<String, Tensor>> {
-    candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
-        .map_err(|e| anyhow::anyhow!("{}: not a valid safetensors file: {e}", path.display()))
+    let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid safetensors file: {e}", path.display()))?;
+    tensors
+        .into_iter()
+        .map(|(name, t)| {
+            let t = if t.dtype() == DType::F16 { t.to_dtype(DType::F32).with_context(|| format!("{}: tensor {name:?}: cannot widen F16 to F32", path.display()))? } else { t };
+            Ok((name, t))
+        })
+        .collect()
 }
 
-/// A loaded tensor must have the shape the architecture declares, dtype F32 and finite values.
+/// [`parse_safetensors`] on the file at `path`.
+pub fn read_safetensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read weights", path.display()))?;
+    parse_safetensors(&bytes, path)
+}
+
+/// A loaded tensor must have the shape the architecture declares, dtype F32 (F16 on disk is
+/// widened by [`parse_safetensors`]) and finite values.
 fn check_tensor(f: &str, name: &str, t: &Tensor, want: &[usize]) -> Result<()> {
     if t.dims() != want {
         bail!("{f}: tensor {name:?}: shape {:?}, expected {want:?} from the config", t.dims());
     }
     if t.dtype() != DType::F32 {
-        bail!("{f}: tensor {name:?}: dtype {:?}, expected F32", t.dtype());
+        bail!("{f}: tensor {name:?}: dtype {:?}, expected F32 or F16", t.dtype());
     }
     if t.flatten_all()?.to_vec1::<f32>()?.iter().any(|v| !v.is_finite()) {
         bail!("{f}: tensor {name:?}: contains non-finite values");
