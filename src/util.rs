@@ -1,8 +1,8 @@
-//! Small shared helpers: atomic file writes.
+//! Small shared helpers: atomic file writes, the folder the shipped robot and weights are read from.
 
 use anyhow::{Context, Result};
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically: a temp file beside it, then rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -76,4 +76,14 @@ pub fn decode_rgb(bytes: &[u8], path: &Path) -> Result<image::RgbImage> {
 pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the image", path.display()))?;
     decode_rgb(&bytes, path)
+}
+
+/// The repository folder that holds `assets/` and `weights/`: `ROBOKEYGEN_ROOT` when set
+/// (a binary carried to another machine, where the folder it was built in does not exist),
+/// else the folder the crate was built in.
+pub fn data_root() -> PathBuf {
+    match std::env::var_os("ROBOKEYGEN_ROOT") {
+        Some(r) if !r.is_empty() => PathBuf::from(r),
+        _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")),
+    }
 }

@@ -368,34 +368,28 @@ fn synth_and_contact_sheet_commands_run() {
 }
 
 /// Images per second at 640x480 with the full Panda, render + read-back + labels (no
-/// files). Run: cargo test --release --test render throughput -- --ignored --nocapture
+/// files): robokeygen::render::bench, which `robokeygen bench render` prints too. Run: cargo
+/// test --release --test render throughput -- --ignored --nocapture
 #[test]
 #[ignore]
 fn throughput_640x480() {
     let Some(ctx) = robokeygen::gpu::context_or_skip("render").unwrap() else { return };
     let mut r = Renderer::with_context(Arc::new(ctx), &panda()).unwrap();
-    let robot = panda();
-    let rig = CameraRig::from_camera_arg("xbox62").unwrap();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let scenes: Vec<Scene> = (0..40).map(|_| sample_view(&robot, &rig, &mut rng).unwrap()).map(|v| Scene::new(v.intrinsics, v.t_cam_base, v.q)).collect();
-    // MSAA (two geometry passes), one pass, one pass with back faces culled
-    for (msaa, cull) in [(true, false), (false, false), (false, true)] {
-        (r.msaa, r.cull_back_faces) = (msaa, cull);
-        r.render(&scenes[0]).unwrap();
-        let t = std::time::Instant::now();
-        for s in &scenes {
-            r.render(s).unwrap();
-        }
-        let dt = t.elapsed().as_secs_f64();
-        eprintln!("render: {} frames 640x480, {} triangles, msaa {msaa}, cull {cull}: {:.2} images/s on {}", scenes.len(), r.triangles(), scenes.len() as f64 / dt, r.context().describe());
+    let rows = robokeygen::render::bench::bench_render(&mut r, &panda(), 40).unwrap();
+    eprintln!("render on {}, {} triangles:\n{}", r.context().describe(), r.triangles(), robokeygen::render::bench::bench_table(&rows));
+    assert_eq!(rows.len(), 4);
+}
+
+/// `robokeygen bench render` (the device check's renderer figure) runs and prints its table.
+#[test]
+fn bench_render_command_prints_its_rows() {
+    if renderer().is_none() {
+        return;
     }
-    // the same frames with the robot 16x smaller on screen: what is left is the cost per
-    // triangle (vertex and setup), not per pixel
-    let small: Vec<Scene> = scenes.iter().map(|s| Scene::new(Intrinsics { fx: s.intrinsics.fx / 16.0, fy: s.intrinsics.fy / 16.0, ..s.intrinsics }, s.t_cam_base, s.q.clone())).collect();
-    let t = std::time::Instant::now();
-    for s in &small {
-        r.render(s).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(["bench", "render", "--frames", "1"]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    for setting in ["| MSAA |", "| one pass |", "| one pass, culled |", "| robot 16x smaller, one pass, culled |"] {
+        assert!(text.contains(setting), "no row {setting:?} in:\n{text}");
     }
-    let dt = t.elapsed().as_secs_f64() / small.len() as f64;
-    eprintln!("render: robot 16x smaller, one pass, culled: {:.1} ms/frame, {:.2} M triangles/s", dt * 1e3, r.triangles() as f64 / dt / 1e6);
 }

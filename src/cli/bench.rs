@@ -15,6 +15,8 @@ pub enum Bench {
     Lift(BenchLiftArgs),
     /// The keypoint detector: network crops/s per batch size, frames/s online and first-frame.
     Detect(BenchDetectArgs),
+    /// The renderer: images/s at 640x480 with the full robot (MSAA, one pass, culled).
+    Render(super::bench_render::BenchRenderArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -77,6 +79,7 @@ pub fn run(b: Bench) -> Result<()> {
     match b {
         Bench::Lift(a) => run_lift_bench(a),
         Bench::Detect(a) => run_detect_bench(a),
+        Bench::Render(a) => super::bench_render::run(a),
     }
 }
 

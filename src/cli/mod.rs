@@ -16,6 +16,7 @@ macro_rules! outln {
 
 
 mod bench;
+mod bench_render;
 mod estimate;
 mod experiments;
 mod detect;
@@ -24,6 +25,7 @@ mod experiments_detect;
 mod experiments_estimate;
 mod experiments_lift;
 mod lift;
+mod selftest;
 mod synth;
 mod synth_rgb;
 mod train;
@@ -123,6 +125,9 @@ pub enum Cmd {
     /// Measured experiments written to docs/.
     #[command(subcommand)]
     Experiments(experiments::Experiments),
+    /// Checks of this machine's GPU against the CPU reference (`selftest gpu`).
+    #[command(subcommand)]
+    Selftest(selftest::Selftest),
     /// Weight files: `weights half` stores shipped weights in half precision.
     #[command(subcommand)]
     Weights(weights::Weights),
@@ -146,6 +151,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::Bench(b) => bench::run(b),
         Cmd::Weights(w) => weights::run(w),
+        Cmd::Selftest(s) => selftest::run(s),
     }
 }
 

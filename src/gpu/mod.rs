@@ -20,6 +20,7 @@ pub mod kernels;
 pub mod pipelines;
 pub mod sampler;
 pub mod score;
+pub mod selftest;
 pub mod shaders;
 
 pub use angles::GpuAngleNet;

@@ -40,7 +40,7 @@ pub struct LiftModels {
 
 /// The shipped weights of the built-in Panda.
 pub fn builtin_weights_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights/panda")
+    crate::util::data_root().join("weights/panda")
 }
 
 impl LiftModels {

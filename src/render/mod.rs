@@ -11,6 +11,7 @@
 //! centre at coordinate i. Mask: 0 background (and props), else link index + 1. Depth:
 //! camera z in metres, 0 where nothing was drawn.
 
+pub mod bench;
 pub mod dataset;
 pub mod geometry;
 pub mod labels;

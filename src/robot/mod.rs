@@ -39,7 +39,7 @@ impl RobotModel {
 
     /// The built-in Panda shipped in `assets/robots/panda`.
     pub fn builtin_panda_dir() -> PathBuf {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/robots/panda")
+        crate::util::data_root().join("assets/robots/panda")
     }
 
     /// Number of estimated joints (the DOF the angle network predicts).
