@@ -29,12 +29,16 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pix.join("lift.json")).unwrap()).unwrap();
     assert_eq!(cfg["cond"]["space"], "pixels", "the raw-pixel model records its condition space");
 
+    // a model kept out of the tree: only its lift.json, whose recorded command remakes it
+    std::fs::remove_file(pix.join("lift.safetensors")).unwrap();
+
     let out = dir.join("docs/results-lift.md");
     robokeygen(&[
         "experiments", "lift", "--out", s(&out), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--k", "2", "--steps", "2",
         "--ks", "1,2", "--starts", "1,2", "--ode-rtol", "1e-2", "--ode-atol", "1e-2",
         "--regressor", s(&reg), "--single-nccs", s(&nccs), "--single-pixels", s(&pix),
     ]);
+    assert!(pix.join("lift.safetensors").is_file(), "experiments lift did not regenerate the missing single-camera model");
     let md = std::fs::read_to_string(&out).unwrap();
     for section in ["## A.", "## B.", "## C.", "## D.", "## E.", "## F.", "## Targets"] {
         assert!(md.contains(section), "report lacks {section}:\n{md}");

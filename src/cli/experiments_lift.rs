@@ -278,6 +278,9 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
     }
 
     // --- Table B: NCCS, single-camera training
+    // kept out of the tracked tree: trained here from their recorded commands when missing
+    super::regenerate::ensure_weights(&a.single_nccs, "lift")?;
+    super::regenerate::ensure_weights(&a.single_pixels, "lift")?;
     let nccs = LiftModels::load_mixed(&a.single_nccs, &weights, &robot)?;
     let pixels = LiftModels::load_mixed(&a.single_pixels, &weights, &robot)?;
     for cam in ["train65", "xbox62", "rs70", "azure93"] {

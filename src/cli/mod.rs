@@ -25,6 +25,7 @@ mod experiments_detect;
 mod experiments_estimate;
 mod experiments_lift;
 mod lift;
+mod regenerate;
 mod selftest;
 mod synth;
 mod synth_rgb;
