@@ -1,6 +1,6 @@
 //! Half-precision weight files (nn::half, `robokeygen weights half`): F32 tensors stored as
 //! F16 load back as F32 equal to the F16-rounded values; what F16 cannot hold is refused
-//! naming the file and the tensor; the shipped weights are F16.
+//! naming the file and the tensor; the shipped files have the precision measured for them.
 
 use candle_core::{DType, Device, Tensor};
 use robokeygen::nn::half::write_half;
@@ -67,20 +67,17 @@ fn what_f16_cannot_hold_is_refused_naming_the_tensor() {
     assert!(e.contains("none.safetensors") && e.contains("cannot read"), "{e}");
 }
 
+/// Which shipped files are F16 is measured, not assumed (docs/device-check.md): the score and
+/// angle networks stay F32, since F16 moved AUCs of docs/results.md by up to 2.4 (the rows
+/// with the 7 DREAM keypoints), and so does the detector (its online median moved 0.43 px);
+/// the regression baseline is F16 (AUC within 0.03).
 #[test]
-fn shipped_weights_are_half_precision() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
-    let mut n = 0;
-    for dir in std::fs::read_dir(&root).unwrap() {
-        for f in std::fs::read_dir(dir.unwrap().path()).unwrap() {
-            let p = f.unwrap().path();
-            if p.extension().is_some_and(|e| e == "safetensors") {
-                assert!(raw_dtypes(&p).iter().all(|d| *d == DType::F16), "{}: not all F16 (robokeygen weights half IN OUT)", p.display());
-                n += 1;
-            }
-        }
+fn shipped_weights_have_their_measured_precision() {
+    let w = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
+    for (file, dtype) in [("panda/lift.safetensors", DType::F32), ("panda/angles.safetensors", DType::F32), ("panda/detector.safetensors", DType::F32), ("panda-regress/regress.safetensors", DType::F16)] {
+        let got = raw_dtypes(&w.join(file));
+        assert!(!got.is_empty() && got.iter().all(|d| *d == dtype), "weights/{file}: dtypes {got:?}, expected all {dtype:?}");
     }
-    assert!(n >= 3, "only {n} weight files under {}", root.display());
 }
 
 #[test]
