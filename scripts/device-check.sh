@@ -6,7 +6,7 @@
 # CPU lifting bench beside them, and `experiments backends` (AUC parity of the two backends
 # on sampled test sets). Writes into OUTDIR (or $OUT): results-device.md (the device, each
 # step's status, seconds and figures), device-check.log (every step's whole output),
-# results-gpu.md/.json (the backends' report). At most 4 files: what a lent machine sends
+# results-gpu.md (the backends' report). Three files: what a lent machine sends
 # back is limited.
 #
 #   scripts/device-check.sh [--quick] [OUTDIR]
