@@ -17,6 +17,8 @@ pub enum Bench {
     Detect(BenchDetectArgs),
     /// A trainer: steps/s, samples/s, GFLOP/s and the time of each phase of a step.
     Train(super::bench_train::BenchTrainArgs),
+    /// The renderer: images/s at 640x480 with the full robot (MSAA, one pass, culled).
+    Render(super::bench_render::BenchRenderArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -80,6 +82,7 @@ pub fn run(b: Bench) -> Result<()> {
         Bench::Lift(a) => run_lift_bench(a),
         Bench::Detect(a) => run_detect_bench(a),
         Bench::Train(a) => super::bench_train::run(a),
+        Bench::Render(a) => super::bench_render::run(a),
     }
 }
 

@@ -86,7 +86,7 @@ pub fn run(a: TrainingExpArgs) -> Result<()> {
             rows.push(Row { net, trainer, r: run_json(c, &format!("bench train --net {net} --engine {engine}"))? });
         }
         if let Some(py) = &a.python {
-            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/peer/train_step.py");
+            let script = robokeygen::util::data_root().join("benches/peer/train_step.py");
             let peers: &[(&'static str, &[&str])] = if net == "lift" { &[("PyTorch", &[])] } else { &[("PyTorch", &[]), ("PyTorch, channels-last", &["--channels-last"])] };
             for (trainer, extra) in peers {
                 let mut c = Command::new(py);

@@ -16,6 +16,7 @@ macro_rules! outln {
 
 
 mod bench;
+mod bench_render;
 mod bench_train;
 mod estimate;
 mod experiments;
@@ -27,9 +28,12 @@ mod experiments_lift;
 mod experiments_training;
 mod lift;
 mod plot_curve;
+mod regenerate;
+mod selftest;
 mod synth;
 mod synth_rgb;
 mod train;
+mod weights;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -127,6 +131,12 @@ pub enum Cmd {
     /// Measured experiments written to docs/.
     #[command(subcommand)]
     Experiments(experiments::Experiments),
+    /// Checks of this machine's GPU against the CPU reference (`selftest gpu`).
+    #[command(subcommand)]
+    Selftest(selftest::Selftest),
+    /// Weight files: `weights half` stores shipped weights in half precision.
+    #[command(subcommand)]
+    Weights(weights::Weights),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -147,6 +157,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),
+        Cmd::Weights(w) => weights::run(w),
+        Cmd::Selftest(s) => selftest::run(s),
     }
 }
 

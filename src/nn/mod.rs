@@ -6,6 +6,7 @@ pub mod angles;
 pub mod cond;
 pub mod detector;
 pub mod detector_backprop;
+pub mod half;
 pub mod im2col;
 pub mod layers;
 pub mod matmul;
