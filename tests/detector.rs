@@ -212,8 +212,11 @@ fn backprop_and_candle_engines_train_alike() {
     for (k, x) in &wa {
         let y = &wb[k];
         let d = (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-        let scale = y.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap().max(1e-2);
-        assert!(d / scale < 1e-3, "{k}: EMA weights differ by {d} (largest {scale})");
+        // relative to the tensor, with a floor: Adam moves every weight by about lr (2e-3)
+        // a step whatever its gradient's size, so a wrong gradient shows as 1e-3 or more
+        // even on a tensor of tiny values; rounding in the batch-norm sums stays below 1e-4
+        let scale = y.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(d < 1e-3 * scale + 1e-4, "{k}: EMA weights differ by {d} (largest {scale})");
     }
 }
 
