@@ -15,7 +15,10 @@
 //!   another build ran (load 4-6): a detector training step (batch 16) 2263 -> 840 ms,
 //!   the detector network at batch 1 38 -> 100 crops/s, single-frame lifting of 16 frames
 //!   5.2 -> 54 frames/s (`robokeygen bench train --net detector`, `bench detect --backend
-//!   cpu`, `bench lift --backend cpu`), and nothing slower.
+//!   cpu`, `bench lift --backend cpu`), and nothing slower. On a quiet machine (load 0.3)
+//!   the two settings are within run-to-run noise, alternated twice each: an online
+//!   detector frame 61-68 against 52-53 frames/s, single-frame lifting (K 10, batch 1)
+//!   24-30 against 23-30 frames/s.
 //! - **Allocator.** glibc serves blocks above its mmap threshold (128 KiB at first) with
 //!   fresh mappings and returns them at free, so every large temporary tensor costs page
 //!   faults and zeroing. Raising the threshold and the trim threshold keeps them in the
