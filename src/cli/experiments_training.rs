@@ -52,7 +52,8 @@ fn loadavg() -> String {
 
 fn ensure_crops(exe: &Path, dir: &Path) -> Result<PathBuf> {
     let crops = dir.join("crops");
-    if crops.join("_camera_settings.json").is_file() || crops.read_dir().map(|mut d| d.next().is_some()).unwrap_or(false) {
+    // synth writes sequence folders into it; a folder with any entry was rendered before
+    if crops.read_dir().is_ok_and(|mut d| d.next().is_some()) {
         return Ok(crops);
     }
     let st = Command::new(exe)

@@ -171,11 +171,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
             let init = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
             let cfg = detector_config(robot, t, TrainRecord::default());
-            let mut run_val = |w: &HashMap<String, Tensor>| match &t.validation {
-                Some(v) => validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir),
-                None => Ok(serde_json::Value::Null),
-            };
-            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: &mut run_val });
+            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir)) });
             train_flat(&layout, init, &frozen, "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
                     let db = detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;

@@ -67,11 +67,14 @@ impl ParamLayout {
 const CHUNK: usize = 1 << 14;
 
 /// AdamW as candle's `AdamW` computes it (bias-corrected moments, decoupled weight
-/// decay), over flat buffers.
+/// decay), over flat buffers, leaving frozen ranges (a batch norm's running statistics)
+/// as they are.
 #[derive(Debug, Clone)]
 pub struct AdamW {
     m: Vec<f32>,
     v: Vec<f32>,
+    /// The ranges it moves: the buffer less the frozen ranges, in order.
+    trained: Vec<Range<usize>>,
     t: i32,
     pub beta1: f64,
     pub beta2: f64,
@@ -80,8 +83,21 @@ pub struct AdamW {
 }
 
 impl AdamW {
-    pub fn new(len: usize, weight_decay: f64) -> Self {
-        AdamW { m: vec![0.0; len], v: vec![0.0; len], t: 0, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay }
+    /// For a buffer of `len` scalars; the `frozen` ranges are never moved.
+    pub fn new(len: usize, frozen: &[Range<usize>], weight_decay: f64) -> Self {
+        let mut cuts: Vec<Range<usize>> = frozen.to_vec();
+        cuts.sort_by_key(|r| r.start);
+        let (mut trained, mut at) = (Vec::new(), 0);
+        for r in cuts {
+            if r.start > at {
+                trained.push(at..r.start);
+            }
+            at = at.max(r.end);
+        }
+        if at < len {
+            trained.push(at..len);
+        }
+        AdamW { m: vec![0.0; len], v: vec![0.0; len], trained, t: 0, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay }
     }
 
     /// One step with the gradient scaled by `grad_scale` (the clipping factor).
@@ -92,19 +108,21 @@ impl AdamW {
         let scale_v = (1.0 / (1.0 - self.beta2.powi(self.t))) as f32;
         let decay = (1.0 - lr * self.weight_decay) as f32;
         let (lr, eps, gs) = (lr as f32, self.eps as f32, grad_scale as f32);
-        params
-            .par_chunks_mut(CHUNK)
-            .zip(grads.par_chunks(CHUNK))
-            .zip(self.m.par_chunks_mut(CHUNK).zip(self.v.par_chunks_mut(CHUNK)))
-            .for_each(|((p, g), (m, v))| {
-                for i in 0..p.len() {
-                    let g = g[i] * gs;
-                    m[i] = m[i] * b1 + g * (1.0 - b1);
-                    v[i] = v[i] * b2 + g * g * (1.0 - b2);
-                    let step = (m[i] * scale_m) / ((v[i] * scale_v).sqrt() + eps);
-                    p[i] = p[i] * decay - step * lr;
-                }
-            });
+        for r in &self.trained {
+            params[r.clone()]
+                .par_chunks_mut(CHUNK)
+                .zip(grads[r.clone()].par_chunks(CHUNK))
+                .zip(self.m[r.clone()].par_chunks_mut(CHUNK).zip(self.v[r.clone()].par_chunks_mut(CHUNK)))
+                .for_each(|((p, g), (m, v))| {
+                    for i in 0..p.len() {
+                        let g = g[i] * gs;
+                        m[i] = m[i] * b1 + g * (1.0 - b1);
+                        v[i] = v[i] * b2 + g * g * (1.0 - b2);
+                        let step = (m[i] * scale_m) / ((v[i] * scale_v).sqrt() + eps);
+                        p[i] = p[i] * decay - step * lr;
+                    }
+                });
+        }
     }
 }
 
@@ -137,7 +155,7 @@ mod tests {
         let var = Var::from_slice(&p0, n, &dev).unwrap();
         let params = candle_nn::ParamsAdamW { lr: 1e-2, weight_decay: 0.1, ..Default::default() };
         let mut theirs = candle_nn::AdamW::new(vec![var.clone()], params).unwrap();
-        let mut ours = AdamW::new(n, 0.1);
+        let mut ours = AdamW::new(n, &[], 0.1);
         let mut p = p0.clone();
         for step in 0..5 {
             let g: Vec<f32> = (0..n).map(|i| (((i * (step + 3)) % 31) as f32 - 15.0) / 10.0).collect();
@@ -148,6 +166,17 @@ mod tests {
         let want = var.as_tensor().to_vec1::<f32>().unwrap();
         let err = p.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(err < 1e-6, "max difference {err}");
+    }
+
+    #[test]
+    fn adamw_leaves_frozen_ranges_alone() {
+        let mut p = vec![1f32; 10];
+        let mut opt = AdamW::new(10, &[7..9, 2..4], 0.1);
+        opt.step(&mut p, &[1.0; 10], 1e-2, 1.0);
+        for (i, v) in p.iter().enumerate() {
+            let frozen = (2..4).contains(&i) || (7..9).contains(&i);
+            assert_eq!(*v == 1.0, frozen, "element {i}: {v}");
+        }
     }
 
     #[test]

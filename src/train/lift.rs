@@ -145,11 +145,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
             let layout = pass.layout.clone();
             let p = t.arch.dropout;
             let cfg = lift_config(robot, t, &norm, TrainRecord::default());
-            let mut run_val = |w: &std::collections::HashMap<String, Tensor>| match &t.validation {
-                Some(v) => validate_lift(robot, &cfg, w, v, &t.opts.work_dir),
-                None => Ok(serde_json::Value::Null),
-            };
-            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: &mut run_val });
+            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &std::collections::HashMap<String, Tensor>| validate_lift(robot, &cfg, w, v, &t.opts.work_dir)) });
             train_flat(&layout, init, &[], "lift", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
                 let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z };

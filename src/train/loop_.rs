@@ -168,15 +168,14 @@ impl Ckpt {
         Ckpt { params: dir.join(format!("{name}.ckpt.safetensors")), ema: dir.join(format!("{name}.ema.safetensors")), state: dir.join(format!("{name}.ckpt.json")) }
     }
 
-    /// The saved state, parameters and EMA when resuming and a checkpoint exists.
-    fn load(&self, opts: &TrainOptions) -> Result<Option<(CkptState, HashMap<String, Tensor>, HashMap<String, Tensor>)>> {
+    /// The saved state and EMA when resuming and a checkpoint exists; the parameters
+    /// (`self.params`) are read by the caller, into a VarMap or a flat buffer.
+    fn load(&self, opts: &TrainOptions) -> Result<Option<(CkptState, HashMap<String, Tensor>)>> {
         if !(opts.resume && self.state.is_file()) {
             return Ok(None);
         }
         let st: CkptState = serde_json::from_str(&std::fs::read_to_string(&self.state)?).with_context(|| format!("{}: bad checkpoint state", self.state.display()))?;
-        let p = candle_core::safetensors::load(&self.params, &candle_core::Device::Cpu).with_context(|| format!("{}: cannot read", self.params.display()))?;
-        let e = candle_core::safetensors::load(&self.ema, &candle_core::Device::Cpu).with_context(|| format!("{}: cannot read", self.ema.display()))?;
-        Ok(Some((st, p, e)))
+        Ok(Some((st, read_tensors(&self.ema)?)))
     }
 
     fn save(&self, params: &HashMap<String, Tensor>, ema: &HashMap<String, Tensor>, st: &CkptState) -> Result<()> {
@@ -184,6 +183,10 @@ impl Ckpt {
         save_tensors(ema, &self.ema)?;
         crate::util::write_atomic(&self.state, serde_json::to_string(st)?.as_bytes())
     }
+}
+
+fn read_tensors(path: &Path) -> Result<HashMap<String, Tensor>> {
+    candle_core::safetensors::load(path, &candle_core::Device::Cpu).with_context(|| format!("{}: cannot read", path.display()))
 }
 
 /// The progress bar, the JSONL log, the running loss and the summary lines of one run.
@@ -241,10 +244,8 @@ impl RunLog {
         CkptState { step, wall_s: self.wall(), cpu_s: self.cpu(cpu0), recent: self.recent.clone() }
     }
 
-    /// Appends a validation line and shows it on the bar.
-    /// `step` is the last step run (or, with `done` false, the number of steps run).
-    fn validation(&mut self, name: &str, opts: &TrainOptions, step: usize, cpu0: f64, mut figures: serde_json::Value, done: bool) -> Result<()> {
-        let step = if done { step + 1 } else { step };
+    /// Appends a validation line for the weights after `step` steps and shows it on the bar.
+    fn validation(&mut self, name: &str, opts: &TrainOptions, step: usize, cpu0: f64, mut figures: serde_json::Value) -> Result<()> {
         let path = opts.work_dir.join(format!("{name}.val.jsonl"));
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&path).with_context(|| format!("{}: cannot open", path.display()))?;
         if let Some(m) = figures.as_object_mut() {
@@ -284,7 +285,7 @@ where
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let mut ema: Vec<Tensor> = vars.iter().map(|(_, v)| v.as_tensor().detach().copy()).collect::<candle_core::Result<_>>()?;
     let (mut start, mut wall0, mut cpu_before, mut recent) = (0usize, 0.0, 0.0, Vec::new());
-    if let Some((st, _, e)) = ckpt.load(opts)? {
+    if let Some((st, e)) = ckpt.load(opts)? {
         // names, shapes and dtype checked against the VarMap
         crate::nn::weights::load_into(varmap, &ckpt.params)?;
         for (i, (k, _)) in vars.iter().enumerate() {
@@ -352,7 +353,7 @@ pub enum Engine {
 }
 
 /// A validation run on the EMA weights: named tensors in, figures out (a JSON object).
-pub type Validate<'a> = &'a mut dyn FnMut(&HashMap<String, Tensor>) -> Result<serde_json::Value>;
+pub type Validate<'a> = Box<dyn FnMut(&HashMap<String, Tensor>) -> Result<serde_json::Value> + 'a>;
 
 /// How often and how a run measures itself on a fixed validation set; every line of
 /// `NAME.val.jsonl` holds the step, wall and CPU seconds (the run's, carried over a
@@ -378,21 +379,21 @@ where
     anyhow::ensure!(params.len() == layout.len(), "{name}: {} initial parameters for a layout of {}", params.len(), layout.len());
     let mut ema = params.clone();
     let (mut start, mut wall0, mut cpu_before, mut recent) = (0usize, 0.0, 0.0, Vec::new());
-    if let Some((st, p, e)) = ckpt.load(opts)? {
-        params = layout.buffer_from(&p, &ckpt.params)?;
+    if let Some((st, e)) = ckpt.load(opts)? {
+        params = layout.buffer_from(&read_tensors(&ckpt.params)?, &ckpt.params)?;
         ema = layout.buffer_from(&e, &ckpt.ema)?;
         (start, wall0, cpu_before, recent) = (st.step, st.wall_s, st.cpu_s, st.recent);
         eprintln!("resuming {name} at step {start}");
     }
     let mut grad = vec![0f32; layout.len()];
-    let mut opt = flat::AdamW::new(layout.len(), opts.weight_decay);
+    let mut opt = flat::AdamW::new(layout.len(), frozen, opts.weight_decay);
     let cpu0 = crate::cpu::process_cpu_seconds().unwrap_or(0.0);
     let mut run = RunLog::open(name, opts, start, wall0, cpu_before, recent)?;
     if let Some(v) = validation.as_mut() {
         // the curve's first point: the weights the run starts from
         if !opts.work_dir.join(format!("{name}.val.jsonl")).exists() {
             let figures = (v.run)(&layout.tensors(&ema)?)?;
-            run.validation(name, opts, start, cpu0, figures, false)?;
+            run.validation(name, opts, start, cpu0, figures)?;
         }
     }
     let mut prof = StepProfile::default();
@@ -403,11 +404,7 @@ where
         let t = Instant::now();
         let norm = flat::grad_norm(&grad);
         let scale = if norm > opts.clip { opts.clip / norm } else { 1.0 };
-        let kept: Vec<Vec<f32>> = frozen.iter().map(|r| params[r.clone()].to_vec()).collect();
         opt.step(&mut params, &grad, lr_at(opts, step), scale);
-        for (r, v) in frozen.iter().zip(kept) {
-            params[r.clone()].copy_from_slice(&v);
-        }
         prof.optimiser += t.elapsed();
         timed(&mut prof.ema, || flat::ema_update(&mut ema, &params, ema_decay_at(opts, step)));
         let t = Instant::now();
@@ -417,7 +414,7 @@ where
         if let Some(v) = validation.as_mut() {
             if (step + 1) % v.every.max(1) == 0 || step + 1 == opts.steps {
                 let figures = (v.run)(&layout.tensors(&ema)?)?;
-                run.validation(name, opts, step, cpu0, figures, true)?;
+                run.validation(name, opts, step + 1, cpu0, figures)?;
             }
         }
         prof.log += t.elapsed();
