@@ -211,12 +211,16 @@ fn backprop_and_candle_engines_train_alike() {
     assert_eq!(wa.len(), wb.len());
     for (k, x) in &wa {
         let y = &wb[k];
-        let d = (x - y).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-        // relative to the tensor, with a floor: Adam moves every weight by about lr (2e-3)
-        // a step whatever its gradient's size, so a wrong gradient shows as 1e-3 or more
-        // even on a tensor of tiny values; rounding in the batch-norm sums stays below 1e-4
-        let scale = y.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
-        assert!(d < 1e-3 * scale + 1e-4, "{k}: EMA weights differ by {d} (largest {scale})");
+        // Compared as RMS over the tensor, not element by element: Adam moves a weight by
+        // about lr (2e-3) a step whatever its gradient's size, so a weight whose gradient is
+        // at rounding level (a dead ReLU's inputs) can step either way in the two engines,
+        // and over 12 steps one such element exceeded any per-element bound in about one
+        // run in four. A wrong gradient moves every element of its tensor and shows here as
+        // 1e-3 of the tensor's RMS or more; the floor covers tensors of tiny values (biases).
+        // The per-element agreement of one step is nn::detector_backprop's gradient test.
+        let rms = |t: &candle_core::Tensor| t.sqr().unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
+        let (d, scale) = (rms(&(x - y).unwrap()), rms(y));
+        assert!(d < 1e-3 * scale + 1e-4, "{k}: EMA weights differ by {d} RMS (tensor RMS {scale})");
     }
 }
 
