@@ -15,7 +15,7 @@ use robokeygen::eval::keypoints2d::evaluate_2d;
 use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::nn::detector::{DetectorNet, DetectorNetConfig};
 use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
-use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode};
 use robokeygen::render::Renderer;
 use robokeygen::robot::{PackageMap, RobotModel};
 use std::path::Path;
@@ -42,7 +42,7 @@ fn render_set(out: &Path, frames: usize, crop: Option<u32>, seed: u64) -> bool {
     let rig = CameraRig { intrinsics: IntrinsicsSource::Fixed(k), ..CameraRig::default() };
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
     let crop = crop.map(|size| CropSpec { size, ..CropSpec::detector_default() });
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 2, seed, randomiser: Some(&rz), crop };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 2, seed, randomiser: Some(&rz), scene: SceneMode::Frame, crop };
     write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, out, || {}).unwrap();
     true
 }

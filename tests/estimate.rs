@@ -10,7 +10,7 @@ use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
 use robokeygen::estimate::{Estimator, Frame};
 use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::render::dataset::{write_rgb_dataset, RgbSetSpec};
-use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode};
 use robokeygen::render::Renderer;
 use robokeygen::robot::{PackageMap, RobotModel};
 use std::path::Path;
@@ -24,7 +24,7 @@ fn render(out: &Path, frames: usize) -> bool {
     let r = Renderer::with_context(Arc::new(ctx), &robot).unwrap();
     let rig = CameraRig { intrinsics: IntrinsicsSource::Fixed(K), ..CameraRig::default() };
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 3, seed: 21, randomiser: Some(&rz), crop: None };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames, seq_len: 3, seed: 21, randomiser: Some(&rz), scene: SceneMode::Frame, crop: None };
     write_rgb_dataset(std::slice::from_ref(&r), &robot, &spec, out, || {}).unwrap();
     true
 }

@@ -272,12 +272,12 @@ fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
     use robokeygen::data::dream::{read_camera_settings, read_frame, scan_dataset, LengthUnit};
     use robokeygen::data::synth::Motion;
     use robokeygen::render::dataset::{frame_files, sequence_dir, sequence_views, write_rgb_dataset, RgbSetSpec};
-    use robokeygen::render::randomise::{RandomConfig, Randomiser};
+    use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode};
     let Some(r) = renderer() else { return };
     let robot = panda();
     let rig = small_rig();
     let rz = Randomiser::new(RandomConfig::default(), None).unwrap();
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz), crop: None };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 5, seq_len: 2, seed: 7, randomiser: Some(&rz), scene: SceneMode::Frame, crop: None };
     let out = tmp_dir("rgbset");
     let rep = write_rgb_dataset(std::slice::from_ref(r), &robot, &spec, &out, || {}).unwrap();
     assert_eq!((rep.sequences, rep.rendered, rep.skipped), (3, 5, 0));
@@ -306,7 +306,7 @@ fn rgb_dataset_labels_agree_with_fk_and_runs_resume() {
             }
             let m = image::open(&mask).unwrap().to_luma8();
             assert_eq!(m.dimensions(), (SMALL.width, SMALL.height));
-            let rendered = r.render(&robokeygen::render::dataset::frame_scene(&robot, &spec, v, s, f).unwrap().0).unwrap();
+            let rendered = r.render(&robokeygen::render::dataset::frame_scene(&robot, &spec, &views, s, f).unwrap().0).unwrap();
             assert!(m.as_raw().iter().zip(&rendered.mask).all(|(a, b)| *a as u16 == *b), "mask file differs from the render");
             for (k, name) in rendered.keypoints.iter().zip(robot.keypoints.points.iter().map(|p| &p.names[0])) {
                 assert_eq!(fr.keypoint(name).unwrap().visible, Some(k.visible()));
@@ -392,4 +392,65 @@ fn bench_render_command_prints_its_rows() {
     for setting in ["| MSAA |", "| one pass |", "| one pass, culled |", "| robot 16x smaller, one pass, culled |"] {
         assert!(text.contains(setting), "no row {setting:?} in:\n{text}");
     }
+}
+
+/// The Panda at a 20,000-triangle budget (`synth --triangles 20000`): the whole budget is
+/// used, every link keeps triangles, and on sampled views the mask differs from the full
+/// meshes' on under 1 % of the robot's pixels (experiments render measures it at 640 x 480).
+#[test]
+fn simplified_panda_keeps_its_masks() {
+    let Some(full) = renderer() else { return };
+    let geometry = full.geometry().simplified(20_000);
+    let tris = geometry.mesh.triangles();
+    assert!((18_000..=20_000).contains(&tris), "{tris} triangles");
+    let links = |g: &RobotGeometry| {
+        let mut s: Vec<u32> = g.mesh.vertices.iter().map(|v| v.slot).collect();
+        s.sort();
+        s.dedup();
+        s
+    };
+    assert_eq!(links(&geometry), links(full.geometry()));
+    let simple = Renderer::with_geometry(full.context().clone(), &panda(), geometry).unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let rig = small_rig();
+    let scenes: Vec<Scene> = (0..4).map(|_| sample_view(&panda(), &rig, &mut rng).map(|v| Scene::new(v.intrinsics, v.t_cam_base, v.q)).unwrap()).collect();
+    let f = robokeygen::render::bench::fidelity(full, &simple, &scenes).unwrap();
+    assert!(f.mask_changed < 0.01, "{:.3} % of mask pixels changed", 100.0 * f.mask_changed);
+    assert!(f.mask_changed > 0.0, "nothing changed: was the mesh simplified at all?");
+}
+
+/// `--scene sequence` (the default): the frames of a sequence share background, props and
+/// materials, their lights drift by at most `DRIFT`, and each frame has its own sensor
+/// noise; `--scene frame` draws a new background per frame. No GPU needed.
+#[test]
+fn a_sequence_keeps_its_scene() {
+    use robokeygen::data::synth::Motion;
+    use robokeygen::render::dataset::{frame_scene, sequence_views, RgbSetSpec};
+    use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode, DRIFT};
+    let robot = panda();
+    let rig = small_rig();
+    let rz = Randomiser::new(RandomConfig { props: (2, 3), ..RandomConfig::default() }, None).unwrap();
+    let mut spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: "small", frames: 6, seq_len: 3, seed: 9, randomiser: Some(&rz), scene: SceneMode::Sequence, crop: None };
+    let views = sequence_views(&robot, &spec, 1, 3).unwrap();
+    let scenes: Vec<_> = (0..3).map(|f| frame_scene(&robot, &spec, &views, 1, f).unwrap()).collect();
+    let (first, s0) = &scenes[0];
+    for (scene, sensor) in &scenes[1..] {
+        assert_eq!(scene.background, first.background);
+        assert_eq!(scene.props, first.props);
+        assert_eq!(scene.looks, first.looks);
+        assert_eq!(scene.lights.len(), first.lights.len());
+        for (l, m) in scene.lights.iter().zip(&first.lights) {
+            assert!(l.direction.angle_between(m.direction) <= 2.0 * DRIFT + 1e-9);
+            for c in 0..3 {
+                assert!((l.color[c] / m.color[c] - 1.0).abs() <= 2.1 * DRIFT && l.color[c] != m.color[c]);
+            }
+        }
+        assert_ne!(sensor.noise_seed, s0.noise_seed);
+    }
+    // another sequence, another scene
+    let other = frame_scene(&robot, &spec, &sequence_views(&robot, &spec, 0, 3).unwrap(), 0, 0).unwrap().0;
+    assert_ne!(other.background, first.background);
+    spec.scene = SceneMode::Frame;
+    let (a, b) = (frame_scene(&robot, &spec, &views, 1, 0).unwrap().0, frame_scene(&robot, &spec, &views, 1, 1).unwrap().0);
+    assert_ne!(a.background, b.background);
 }

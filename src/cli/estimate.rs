@@ -126,6 +126,8 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         cull_back_faces: false,
         renderers: 0,
         crop: None,
+        triangles: None,
+        scene: robokeygen::render::randomise::SceneMode::Sequence,
         // the same --out renders the same clip: a second demo reuses it
         resume: true,
         robot: robot_args.clone(),

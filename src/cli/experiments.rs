@@ -33,6 +33,8 @@ pub enum Experiments {
     Estimate(super::experiments_estimate::EstimateExpArgs),
     /// Both trainers timed before and after, beside PyTorch on the same networks: docs/training.md.
     Training(super::experiments_training::TrainingExpArgs),
+    /// The renderer at triangle budgets: images/s, and mask and label changes against the full meshes: docs/render.md.
+    Render(super::experiments_render::RenderExpArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -78,6 +80,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Detect(a) => super::experiments_detect::run(a),
         Experiments::Estimate(a) => super::experiments_estimate::run(a),
         Experiments::Training(a) => super::experiments_training::run(a),
+        Experiments::Render(a) => super::experiments_render::run(a),
     }
 }
 

@@ -76,6 +76,8 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         cull_back_faces: false,
         renderers: 0,
         crop: None,
+        triangles: None,
+        scene: robokeygen::render::randomise::SceneMode::Sequence,
         // a set already rendered with these settings is reused
         resume: true,
         robot: robot.clone(),

@@ -26,6 +26,7 @@ mod experiments_detect;
 mod experiments_estimate;
 mod experiments_lift;
 mod experiments_training;
+mod experiments_render;
 mod lift;
 mod plot_curve;
 mod regenerate;

@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
 use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
-use robokeygen::render::randomise::{RandomConfig, Randomiser};
+use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode};
 use robokeygen::render::sheet::contact_sheet;
 use robokeygen::render::Renderer;
 use std::path::{Path, PathBuf};
@@ -62,6 +62,16 @@ pub struct SynthArgs {
     /// data: one box per sequence, margin 1.35-1.8 or, one time in five, 1.8-3.5).
     #[arg(long, value_name = "SIZE")]
     pub crop: Option<u32>,
+    /// Draw the robot with its visuals simplified to about N triangles (meshoptimizer), for
+    /// training sets: lavapipe's cost is per triangle. Test sets keep the full meshes
+    /// (the default); `experiments render` measures what a budget changes.
+    #[arg(long, value_name = "N")]
+    pub triangles: Option<usize>,
+    /// `sequence`: each sequence keeps one background, lighting, material and distractor
+    /// set, as a video does (per-frame sensor noise and a small lighting drift);
+    /// `frame`: every frame draws its own (more variety per frame, for training sets).
+    #[arg(long, value_enum, default_value = "sequence")]
+    pub scene: SceneMode,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -90,7 +100,13 @@ pub struct ContactSheetArgs {
 
 /// `--renderers` renderers, each on its own device, sharing the loaded meshes.
 fn make_renderers(robot: &robokeygen::robot::RobotModel, a: &SynthArgs) -> Result<Vec<Renderer>> {
-    let first = Renderer::new(robot)?;
+    let mut geometry = robokeygen::render::RobotGeometry::load(robot)?;
+    match a.triangles {
+        Some(0) => bail!("synth --triangles 0: expected a triangle budget of at least 1"),
+        Some(n) => geometry = geometry.simplified(n),
+        None => {}
+    }
+    let first = Renderer::with_geometry(std::sync::Arc::new(robokeygen::gpu::GpuContext::new()?), robot, geometry)?;
     let n = match a.renderers {
         0 if first.context().info.device_type == wgpu::DeviceType::Cpu => std::thread::available_parallelism().map_or(1, |n| n.get()).min(4),
         0 => 1,
@@ -114,6 +130,13 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     // Recorded only when on, so that sets rendered before the option existed still resume.
     if a.cull_back_faces {
         v["cull_back_faces"] = serde_json::Value::Bool(true);
+    }
+    if let Some(n) = a.triangles {
+        v["triangles"] = serde_json::json!(n);
+    }
+    // Sets rendered before `--scene` existed drew every frame anew: no key means `frame`.
+    if a.scene == SceneMode::Sequence && !a.plain {
+        v["scene"] = serde_json::json!("sequence");
     }
     v
 }
@@ -178,7 +201,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         Some(size) => Some(CropSpec { size, ..CropSpec::detector_default() }),
         None => None,
     };
-    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), crop };
+    let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), scene: a.scene, crop };
     claim_output(&out, &a)?;
     let renderers = make_renderers(&robot, &a)?;
     let renderer = &renderers[0];

@@ -3,7 +3,7 @@
 //! Runs resume: a frame whose JSON exists (written last) is complete and skipped; every
 //! frame draws from its own seed, so skipping changes no other frame.
 
-use super::randomise::{apply_sensor, encode_jpeg, Randomiser, Sensor};
+use super::randomise::{apply_sensor, encode_jpeg, Randomiser, SceneMode, Sensor};
 use super::{Frame, Renderer, Scene};
 use crate::data::dream::{write_camera_settings, write_frame, DreamFrame, CAMERA_SETTINGS};
 use crate::data::synth_dream::view_frame;
@@ -26,6 +26,8 @@ pub struct RgbSetSpec<'a> {
     pub seed: u64,
     /// None: plain scenes (default lights, grey background, no sensor effects, quality 95).
     pub randomiser: Option<&'a Randomiser>,
+    /// Whether a sequence keeps one scene (the default) or every frame draws its own.
+    pub scene: SceneMode,
     /// Some: render square crops around the arm (detector training data) instead of whole images.
     pub crop: Option<CropSpec>,
 }
@@ -82,6 +84,8 @@ pub struct RgbSetReport {
 
 /// Keeps the crop boxes' draws apart from the scenes' (both seed from `frame_seed`).
 const CROP_SALT: u64 = 0xC409_5EED;
+/// Keeps a sequence's look apart from its first frame's own draws.
+const SEQUENCE_SALT: u64 = 0x5E0_5CE4E;
 
 /// splitmix64: independent seeds from (seed, sequence, frame).
 fn mix(mut z: u64) -> u64 {
@@ -112,13 +116,26 @@ pub fn sequence_views(robot: &RobotModel, spec: &RgbSetSpec, s: usize, len: usiz
     sample_sequence(robot, spec.rig, &spec.motion, len, &mut rng)
 }
 
-/// The scene and sensor of one frame.
-pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, v: &View, s: usize, f: usize) -> Result<(Scene, Sensor)> {
+/// The scene and sensor of frame `f` of sequence `s`, whose views are `views`. A
+/// sequence-mode scene is dressed from the sequence's seed with distractors aimed at its
+/// first view's keypoints, so every frame redraws the same look, then drifts it a little
+/// from the frame's own seed; a frame-mode scene draws everything from the frame's seed.
+pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, views: &[View], s: usize, f: usize) -> Result<(Scene, Sensor)> {
+    let v = &views[f];
     let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+    let n_links = robot.chain.links.len();
     let sensor = match spec.randomiser {
         Some(r) => {
             let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed, s, f));
-            r.randomise(&mut scene, robot.chain.links.len(), &v.points_cam, &mut rng)?
+            match spec.scene {
+                SceneMode::Frame => r.randomise(&mut scene, n_links, &v.points_cam, &mut rng)?,
+                SceneMode::Sequence => {
+                    let mut seq_rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed ^ SEQUENCE_SALT, s, 0));
+                    r.dress(&mut scene, n_links, &views[0].points_cam, &mut seq_rng)?;
+                    r.drift(&mut scene, &mut rng);
+                    r.sensor(&mut rng)
+                }
+            }
         }
         None => Sensor { noise_std: 0.0, blur_sigma: 0.0, jpeg_quality: 95, noise_seed: 0 },
     };
@@ -256,7 +273,7 @@ fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, 
             let done = if complete(&files[f]) {
                 Done::Skipped(1)
             } else {
-                let (scene, sensor) = frame_scene(robot, spec, v, s, f)?;
+                let (scene, sensor) = frame_scene(robot, spec, &views, s, f)?;
                 let frame = renderer.render(&scene).with_context(|| format!("rendering {}", files[f][2].display()))?;
                 let dream = dream_frame(robot, v, &frame);
                 Done::Rendered(Box::new(Job { files: files[f].clone(), frame, dream, sensor }))

@@ -4,6 +4,7 @@
 //! - [`geometry`]: URDF visuals (meshes via `mesh-loader`, boxes, cylinders, spheres) as
 //!   indexed triangles in link frames, loaded once per robot.
 //! - [`raster`]: the GPU side (`shaders/render.wgsl`): buffers, pipelines, read-back.
+//! - [`simplify`]: the visuals at a triangle budget (meshoptimizer), for training renders.
 //! - [`labels`]: in-image and occlusion flags per keypoint from the mask and depth.
 //!
 //! Conventions: camera frame with OpenCV axes (x right, y down, z forward); a camera point
@@ -18,6 +19,7 @@ pub mod labels;
 pub mod randomise;
 pub mod raster;
 pub mod sheet;
+pub mod simplify;
 
 pub use geometry::RobotGeometry;
 pub use labels::{pixel_of, KeypointLabel, VisibilityRule};

@@ -11,6 +11,19 @@ use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use std::path::{Path, PathBuf};
 
+/// How the frames of a sequence share their scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneMode {
+    /// One background, lighting, material set and distractor set per sequence, as a video
+    /// keeps its scene; each frame has its own sensor noise and a small drift of the lights.
+    Sequence,
+    /// Everything drawn anew each frame (more variety per rendered frame, for training).
+    Frame,
+}
+
+/// Relative size of a sequence frame's lighting drift ([`Randomiser::drift`]).
+pub const DRIFT: f64 = 0.03;
+
 /// Ranges the randomiser draws from (inclusive).
 #[derive(Debug, Clone)]
 pub struct RandomConfig {
@@ -123,6 +136,13 @@ impl Randomiser {
     /// Randomises `scene` in place (lights, looks, props, background); `points_cam` are the
     /// keypoints distractors aim at. Returns the sensor settings for this frame.
     pub fn randomise<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], rng: &mut R) -> Result<Sensor> {
+        self.dress(scene, n_links, points_cam, rng)?;
+        Ok(self.sensor(rng))
+    }
+
+    /// The scene's look: lights, ambient, per-link materials, distractors and background.
+    /// A sequence draws it once (`SceneMode::Sequence`), a frame of a per-frame set each time.
+    pub fn dress<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], rng: &mut R) -> Result<()> {
         let c = &self.cfg;
         let (w, h) = (scene.intrinsics.width, scene.intrinsics.height);
         let n_lights = rng.random_range(c.lights.0..=c.lights.1);
@@ -151,13 +171,32 @@ impl Randomiser {
         let n_props = rng.random_range(c.props.0..=c.props.1);
         scene.props = (0..n_props).map(|_| random_prop(rng, points_cam, c.occluder_prob)).collect();
         scene.background = Background::Image(self.background(w, h, rng)?);
+        Ok(())
+    }
+
+    /// One frame's sensor: noise, blur, JPEG quality.
+    pub fn sensor<R: Rng>(&self, rng: &mut R) -> Sensor {
+        let c = &self.cfg;
         let blur_sigma = if rng.random_bool(c.blur_prob.clamp(0.0, 1.0)) { range(rng, c.blur_sigma) } else { 0.0 };
-        Ok(Sensor {
+        Sensor {
             noise_std: range(rng, c.noise_std),
             blur_sigma,
             jpeg_quality: rng.random_range(c.jpeg_quality.0..=c.jpeg_quality.1),
             noise_seed: rng.random(),
-        })
+        }
+    }
+
+    /// A frame's small departures from its sequence's look, as a video's lighting wavers:
+    /// each light's intensity and the ambient by up to `DRIFT` (relative), each light's
+    /// direction by up to `DRIFT` radians.
+    pub fn drift<R: Rng>(&self, scene: &mut Scene, rng: &mut R) {
+        for l in &mut scene.lights {
+            let k = 1.0 + rng.random_range(-DRIFT..=DRIFT);
+            l.color = l.color.map(|c| c * k);
+            l.direction = (l.direction + random_unit(rng) * DRIFT).normalize_or(l.direction);
+        }
+        let k = 1.0 + rng.random_range(-DRIFT..=DRIFT);
+        scene.ambient = scene.ambient.map(|a| a * k);
     }
 
     /// A `w` x `h` background: a crop from the folder or a procedural pattern.
