@@ -4,6 +4,7 @@
 
 pub mod angles;
 pub mod cond;
+pub mod convnet;
 pub mod detector;
 pub mod detector_backprop;
 pub mod half;
@@ -14,4 +15,5 @@ pub mod norm;
 pub mod regress;
 pub mod score;
 pub mod score_backprop;
+pub mod tfjs;
 pub mod weights;

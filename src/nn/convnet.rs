@@ -1,0 +1,418 @@
+//! A small graph of NHWC convolution ops, the form pretrained image networks arrive in
+//! (MoveNet's MobileNetV2 + FPN from TF.js, converted by [`super::tfjs`]): convolutions,
+//! depthwise convolutions, adds and 2x bilinear up-sampling, each with its activation
+//! fused. This file is the plain CPU reference (direct loops, gemm for the 1x1 and im2col
+//! products); fast passes and WGSL kernels are checked against it.
+//!
+//! Values are numbered: value 0 is the normalised input, layer i writes value i + 1.
+//!
+//! Weight layouts (safetensors, F16 or F32):
+//! - conv `w`: (O, KH, KW, I), so an im2col row (KH, KW, I) dots a weight row; `b`: (O).
+//! - depthwise `w`: (KH, KW, C); `b`: (C) when present.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// TF's padding modes: `Same` pads so that out = ceil(in / stride), the odd pixel at the
+/// bottom and right; `Valid` pads nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Pad {
+    Same,
+    Valid,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Act {
+    None,
+    Relu,
+    Relu6,
+}
+
+impl Act {
+    fn apply(self, x: f32) -> f32 {
+        match self {
+            Act::None => x,
+            Act::Relu => x.max(0.0),
+            Act::Relu6 => x.clamp(0.0, 6.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "lowercase")]
+pub enum Layer {
+    Conv { input: usize, k: usize, stride: usize, pad: Pad, act: Act, cin: usize, cout: usize, name: String },
+    Depthwise { input: usize, k: usize, stride: usize, pad: Pad, act: Act, channels: usize, bias: bool, name: String },
+    Add { a: usize, b: usize },
+    /// Bilinear up-sampling by 2 with half-pixel centres (TF's `ResizeBilinear`,
+    /// `half_pixel_centers`, not `align_corners`).
+    Upsample2 { input: usize },
+}
+
+/// What the network expects and how a raw RGB pixel (0..255) is normalised:
+/// x = pixel * scale[c] + offset[c].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    pub height: usize,
+    pub width: usize,
+    pub scale: [f32; 3],
+    pub offset: [f32; 3],
+}
+
+/// The graph as its JSON config holds it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConvNetConfig {
+    pub kind: String,
+    pub input: InputSpec,
+    pub layers: Vec<Layer>,
+    /// For each layer, the source graph's node it computes (checks against the original).
+    #[serde(default)]
+    pub node_names: Vec<String>,
+    /// Where the weights came from (package, file, cut), for the record.
+    pub source: serde_json::Value,
+}
+
+/// An NHWC activation: `data[((n * h + y) * w + x) * c + ch]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Nhwc {
+    pub n: usize,
+    pub h: usize,
+    pub w: usize,
+    pub c: usize,
+    pub data: Vec<f32>,
+}
+
+impl Nhwc {
+    pub fn zeros(n: usize, h: usize, w: usize, c: usize) -> Nhwc {
+        Nhwc { n, h, w, c, data: vec![0.0; n * h * w * c] }
+    }
+    pub fn pixels(&self) -> usize {
+        self.n * self.h * self.w
+    }
+}
+
+/// The graph with its weights as f32.
+#[derive(Debug, Clone)]
+pub struct ConvNet {
+    pub cfg: ConvNetConfig,
+    pub weights: HashMap<String, Vec<f32>>,
+}
+
+/// Output size and the padding before the first tap, per axis.
+pub fn out_size(input: usize, k: usize, stride: usize, pad: Pad) -> (usize, usize) {
+    match pad {
+        Pad::Same => {
+            let out = input.div_ceil(stride);
+            let total = ((out - 1) * stride + k).saturating_sub(input);
+            (out, total / 2)
+        }
+        Pad::Valid => ((input.saturating_sub(k)) / stride + 1, 0),
+    }
+}
+
+impl ConvNet {
+    /// Checks that every layer's weights exist with the shape its config gives, and that
+    /// every layer reads a value computed before it with the channels it expects.
+    pub fn new(cfg: ConvNetConfig, weights: HashMap<String, Vec<f32>>, what: &str) -> Result<ConvNet> {
+        let mut channels = vec![3usize];
+        let need = |name: &str, len: usize| -> Result<()> {
+            match weights.get(name) {
+                None => bail!("{what}: weight {name:?} missing"),
+                Some(w) if w.len() != len => bail!("{what}: weight {name:?} has {} values, expected {len}", w.len()),
+                _ => Ok(()),
+            }
+        };
+        for (i, l) in cfg.layers.iter().enumerate() {
+            let read = |v: usize| -> Result<usize> { channels.get(v).copied().with_context(|| format!("{what}: layer {i} reads value {v}, which is not computed before it")) };
+            let c = match l {
+                Layer::Conv { input, k, cin, cout, name, stride, .. } => {
+                    if read(*input)? != *cin || *k == 0 || *stride == 0 {
+                        bail!("{what}: layer {i} ({name}): reads {} channels, expected cin {cin}, k and stride at least 1", read(*input)?);
+                    }
+                    need(&format!("{name}.w"), cout * k * k * cin)?;
+                    need(&format!("{name}.b"), *cout)?;
+                    *cout
+                }
+                Layer::Depthwise { input, k, channels: c, bias, name, stride, .. } => {
+                    if read(*input)? != *c || *k == 0 || *stride == 0 {
+                        bail!("{what}: layer {i} ({name}): reads {} channels, expected {c}, k and stride at least 1", read(*input)?);
+                    }
+                    need(&format!("{name}.w"), k * k * c)?;
+                    if *bias {
+                        need(&format!("{name}.b"), *c)?;
+                    }
+                    *c
+                }
+                Layer::Add { a, b } => {
+                    if read(*a)? != read(*b)? {
+                        bail!("{what}: layer {i} adds values of {} and {} channels", read(*a)?, read(*b)?);
+                    }
+                    read(*a)?
+                }
+                Layer::Upsample2 { input } => read(*input)?,
+            };
+            channels.push(c);
+        }
+        if cfg.layers.is_empty() {
+            bail!("{what}: no layers");
+        }
+        Ok(ConvNet { cfg, weights })
+    }
+
+    /// Reads `DIR/NAME.json` and `DIR/NAME.safetensors`.
+    pub fn load(dir: &Path, name: &str) -> Result<ConvNet> {
+        let (json, st) = super::weights::paths(dir, name);
+        let cfg: ConvNetConfig = super::weights::read_config(&json)?;
+        if cfg.kind != "convnet" {
+            bail!("{}: kind {:?}, expected \"convnet\"", json.display(), cfg.kind);
+        }
+        let tensors = super::weights::read_safetensors(&st)?;
+        let mut weights = HashMap::new();
+        for (k, t) in tensors {
+            let v: Vec<f32> = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1()?;
+            weights.insert(k, v);
+        }
+        ConvNet::new(cfg, weights, &st.display().to_string())
+    }
+
+    /// Channels of the last layer's output.
+    pub fn out_channels(&self) -> usize {
+        let mut ch = vec![3usize];
+        for l in &self.cfg.layers {
+            let c = match l {
+                Layer::Conv { cout, .. } => *cout,
+                Layer::Depthwise { channels, .. } => *channels,
+                Layer::Add { a, .. } => ch[*a],
+                Layer::Upsample2 { input } => ch[*input],
+            };
+            ch.push(c);
+        }
+        *ch.last().unwrap_or(&3)
+    }
+
+    /// Raw RGB pixels (n images of the input size, HWC, 0..255) normalised as the
+    /// network expects.
+    pub fn normalise(&self, rgb: &[u8], n: usize) -> Result<Nhwc> {
+        let s = &self.cfg.input;
+        if rgb.len() != n * s.height * s.width * 3 {
+            bail!("convnet input: {} bytes, expected {n} images of {}x{}x3", rgb.len(), s.height, s.width);
+        }
+        let data = rgb.iter().enumerate().map(|(i, &p)| p as f32 * s.scale[i % 3] + s.offset[i % 3]).collect();
+        Ok(Nhwc { n, h: s.height, w: s.width, c: 3, data })
+    }
+
+    /// Every value of the graph for input `x` (value 0 is `x`).
+    pub fn forward_all(&self, x: Nhwc) -> Vec<Nhwc> {
+        let mut vals = vec![x];
+        for l in &self.cfg.layers {
+            let y = match l {
+                Layer::Conv { input, k, stride, pad, act, cout, name, .. } => conv(&vals[*input], &self.weights[&format!("{name}.w")], &self.weights[&format!("{name}.b")], *k, *stride, *pad, *act, *cout),
+                Layer::Depthwise { input, k, stride, pad, act, bias, name, .. } => {
+                    let b = if *bias { Some(self.weights[&format!("{name}.b")].as_slice()) } else { None };
+                    depthwise(&vals[*input], &self.weights[&format!("{name}.w")], b, *k, *stride, *pad, *act)
+                }
+                Layer::Add { a, b } => {
+                    let mut y = vals[*a].clone();
+                    y.data.iter_mut().zip(&vals[*b].data).for_each(|(y, b)| *y += b);
+                    y
+                }
+                Layer::Upsample2 { input } => upsample2(&vals[*input]),
+            };
+            vals.push(y);
+        }
+        vals
+    }
+
+    /// The last layer's output for `x`.
+    pub fn forward(&self, x: Nhwc) -> Nhwc {
+        self.forward_all(x).pop().unwrap_or_else(|| Nhwc::zeros(0, 0, 0, 0))
+    }
+}
+
+/// Convolution with weights (O, KH, KW, I): im2col rows of (KH, KW, I) times the weights'
+/// transpose (a 1x1 stride-1 convolution is the product itself).
+#[allow(clippy::too_many_arguments)]
+pub fn conv(x: &Nhwc, w: &[f32], b: &[f32], k: usize, stride: usize, pad: Pad, act: Act, cout: usize) -> Nhwc {
+    use super::matmul::{matmul, Mat};
+    let (oh, pt) = out_size(x.h, k, stride, pad);
+    let (ow, pl) = out_size(x.w, k, stride, pad);
+    let kk = k * k * x.c;
+    let owned;
+    let cols: &[f32] = if k == 1 && stride == 1 {
+        &x.data
+    } else {
+        let mut c = vec![0f32; x.n * oh * ow * kk];
+        for n in 0..x.n {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let row = &mut c[((n * oh + oy) * ow + ox) * kk..][..kk];
+                    for ky in 0..k {
+                        let iy = (oy * stride + ky) as isize - pt as isize;
+                        if iy < 0 || iy >= x.h as isize {
+                            continue;
+                        }
+                        for kx in 0..k {
+                            let ix = (ox * stride + kx) as isize - pl as isize;
+                            if ix < 0 || ix >= x.w as isize {
+                                continue;
+                            }
+                            let src = ((n * x.h + iy as usize) * x.w + ix as usize) * x.c;
+                            row[(ky * k + kx) * x.c..][..x.c].copy_from_slice(&x.data[src..src + x.c]);
+                        }
+                    }
+                }
+            }
+        }
+        owned = c;
+        &owned
+    };
+    let mut y = Nhwc::zeros(x.n, oh, ow, cout);
+    let p = y.pixels();
+    matmul(&mut y.data, cout, p, cout, kk, Mat::n(cols, kk), Mat::t(w, kk), false);
+    for px in y.data.chunks_exact_mut(cout) {
+        px.iter_mut().zip(b).for_each(|(v, b)| *v = act.apply(*v + b));
+    }
+    y
+}
+
+/// Depthwise convolution (one k x k filter per channel, weights (KH, KW, C)).
+pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) -> Nhwc {
+    let (oh, pt) = out_size(x.h, k, stride, pad);
+    let (ow, pl) = out_size(x.w, k, stride, pad);
+    let c = x.c;
+    let mut y = Nhwc::zeros(x.n, oh, ow, c);
+    for n in 0..x.n {
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let out = &mut y.data[((n * oh + oy) * ow + ox) * c..][..c];
+                for ky in 0..k {
+                    let iy = (oy * stride + ky) as isize - pt as isize;
+                    if iy < 0 || iy >= x.h as isize {
+                        continue;
+                    }
+                    for kx in 0..k {
+                        let ix = (ox * stride + kx) as isize - pl as isize;
+                        if ix < 0 || ix >= x.w as isize {
+                            continue;
+                        }
+                        let src = &x.data[((n * x.h + iy as usize) * x.w + ix as usize) * c..][..c];
+                        let wt = &w[(ky * k + kx) * c..][..c];
+                        for ch in 0..c {
+                            out[ch] += src[ch] * wt[ch];
+                        }
+                    }
+                }
+                for ch in 0..c {
+                    out[ch] = act.apply(out[ch] + b.map_or(0.0, |b| b[ch]));
+                }
+            }
+        }
+    }
+    y
+}
+
+/// The two source indices and the weight of the second for output index `o` of a 2x
+/// half-pixel up-sampling of `len` samples.
+pub fn upsample_taps(o: usize, len: usize) -> (usize, usize, f32) {
+    let src = (o as f32 + 0.5) * 0.5 - 0.5;
+    let f = src.floor();
+    let lo = f.max(0.0) as usize;
+    let hi = (src.ceil().max(0.0) as usize).min(len - 1);
+    (lo.min(len - 1), hi, src - f.max(0.0))
+}
+
+/// Bilinear 2x up-sampling with half-pixel centres.
+pub fn upsample2(x: &Nhwc) -> Nhwc {
+    let (oh, ow, c) = (2 * x.h, 2 * x.w, x.c);
+    let mut y = Nhwc::zeros(x.n, oh, ow, c);
+    for n in 0..x.n {
+        for oy in 0..oh {
+            let (y0, y1, fy) = upsample_taps(oy, x.h);
+            for ox in 0..ow {
+                let (x0, x1, fx) = upsample_taps(ox, x.w);
+                let at = |yy: usize, xx: usize| &x.data[((n * x.h + yy) * x.w + xx) * c..][..c];
+                let (a, b, cc, d) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
+                let out = &mut y.data[((n * oh + oy) * ow + ox) * c..][..c];
+                for ch in 0..c {
+                    let top = a[ch] + (b[ch] - a[ch]) * fx;
+                    let bottom = cc[ch] + (d[ch] - cc[ch]) * fx;
+                    out[ch] = top + (bottom - top) * fy;
+                }
+            }
+        }
+    }
+    y
+}
+
+/// The fixed test image of `scripts/movenet-reference.mjs` (integer arithmetic, so both
+/// sides draw the same pixels), `size` x `size` RGB.
+pub fn reference_image(size: usize) -> Vec<u8> {
+    let mut px = vec![0u8; size * size * 3];
+    for y in 0..size {
+        for x in 0..size {
+            for c in 0..3 {
+                let v = (x * x * 7 + y * y * 3 + x * y * (c + 1) + 40 * c) % 256;
+                let inside = x > 60 && x < 120 && y > 40 && y < 150;
+                px[(y * size + x) * 3 + c] = if inside { 255 - v } else { v } as u8;
+            }
+        }
+    }
+    px
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_padding_puts_the_odd_pixel_last() {
+        assert_eq!(out_size(192, 3, 2, Pad::Same), (96, 0));
+        assert_eq!(out_size(193, 3, 2, Pad::Same), (97, 1));
+        assert_eq!(out_size(48, 3, 1, Pad::Same), (48, 1));
+        assert_eq!(out_size(48, 1, 1, Pad::Valid), (48, 0));
+    }
+
+    #[test]
+    fn upsampling_interpolates_between_centres() {
+        // 1 x 2 x 1 image [0, 4] -> [0, 1, 3, 4] along x, rows repeated
+        let x = Nhwc { n: 1, h: 1, w: 2, c: 1, data: vec![0.0, 4.0] };
+        let y = upsample2(&x);
+        assert_eq!((y.h, y.w), (2, 4));
+        assert_eq!(&y.data[..4], &[0.0, 1.0, 3.0, 4.0]);
+        assert_eq!(&y.data[4..], &[0.0, 1.0, 3.0, 4.0]);
+    }
+
+    #[test]
+    fn conv_by_im2col_matches_direct_sums() {
+        // 1 x 3 x 3 x 2 input, 2 output channels, k 3, stride 2, SAME
+        let x = Nhwc { n: 1, h: 3, w: 3, c: 2, data: (0..18).map(|i| i as f32 * 0.1 - 0.5).collect() };
+        let w: Vec<f32> = (0..2 * 9 * 2).map(|i| ((i * 7) % 5) as f32 * 0.2 - 0.4).collect();
+        let b = [0.1, -0.2];
+        let y = conv(&x, &w, &b, 3, 2, Pad::Same, Act::None, 2);
+        assert_eq!((y.h, y.w), (2, 2));
+        let (_, pt) = out_size(3, 3, 2, Pad::Same);
+        for oy in 0..2 {
+            for ox in 0..2 {
+                for o in 0..2 {
+                    let mut s = b[o];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let (iy, ix) = ((oy * 2 + ky) as isize - pt as isize, (ox * 2 + kx) as isize - pt as isize);
+                            if iy < 0 || ix < 0 || iy >= 3 || ix >= 3 {
+                                continue;
+                            }
+                            for i in 0..2 {
+                                s += x.data[((iy * 3 + ix) * 2) as usize + i] * w[((o * 3 + ky) * 3 + kx) * 2 + i];
+                            }
+                        }
+                    }
+                    assert!((y.data[(oy * 2 + ox) * 2 + o] - s).abs() < 1e-5);
+                }
+            }
+        }
+    }
+}
