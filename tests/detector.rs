@@ -48,7 +48,7 @@ fn render_set(out: &Path, frames: usize, crop: Option<u32>, seed: u64) -> bool {
 }
 
 fn tiny_arch() -> DetectorNetConfig {
-    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20 }
+    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20, heat_stride: 2 }
 }
 
 #[test]
@@ -169,7 +169,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         resume: false,
         command: "test".into(),
     };
-    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts, engine: Default::default(), validation: None };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts, engine: Default::default(), validation: None, pretrained: None };
     let weights = dir.join("weights");
     let cfg = robokeygen::train::detector::train_detector(&robot, &t, &weights).unwrap().cfg;
     assert_eq!(cfg.training.steps, 2);
@@ -199,7 +199,7 @@ fn backprop_and_candle_engines_train_alike() {
     let run = |engine: robokeygen::train::Engine, name: &str| {
         let opts = robokeygen::train::TrainOptions { command: "test".into(), ..robokeygen::train::TrainOptions::with_defaults(12, 4, 2e-3, 2, dir.join(name).join("work"), 100) };
         let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
-        let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None };
+        let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None, pretrained: None };
         robokeygen::train::detector::train_detector(&robot, &t, &dir.join(name)).unwrap().cfg
     };
     let ours = run(robokeygen::train::Engine::Backprop, "backprop");
@@ -251,4 +251,49 @@ fn gpu_and_cpu_detectors_agree_on_a_rendered_frame() {
         assert!((*p - *q).length() < 1e-2, "cpu {p:?} vs gpu {q:?}");
         assert!((c - d).abs() < 1e-3);
     }
+}
+
+/// `train-detector --backbone` (MoveNet's converted features with a new head) at a 64 px
+/// input: the run writes a detector on pretrained features (maps at stride 4) that loads,
+/// detects a frame on the CPU, and that `--init` continues.
+#[test]
+fn pretrained_backbone_trains_loads_and_resumes() {
+    let dir = common::scratch("detector", "backbone");
+    let data = dir.join("crops");
+    if !render_set(&data, 4, Some(80), 9) {
+        return;
+    }
+    let bin = env!("CARGO_BIN_EXE_robokeygen");
+    let backbone = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/movenet/movenet-lightning-features");
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args: Vec<String> = ["train-detector", "--data", data.to_str().unwrap(), "--input", "64", "--heat-sigma", "1.0", "--steps", "3", "--batch", "2", "--lr", "1e-4", "--seed", "3", "--ckpt-every", "100"].iter().map(|s| s.to_string()).collect();
+        args.extend(["--out".into(), out.join("out").display().to_string(), "--work-dir".into(), out.join("work").display().to_string()]);
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let o = std::process::Command::new(bin).args(&args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let first = dir.join("first");
+    run(&first, &["--backbone", backbone.to_str().unwrap()]);
+    let robot = panda();
+    let det = Detector::load(&first.join("out"), &robot, Backend::Cpu).unwrap();
+    assert!(det.cfg.convnet.is_some());
+    assert_eq!((det.arch().input, det.arch().heat_stride, det.arch().heat_size()), (64, 4, 16));
+    let img = image::RgbImage::from_pixel(96, 72, image::Rgb([90, 100, 110]));
+    let d = det.detect(&img, None).unwrap();
+    assert_eq!(d.uv.len(), 17);
+    assert!(d.uv.iter().all(|p| p.is_finite()) && d.confidence.iter().all(|c| c.is_finite()));
+    // continued from the written weights: same network, another run
+    let second = dir.join("second");
+    run(&second, &["--init", first.join("out/detector.safetensors").to_str().unwrap()]);
+    let again = Detector::load(&second.join("out"), &robot, Backend::Cpu).unwrap();
+    assert_eq!(again.cfg.convnet.as_ref().map(|c| c.layers.len()), det.cfg.convnet.as_ref().map(|c| c.layers.len()));
+    // a compact detector's file cannot start a --backbone run
+    let o = std::process::Command::new(bin)
+        .args(["train-detector", "--data", data.to_str().unwrap(), "--steps", "1", "--backbone", backbone.to_str().unwrap(), "--init"])
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/panda/detector.safetensors"))
+        .args(["--out", dir.join("bad").to_str().unwrap(), "--work-dir", dir.join("badwork").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("compact detector"), "{err}");
 }

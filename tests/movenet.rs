@@ -55,3 +55,4 @@ fn a_broken_graph_is_an_error() {
     let e = ConvNet::new(net.cfg.clone(), weights, "test.json").unwrap_err().to_string();
     assert!(e.contains("\"l0.w\"") && e.contains("expected"), "{e}");
 }
+

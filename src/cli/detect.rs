@@ -50,6 +50,12 @@ pub struct TrainDetectorArgs {
     /// Start from an earlier run's detector.safetensors (same architecture).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Train on pretrained features: DIR/NAME of a converted network (e.g.
+    /// weights/movenet/movenet-lightning-features, scripts/fetch-movenet.sh) gets a new 1x1
+    /// head of K + 1 maps and is trained whole (RGB input; --stem, --widths and --head
+    /// unused). With --init, the file's detector.json beside it says whether it is one.
+    #[arg(long, value_name = "DIR/NAME")]
+    pub backbone: Option<PathBuf>,
     /// Which implementation computes the steps: the hand-written pass (fast) or candle's
     /// autograd (the reference).
     #[arg(long, value_enum, default_value_t = super::train::EngineArg::Backprop)]
@@ -63,11 +69,46 @@ pub struct TrainDetectorArgs {
     pub val_every: usize,
 }
 
+/// The network to train on pretrained features, if any: `--backbone` with a new head, or
+/// `--init FILE` whose detector.json beside it holds one; sets `arch`'s heatmap stride.
+fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
+    use robokeygen::nn::convnet::{ConvNet, Nhwc};
+    let k = arch.keypoints;
+    let net = match (&a.init, &a.backbone) {
+        (Some(init), _) if init.with_file_name("detector.json").is_file() => {
+            let json = init.with_file_name("detector.json");
+            let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&json)?;
+            match cfg.convnet {
+                Some(c) => ConvNet::from_tensors(c, robokeygen::nn::weights::read_safetensors(init)?, &init.display().to_string())?,
+                None if a.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), json.display()),
+                None => return Ok(None),
+            }
+        }
+        (_, Some(bb)) => {
+            let (dir, name) = (bb.parent().unwrap_or(std::path::Path::new(".")), bb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            ConvNet::load(dir, &name)?.with_head(k + 1, a.input, a.common.seed)?
+        }
+        _ => return Ok(None),
+    };
+    if net.cfg.input.height != a.input {
+        anyhow::bail!("--input {}: the network starting this run was trained at {}", a.input, net.cfg.input.height);
+    }
+    let out = net.forward(Nhwc::zeros(1, a.input, a.input, 3));
+    if out.h == 0 || a.input % out.h != 0 || out.c != k + 1 {
+        anyhow::bail!("--input {}: the network gives {} maps of {}x{}; expected {} maps at an integer stride", a.input, out.c, out.h, out.w, k + 1);
+    }
+    arch.heat_stride = a.input / out.h;
+    eprintln!("train-detector: pretrained features, {} layers, maps at stride {}", net.cfg.layers.len(), arch.heat_stride);
+    Ok(Some(net))
+}
+
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 32,64,128"))?;
-    let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head };
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init: a.init.clone(), opts: a.common.options(), engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }) };
+    let mut arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head, heat_stride: 2 };
+    let pretrained = pretrained_start(&a, &mut arch)?;
+    let init = if pretrained.is_some() { None } else { a.init.clone() };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts: a.common.options(), engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }), pretrained };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

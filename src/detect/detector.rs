@@ -9,6 +9,7 @@
 use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use super::heatmap::{decode, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
+use crate::nn::convnet::{ConvNet, Nhwc};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
 use crate::nn::weights::{paths, read_config, DetectorConfig};
 use crate::robot::RobotModel;
@@ -19,6 +20,13 @@ use crate::gpu::GpuContext;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
+
+/// The network: the compact detector folded into a [`Program`], or a detector on
+/// pretrained features ([`ConvNet`], RGB input only; CPU only until its WGSL kernels exist).
+enum Net {
+    Folded(Program),
+    Pretrained(ConvNet),
+}
 
 /// Where the network runs.
 enum Engine {
@@ -54,7 +62,7 @@ pub fn mean_confidence(c: &[f32]) -> f32 {
 
 pub struct Detector {
     pub cfg: DetectorConfig,
-    program: Program,
+    net: Net,
     engine: Engine,
     /// Crop side over the keypoints' extent (training saw about 0.85 to 1.8).
     pub margin: f64,
@@ -84,6 +92,13 @@ impl Detector {
         if !(cfg.prior_sigma.is_finite() && cfg.prior_sigma > 0.0) {
             bail!("{}: prior_sigma {}: expected a finite number > 0", pj.display(), cfg.prior_sigma);
         }
+        if let Some(c) = &cfg.convnet {
+            let net = ConvNet::from_tensors(c.clone(), crate::nn::weights::read_safetensors(&ps)?, &ps.display().to_string())?;
+            return Self::from_convnet(cfg, net).with_context(|| pj.display().to_string());
+        }
+        if cfg.arch.heat_stride != 2 {
+            bail!("{}: arch.heat_stride {}: the compact network's maps are at stride 2", pj.display(), cfg.arch.heat_stride);
+        }
         // built straight from the file's tensors: a config asking for a huge network fails
         // at its first tensor instead of allocating it
         let (net, _) = crate::nn::weights::build_from_file(&ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
@@ -96,7 +111,22 @@ impl Detector {
             Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };
-        Ok(Detector { cfg, program, engine, margin: 1.3, min_confidence: 0.2 })
+        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: 1.3, min_confidence: 0.2 })
+    }
+
+    /// A detector on pretrained features: `net` maps an RGB crop of `cfg.arch.input` to
+    /// K heatmaps and the mask logit at `cfg.arch.heat_stride`. Runs on the CPU.
+    pub fn from_convnet(cfg: DetectorConfig, net: ConvNet) -> Result<Detector> {
+        let a = &cfg.arch;
+        let (s, n) = (a.input, a.heat_size());
+        if net.cfg.input.height != s || net.cfg.input.width != s || net.out_channels() != a.keypoints + 1 || a.heat_stride == 0 || s % a.heat_stride != 0 {
+            bail!("detector network: input {}x{} with {} output channels; the config asks for {s}x{s} in, {} maps of {n}x{n} out", net.cfg.input.height, net.cfg.input.width, net.out_channels(), a.keypoints + 1);
+        }
+        let probe = net.forward(Nhwc::zeros(1, s, s, 3));
+        if (probe.h, probe.w) != (n, n) {
+            bail!("detector network: maps of {}x{} for a {s}x{s} input; the config's heat_stride {} asks for {n}x{n}", probe.h, probe.w, a.heat_stride);
+        }
+        Ok(Detector { cfg, net: Net::Pretrained(net), engine: Engine::Cpu, margin: 1.3, min_confidence: 0.2 })
     }
 
     pub fn arch(&self) -> &DetectorNetConfig {
@@ -105,6 +135,7 @@ impl Detector {
 
     pub fn backend_name(&self) -> String {
         match &self.engine {
+            Engine::Cpu if matches!(self.net, Net::Pretrained(_)) => "cpu (pretrained-feature network; no WGSL kernels for it yet)".into(),
             Engine::Cpu => "cpu (candle)".into(),
             Engine::Gpu(g) => format!("gpu ({})", g.describe()),
         }
@@ -116,15 +147,29 @@ impl Detector {
         if x.len() != b * 4 * s * s {
             bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
         }
-        match &self.engine {
-            Engine::Cpu => {
-                let out = self.program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?;
+        match (&self.engine, &self.net) {
+            (Engine::Cpu, Net::Pretrained(net)) => {
+                let out = net.forward(net.from_unit_nchw(x, b, s, 4));
+                let c = k + 1;
+                Ok((0..b)
+                    .map(|bi| {
+                        (0..k)
+                            .map(|j| {
+                                let map: Vec<f32> = (0..n * n).map(|p| out.data[(bi * n * n + p) * c + j]).collect();
+                                decode(&map, n)
+                            })
+                            .collect()
+                    })
+                    .collect())
+            }
+            (Engine::Cpu, Net::Folded(program)) => {
+                let out = program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?;
                 let out = out.flatten_all()?.to_vec1::<f32>()?;
                 Ok((0..b)
                     .map(|bi| (0..k).map(|j| decode(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
                     .collect())
             }
-            Engine::Gpu(g) => {
+            (Engine::Gpu(g), _) => {
                 let (_, peaks) = g.forward_decoded(x, b)?;
                 Ok(peaks.chunks(k).map(|c| c.iter().map(|p| Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }).collect()).collect())
             }
@@ -147,7 +192,7 @@ impl Detector {
         let t1 = Instant::now();
         let peaks = self.peaks(&x, 1)?.pop().context("detector: no output")?;
         let t2 = Instant::now();
-        let uv = peaks.iter().map(|p| bx.to_image(heat_to_crop(p.p, DetectorNetConfig::STRIDE), s)).collect();
+        let uv = peaks.iter().map(|p| bx.to_image(heat_to_crop(p.p, self.arch().heat_stride), s)).collect();
         let ms = [(t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, t2.elapsed().as_secs_f64() * 1e3];
         Ok(Detection { uv, confidence: peaks.iter().map(|p| p.confidence).collect(), crop: *bx, passes: 1, ms })
     }

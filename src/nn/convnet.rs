@@ -163,6 +163,32 @@ impl ConvNet {
         Ok(ConvNet { cfg, weights })
     }
 
+    /// From a safetensors file's tensors (F16 or F32).
+    pub fn from_tensors(cfg: ConvNetConfig, tensors: HashMap<String, candle_core::Tensor>, what: &str) -> Result<ConvNet> {
+        let mut weights = HashMap::new();
+        for (k, t) in tensors {
+            let v: Vec<f32> = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1()?;
+            weights.insert(k, v);
+        }
+        ConvNet::new(cfg, weights, what)
+    }
+
+    /// The network's input from the detector's (B, C, S, S) crops, whose first three
+    /// channels are RGB - 0.5 (the rest, such as the prior, are not read).
+    pub fn from_unit_nchw(&self, x: &[f32], b: usize, s: usize, channels: usize) -> Nhwc {
+        let sp = &self.cfg.input;
+        let mut out = Nhwc::zeros(b, s, s, 3);
+        for n in 0..b {
+            for c in 0..3 {
+                let plane = &x[(n * channels + c) * s * s..][..s * s];
+                for (p, v) in plane.iter().enumerate() {
+                    out.data[(n * s * s + p) * 3 + c] = (v + 0.5) * 255.0 * sp.scale[c] + sp.offset[c];
+                }
+            }
+        }
+        out
+    }
+
     /// Reads `DIR/NAME.json` and `DIR/NAME.safetensors`.
     pub fn load(dir: &Path, name: &str) -> Result<ConvNet> {
         let (json, st) = super::weights::paths(dir, name);
@@ -170,13 +196,52 @@ impl ConvNet {
         if cfg.kind != "convnet" {
             bail!("{}: kind {:?}, expected \"convnet\"", json.display(), cfg.kind);
         }
-        let tensors = super::weights::read_safetensors(&st)?;
-        let mut weights = HashMap::new();
-        for (k, t) in tensors {
-            let v: Vec<f32> = t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1()?;
-            weights.insert(k, v);
+        Self::from_tensors(cfg, super::weights::read_safetensors(&st)?, &st.display().to_string())
+    }
+
+    /// This network with a 1x1 convolution of `cout` channels appended to its output (a
+    /// new head on pretrained features), its weights drawn from N(0, (0.1 / sqrt cin)^2)
+    /// so the head starts near zero, biases 0; `size` is the square input it will see.
+    pub fn with_head(&self, cout: usize, size: usize, seed: u64) -> Result<ConvNet> {
+        use rand::SeedableRng;
+        use rand_distr::Distribution;
+        let cin = self.out_channels();
+        let mut cfg = self.cfg.clone();
+        cfg.input.height = size;
+        cfg.input.width = size;
+        cfg.layers.push(Layer::Conv { input: cfg.layers.len(), k: 1, stride: 1, pad: Pad::Valid, act: Act::None, cin, cout, name: "head".into() });
+        cfg.node_names.push("head".into());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let normal = rand_distr::Normal::new(0.0f32, 0.1 / (cin as f32).sqrt()).map_err(|e| anyhow::anyhow!("head init: {e}"))?;
+        let mut weights = self.weights.clone();
+        weights.insert("head.w".into(), (0..cout * cin).map(|_| normal.sample(&mut rng)).collect());
+        weights.insert("head.b".into(), vec![0.0; cout]);
+        ConvNet::new(cfg, weights, "the network with its new head")
+    }
+
+    /// Multiply-adds x 2 of one forward pass for one input image (convolutions only).
+    pub fn flops(&self) -> u64 {
+        let mut hw = vec![(self.cfg.input.height, self.cfg.input.width)];
+        let mut total = 0u64;
+        for l in &self.cfg.layers {
+            let s = match l {
+                Layer::Conv { input, k, stride, pad, .. } | Layer::Depthwise { input, k, stride, pad, .. } => {
+                    let (h, w) = hw[*input];
+                    let (oh, ow) = (out_size(h, *k, *stride, *pad).0, out_size(w, *k, *stride, *pad).0);
+                    let per_px = match l {
+                        Layer::Conv { cin, cout, .. } => k * k * cin * cout,
+                        Layer::Depthwise { channels, .. } => k * k * channels,
+                        _ => 0,
+                    };
+                    total += 2 * (oh * ow * per_px) as u64;
+                    (oh, ow)
+                }
+                Layer::Add { a, .. } => hw[*a],
+                Layer::Upsample2 { input } => (hw[*input].0 * 2, hw[*input].1 * 2),
+            };
+            hw.push(s);
         }
-        ConvNet::new(cfg, weights, &st.display().to_string())
+        total
     }
 
     /// Channels of the last layer's output.
@@ -238,36 +303,14 @@ impl ConvNet {
 #[allow(clippy::too_many_arguments)]
 pub fn conv(x: &Nhwc, w: &[f32], b: &[f32], k: usize, stride: usize, pad: Pad, act: Act, cout: usize) -> Nhwc {
     use super::matmul::{matmul, Mat};
-    let (oh, pt) = out_size(x.h, k, stride, pad);
-    let (ow, pl) = out_size(x.w, k, stride, pad);
+    let (oh, _) = out_size(x.h, k, stride, pad);
+    let (ow, _) = out_size(x.w, k, stride, pad);
     let kk = k * k * x.c;
     let owned;
     let cols: &[f32] = if k == 1 && stride == 1 {
         &x.data
     } else {
-        let mut c = vec![0f32; x.n * oh * ow * kk];
-        for n in 0..x.n {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let row = &mut c[((n * oh + oy) * ow + ox) * kk..][..kk];
-                    for ky in 0..k {
-                        let iy = (oy * stride + ky) as isize - pt as isize;
-                        if iy < 0 || iy >= x.h as isize {
-                            continue;
-                        }
-                        for kx in 0..k {
-                            let ix = (ox * stride + kx) as isize - pl as isize;
-                            if ix < 0 || ix >= x.w as isize {
-                                continue;
-                            }
-                            let src = ((n * x.h + iy as usize) * x.w + ix as usize) * x.c;
-                            row[(ky * k + kx) * x.c..][..x.c].copy_from_slice(&x.data[src..src + x.c]);
-                        }
-                    }
-                }
-            }
-        }
-        owned = c;
+        owned = im2col(x, k, stride, pad);
         &owned
     };
     let mut y = Nhwc::zeros(x.n, oh, ow, cout);
@@ -279,37 +322,54 @@ pub fn conv(x: &Nhwc, w: &[f32], b: &[f32], k: usize, stride: usize, pad: Pad, a
     y
 }
 
-/// Depthwise convolution (one k x k filter per channel, weights (KH, KW, C)).
-pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) -> Nhwc {
+/// The (KH, KW, I) taps of every output pixel of a convolution of `x`, row-major, zeros
+/// where a tap falls outside the image.
+pub fn im2col(x: &Nhwc, k: usize, stride: usize, pad: Pad) -> Vec<f32> {
+    let kk = k * k * x.c;
+    let mut cols = vec![0f32; x.n * out_size(x.h, k, stride, pad).0 * out_size(x.w, k, stride, pad).0 * kk];
+    for_each_tap(x, k, stride, pad, |row, tap, src| cols[row * kk + tap * x.c..][..x.c].copy_from_slice(&x.data[src..src + x.c]));
+    cols
+}
+
+/// Calls `f(output pixel, tap index ky * k + kx, offset of the tap's pixel in x.data)`
+/// for every tap of a k x k convolution that falls inside the image.
+pub fn for_each_tap(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnMut(usize, usize, usize)) {
     let (oh, pt) = out_size(x.h, k, stride, pad);
     let (ow, pl) = out_size(x.w, k, stride, pad);
-    let c = x.c;
-    let mut y = Nhwc::zeros(x.n, oh, ow, c);
     for n in 0..x.n {
         for oy in 0..oh {
-            for ox in 0..ow {
-                let out = &mut y.data[((n * oh + oy) * ow + ox) * c..][..c];
-                for ky in 0..k {
-                    let iy = (oy * stride + ky) as isize - pt as isize;
-                    if iy < 0 || iy >= x.h as isize {
-                        continue;
-                    }
+            for ky in 0..k {
+                let iy = (oy * stride + ky) as isize - pt as isize;
+                if iy < 0 || iy >= x.h as isize {
+                    continue;
+                }
+                for ox in 0..ow {
                     for kx in 0..k {
                         let ix = (ox * stride + kx) as isize - pl as isize;
                         if ix < 0 || ix >= x.w as isize {
                             continue;
                         }
-                        let src = &x.data[((n * x.h + iy as usize) * x.w + ix as usize) * c..][..c];
-                        let wt = &w[(ky * k + kx) * c..][..c];
-                        for ch in 0..c {
-                            out[ch] += src[ch] * wt[ch];
-                        }
+                        f((n * oh + oy) * ow + ox, ky * k + kx, ((n * x.h + iy as usize) * x.w + ix as usize) * x.c);
                     }
                 }
-                for ch in 0..c {
-                    out[ch] = act.apply(out[ch] + b.map_or(0.0, |b| b[ch]));
-                }
             }
+        }
+    }
+}
+
+/// Depthwise convolution (one k x k filter per channel, weights (KH, KW, C)).
+pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) -> Nhwc {
+    let c = x.c;
+    let mut y = Nhwc::zeros(x.n, out_size(x.h, k, stride, pad).0, out_size(x.w, k, stride, pad).0, c);
+    for_each_tap(x, k, stride, pad, |row, tap, src| {
+        let (out, xs, wt) = (&mut y.data[row * c..][..c], &x.data[src..src + c], &w[tap * c..][..c]);
+        for ch in 0..c {
+            out[ch] += xs[ch] * wt[ch];
+        }
+    });
+    for px in y.data.chunks_exact_mut(c) {
+        for (ch, v) in px.iter_mut().enumerate() {
+            *v = act.apply(*v + b.map_or(0.0, |b| b[ch]));
         }
     }
     y

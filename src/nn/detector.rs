@@ -30,21 +30,26 @@ pub struct DetectorNetConfig {
     /// each of the K + 1 output maps is a linear mix of these, so fewer channels than maps
     /// cannot give every keypoint its own peak.
     pub head: usize,
+    /// Input pixels per heatmap pixel: 2 for this network; 4 for a pretrained backbone's
+    /// (`DetectorConfig::convnet`, e.g. MoveNet's quarter-resolution features).
+    #[serde(default = "two")]
+    pub heat_stride: usize,
+}
+
+fn two() -> usize {
+    2
 }
 
 impl DetectorNetConfig {
     /// The shipped size: 128 px crops, heatmaps at 64 x 64.
     pub fn compact(keypoints: usize) -> Self {
-        DetectorNetConfig { input: 128, stem: 16, widths: [24, 48, 96], keypoints, head: 32 }
+        DetectorNetConfig { input: 128, stem: 16, widths: [24, 48, 96], keypoints, head: 32, heat_stride: 2 }
     }
 
-    /// Heatmap side (S / 2).
+    /// Heatmap side (S / heat_stride).
     pub fn heat_size(&self) -> usize {
-        self.input / 2
+        self.input / self.heat_stride
     }
-
-    /// Input pixels per heatmap pixel.
-    pub const STRIDE: usize = 2;
 
     /// Channels at each resolution, S/2 first.
     fn chans(&self) -> [usize; 4] {

@@ -446,7 +446,7 @@ mod tests {
 
     #[test]
     fn loss_gradient_and_running_stats_match_candles() {
-        let cfg = DetectorNetConfig { input: 32, stem: 4, widths: [6, 8, 10], keypoints: 3, head: 5 };
+        let cfg = DetectorNetConfig { input: 32, stem: 4, widths: [6, 8, 10], keypoints: 3, head: 5, heat_stride: 2 };
         let dev = Device::Cpu;
         let varmap = VarMap::new();
         let net = DetectorNet::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev)).unwrap();

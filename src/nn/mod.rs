@@ -5,6 +5,7 @@
 pub mod angles;
 pub mod cond;
 pub mod convnet;
+pub mod convnet_backprop;
 pub mod detector;
 pub mod detector_backprop;
 pub mod half;

@@ -64,6 +64,12 @@ pub struct DetectorConfig {
     /// Training target sigma, heatmap pixels.
     pub heat_sigma: f64,
     pub training: TrainRecord,
+    /// Set for a detector on pretrained features: the whole network (backbone and head,
+    /// RGB input only, maps at 1 / arch.heat_stride), whose weights the safetensors file
+    /// holds under its layer names; `arch` then gives only the input size, heatmap stride
+    /// and keypoint count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convnet: Option<super::convnet::ConvNetConfig>,
 }
 
 /// The regression baseline's file (`regress.json`).

@@ -5,11 +5,13 @@
 use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugment, DetectorBatch};
 use super::loop_::{timed, train, train_flat, Engine, StepProfile, Trained, TrainOptions, Validation};
 use std::collections::HashMap;
+use crate::nn::convnet::{ConvNet, Nhwc};
+use crate::nn::convnet_backprop::ConvNetBackprop;
 use crate::nn::detector_backprop::{nchw_to_nhwc, DetectorBackprop};
 use crate::nn::detector::{DetectorNet, DetectorNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig, TrainRecord};
 use crate::robot::RobotModel;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use std::path::{Path, PathBuf};
@@ -28,6 +30,9 @@ pub struct DetectorTraining {
     /// Measure the EMA weights on a fixed DREAM folder of whole frames every so many
     /// steps (hand-written engine): `detector.val.jsonl` in the work folder.
     pub validation: Option<DetectorValidation>,
+    /// Train this network (pretrained features with a head, `ConvNet::with_head`) instead
+    /// of the compact one; `arch` then gives the input size, stride and keypoints.
+    pub pretrained: Option<ConvNet>,
 }
 
 /// A fixed validation set for learning curves.
@@ -41,8 +46,13 @@ pub struct DetectorValidation {
 /// Single-frame detection on `data` with the given weights: median px (per 640 px of
 /// width), PCK@2/5/10 and misses over all keypoints, as `eval-2d` reports them.
 pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
-    let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
-    let det = crate::detect::Detector::from_program(cfg.clone(), net.fold()?, None)?;
+    let det = match &cfg.convnet {
+        Some(c) => crate::detect::Detector::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?)?,
+        None => {
+            let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
+            crate::detect::Detector::from_program(cfg.clone(), net.fold()?, None)?
+        }
+    };
     let out = scratch.join("detector.val.detections.jsonl");
     let run = crate::detect::run::DetectRun { dataset: data, out: &out, mode: crate::detect::run::DetectMode::Single, dream_out: None, units: crate::data::dream::LengthUnit::M, output: Default::default() };
     crate::detect::run::detect_dataset(robot, &det, &run, || {})?;
@@ -139,7 +149,46 @@ fn detector_config(robot: &RobotModel, t: &DetectorTraining, training: TrainReco
         prior_sigma: prior_sigma(t.arch.input),
         heat_sigma: t.loss.heat_sigma,
         training,
+        convnet: t.pretrained.as_ref().map(|n| n.cfg.clone()),
     }
+}
+
+/// The loss of network output `out` ((B, H H, K + 1), NHWC as the hand-written passes
+/// write it) and its gradient there, through candle's autograd of [`detector_loss`].
+fn loss_and_output_grad(out: &[f32], bt: &BatchTensors, (b, h, k): (usize, usize, usize), loss: &DetectorLoss) -> Result<(f64, Vec<f32>)> {
+    let out = candle_core::Var::from_slice(out, (b, h * h, k + 1), &Device::Cpu)?;
+    let maps = out.as_tensor().transpose(1, 2)?.reshape((b, k + 1, h, h))?;
+    let l = detector_loss(&maps, bt, k, loss)?;
+    let grads = l.backward()?;
+    let dout = grads.get(out.as_tensor()).ok_or_else(|| anyhow::anyhow!("detector loss: no gradient at the output"))?;
+    Ok((l.to_scalar::<f32>()? as f64, dout.flatten_all()?.to_vec1::<f32>()?))
+}
+
+/// Training a detector on pretrained features (`t.pretrained`): the ConvNet's hand-written
+/// passes on the flat buffer.
+fn train_pretrained(robot: &RobotModel, t: &DetectorTraining, start: &ConvNet, data: &[super::detector_data::CropSample]) -> Result<super::loop_::TrainOutcome> {
+    let pass = ConvNetBackprop::new(&start.cfg);
+    let init = pass.buffer(&start.weights)?;
+    let layout = pass.layout.clone();
+    let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
+    let cfg = detector_config(robot, t, TrainRecord::default());
+    let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir)) });
+    train_flat(&layout, init, &[], "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
+        let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
+            let db = detector_batch(data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;
+            Ok((start.from_unit_nchw(&db.x, b, s, 4), BatchTensors::new(db, &t.arch, b, &Device::Cpu)?))
+        })?;
+        let (vals, loss, dout) = timed(&mut prof.forward, || -> Result<_> {
+            let mut vals = pass.forward(params, x);
+            let out = vals.pop().context("the network has no layers")?;
+            let (loss, dout) = loss_and_output_grad(&out.data, &bt, (b, h, k), &t.loss)?;
+            vals.push(out);
+            Ok((vals, loss, Nhwc { data: dout, ..Nhwc::zeros(b, h, h, 0) }))
+        })?;
+        let dout = Nhwc { c: k + 1, ..dout };
+        timed(&mut prof.backward, || pass.backward(params, &vals, dout, grad));
+        Ok(loss)
+    })
 }
 
 /// Trains and writes `out_dir/detector.safetensors` (EMA weights) and `out_dir/detector.json`.
@@ -153,7 +202,8 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
         d.iter_mut().for_each(|s| s.prev = s.prev.map(|p| p + base));
         data.append(&mut d);
     }
-    eprintln!("train-detector: {} crops from {} folder(s), {:.3} GFLOP per crop", data.len(), t.data.len(), t.arch.flops() as f64 / 1e9);
+    let flops = t.pretrained.as_ref().map_or(t.arch.flops(), |n| n.flops());
+    eprintln!("train-detector: {} crops from {} folder(s), {:.3} GFLOP per crop", data.len(), t.data.len(), flops as f64 / 1e9);
     let varmap = VarMap::new();
     let net = DetectorNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
     if let Some(init) = &t.init {
@@ -161,7 +211,9 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
         eprintln!("train-detector: starting from {}", init.display());
     }
     let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
-    let outcome = match t.engine {
+    let outcome = match (&t.pretrained, t.engine) {
+        (Some(start), _) => train_pretrained(robot, t, start, &data)?,
+        (None, engine) => match engine {
         Engine::Candle => train(&varmap, "detector", &t.opts, |_, rng, prof| {
             let bt = timed(&mut prof.batch, || -> Result<BatchTensors> { Ok(BatchTensors::new(detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?, &t.arch, b, &dev)?) })?;
             timed(&mut prof.forward, || Ok(detector_loss(&net.forward(&bt.x, true)?, &bt, k, &t.loss)?))
@@ -178,18 +230,12 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
                     Ok((nchw_to_nhwc(&db.x, b, 4, s), BatchTensors::new(db, &t.arch, b, &dev)?))
                 })?;
                 // forward, then the loss and its gradient at the output through candle
-                let (loss, dout) = timed(&mut prof.forward, || -> Result<_> {
-                    let out = candle_core::Var::from_slice(pass.forward(params, &x, b), (b, h * h, k + 1), &dev)?;
-                    let maps = out.as_tensor().transpose(1, 2)?.reshape((b, k + 1, h, h))?;
-                    let loss = detector_loss(&maps, &bt, k, &t.loss)?;
-                    let grads = loss.backward()?;
-                    let dout = grads.get(out.as_tensor()).ok_or_else(|| anyhow::anyhow!("detector loss: no gradient at the output"))?;
-                    Ok((loss.to_scalar::<f32>()? as f64, dout.flatten_all()?.to_vec1::<f32>()?))
-                })?;
+                let (loss, dout) = timed(&mut prof.forward, || loss_and_output_grad(pass.forward(params, &x, b), &bt, (b, h, k), &t.loss))?;
                 timed(&mut prof.backward, || pass.backward(params, &dout, grad));
                 Ok(loss)
             })?
         }
+        },
     };
     let cfg = detector_config(robot, t, outcome.record);
     let (pj, ps) = paths(out_dir, "detector");

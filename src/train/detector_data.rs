@@ -115,7 +115,7 @@ pub struct DetectorBatch {
 /// One batch of `b` samples; Gaussian targets of `heat_sigma` heatmap pixels.
 pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug: &DetectorAugment, heat_sigma: f64, b: usize, rng: &mut R) -> Result<DetectorBatch> {
     let (s, h, k) = (cfg.input as u32, cfg.heat_size(), cfg.keypoints);
-    let stride = DetectorNetConfig::STRIDE;
+    let stride = cfg.heat_stride;
     let (mut x, mut heat, mut mask) = (Vec::new(), vec![0f32; b * k * h * h], Vec::with_capacity(b * h * h));
     let (mut coords, mut valid) = (vec![0f32; b * k * 2], vec![0f32; b * k]);
     let n01 = Normal::new(0.0, 1.0).expect("unit normal");

@@ -206,7 +206,7 @@ pub fn random_program(cfg: &DetectorNetConfig, seed: u64, train_batch: usize) ->
 
 /// A small detector (input 32) for quick whole-network checks.
 pub fn tiny() -> DetectorNetConfig {
-    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20 }
+    DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20, heat_stride: 2 }
 }
 
 /// The folded network of `cfg` (random, `seed`) on the device at `batch` against

@@ -1,0 +1,301 @@
+//! Training passes of a [`ConvNet`]: the forward of `convnet.rs` over a flat parameter
+//! buffer (so [`crate::train::train_flat`]'s fused AdamW and EMA can step it), and the
+//! hand-written backward: convolutions by im2col / col2im around gemm, depthwise
+//! convolutions and 2x bilinear up-sampling by direct loops, activations from their
+//! outputs. Checked against central differences in the tests.
+
+use super::convnet::{conv, depthwise, for_each_tap, im2col, upsample2, upsample_taps, Act, ConvNetConfig, Layer, Nhwc};
+use super::matmul::{matmul, Mat};
+use crate::train::flat::ParamLayout;
+use anyhow::{Context, Result};
+use std::collections::HashMap;
+use std::ops::Range;
+
+/// Where one layer's weights and bias lie in the flat buffer.
+#[derive(Debug, Clone)]
+struct Slots {
+    w: Range<usize>,
+    b: Option<Range<usize>>,
+}
+
+/// The passes of one network configuration.
+#[derive(Debug, Clone)]
+pub struct ConvNetBackprop {
+    pub cfg: ConvNetConfig,
+    pub layout: ParamLayout,
+    slots: Vec<Option<Slots>>,
+}
+
+fn act_grad(act: Act, y: f32) -> f32 {
+    match act {
+        Act::None => 1.0,
+        Act::Relu => (y > 0.0) as u8 as f32,
+        Act::Relu6 => (y > 0.0 && y < 6.0) as u8 as f32,
+    }
+}
+
+impl ConvNetBackprop {
+    /// Parameters in layer order: `NAME.w`, then `NAME.b`, as [`ConvNet`]'s files name them.
+    ///
+    /// [`ConvNet`]: super::convnet::ConvNet
+    pub fn new(cfg: &ConvNetConfig) -> ConvNetBackprop {
+        let mut layout = ParamLayout::default();
+        let slots = cfg
+            .layers
+            .iter()
+            .map(|l| match l {
+                Layer::Conv { k, cin, cout, name, .. } => Some(Slots { w: layout.push(&format!("{name}.w"), &[*cout, *k, *k, *cin]), b: Some(layout.push(&format!("{name}.b"), &[*cout])) }),
+                Layer::Depthwise { k, channels, bias, name, .. } => {
+                    let w = layout.push(&format!("{name}.w"), &[*k, *k, *channels]);
+                    Some(Slots { w, b: bias.then(|| layout.push(&format!("{name}.b"), &[*channels])) })
+                }
+                _ => None,
+            })
+            .collect();
+        ConvNetBackprop { cfg: cfg.clone(), layout, slots }
+    }
+
+    /// The flat buffer of a network's weights (as [`ConvNet::weights`] holds them).
+    ///
+    /// [`ConvNet::weights`]: super::convnet::ConvNet::weights
+    pub fn buffer(&self, weights: &HashMap<String, Vec<f32>>) -> Result<Vec<f32>> {
+        let mut out = vec![0f32; self.layout.len()];
+        for (l, s) in self.cfg.layers.iter().zip(&self.slots) {
+            let (Some(s), Some(name)) = (s, layer_name(l)) else { continue };
+            let w = weights.get(&format!("{name}.w")).with_context(|| format!("weight {name}.w missing"))?;
+            out[s.w.clone()].copy_from_slice(w);
+            if let Some(b) = &s.b {
+                out[b.clone()].copy_from_slice(weights.get(&format!("{name}.b")).with_context(|| format!("weight {name}.b missing"))?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Every value for input `x` (value 0 is `x`), weights read from `params`.
+    pub fn forward(&self, params: &[f32], x: Nhwc) -> Vec<Nhwc> {
+        let mut vals = vec![x];
+        for (l, s) in self.cfg.layers.iter().zip(&self.slots) {
+            let y = match (l, s) {
+                (Layer::Conv { input, k, stride, pad, act, cout, .. }, Some(s)) => conv(&vals[*input], &params[s.w.clone()], &params[s.b.clone().unwrap_or(0..0)], *k, *stride, *pad, *act, *cout),
+                (Layer::Depthwise { input, k, stride, pad, act, .. }, Some(s)) => depthwise(&vals[*input], &params[s.w.clone()], s.b.clone().map(|b| &params[b]), *k, *stride, *pad, *act),
+                (Layer::Add { a, b }, _) => {
+                    let mut y = vals[*a].clone();
+                    y.data.iter_mut().zip(&vals[*b].data).for_each(|(y, b)| *y += b);
+                    y
+                }
+                (Layer::Upsample2 { input }, _) => upsample2(&vals[*input]),
+                _ => unreachable!("a conv layer always has slots"),
+            };
+            vals.push(y);
+        }
+        vals
+    }
+
+    /// The parameter gradient (written to `grad`, which is zeroed first) of a loss whose
+    /// gradient at the last value is `dout`, given the values of [`Self::forward`].
+    pub fn backward(&self, params: &[f32], vals: &[Nhwc], dout: Nhwc, grad: &mut [f32]) {
+        grad.fill(0.0);
+        let mut dvals: Vec<Option<Nhwc>> = vec![None; vals.len()];
+        *dvals.last_mut().expect("a network has layers") = Some(dout);
+        for (i, (l, s)) in self.cfg.layers.iter().zip(&self.slots).enumerate().rev() {
+            let Some(g) = dvals[i + 1].take() else { continue };
+            let y = &vals[i + 1];
+            match (l, s) {
+                (Layer::Conv { input, k, stride, pad, act, cout, .. }, Some(s)) => {
+                    let mut dz = g;
+                    dz.data.iter_mut().zip(&y.data).for_each(|(d, y)| *d *= act_grad(*act, *y));
+                    let dx = conv_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *cout, *input != 0);
+                    accumulate(&mut dvals[*input], dx);
+                }
+                (Layer::Depthwise { input, k, stride, pad, act, .. }, Some(s)) => {
+                    let mut dz = g;
+                    dz.data.iter_mut().zip(&y.data).for_each(|(d, y)| *d *= act_grad(*act, *y));
+                    let dx = depthwise_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *input != 0);
+                    accumulate(&mut dvals[*input], dx);
+                }
+                (Layer::Add { a, b }, _) => {
+                    accumulate(&mut dvals[*b], Some(g.clone()));
+                    accumulate(&mut dvals[*a], Some(g));
+                }
+                (Layer::Upsample2 { input }, _) => {
+                    let x = &vals[*input];
+                    accumulate(&mut dvals[*input], Some(upsample2_backward(&g, x.h, x.w)));
+                }
+                _ => unreachable!("a conv layer always has slots"),
+            }
+        }
+    }
+}
+
+fn layer_name(l: &Layer) -> Option<&str> {
+    match l {
+        Layer::Conv { name, .. } | Layer::Depthwise { name, .. } => Some(name),
+        _ => None,
+    }
+}
+
+fn accumulate(slot: &mut Option<Nhwc>, d: Option<Nhwc>) {
+    let Some(d) = d else { return };
+    match slot {
+        Some(s) => s.data.iter_mut().zip(&d.data).for_each(|(s, d)| *s += d),
+        None => *slot = Some(d),
+    }
+}
+
+/// Weight and bias gradients into `grad`; returns dx when `want_dx`.
+#[allow(clippy::too_many_arguments)]
+fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, cout: usize, want_dx: bool) -> Option<Nhwc> {
+    let kk = k * k * x.c;
+    let p = dz.pixels();
+    if let Some(b) = &s.b {
+        let db = &mut grad[b.clone()];
+        for px in dz.data.chunks_exact(cout) {
+            db.iter_mut().zip(px).for_each(|(d, g)| *d += g);
+        }
+    }
+    let direct = k == 1 && stride == 1;
+    let owned;
+    let cols: &[f32] = if direct {
+        &x.data
+    } else {
+        owned = im2col(x, k, stride, pad);
+        &owned
+    };
+    // dW (O x KK) += dz^T (O x P) . cols (P x KK)
+    matmul(&mut grad[s.w.clone()], kk, cout, kk, p, Mat::t(&dz.data, cout), Mat::n(cols, kk), true);
+    if !want_dx {
+        return None;
+    }
+    // dcols (P x KK) = dz (P x O) . W (O x KK), then scattered back onto the taps' pixels
+    let mut dcols = vec![0f32; p * kk];
+    matmul(&mut dcols, kk, p, kk, cout, Mat::n(&dz.data, cout), Mat::n(w, kk), false);
+    if direct {
+        return Some(Nhwc { n: x.n, h: x.h, w: x.w, c: x.c, data: dcols });
+    }
+    let mut dx = Nhwc::zeros(x.n, x.h, x.w, x.c);
+    for_each_tap(x, k, stride, pad, |row, tap, src| {
+        let d = &dcols[row * kk + tap * x.c..][..x.c];
+        dx.data[src..src + x.c].iter_mut().zip(d).for_each(|(a, b)| *a += b);
+    });
+    Some(dx)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn depthwise_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, want_dx: bool) -> Option<Nhwc> {
+    let c = x.c;
+    if let Some(b) = &s.b {
+        let db = &mut grad[b.clone()];
+        for px in dz.data.chunks_exact(c) {
+            db.iter_mut().zip(px).for_each(|(d, g)| *d += g);
+        }
+    }
+    let mut dx = want_dx.then(|| Nhwc::zeros(x.n, x.h, x.w, c));
+    let dw_range = s.w.clone();
+    let mut dw = vec![0f32; dw_range.len()];
+    for_each_tap(x, k, stride, pad, |row, tap, src| {
+        let g = &dz.data[row * c..][..c];
+        let xs = &x.data[src..src + c];
+        let dwt = &mut dw[tap * c..][..c];
+        for ch in 0..c {
+            dwt[ch] += xs[ch] * g[ch];
+        }
+        if let Some(dx) = dx.as_mut() {
+            let wt = &w[tap * c..][..c];
+            let d = &mut dx.data[src..src + c];
+            for ch in 0..c {
+                d[ch] += wt[ch] * g[ch];
+            }
+        }
+    });
+    grad[dw_range].iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
+    dx
+}
+
+/// The adjoint of [`upsample2`] from an input of `h` x `w`.
+fn upsample2_backward(g: &Nhwc, h: usize, w: usize) -> Nhwc {
+    let c = g.c;
+    let mut dx = Nhwc::zeros(g.n, h, w, c);
+    for n in 0..g.n {
+        for oy in 0..g.h {
+            let (y0, y1, fy) = upsample_taps(oy, h);
+            for ox in 0..g.w {
+                let (x0, x1, fx) = upsample_taps(ox, w);
+                let gi = &g.data[((n * g.h + oy) * g.w + ox) * c..][..c];
+                for (yy, xx, wt) in [(y0, x0, (1.0 - fy) * (1.0 - fx)), (y0, x1, (1.0 - fy) * fx), (y1, x0, fy * (1.0 - fx)), (y1, x1, fy * fx)] {
+                    let d = &mut dx.data[((n * h + yy) * w + xx) * c..][..c];
+                    d.iter_mut().zip(gi).for_each(|(d, g)| *d += g * wt);
+                }
+            }
+        }
+    }
+    dx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::convnet::{InputSpec, Pad};
+    use rand::{Rng, SeedableRng};
+
+    /// Every layer type, both paddings and strides, on a 2 x 8 x 8 x 3 input.
+    fn small() -> ConvNetConfig {
+        let conv = |input, k, stride, pad, act, cin, cout, name: &str| Layer::Conv { input, k, stride, pad, act, cin, cout, name: name.into() };
+        let dw = |input, k, stride, act, channels, bias, name: &str| Layer::Depthwise { input, k, stride, pad: Pad::Same, act, channels, bias, name: name.into() };
+        ConvNetConfig {
+            kind: "convnet".into(),
+            input: InputSpec { height: 8, width: 8, scale: [1.0; 3], offset: [0.0; 3] },
+            layers: vec![
+                conv(0, 3, 2, Pad::Same, Act::Relu6, 3, 6, "l0"), // 1: 4x4x6
+                dw(1, 3, 1, Act::Relu6, 6, true, "l1"),           // 2
+                conv(2, 1, 1, Pad::Valid, Act::None, 6, 6, "l2"), // 3
+                Layer::Add { a: 1, b: 3 },                        // 4
+                dw(4, 3, 2, Act::Relu, 6, false, "l4"),           // 5: 2x2x6
+                conv(5, 1, 1, Pad::Valid, Act::None, 6, 4, "l5"), // 6
+                Layer::Upsample2 { input: 6 },                    // 7: 4x4x4
+                conv(4, 1, 1, Pad::Valid, Act::None, 6, 4, "l7"), // 8
+                Layer::Add { a: 7, b: 8 },                        // 9
+                conv(9, 3, 1, Pad::Same, Act::None, 4, 5, "l9"),  // 10
+            ],
+            node_names: Vec::new(),
+            source: serde_json::Value::Null,
+        }
+    }
+
+    /// Directional derivatives: for each layer's weights (and all at once), a random
+    /// direction d; (L(p + e d) - L(p - e d)) / 2e against grad . d, in f64 sums.
+    #[test]
+    fn backward_matches_central_differences() {
+        let cfg = small();
+        let pass = ConvNetBackprop::new(&cfg);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let params: Vec<f32> = (0..pass.layout.len()).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let x = Nhwc { n: 2, h: 8, w: 8, c: 3, data: (0..2 * 8 * 8 * 3).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let vals = pass.forward(&params, x.clone());
+        let out = vals.last().unwrap();
+        let r: Vec<f32> = (0..out.data.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let loss = |p: &[f32]| -> f64 { pass.forward(p, x.clone()).last().unwrap().data.iter().zip(&r).map(|(a, b)| (*a as f64) * (*b as f64)).sum() };
+        let mut grad = vec![0f32; params.len()];
+        pass.backward(&params, &vals, Nhwc { data: r.clone(), ..out.clone() }, &mut grad);
+        let mut blocks: Vec<Range<usize>> = pass.slots.iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect();
+        blocks.push(0..params.len());
+        for block in blocks {
+            let d: Vec<f32> = (0..params.len()).map(|i| if block.contains(&i) { rng.random_range(-1.0..1.0) } else { 0.0 }).collect();
+            // small: a larger step crosses ReLU6 kinks (1e-3 moved a bias block by 6 %)
+            let eps = 1e-4f32;
+            let shifted = |s: f32| -> Vec<f32> { params.iter().zip(&d).map(|(p, d)| p + s * d).collect() };
+            let fd = (loss(&shifted(eps)) - loss(&shifted(-eps))) / (2.0 * eps as f64);
+            let an: f64 = grad.iter().zip(&d).map(|(g, d)| (*g as f64) * (*d as f64)).sum();
+            assert!((fd - an).abs() <= 2e-2 * an.abs().max(1.0), "block {block:?}: finite difference {fd}, backward {an}");
+        }
+    }
+
+    #[test]
+    fn upsampling_backward_is_the_adjoint() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let x = Nhwc { n: 1, h: 3, w: 5, c: 2, data: (0..30).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let g = Nhwc { n: 1, h: 6, w: 10, c: 2, data: (0..120).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let lhs: f32 = upsample2(&x).data.iter().zip(&g.data).map(|(a, b)| a * b).sum();
+        let rhs: f32 = x.data.iter().zip(&upsample2_backward(&g, 3, 5).data).map(|(a, b)| a * b).sum();
+        assert!((lhs - rhs).abs() < 1e-4, "{lhs} vs {rhs}");
+    }
+}
