@@ -32,6 +32,7 @@ enum Net {
 enum Engine {
     Cpu,
     Gpu(crate::gpu::GpuDetector),
+    GpuNet(crate::gpu::GpuConvNet),
 }
 
 /// One frame's keypoints, image pixels, in the robot's model-point order.
@@ -94,7 +95,7 @@ impl Detector {
         }
         if let Some(c) = &cfg.convnet {
             let net = ConvNet::from_tensors(c.clone(), crate::nn::weights::read_safetensors(&ps)?, &ps.display().to_string())?;
-            return Self::from_convnet(cfg, net).with_context(|| pj.display().to_string());
+            return Self::from_convnet(cfg, net, ctx).with_context(|| pj.display().to_string());
         }
         if cfg.arch.heat_stride != 2 {
             bail!("{}: arch.heat_stride {}: the compact network's maps are at stride 2", pj.display(), cfg.arch.heat_stride);
@@ -115,8 +116,8 @@ impl Detector {
     }
 
     /// A detector on pretrained features: `net` maps an RGB crop of `cfg.arch.input` to
-    /// K heatmaps and the mask logit at `cfg.arch.heat_stride`. Runs on the CPU.
-    pub fn from_convnet(cfg: DetectorConfig, net: ConvNet) -> Result<Detector> {
+    /// K heatmaps and the mask logit at `cfg.arch.heat_stride`, on `ctx` (None: the CPU).
+    pub fn from_convnet(cfg: DetectorConfig, net: ConvNet, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
         let a = &cfg.arch;
         let (s, n) = (a.input, a.heat_size());
         if net.cfg.input.height != s || net.cfg.input.width != s || net.out_channels() != a.keypoints + 1 || a.heat_stride == 0 || s % a.heat_stride != 0 {
@@ -126,7 +127,11 @@ impl Detector {
         if (probe.h, probe.w) != (n, n) {
             bail!("detector network: maps of {}x{} for a {s}x{s} input; the config's heat_stride {} asks for {n}x{n}", probe.h, probe.w, a.heat_stride);
         }
-        Ok(Detector { cfg, net: Net::Pretrained(net), engine: Engine::Cpu, margin: 1.3, min_confidence: 0.2 })
+        let engine = match ctx {
+            Some(ctx) => Engine::GpuNet(crate::gpu::GpuConvNet::new(ctx, &net)?),
+            None => Engine::Cpu,
+        };
+        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: 1.3, min_confidence: 0.2 })
     }
 
     pub fn arch(&self) -> &DetectorNetConfig {
@@ -135,7 +140,8 @@ impl Detector {
 
     pub fn backend_name(&self) -> String {
         match &self.engine {
-            Engine::Cpu if matches!(self.net, Net::Pretrained(_)) => "cpu (pretrained-feature network; no WGSL kernels for it yet)".into(),
+            Engine::Cpu if matches!(self.net, Net::Pretrained(_)) => "cpu (pretrained-feature network)".into(),
+            Engine::GpuNet(g) => format!("gpu ({})", g.describe()),
             Engine::Cpu => "cpu (candle)".into(),
             Engine::Gpu(g) => format!("gpu ({})", g.describe()),
         }
@@ -148,8 +154,12 @@ impl Detector {
             bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
         }
         match (&self.engine, &self.net) {
-            (Engine::Cpu, Net::Pretrained(net)) => {
-                let out = net.forward(net.from_unit_nchw(x, b, s, 4));
+            (Engine::Cpu | Engine::GpuNet(_), Net::Pretrained(net)) => {
+                let x = net.from_unit_nchw(x, b, s, 4);
+                let out = match &self.engine {
+                    Engine::GpuNet(g) => g.forward(&x)?,
+                    _ => net.forward(x),
+                };
                 let c = k + 1;
                 Ok((0..b)
                     .map(|bi| {
@@ -173,6 +183,7 @@ impl Detector {
                 let (_, peaks) = g.forward_decoded(x, b)?;
                 Ok(peaks.chunks(k).map(|c| c.iter().map(|p| Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }).collect()).collect())
             }
+            (Engine::GpuNet(_), Net::Folded(_)) => bail!("detector: a folded network on the pretrained-network engine (not made by the constructors)"),
         }
     }
 

@@ -27,7 +27,7 @@ pub struct Op {
 }
 
 impl Op {
-    fn new(ctx: &GpuContext, label: &'static str, family: Family, entry: &'static str, constants: &[(&'static str, u32)], buffers: &[&wgpu::Buffer], workgroups: [u32; 3]) -> Result<Op> {
+    pub(crate) fn new(ctx: &GpuContext, label: &'static str, family: Family, entry: &'static str, constants: &[(&'static str, u32)], buffers: &[&wgpu::Buffer], workgroups: [u32; 3]) -> Result<Op> {
         let pipeline = ctx.pipelines.get(&ctx.device, family, entry, constants)?;
         let slots = family.slots();
         if buffers.len() != slots.len() {

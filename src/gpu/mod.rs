@@ -10,10 +10,13 @@
 //! - [`angles`]: the joint-angle network's weights on the device and its forward plan.
 //! - [`detector`]: the keypoint detector's folded network (`shaders/conv.wgsl`: conv,
 //!   upsample + skip, heatmap decode), one command buffer per forward.
+//! - [`convnet`]: a pretrained-feature network (`shaders/convnet.wgsl`: NHWC conv,
+//!   depthwise conv, add, bilinear x2), one command buffer per forward.
 //! - [`sampler`]: DDIM over frames x K candidates in one command buffer per run, and the
 //!   candidates' mean and spread.
 
 pub mod angles;
+pub mod convnet;
 pub mod detector;
 pub mod device;
 pub mod kernels;
@@ -24,6 +27,7 @@ pub mod selftest;
 pub mod shaders;
 
 pub use angles::GpuAngleNet;
+pub use convnet::GpuConvNet;
 pub use detector::GpuDetector;
 pub use device::{context_or_skip, is_device_lost, stop_on_device_loss, AdapterChoice, GpuContext, MatmulKernel, DEVICE_LOST};
 pub use kernels::Act;

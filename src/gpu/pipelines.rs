@@ -35,10 +35,11 @@ pub enum Family {
     Noise,
     Ddim,
     Reduce,
+    ConvNet,
 }
 
 impl Family {
-    pub const ALL: [Family; 7] = [Family::Linear, Family::GroupNorm, Family::Act, Family::TimeEmbed, Family::Noise, Family::Ddim, Family::Reduce];
+    pub const ALL: [Family; 8] = [Family::Linear, Family::GroupNorm, Family::Act, Family::TimeEmbed, Family::Noise, Family::Ddim, Family::Reduce, Family::ConvNet];
 
     pub fn shader(self) -> &'static str {
         match self {
@@ -49,6 +50,7 @@ impl Family {
             Family::Noise => "philox.wgsl",
             Family::Ddim => "ddim.wgsl",
             Family::Reduce => "reduce.wgsl",
+            Family::ConvNet => "convnet.wgsl",
         }
     }
 
@@ -69,6 +71,8 @@ impl Family {
             Family::Ddim => &[ReadWrite, Read, Read, Read, Uniform],
             // x (FK,3N), mean (F,3N), spread (F), params
             Family::Reduce => &[Read, ReadWrite, ReadWrite, Uniform],
+            // x (N,H,W,C), w (weights, or the second addend), b (C), y (N,H',W',C'), params
+            Family::ConvNet => &[Read, Read, Read, ReadWrite, Uniform],
         }
     }
 

@@ -16,6 +16,7 @@ pub const FILES: &[(&str, &str)] = &[
     ("reduce.wgsl", include_str!("../../shaders/reduce.wgsl")),
     ("render.wgsl", include_str!("../../shaders/render.wgsl")),
     ("conv.wgsl", include_str!("../../shaders/conv.wgsl")),
+    ("convnet.wgsl", include_str!("../../shaders/convnet.wgsl")),
 ];
 
 const INCLUDE: &str = "//!include ";

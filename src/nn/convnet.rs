@@ -76,6 +76,33 @@ pub struct ConvNetConfig {
     pub source: serde_json::Value,
 }
 
+impl ConvNetConfig {
+    /// A small graph with every layer type, both paddings and both strides, for 3-channel
+    /// inputs whose sides are multiples of 4 (the gradient check and the GPU parity check).
+    pub fn example() -> ConvNetConfig {
+        let conv = |input, k, stride, pad, act, cin, cout, name: &str| Layer::Conv { input, k, stride, pad, act, cin, cout, name: name.into() };
+        let dw = |input, k, stride, act, channels, bias, name: &str| Layer::Depthwise { input, k, stride, pad: Pad::Same, act, channels, bias, name: name.into() };
+        ConvNetConfig {
+            kind: "convnet".into(),
+            input: InputSpec { height: 8, width: 8, scale: [1.0; 3], offset: [0.0; 3] },
+            layers: vec![
+                conv(0, 3, 2, Pad::Same, Act::Relu6, 3, 6, "l0"), // value 1: H/2
+                dw(1, 3, 1, Act::Relu6, 6, true, "l1"),           // 2
+                conv(2, 1, 1, Pad::Valid, Act::None, 6, 6, "l2"), // 3
+                Layer::Add { a: 1, b: 3 },                        // 4
+                dw(4, 3, 2, Act::Relu, 6, false, "l4"),           // 5: H/4
+                conv(5, 1, 1, Pad::Valid, Act::None, 6, 4, "l5"), // 6
+                Layer::Upsample2 { input: 6 },                    // 7: H/2
+                conv(4, 1, 1, Pad::Valid, Act::None, 6, 4, "l7"), // 8
+                Layer::Add { a: 7, b: 8 },                        // 9
+                conv(9, 3, 1, Pad::Same, Act::None, 4, 5, "l9"),  // 10
+            ],
+            node_names: Vec::new(),
+            source: serde_json::Value::Null,
+        }
+    }
+}
+
 /// An NHWC activation: `data[((n * h + y) * w + x) * c + ch]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Nhwc {

@@ -234,38 +234,13 @@ fn upsample2_backward(g: &Nhwc, h: usize, w: usize) -> Nhwc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::convnet::{InputSpec, Pad};
     use rand::{Rng, SeedableRng};
-
-    /// Every layer type, both paddings and strides, on a 2 x 8 x 8 x 3 input.
-    fn small() -> ConvNetConfig {
-        let conv = |input, k, stride, pad, act, cin, cout, name: &str| Layer::Conv { input, k, stride, pad, act, cin, cout, name: name.into() };
-        let dw = |input, k, stride, act, channels, bias, name: &str| Layer::Depthwise { input, k, stride, pad: Pad::Same, act, channels, bias, name: name.into() };
-        ConvNetConfig {
-            kind: "convnet".into(),
-            input: InputSpec { height: 8, width: 8, scale: [1.0; 3], offset: [0.0; 3] },
-            layers: vec![
-                conv(0, 3, 2, Pad::Same, Act::Relu6, 3, 6, "l0"), // 1: 4x4x6
-                dw(1, 3, 1, Act::Relu6, 6, true, "l1"),           // 2
-                conv(2, 1, 1, Pad::Valid, Act::None, 6, 6, "l2"), // 3
-                Layer::Add { a: 1, b: 3 },                        // 4
-                dw(4, 3, 2, Act::Relu, 6, false, "l4"),           // 5: 2x2x6
-                conv(5, 1, 1, Pad::Valid, Act::None, 6, 4, "l5"), // 6
-                Layer::Upsample2 { input: 6 },                    // 7: 4x4x4
-                conv(4, 1, 1, Pad::Valid, Act::None, 6, 4, "l7"), // 8
-                Layer::Add { a: 7, b: 8 },                        // 9
-                conv(9, 3, 1, Pad::Same, Act::None, 4, 5, "l9"),  // 10
-            ],
-            node_names: Vec::new(),
-            source: serde_json::Value::Null,
-        }
-    }
 
     /// Directional derivatives: for each layer's weights (and all at once), a random
     /// direction d; (L(p + e d) - L(p - e d)) / 2e against grad . d, in f64 sums.
     #[test]
     fn backward_matches_central_differences() {
-        let cfg = small();
+        let cfg = ConvNetConfig::example();
         let pass = ConvNetBackprop::new(&cfg);
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
         let params: Vec<f32> = (0..pass.layout.len()).map(|_| rng.random_range(-0.5..0.5)).collect();

@@ -47,7 +47,7 @@ pub struct DetectorValidation {
 /// width), PCK@2/5/10 and misses over all keypoints, as `eval-2d` reports them.
 pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
     let det = match &cfg.convnet {
-        Some(c) => crate::detect::Detector::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?)?,
+        Some(c) => crate::detect::Detector::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?, None)?,
         None => {
             let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
             crate::detect::Detector::from_program(cfg.clone(), net.fold()?, None)?

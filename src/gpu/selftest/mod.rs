@@ -9,8 +9,10 @@
 //! - [`angles`]: the joint-angle network on the shipped weights.
 //! - [`lift`]: the lifter on the GPU backend against the CPU backend.
 //! - [`detector`]: conv, upsample, heatmap decode and the folded detector network.
+//! - [`convnet`]: the pretrained-feature network's kernels and MoveNet's converted graph.
 
 pub mod angles;
+pub mod convnet;
 pub mod detector;
 pub mod kernels;
 pub mod lift;
@@ -124,6 +126,7 @@ pub fn run_all(ctx: &Arc<GpuContext>, size: Size, mut each: impl FnMut(&Check)) 
     add("angles", angles::all(ctx));
     add("lift", lift::all(size));
     add("detector", detector::all(ctx, size));
+    add("convnet", convnet::all(ctx, size));
     all
 }
 
