@@ -56,6 +56,10 @@ pub struct TrainDetectorArgs {
     /// unused). With --init, the file's detector.json beside it says whether it is one.
     #[arg(long, value_name = "DIR/NAME")]
     pub backbone: Option<PathBuf>,
+    /// `pretrained`: start from the backbone's weights; `random`: the same network with
+    /// every weight drawn anew (`ConvNet::reinitialised`), the comparison's other arm.
+    #[arg(long, value_enum, default_value = "pretrained")]
+    pub backbone_init: BackboneInit,
     /// Which implementation computes the steps: the hand-written pass (fast) or candle's
     /// autograd (the reference).
     #[arg(long, value_enum, default_value_t = super::train::EngineArg::Backprop)]
@@ -67,6 +71,12 @@ pub struct TrainDetectorArgs {
     pub val_data: Option<PathBuf>,
     #[arg(long, default_value_t = 250)]
     pub val_every: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackboneInit {
+    Pretrained,
+    Random,
 }
 
 /// The network to train on pretrained features, if any: `--backbone` with a new head, or
@@ -86,7 +96,12 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
         }
         (_, Some(bb)) => {
             let (dir, name) = (bb.parent().unwrap_or(std::path::Path::new(".")), bb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
-            ConvNet::load(dir, &name)?.with_head(k + 1, a.input, a.common.seed)?
+            let features = ConvNet::load(dir, &name)?;
+            let features = match a.backbone_init {
+                BackboneInit::Pretrained => features,
+                BackboneInit::Random => features.reinitialised(a.common.seed)?,
+            };
+            features.with_head(k + 1, a.input, a.common.seed)?
         }
         _ => return Ok(None),
     };

@@ -23,6 +23,35 @@ pub struct PlotCurveArgs {
     pub title: Option<String>,
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write a Markdown table of each series (first, best and last point, and the
+    /// value at the end of the shortest series: the comparison at equal x).
+    #[arg(long)]
+    pub summary: Option<PathBuf>,
+}
+
+/// The value of a piecewise-linear series at `x` (None past its ends).
+fn value_at(points: &[(f64, f64)], x: f64) -> Option<f64> {
+    points.windows(2).find(|w| w[0].0 <= x && x <= w[1].0).map(|w| {
+        let t = if w[1].0 > w[0].0 { (x - w[0].0) / (w[1].0 - w[0].0) } else { 1.0 };
+        w[0].1 + t * (w[1].1 - w[0].1)
+    })
+}
+
+fn summary(a: &PlotCurveArgs, x_label: &str, series: &[Series]) -> String {
+    use std::fmt::Write as _;
+    let end = series.iter().filter_map(|s| s.points.last().map(|p| p.0)).fold(f64::INFINITY, f64::min);
+    let mut md = format!("Written by `{}`.\n\n", super::command_line());
+    let _ = writeln!(md, "| run | points | first ({x_label}, {y}) | best | last | {y} at {x_label} = {end:.3} |", y = a.y);
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    // lower is better for errors, higher for scores (PCK, AUC)
+    let higher = a.y.starts_with("pck") || a.y.starts_with("auc");
+    for s in series {
+        let fmt = |p: Option<&(f64, f64)>| p.map_or("".into(), |p| format!("{:.3}, {:.2}", p.0, p.1));
+        let best = s.points.iter().max_by(|p, q| if higher { p.1.total_cmp(&q.1) } else { q.1.total_cmp(&p.1) });
+        let at = value_at(&s.points, end).map_or("".into(), |v| format!("{v:.2}"));
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {at} |", s.name, s.points.len(), fmt(s.points.first()), fmt(best), fmt(s.points.last()));
+    }
+    md
 }
 
 pub fn run(a: PlotCurveArgs) -> Result<()> {
@@ -47,5 +76,9 @@ pub fn run(a: PlotCurveArgs) -> Result<()> {
     let title = a.title.clone().unwrap_or_else(|| format!("{} against {x_label}", a.y));
     line_chart_png(&a.out, &Chart { title: &title, x_label, y_label: &a.y, x_log: false, y_range: None }, &series)?;
     outln!("plot-curve -> {}", a.out.display());
+    if let Some(path) = &a.summary {
+        robokeygen::util::write_atomic(path, summary(&a, x_label, &series).as_bytes())?;
+        outln!("plot-curve -> {}", path.display());
+    }
     Ok(())
 }

@@ -246,6 +246,30 @@ impl ConvNet {
         ConvNet::new(cfg, weights, "the network with its new head")
     }
 
+    /// The same graph with every weight and bias drawn anew as PyTorch initialises a
+    /// convolution: uniform in +-1 / sqrt(fan_in), fan_in = k k cin (k k for a depthwise
+    /// filter). The "from random weights" arm of the pretrained comparison.
+    pub fn reinitialised(&self, seed: u64) -> Result<ConvNet> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut weights = HashMap::new();
+        for l in &self.cfg.layers {
+            let (name, fan_in) = match l {
+                Layer::Conv { name, k, cin, .. } => (name, k * k * cin),
+                Layer::Depthwise { name, k, .. } => (name, k * k),
+                _ => continue,
+            };
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            for suffix in [".w", ".b"] {
+                let key = format!("{name}{suffix}");
+                if let Some(old) = self.weights.get(&key) {
+                    weights.insert(key, (0..old.len()).map(|_| rng.random_range(-bound..bound)).collect());
+                }
+            }
+        }
+        ConvNet::new(self.cfg.clone(), weights, "the re-initialised network")
+    }
+
     /// Multiply-adds x 2 of one forward pass for one input image (convolutions only).
     pub fn flops(&self) -> u64 {
         let mut hw = vec![(self.cfg.input.height, self.cfg.input.width)];

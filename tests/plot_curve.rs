@@ -1,0 +1,29 @@
+//! `plot-curve`: validation logs to a PNG, and with --summary a table whose last column
+//! compares the runs at the shortest run's end (linear interpolation between points).
+
+mod common;
+
+#[test]
+fn plot_curve_draws_and_summarises_at_equal_cpu_time() {
+    let dir = common::scratch("plot_curve", "summary");
+    let (a, b) = (dir.join("a/detector.val.jsonl"), dir.join("b/detector.val.jsonl"));
+    for p in [&a, &b] {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+    }
+    // a: 0 h -> 10 px, 1 h -> 6 px; b: 0 h -> 12 px, 0.5 h -> 9 px (the shorter run)
+    std::fs::write(&a, "{\"cpu_s\": 0, \"median_px\": 10.0}\n{\"cpu_s\": 3600, \"median_px\": 6.0}\n").unwrap();
+    std::fs::write(&b, "{\"cpu_s\": 0, \"median_px\": 12.0}\n{\"cpu_s\": 1800, \"median_px\": 9.0}\n").unwrap();
+    let (png, md) = (dir.join("c.png"), dir.join("c.md"));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).arg("plot-curve").args([&a, &b]).arg("--out").arg(&png).arg("--summary").arg(&md).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    let text = std::fs::read_to_string(&md).unwrap();
+    let row = |name: &str| text.lines().find(|l| l.starts_with(&format!("| {name} |"))).unwrap_or_else(|| panic!("no row {name} in\n{text}")).to_string();
+    assert!(row("a").ends_with("| 8.00 |"), "{text}");
+    assert!(row("b").ends_with("| 9.00 |") && row("b").contains("| 0.500, 9.00 |"), "{text}");
+    // a bad line names the file and line
+    std::fs::write(&b, "{\"cpu_s\": 0}\n").unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).arg("plot-curve").arg(&b).arg("--out").arg(&png).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("line 1") && err.contains("median_px"), "{err}");
+}
