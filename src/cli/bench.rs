@@ -46,7 +46,7 @@ fn run_detect_bench(a: BenchDetectArgs) -> Result<()> {
         det.backend_name(),
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         arch.input,
-        arch.flops() as f64 / 1e9
+        det.flops() as f64 / 1e9
     );
     let rows = robokeygen::detect::bench::bench_detect(&det, &a.batches, a.reps)?;
     outln!("{}", robokeygen::detect::bench::bench_table(&rows));

@@ -39,18 +39,26 @@ pub struct RgbTestSets {
     /// Test sets render here as test-CAMERA (seed 7100 + index + 1), outputs beside them.
     #[arg(long, default_value = "runs/det")]
     pub work_dir: PathBuf,
+    /// How the sets' sequences keep their scenes (`synth --scene`); sets rendered before
+    /// the option existed are `frame`.
+    #[arg(long, value_enum, default_value = "sequence")]
+    pub scene: robokeygen::render::randomise::SceneMode,
 }
 
 impl RgbTestSets {
     /// The sets' render command and seeds, for a report's header.
     pub fn describe(&self) -> String {
         let seeds: Vec<String> = self.cameras.iter().enumerate().map(|(i, c)| format!("{c} {}", test_seed(i))).collect();
-        format!("`robokeygen synth --camera CAM --frames {} --seq-len {} --seed S` (seeds {})", self.frames, self.seq_len, seeds.join(", "))
+        let scene = match self.scene {
+            robokeygen::render::randomise::SceneMode::Sequence => "sequence",
+            robokeygen::render::randomise::SceneMode::Frame => "frame",
+        };
+        format!("`robokeygen synth --camera CAM --frames {} --seq-len {} --scene {scene} --seed S` (seeds {})", self.frames, self.seq_len, seeds.join(", "))
     }
 
     /// Each camera with its set, rendered when missing.
     pub fn each(&self, robot: &RobotArgs) -> Result<Vec<(String, PathBuf)>> {
-        self.cameras.iter().enumerate().map(|(i, c)| Ok((c.clone(), ensure_rgb_test_set(&self.work_dir, c, i, self.frames, self.seq_len, robot)?))).collect()
+        self.cameras.iter().enumerate().map(|(i, c)| Ok((c.clone(), ensure_rgb_test_set(&self.work_dir, c, i, self.frames, self.seq_len, self.scene, robot)?))).collect()
     }
 }
 
@@ -60,7 +68,8 @@ pub fn test_seed(i: usize) -> u64 {
 }
 
 /// Renders (or finds complete) the i-th camera's test set under `work_dir/test-CAMERA`.
-pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, frames: usize, seq_len: usize, robot: &RobotArgs) -> Result<PathBuf> {
+#[allow(clippy::too_many_arguments)]
+pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, frames: usize, seq_len: usize, scene: robokeygen::render::randomise::SceneMode, robot: &RobotArgs) -> Result<PathBuf> {
     let out = work_dir.join(format!("test-{camera}"));
     synth(SynthArgs {
         sub: None,
@@ -77,7 +86,7 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         renderers: 0,
         crop: None,
         triangles: None,
-        scene: robokeygen::render::randomise::SceneMode::Sequence,
+        scene,
         // a set already rendered with these settings is reused
         resume: true,
         robot: robot.clone(),
@@ -98,7 +107,7 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
          Errors are in pixels per 640 px of image width, over all {} keypoints (occluded ones included); PCK counts misses as failures.\n",
         command_line(),
         det.arch().input,
-        det.arch().flops() as f64 / 1e9,
+        det.flops() as f64 / 1e9,
         det.backend_name(),
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         a.sets.describe(),

@@ -31,7 +31,7 @@ fn time_it(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
 /// Runs the rows on a 640 x 480 noise image (speed does not depend on the content).
 pub fn bench_detect(det: &Detector, batches: &[usize], reps: usize) -> Result<Vec<DetectBenchRow>> {
     let s = det.arch().input;
-    let flops = det.arch().flops() as f64;
+    let flops = det.flops() as f64;
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
     let mut rows = Vec::new();
     for &b in batches {

@@ -134,6 +134,14 @@ impl Detector {
         Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: 1.3, min_confidence: 0.2 })
     }
 
+    /// Multiply-adds x 2 of one network pass.
+    pub fn flops(&self) -> u64 {
+        match &self.net {
+            Net::Folded(_) => self.cfg.arch.flops(),
+            Net::Pretrained(n) => n.flops(),
+        }
+    }
+
     pub fn arch(&self) -> &DetectorNetConfig {
         &self.cfg.arch
     }
