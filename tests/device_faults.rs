@@ -18,7 +18,7 @@ fn partial(out: &Path) -> PathBuf {
 }
 
 fn run_to<'a>(set: &'a Path, out: &'a Path, resume: bool) -> EstimateRun<'a> {
-    EstimateRun { input: set, camera: None, out, mode: EstimateMode::Online, overlay: None, units: LengthUnit::M, output: OutputOptions { resume, timings: false } }
+    EstimateRun { input: set, camera: None, out, mode: EstimateMode::Online, overlay: None, units: LengthUnit::M, output: OutputOptions { resume, ..Default::default() } }
 }
 
 fn render_set(dir: &Path) -> PathBuf {

@@ -128,6 +128,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
         crop: None,
         triangles: None,
         scene: robokeygen::render::randomise::SceneMode::Sequence,
+        shard: None,
         // the same --out renders the same clip: a second demo reuses it
         resume: true,
         robot: robot_args.clone(),

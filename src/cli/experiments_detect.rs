@@ -78,6 +78,7 @@ pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, f
         crop: None,
         triangles: None,
         scene: robokeygen::render::randomise::SceneMode::Sequence,
+        shard: None,
         // a set already rendered with these settings is reused
         resume: true,
         robot: robot.clone(),

@@ -97,6 +97,7 @@ fn time_synth(a: &RenderExpArgs, triangles: Option<usize>) -> Result<f64> {
         cull_back_faces: false,
         renderers: 0,
         crop: None,
+        shard: None,
         triangles,
         scene: robokeygen::render::randomise::SceneMode::Sequence,
         robot: a.robot.clone(),

@@ -28,6 +28,7 @@ mod experiments_lift;
 mod experiments_training;
 mod experiments_render;
 mod lift;
+mod merge;
 mod plot_curve;
 mod regenerate;
 mod selftest;
@@ -38,6 +39,7 @@ mod weights;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use robokeygen::data::shard::Shard;
 use robokeygen::robot::{PackageMap, RobotModel};
 use std::path::PathBuf;
 
@@ -81,17 +83,26 @@ pub struct OutputArgs {
     /// byte-identical between runs with the same seed and input.
     #[arg(long)]
     pub timings: bool,
+    /// OUT is a folder: one file per sequence folder of the input (OUT/seq0000.jsonl, ...),
+    /// each moved into place when its sequence is done (`robokeygen merge` joins them).
+    #[arg(long)]
+    pub per_sequence: bool,
+    /// Take only shard I of N (from 0): a contiguous block of whole sequences, each frame's
+    /// line as the unsharded run writes it (docs/scale-out.md).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
 }
 
 impl OutputArgs {
     /// The options for a run writing `out`; a killed run's `OUT.partial` is never thrown
-    /// away without being asked.
+    /// away without being asked (per sequence, each file's is checked when the run has
+    /// listed its sequences).
     pub fn options(&self, out: &std::path::Path) -> Result<robokeygen::data::resume::OutputOptions> {
         let partial = robokeygen::data::resume::partial_path(out);
-        if !self.resume && partial.exists() {
+        if !self.resume && !self.per_sequence && partial.exists() {
             anyhow::bail!("{}: lines of an unfinished run are here; pass --resume to go on from them, or remove the file to start again", partial.display());
         }
-        Ok(robokeygen::data::resume::OutputOptions { resume: self.resume, timings: self.timings })
+        Ok(robokeygen::data::resume::OutputOptions { resume: self.resume, timings: self.timings, per_sequence: self.per_sequence, shard: self.shard.unwrap_or_default() })
     }
 }
 
@@ -124,6 +135,8 @@ pub enum Cmd {
     Lift(lift::LiftArgs),
     /// ADD / AUC@0.1 of predictions against a DREAM folder's ground truth.
     Eval(lift::EvalArgs),
+    /// Join the per-sequence files of a run (`--per-sequence`, all shards) into one file.
+    Merge(merge::MergeArgs),
     /// Validation figures of training runs (NAME.val.jsonl) against CPU hours, as a PNG.
     PlotCurve(plot_curve::PlotCurveArgs),
     /// Speed figures (frames per second per stage).
@@ -155,6 +168,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::ContactSheet(c) => synth_rgb::sheet(c),
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),
+        Cmd::Merge(a) => merge::merge(a),
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),

@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::camera::Intrinsics;
 use robokeygen::data::synth::{CameraRig, IntrinsicsSource, Motion};
-use robokeygen::render::dataset::{write_rgb_dataset, CropSpec, RgbSetSpec};
+use robokeygen::data::shard::Shard;
+use robokeygen::render::dataset::{sequence_count, sequence_len, write_rgb_sequences, CropSpec, RgbSetSpec};
 use robokeygen::render::randomise::{RandomConfig, Randomiser, SceneMode};
 use robokeygen::render::sheet::contact_sheet;
 use robokeygen::render::Renderer;
@@ -72,6 +73,11 @@ pub struct SynthArgs {
     /// `frame`: every frame draws its own (more variety per frame, for training sets).
     #[arg(long, value_enum, default_value = "sequence")]
     pub scene: SceneMode,
+    /// Render only shard I of N (from 0): a contiguous block of whole sequences, with the
+    /// files the whole set has; every shard may write into the same --out
+    /// (docs/scale-out.md).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -142,27 +148,36 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
 }
 
 /// A new set needs an empty folder; `--resume` needs the same settings as the set there.
-fn claim_output(out: &Path, a: &SynthArgs) -> Result<()> {
+/// A shard (`sequences` a part of the set) shares its folder with the other shards: it
+/// needs its own sequences' folders empty and, when another shard has written
+/// `synth.json`, the same settings.
+fn claim_output(out: &Path, a: &SynthArgs, sequences: std::ops::Range<usize>) -> Result<()> {
+    use robokeygen::render::dataset::sequence_dir;
     let file = out.join("synth.json");
     let ours = set_settings(a);
-    let has_frames = robokeygen::render::dataset::sequence_dir(out, 0).exists();
-    if file.is_file() || has_frames {
-        if !a.resume {
-            bail!("{}: already holds a rendered set; pass --resume to complete it, or choose a new folder", out.display());
-        }
-        if file.is_file() {
-            let text = std::fs::read_to_string(&file).with_context(|| format!("{}: cannot read", file.display()))?;
-            let theirs: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", file.display()))?;
-            let keys = ours.as_object().into_iter().chain(theirs.as_object()).flat_map(|o| o.keys());
-            for k in keys {
-                let null = serde_json::Value::Null;
-                let (mine, set) = (ours.get(k).unwrap_or(&null), theirs.get(k).unwrap_or(&null));
-                if mine != set {
-                    bail!("{}: {k} is {set}; this run asks for {mine}: --resume completes a set with the settings it was started with", file.display());
-                }
+    let shard = a.shard.filter(|s| !s.is_all());
+    let taken = match shard {
+        Some(_) => sequences.clone().any(|s| sequence_dir(out, s).exists()),
+        None => file.is_file() || sequence_dir(out, 0).exists(),
+    };
+    if taken && !a.resume {
+        let what = shard.map_or_else(|| "a rendered set".to_string(), |s| format!("sequences of shard {s}"));
+        bail!("{}: already holds {what}; pass --resume to complete it, or choose a new folder", out.display());
+    }
+    if file.is_file() && (a.resume || shard.is_some()) {
+        let text = std::fs::read_to_string(&file).with_context(|| format!("{}: cannot read", file.display()))?;
+        let theirs: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", file.display()))?;
+        let keys = ours.as_object().into_iter().chain(theirs.as_object()).flat_map(|o| o.keys());
+        for k in keys {
+            let null = serde_json::Value::Null;
+            let (mine, set) = (ours.get(k).unwrap_or(&null), theirs.get(k).unwrap_or(&null));
+            if mine != set {
+                let why = if shard.is_some() { "the shards of one set need the same settings" } else { "--resume completes a set with the settings it was started with" };
+                bail!("{}: {k} is {set}; this run asks for {mine}: {why}", file.display());
             }
         }
     }
+    // every shard writes the same bytes here (the shard is not a setting of the set)
     robokeygen::util::write_atomic(&file, serde_json::to_string_pretty(&ours)?.as_bytes())
 }
 
@@ -202,16 +217,21 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         None => None,
     };
     let spec = RgbSetSpec { rig: &rig, motion: Motion::default(), camera_name: &camera_name, frames: a.frames, seq_len: a.seq_len, seed: a.seed, randomiser: randomiser.as_ref(), scene: a.scene, crop };
-    claim_output(&out, &a)?;
+    if a.seq_len == 0 || a.frames == 0 {
+        bail!("--frames and --seq-len must be at least 1");
+    }
+    let sequences = a.shard.unwrap_or_default().range(sequence_count(&spec));
+    let shard_frames: usize = sequences.clone().map(|s| sequence_len(&spec, s)).sum();
+    claim_output(&out, &a, sequences.clone())?;
     let renderers = make_renderers(&robot, &a)?;
     let renderer = &renderers[0];
     eprintln!("synth: {} triangles on {} ({} renderers)", renderer.triangles(), renderer.context().describe(), renderers.len());
-    let bar = ProgressBar::new(a.frames as u64);
+    let bar = ProgressBar::new(shard_frames as u64);
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} frames, {per_sec}, eta {eta}") {
         bar.set_style(style);
     }
     let t = std::time::Instant::now();
-    let report = write_rgb_dataset(&renderers, &robot, &spec, &out, || bar.inc(1))?;
+    let report = write_rgb_sequences(&renderers, &robot, &spec, &out, sequences, || bar.inc(1))?;
     bar.finish_and_clear();
     let dt = t.elapsed().as_secs_f64();
     eprintln!(

@@ -1,9 +1,11 @@
 //! Data: DREAM-format folders (reading and writing) and synthetic sampling.
 
+pub mod batch_output;
 pub mod dream;
 pub mod fields;
 pub mod keypoints2d;
 pub mod preds;
 pub mod resume;
+pub mod shard;
 pub mod synth;
 pub mod synth_dream;

@@ -23,6 +23,11 @@ pub struct OutputOptions {
     pub resume: bool,
     /// Write each frame's time per stage (`ms`); off, lines are byte-identical between runs.
     pub timings: bool,
+    /// One file per sequence folder under the output folder instead of one file
+    /// ([`super::batch_output`]).
+    pub per_sequence: bool,
+    /// The share of the input's sequences this run takes ([`super::shard`]).
+    pub shard: super::shard::Shard,
 }
 
 /// The lines of an earlier run of the same command, by frame name.
@@ -101,9 +106,15 @@ impl PredictionWriter {
         Ok(w)
     }
 
-    /// Closes the file and, when staged, moves it into place.
+    /// Closes the file and, when staged, moves it into place. The lines reach the disk
+    /// before the rename, as in [`crate::util::write_atomic`], so that after a crash a file
+    /// under its final name is whole (a shared folder's readers take its presence to mean
+    /// the sequence is done).
     pub fn finish(self) -> Result<()> {
         let PredictionWriter { path, file, dest } = self;
+        if dest.is_some() {
+            file.sync_all().with_context(|| format!("{}: cannot write", path.display()))?;
+        }
         drop(file);
         match dest {
             Some(d) => std::fs::rename(&path, &d).with_context(|| format!("{}: cannot move into place", d.display())),

@@ -4,6 +4,7 @@
 
 use super::{DetectTracker, Detection, Detector};
 use crate::data::dream::{image_path, read_frame, scan_dataset, write_frame, DreamFrame, LengthUnit, CAMERA_SETTINGS};
+use crate::data::batch_output::output_files;
 use crate::data::keypoints2d::{Keypoint2d, KeypointLine};
 use crate::data::resume::{open_output, OutputOptions};
 use crate::gpu::stop_on_device_loss;
@@ -78,67 +79,71 @@ fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMo
     }
 }
 
-/// Detects every frame; lines stream into `OUT.partial` (flushed per line) and move to
-/// `OUT` when the run completes. With `output.resume` the frames a killed run wrote are
-/// skipped and online tracking follows the last written line. `progress` is called once
-/// per frame.
+/// Detects every frame (of the shard's sequences, `output.shard`); lines stream into
+/// `OUT.partial` (flushed per line) and move to `OUT` when the run completes (with
+/// `output.per_sequence`, one such file per sequence: [`crate::data::batch_output`]).
+/// With `output.resume` the frames a killed run wrote are skipped and online tracking
+/// follows the last written line. `progress` is called once per frame.
 pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, mut progress: impl FnMut()) -> Result<DetectStats> {
     let ds = scan_dataset(run.dataset)?;
-    let (mut w, done) = open_output(run.out, run.output.resume)?;
-    done.check_frames(ds.frames().map(|(_, f)| f.name.as_str()))?;
+    let files = output_files(run.out, &ds.sequence_names(), &run.output)?;
     let t0 = std::time::Instant::now();
-    let mut stats = DetectStats { frames: ds.len(), ..Default::default() };
+    let mut stats = DetectStats { frames: files.iter().flat_map(|f| f.sequences.clone()).map(|s| ds.sequences[s].frames.len()).sum(), ..Default::default() };
     let mut passes = 0usize;
-    for seq in &ds.sequences {
-        let mut tracker = DetectTracker::new(detector);
-        let dream_dir = match run.dream_out {
-            Some(root) => {
-                let rel = seq.dir.strip_prefix(&ds.root).unwrap_or(Path::new(""));
-                let dir = root.join(rel);
-                std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-                let cam = seq.dir.join(CAMERA_SETTINGS);
-                if cam.is_file() {
-                    let bytes = std::fs::read(&cam).with_context(|| format!("{}: cannot read", cam.display()))?;
-                    crate::util::write_atomic(&dir.join(CAMERA_SETTINGS), &bytes)?;
+    for file in &files {
+        let (mut w, done) = open_output(&file.path, run.output.resume)?;
+        done.check_frames(file.sequences.clone().flat_map(|s| ds.sequences[s].frames.iter().map(|f| f.name.as_str())))?;
+        for seq in &ds.sequences[file.sequences.clone()] {
+            let mut tracker = DetectTracker::new(detector);
+            let dream_dir = match run.dream_out {
+                Some(root) => {
+                    let rel = seq.dir.strip_prefix(&ds.root).unwrap_or(Path::new(""));
+                    let dir = root.join(rel);
+                    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+                    let cam = seq.dir.join(CAMERA_SETTINGS);
+                    if cam.is_file() {
+                        let bytes = std::fs::read(&cam).with_context(|| format!("{}: cannot read", cam.display()))?;
+                        crate::util::write_atomic(&dir.join(CAMERA_SETTINGS), &bytes)?;
+                    }
+                    Some(dir)
                 }
-                Some(dir)
-            }
-            None => None,
-        };
-        for fr in &seq.frames {
-            if let Some(line) = done.get::<KeypointLine>(&fr.name)? {
+                None => None,
+            };
+            for fr in &seq.frames {
+                if let Some(line) = done.get::<KeypointLine>(&fr.name)? {
+                    tracker.follow(&line);
+                    stats.failed += !line.ok as usize;
+                    progress();
+                    continue;
+                }
+                let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
+                stop_on_device_loss(&d, &file.path)?;
+                let mut line = keypoint_line(robot, &fr.name, &d, run.output.timings);
+                if let (Ok(det), Some(dir)) = (&d, &dream_dir) {
+                    // a frame file that cannot be copied fails that frame, not the run
+                    let copy = || -> Result<()> {
+                        let frame = read_frame(&fr.path, run.units)?;
+                        let file = dir.join(fr.path.file_name().context("frame file name")?);
+                        write_frame(&file, &with_detections(robot, frame, det))
+                    };
+                    if let Err(e) = copy() {
+                        line = KeypointLine::failed(&fr.name, &format!("--write-dream: {e:#}"));
+                    }
+                }
                 tracker.follow(&line);
-                stats.failed += !line.ok as usize;
+                match &d {
+                    Ok(det) if line.ok => {
+                        stats.mean_ms.iter_mut().zip(det.ms).for_each(|(a, b)| *a += b);
+                        passes += det.passes;
+                    }
+                    _ => stats.failed += 1,
+                }
+                w.write_line(&line)?;
                 progress();
-                continue;
             }
-            let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
-            stop_on_device_loss(&d, run.out)?;
-            let mut line = keypoint_line(robot, &fr.name, &d, run.output.timings);
-            if let (Ok(det), Some(dir)) = (&d, &dream_dir) {
-                // a frame file that cannot be copied fails that frame, not the run
-                let copy = || -> Result<()> {
-                    let frame = read_frame(&fr.path, run.units)?;
-                    let file = dir.join(fr.path.file_name().context("frame file name")?);
-                    write_frame(&file, &with_detections(robot, frame, det))
-                };
-                if let Err(e) = copy() {
-                    line = KeypointLine::failed(&fr.name, &format!("--write-dream: {e:#}"));
-                }
-            }
-            tracker.follow(&line);
-            match &d {
-                Ok(det) if line.ok => {
-                    stats.mean_ms.iter_mut().zip(det.ms).for_each(|(a, b)| *a += b);
-                    passes += det.passes;
-                }
-                _ => stats.failed += 1,
-            }
-            w.write_line(&line)?;
-            progress();
         }
+        w.finish()?;
     }
-    w.finish()?;
     let answered = (stats.frames - stats.failed).max(1) as f64;
     stats.mean_ms.iter_mut().for_each(|v| *v /= answered);
     stats.passes = passes as f64 / answered;

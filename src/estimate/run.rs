@@ -8,6 +8,7 @@ use super::overlay::overlay;
 use super::{Estimate, Estimator, Frame};
 use crate::camera::Intrinsics;
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
+use crate::data::batch_output::{output_files, OutputFile};
 use crate::data::preds::Prediction;
 use crate::data::resume::{open_output, OutputOptions};
 use crate::gpu::stop_on_device_loss;
@@ -58,7 +59,9 @@ fn is_image(p: &Path) -> bool {
     matches!(p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(), Some("png" | "jpg" | "jpeg"))
 }
 
-fn items(run: &EstimateRun) -> Result<Vec<Item>> {
+/// The frames of the input in order, and the names of its sequences (folders relative to
+/// the input; "" for frames in the input folder itself).
+fn items(run: &EstimateRun) -> Result<(Vec<Item>, Vec<String>)> {
     if let Some(k) = run.camera {
         let mut files: Vec<PathBuf> = std::fs::read_dir(run.input)
             .with_context(|| format!("{}: cannot list the images folder", run.input.display()))?
@@ -69,21 +72,23 @@ fn items(run: &EstimateRun) -> Result<Vec<Item>> {
         if files.is_empty() {
             bail!("{}: no .png or .jpg images", run.input.display());
         }
-        return Ok(files
+        let list = files
             .into_iter()
             .map(|p| Item { name: p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), image: Some(p), frame_file: None, intrinsics: k, seq: 0 })
-            .collect());
+            .collect();
+        return Ok((list, vec![String::new()]));
     }
     let ds = scan_dataset(run.input)?;
     if ds.is_empty() {
         bail!("{}: no DREAM frames (NNNNNN.json beside _camera_settings.json); for a folder of images pass --camera", run.input.display());
     }
-    Ok(ds
+    let list = ds
         .sequences
         .iter()
         .enumerate()
         .flat_map(|(i, s)| s.frames.iter().map(move |f| Item { name: f.name.clone(), image: image_path(f), frame_file: Some(f.path.clone()), intrinsics: s.intrinsics, seq: i }))
-        .collect())
+        .collect();
+    Ok((list, ds.sequence_names()))
 }
 
 /// The prediction line of an estimate; `timings` keeps its time per stage.
@@ -121,59 +126,67 @@ fn truth(robot: &RobotModel, it: &Item, units: LengthUnit) -> Option<(DAffine3, 
     Some((f.pose()?, frame_joints(robot, &f, path).ok()?))
 }
 
-/// Estimates every frame of the input; `progress` is called once per frame.
+/// Estimates every frame of the input (of the shard's sequences, `run.output.shard`, into
+/// one file per sequence with `run.output.per_sequence`: [`crate::data::batch_output`]);
+/// `progress` is called once per frame.
 pub fn estimate_dataset(est: &Estimator, run: &EstimateRun, mut progress: impl FnMut()) -> Result<EstimateStats> {
-    let list = items(run)?;
-    let (mut w, done) = open_output(run.out, run.output.resume)?;
-    done.check_frames(list.iter().map(|it| it.name.as_str()))?;
+    let (list, names) = items(run)?;
+    let files = output_files(run.out, &names, &run.output)?;
+    // a frame's id is its position in the whole input, whichever shard or file it lands in
+    let of_file = |f: &OutputFile| list.iter().enumerate().filter(|(_, it)| f.sequences.contains(&it.seq)).collect::<Vec<_>>();
     let t0 = std::time::Instant::now();
-    let mut stats = EstimateStats { frames: list.len(), ..Default::default() };
+    let mut stats = EstimateStats { frames: files.iter().map(|f| of_file(f).len()).sum(), ..Default::default() };
     let mut sums: Vec<(String, f64)> = Vec::new();
-    let mut tracker = est.tracker();
-    let mut seq = usize::MAX;
-    for (i, it) in list.iter().enumerate() {
-        if it.seq != seq {
-            tracker.reset();
-            seq = it.seq;
-        }
-        if let Some(line) = done.get::<Prediction>(&it.name)? {
-            tracker.follow(&line, &it.intrinsics);
-            stats.failed += !line.ok as usize;
-            progress();
-            continue;
-        }
-        let frame = load_frame(it, i as u64 + 1);
-        let r = frame.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")).and_then(|f| match run.mode {
-            EstimateMode::Single => est.estimate(f),
-            EstimateMode::Online => tracker.estimate(f),
-        });
-        stop_on_device_loss(&r, run.out)?;
-        let line = estimate_line(&est.robot, &it.name, &r, run.output.timings);
-        if frame.is_err() {
-            // the tracker follows the frames it estimates; this one it never saw
-            tracker.reset();
-        }
-        match (&r, line.ok) {
-            (Ok(e), true) => {
-                for (n, v) in &e.ms {
-                    match sums.iter_mut().find(|(m, _)| m == n) {
-                        Some(s) => s.1 += v,
-                        None => sums.push((n.clone(), *v)),
+    for file in &files {
+        let mine = of_file(file);
+        let (mut w, done) = open_output(&file.path, run.output.resume)?;
+        done.check_frames(mine.iter().map(|(_, it)| it.name.as_str()))?;
+        let mut tracker = est.tracker();
+        let mut seq = usize::MAX;
+        for (i, it) in mine {
+            if it.seq != seq {
+                tracker.reset();
+                seq = it.seq;
+            }
+            if let Some(line) = done.get::<Prediction>(&it.name)? {
+                tracker.follow(&line, &it.intrinsics);
+                stats.failed += !line.ok as usize;
+                progress();
+                continue;
+            }
+            let frame = load_frame(it, i as u64 + 1);
+            let r = frame.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")).and_then(|f| match run.mode {
+                EstimateMode::Single => est.estimate(f),
+                EstimateMode::Online => tracker.estimate(f),
+            });
+            stop_on_device_loss(&r, &file.path)?;
+            let line = estimate_line(&est.robot, &it.name, &r, run.output.timings);
+            if frame.is_err() {
+                // the tracker follows the frames it estimates; this one it never saw
+                tracker.reset();
+            }
+            match (&r, line.ok) {
+                (Ok(e), true) => {
+                    for (n, v) in &e.ms {
+                        match sums.iter_mut().find(|(m, _)| m == n) {
+                            Some(s) => s.1 += v,
+                            None => sums.push((n.clone(), *v)),
+                        }
+                    }
+                    if let (Some(dir), Ok(f)) = (run.overlay, &frame) {
+                        let gt = truth(&est.robot, it, run.units);
+                        let img = overlay(&f.rgb, &est.robot, &f.intrinsics, e, gt.as_ref().map(|(p, q)| (p, q.as_slice())));
+                        let file = dir.join(format!("{}.png", it.name));
+                        crate::util::write_png(&file, &img)?;
                     }
                 }
-                if let (Some(dir), Ok(f)) = (run.overlay, &frame) {
-                    let gt = truth(&est.robot, it, run.units);
-                    let img = overlay(&f.rgb, &est.robot, &f.intrinsics, e, gt.as_ref().map(|(p, q)| (p, q.as_slice())));
-                    let file = dir.join(format!("{}.png", it.name));
-                    crate::util::write_png(&file, &img)?;
-                }
+                _ => stats.failed += 1,
             }
-            _ => stats.failed += 1,
+            w.write(&line)?;
+            progress();
         }
-        w.write(&line)?;
-        progress();
+        w.finish()?;
     }
-    w.finish()?;
     let answered = (stats.frames - stats.failed).max(1) as f64;
     stats.mean_ms = sums.into_iter().map(|(n, s)| (n, s / answered)).collect();
     stats.wall_s = t0.elapsed().as_secs_f64();

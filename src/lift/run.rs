@@ -3,6 +3,7 @@
 
 use super::{frame_input, frame_joints, FrameInput, Lifted, Lifter, Mode, StageTimes, TrackState};
 use crate::data::dream::{read_frame, scan_dataset, FrameRef, LengthUnit, Sequence};
+use crate::data::batch_output::output_files;
 use crate::data::preds::Prediction;
 use crate::data::resume::{open_output, OutputOptions};
 use crate::gpu::stop_on_device_loss;
@@ -64,69 +65,78 @@ fn read_input(robot: &RobotModel, seq: &Sequence, fr: &FrameRef, run: &DatasetRu
     Ok(input)
 }
 
-/// Lifts every frame of the dataset; lines stream into `OUT.partial` (flushed per line) and
-/// move to `OUT` when the run completes. With `output.resume`, frames a killed run already
-/// wrote are skipped: single-frame batches keep their bounds (a batch with some lines
-/// missing runs whole, only those lines are written), and online mode follows the last
-/// written line, so the result equals an unbroken run. `progress` is called once per frame.
+/// Lifts every frame of the dataset (of the shard's sequences, `output.shard`); lines stream
+/// into `OUT.partial` (flushed per line) and move to `OUT` when the run completes (with
+/// `output.per_sequence`, one such file per sequence: [`crate::data::batch_output`]). With
+/// `output.resume`, frames a killed run already wrote are skipped: single-frame batches keep
+/// their bounds (a batch with some lines missing runs whole, only those lines are written),
+/// and online mode follows the last written line, so the result equals an unbroken run.
+/// `progress` is called once per frame.
 pub fn lift_dataset(lifter: &Lifter, run: &DatasetRun, mut progress: impl FnMut()) -> Result<RunStats> {
     let robot = lifter.robot;
     let ds = scan_dataset(run.dataset)?;
-    let (mut w, done) = open_output(run.out, run.output.resume)?;
-    done.check_frames(ds.frames().map(|(_, f)| f.name.as_str()))?;
+    let files = output_files(run.out, &ds.sequence_names(), &run.output)?;
+    let before = ds.frames_before();
     let t0 = std::time::Instant::now();
-    let mut stats = RunStats { frames: ds.len(), ..Default::default() };
-    let (mut id, mut sums, mut answered, mut nfe) = (0u64, StageTimes::default(), 0usize, 0usize);
-    for seq in &ds.sequences {
-        let chunk = if lifter.opts.mode == Mode::Online { 1 } else { run.batch.max(1) };
-        let mut state: Option<TrackState> = None;
-        for frames in seq.frames.chunks(chunk) {
-            if frames.iter().all(|fr| done.contains(&fr.name)) {
-                for fr in frames {
-                    id += 1;
-                    let line: Prediction = done.get(&fr.name)?.expect("checked above");
+    let mut stats = RunStats { frames: files.iter().flat_map(|f| f.sequences.clone()).map(|s| ds.sequences[s].frames.len()).sum(), ..Default::default() };
+    let (mut sums, mut answered, mut nfe) = (StageTimes::default(), 0usize, 0usize);
+    for file in &files {
+        let (mut w, done) = open_output(&file.path, run.output.resume)?;
+        done.check_frames(file.sequences.clone().flat_map(|s| ds.sequences[s].frames.iter().map(|f| f.name.as_str())))?;
+        for s in file.sequences.clone() {
+            let seq = &ds.sequences[s];
+            // the frame's number in the whole input, whichever shard or file it lands in
+            let mut id = before[s] as u64;
+            let chunk = if lifter.opts.mode == Mode::Online { 1 } else { run.batch.max(1) };
+            let mut state: Option<TrackState> = None;
+            for frames in seq.frames.chunks(chunk) {
+                if frames.iter().all(|fr| done.contains(&fr.name)) {
+                    for fr in frames {
+                        id += 1;
+                        let line: Prediction = done.get(&fr.name)?.expect("checked above");
+                        state = TrackState::from_line(robot, &line);
+                        stats.failed += !line.ok as usize;
+                        progress();
+                    }
+                    continue;
+                }
+                let inputs: Vec<(&FrameRef, Result<FrameInput>)> = frames
+                    .iter()
+                    .map(|fr| {
+                        id += 1;
+                        (fr, read_input(robot, seq, fr, run, id))
+                    })
+                    .collect();
+                let ok: Vec<FrameInput> = inputs.iter().filter_map(|(_, r)| r.as_ref().ok().cloned()).collect();
+                let prev: Vec<Option<TrackState>> = ok.iter().map(|_| state.clone()).collect();
+                let mut lifted = lifter.lift(&ok, &prev).into_iter();
+                for (fr, r) in inputs {
+                    let res = match r {
+                        Ok(_) => lifted.next().expect("one result per input"),
+                        Err(e) => Err(e),
+                    };
+                    stop_on_device_loss(&res, &file.path)?;
+                    let line = prediction_line(robot, &fr.name, &res, run.output.timings);
+                    // online mode follows the written line (not the in-memory answer): a
+                    // resumed run starts from exactly what an unbroken one carried
                     state = TrackState::from_line(robot, &line);
-                    stats.failed += !line.ok as usize;
+                    match (&res, line.ok) {
+                        (Ok(l), true) => {
+                            answered += 1;
+                            nfe += l.nfe;
+                            sums += l.ms;
+                        }
+                        _ => stats.failed += 1,
+                    }
+                    if !done.contains(&fr.name) {
+                        w.write(&line)?;
+                    }
                     progress();
                 }
-                continue;
-            }
-            let inputs: Vec<(&FrameRef, Result<FrameInput>)> = frames
-                .iter()
-                .map(|fr| {
-                    id += 1;
-                    (fr, read_input(robot, seq, fr, run, id))
-                })
-                .collect();
-            let ok: Vec<FrameInput> = inputs.iter().filter_map(|(_, r)| r.as_ref().ok().cloned()).collect();
-            let prev: Vec<Option<TrackState>> = ok.iter().map(|_| state.clone()).collect();
-            let mut lifted = lifter.lift(&ok, &prev).into_iter();
-            for (fr, r) in inputs {
-                let res = match r {
-                    Ok(_) => lifted.next().expect("one result per input"),
-                    Err(e) => Err(e),
-                };
-                stop_on_device_loss(&res, run.out)?;
-                let line = prediction_line(robot, &fr.name, &res, run.output.timings);
-                // online mode follows the written line (not the in-memory answer): a
-                // resumed run starts from exactly what an unbroken one carried
-                state = TrackState::from_line(robot, &line);
-                match (&res, line.ok) {
-                    (Ok(l), true) => {
-                        answered += 1;
-                        nfe += l.nfe;
-                        sums += l.ms;
-                    }
-                    _ => stats.failed += 1,
-                }
-                if !done.contains(&fr.name) {
-                    w.write(&line)?;
-                }
-                progress();
             }
         }
+        w.finish()?;
     }
-    w.finish()?;
     stats.mean_ms = sums.named().into_iter().map(|(n, s)| (n, s / answered.max(1) as f64)).collect();
     stats.wall_s = t0.elapsed().as_secs_f64();
     stats.nfe_per_frame = nfe as f64 / answered.max(1) as f64;

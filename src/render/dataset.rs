@@ -195,15 +195,37 @@ enum Done {
 /// stage on one core, so two devices render nearly twice as fast as one. Every frame draws
 /// from its own seed, so the files do not depend on how many renderers there are. The
 /// calling thread encodes and writes.
-pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbSetSpec, out: &Path, mut progress: impl FnMut()) -> Result<RgbSetReport> {
+pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbSetSpec, out: &Path, progress: impl FnMut()) -> Result<RgbSetReport> {
+    if spec.seq_len == 0 || spec.frames == 0 {
+        bail!("frames and seq-len must be at least 1");
+    }
+    write_rgb_sequences(renderers, robot, spec, out, 0..sequence_count(spec), progress)
+}
+
+/// Sequences in the set `spec` describes.
+pub fn sequence_count(spec: &RgbSetSpec) -> usize {
+    spec.frames.div_ceil(spec.seq_len.max(1))
+}
+
+/// Frames of sequence `s` (the last may be short).
+pub fn sequence_len(spec: &RgbSetSpec, s: usize) -> usize {
+    spec.seq_len.min(spec.frames.saturating_sub(s * spec.seq_len))
+}
+
+/// As [`write_rgb_dataset`], for the sequences in `sequences` only (a shard of the set,
+/// `synth --shard`): each sequence's files are the ones the whole set has, since every
+/// frame draws from its own seed.
+pub fn write_rgb_sequences(renderers: &[Renderer], robot: &RobotModel, spec: &RgbSetSpec, out: &Path, sequences: std::ops::Range<usize>, mut progress: impl FnMut()) -> Result<RgbSetReport> {
     if spec.seq_len == 0 || spec.frames == 0 {
         bail!("frames and seq-len must be at least 1");
     }
     if renderers.is_empty() {
         bail!("write_rgb_dataset: no renderer");
     }
-    let n_seq = spec.frames.div_ceil(spec.seq_len);
-    let mut report = RgbSetReport { sequences: n_seq, ..Default::default() };
+    if sequences.end > sequence_count(spec) {
+        bail!("sequences {sequences:?}: the set has {}", sequence_count(spec));
+    }
+    let mut report = RgbSetReport { sequences: sequences.len(), ..Default::default() };
     let (tx, rx) = std::sync::mpsc::sync_channel::<Done>(2 * renderers.len());
     std::thread::scope(|scope| -> Result<()> {
         let workers: Vec<_> = renderers
@@ -211,8 +233,9 @@ pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbS
             .enumerate()
             .map(|(w, renderer)| {
                 let tx = tx.clone();
+                let sequences = sequences.clone();
                 scope.spawn(move || {
-                    if let Err(e) = render_sequences(renderer, robot, spec, out, (w, renderers.len()), &tx) {
+                    if let Err(e) = render_sequences(renderer, robot, spec, out, sequences, (w, renderers.len()), &tx) {
                         let _ = tx.send(Done::Failed(e));
                     }
                 })
@@ -248,12 +271,11 @@ pub fn write_rgb_dataset(renderers: &[Renderer], robot: &RobotModel, spec: &RgbS
     Ok(report)
 }
 
-/// Worker `w` of `n`: renders sequences w, w + n, ... and sends their frames to the writer;
-/// returns early, with no error, once the writer has stopped.
-fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, (w, n): (usize, usize), tx: &std::sync::mpsc::SyncSender<Done>) -> Result<()> {
-    let n_seq = spec.frames.div_ceil(spec.seq_len);
-    for s in (w..n_seq).step_by(n) {
-        let len = spec.seq_len.min(spec.frames - s * spec.seq_len);
+/// Worker `w` of `n`: renders the w-th, (w + n)-th, ... of `sequences` and sends their
+/// frames to the writer; returns early, with no error, once the writer has stopped.
+fn render_sequences(renderer: &Renderer, robot: &RobotModel, spec: &RgbSetSpec, out: &Path, sequences: std::ops::Range<usize>, (w, n): (usize, usize), tx: &std::sync::mpsc::SyncSender<Done>) -> Result<()> {
+    for s in sequences.skip(w).step_by(n) {
+        let len = sequence_len(spec, s);
         let dir = sequence_dir(out, s);
         crate::util::remove_stale_temps(&dir); // what a killed run was writing
         let files: Vec<[PathBuf; 3]> = (0..len).map(|f| frame_files(&dir, f)).collect();

@@ -46,6 +46,27 @@ impl Dataset {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// Sequence `s`'s folder relative to the root, '/' separators ("" for the root itself):
+    /// the prefix of its frames' names, and the name of its file in a per-sequence output.
+    pub fn sequence_name(&self, s: usize) -> String {
+        let rel = self.sequences[s].dir.strip_prefix(&self.root).unwrap_or(Path::new(""));
+        rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect::<Vec<_>>().join("/")
+    }
+
+    pub fn sequence_names(&self) -> Vec<String> {
+        (0..self.sequences.len()).map(|s| self.sequence_name(s)).collect()
+    }
+
+    /// How many frames come before each sequence (a frame's number in the whole input, from
+    /// which runs seed its sampler noise, is this plus its index plus one).
+    pub fn frames_before(&self) -> Vec<usize> {
+        self.sequences.iter().scan(0, |n, s| {
+            let before = *n;
+            *n += s.frames.len();
+            Some(before)
+        }).collect()
+    }
 }
 
 pub const CAMERA_SETTINGS: &str = "_camera_settings.json";
