@@ -19,6 +19,42 @@ pub enum Bench {
     Train(super::bench_train::BenchTrainArgs),
     /// The renderer: images/s at 640x480 with the full robot (MSAA, one pass, culled).
     Render(super::bench_render::BenchRenderArgs),
+    /// The whole pipeline through the Rust API: ms per `Estimator::estimate` on the decoded
+    /// frames of a DREAM folder (what `python/bench_estimate.py` compares the Python package with).
+    Estimate(BenchEstimateArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchEstimateArgs {
+    /// DREAM folder with images.
+    pub dataset: PathBuf,
+    /// Timed passes over the frames (after one untimed call).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    /// Weights folder (detector.*, lift.*, angles.*); default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Print one JSON object (frames, backend, ms per frame of each round).
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+fn run_estimate_bench(a: BenchEstimateArgs) -> Result<()> {
+    let dir = a.robot.robot.clone().unwrap_or_else(robokeygen::robot::RobotModel::builtin_panda_dir);
+    let est = robokeygen::estimate::Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &dir, a.backend)?;
+    let frames: Vec<_> = robokeygen::estimate::bench::load_frames(&a.dataset)?.into_iter().map(|(_, f)| f).collect();
+    let ms = robokeygen::estimate::bench::time_frames(&est, &frames, a.rounds.max(1));
+    if a.json {
+        outln!("{}", serde_json::json!({"frames": frames.len(), "backend": est.detector.backend_name(), "ms_per_frame": ms}));
+    } else {
+        let each: Vec<String> = ms.iter().map(|v| format!("{v:.1}")).collect();
+        outln!("bench estimate: {} frames on {}: ms per frame, round by round: {}", frames.len(), est.detector.backend_name(), each.join(", "));
+    }
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -83,6 +119,7 @@ pub fn run(b: Bench) -> Result<()> {
         Bench::Detect(a) => run_detect_bench(a),
         Bench::Train(a) => super::bench_train::run(a),
         Bench::Render(a) => super::bench_render::run(a),
+        Bench::Estimate(a) => run_estimate_bench(a),
     }
 }
 

@@ -23,9 +23,11 @@
 //! # Ok::<(), anyhow::Error>(())
 //! ```
 //!
+//! - [`bench`]: time per frame through this API (the Python package's reference).
 //! - [`overlay`]: the estimate drawn over its frame.
 //! - [`run`]: a DREAM folder or a folder of images to prediction lines (and overlays).
 
+pub mod bench;
 pub mod overlay;
 pub mod run;
 
