@@ -188,5 +188,7 @@ pub fn command_line() -> String {
     if let Some(a) = args.first_mut() {
         *a = "robokeygen".into();
     }
-    args.join(" ")
+    // an argument with spaces or quotes is quoted, so that the line can be pasted back
+    let quoted: Vec<String> = args.iter().map(|a| if a.is_empty() || a.contains(|c: char| c.is_whitespace() || c == '"' || c == '\'') { format!("'{}'", a.replace('\'', "'\\''")) } else { a.clone() }).collect();
+    quoted.join(" ")
 }
