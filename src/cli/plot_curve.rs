@@ -21,6 +21,10 @@ pub struct PlotCurveArgs {
     pub label: Vec<String>,
     #[arg(long)]
     pub title: Option<String>,
+    /// Upper end of the y axis (from 0), e.g. to keep a run's first, untrained point from
+    /// flattening the rest; points above it are clipped.
+    #[arg(long)]
+    pub y_max: Option<f64>,
     #[arg(long)]
     pub out: PathBuf,
     /// Also write a Markdown table of each series (first, best and last point, and the
@@ -74,7 +78,7 @@ pub fn run(a: PlotCurveArgs) -> Result<()> {
         series.push(Series { name, points });
     }
     let title = a.title.clone().unwrap_or_else(|| format!("{} against {x_label}", a.y));
-    line_chart_png(&a.out, &Chart { title: &title, x_label, y_label: &a.y, x_log: false, y_range: None }, &series)?;
+    line_chart_png(&a.out, &Chart { title: &title, x_label, y_label: &a.y, x_log: false, y_range: a.y_max.map(|m| (0.0, m)) }, &series)?;
     outln!("plot-curve -> {}", a.out.display());
     if let Some(path) = &a.summary {
         robokeygen::util::write_atomic(path, summary(&a, x_label, &series).as_bytes())?;
