@@ -42,6 +42,10 @@ pub struct BenchTrainArgs {
     /// Detector: DREAM folders of crops (`robokeygen synth --crop 160 ...`).
     #[arg(long)]
     pub data: Vec<PathBuf>,
+    /// Detector: time the network of this detector on pretrained features instead of the
+    /// compact one (e.g. weights/panda-movenet/detector.safetensors), at its input size.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     /// One JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -71,11 +75,20 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
                 bail!("bench train --net detector: give --data DIR, a folder of crops (robokeygen synth --crop 160 --frames 64 --out DIR)");
             }
             let batch = a.batch.unwrap_or(16);
-            let arch = DetectorNetConfig::compact(robot.keypoints.len());
-            let flops = 3.0 * arch.flops() as f64 * batch as f64;
+            let k = robot.keypoints.len();
+            let mut arch = DetectorNetConfig::compact(k);
+            let pretrained = match &a.init {
+                Some(file) => Some(super::detect::convnet_detector(file)?.ok_or_else(|| anyhow::anyhow!("--init {}: a compact detector; expected one on pretrained features", file.display()))?),
+                None => None,
+            };
+            if let Some(net) = &pretrained {
+                arch.input = net.cfg.input.height;
+                arch.heat_stride = super::detect::heat_stride(net, arch.input, k)?;
+            }
+            let flops = 3.0 * pretrained.as_ref().map_or(arch.flops(), |n| n.flops()) as f64 * batch as f64;
             // the loss settings of the shipped detector's last run
             let loss = DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
-            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch), engine: a.engine.engine(), validation: None, pretrained: None };
+            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch), engine: a.engine.engine(), validation: None, pretrained };
             train_detector(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("detector", &engine, batch, &r.profile, flops))
         }
     };

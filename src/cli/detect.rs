@@ -82,18 +82,14 @@ pub enum BackboneInit {
 /// The network to train on pretrained features, if any: `--backbone` with a new head, or
 /// `--init FILE` whose detector.json beside it holds one; sets `arch`'s heatmap stride.
 fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
-    use robokeygen::nn::convnet::{ConvNet, Nhwc};
+    use robokeygen::nn::convnet::ConvNet;
     let k = arch.keypoints;
     let net = match (&a.init, &a.backbone) {
-        (Some(init), _) if init.with_file_name("detector.json").is_file() => {
-            let json = init.with_file_name("detector.json");
-            let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&json)?;
-            match cfg.convnet {
-                Some(c) => ConvNet::from_tensors(c, robokeygen::nn::weights::read_safetensors(init)?, &init.display().to_string())?,
-                None if a.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), json.display()),
-                None => return Ok(None),
-            }
-        }
+        (Some(init), _) if init.with_file_name("detector.json").is_file() => match convnet_detector(init)? {
+            Some(net) => net,
+            None if a.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), init.with_file_name("detector.json").display()),
+            None => return Ok(None),
+        },
         (_, Some(bb)) => {
             let (dir, name) = (bb.parent().unwrap_or(std::path::Path::new(".")), bb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
             let features = ConvNet::load(dir, &name)?;
@@ -108,13 +104,27 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
     if net.cfg.input.height != a.input {
         anyhow::bail!("--input {}: the network starting this run was trained at {}", a.input, net.cfg.input.height);
     }
-    let out = net.forward(Nhwc::zeros(1, a.input, a.input, 3));
-    if out.h == 0 || a.input % out.h != 0 || out.c != k + 1 {
-        anyhow::bail!("--input {}: the network gives {} maps of {}x{}; expected {} maps at an integer stride", a.input, out.c, out.h, out.w, k + 1);
-    }
-    arch.heat_stride = a.input / out.h;
+    arch.heat_stride = heat_stride(&net, a.input, k)?;
     eprintln!("train-detector: pretrained features, {} layers, maps at stride {}", net.cfg.layers.len(), arch.heat_stride);
     Ok(Some(net))
+}
+
+/// The network of a detector on pretrained features, `FILE` with its detector.json beside
+/// it; `None` when that config is a compact detector's.
+pub fn convnet_detector(file: &std::path::Path) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
+    let json = file.with_file_name("detector.json");
+    let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&json)?;
+    cfg.convnet.map(|c| robokeygen::nn::convnet::ConvNet::from_tensors(c, robokeygen::nn::weights::read_safetensors(file)?, &file.display().to_string())).transpose()
+}
+
+/// The stride of `net`'s maps at input side `input`, checked to be K + 1 maps at an
+/// integer stride.
+pub fn heat_stride(net: &robokeygen::nn::convnet::ConvNet, input: usize, k: usize) -> Result<usize> {
+    let out = net.forward(robokeygen::nn::convnet::Nhwc::zeros(1, input, input, 3));
+    if out.h == 0 || input % out.h != 0 || out.c != k + 1 {
+        anyhow::bail!("--input {input}: the network gives {} maps of {}x{}; expected {} maps at an integer stride", out.c, out.h, out.w, k + 1);
+    }
+    Ok(input / out.h)
 }
 
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {

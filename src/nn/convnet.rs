@@ -2,7 +2,9 @@
 //! (MoveNet's MobileNetV2 + FPN from TF.js, converted by [`super::tfjs`]): convolutions,
 //! depthwise convolutions, adds and 2x bilinear up-sampling, each with its activation
 //! fused. This file is the plain CPU reference (direct loops, gemm for the 1x1 and im2col
-//! products); fast passes and WGSL kernels are checked against it.
+//! products); fast passes and WGSL kernels are checked against it. The loops run one
+//! image per task on rayon's pool: each output is the same sum in the same order as on
+//! one thread, so the results do not depend on the thread count.
 //!
 //! Values are numbered: value 0 is the normalised input, layer i writes value i + 1.
 //!
@@ -11,6 +13,7 @@
 //! - depthwise `w`: (KH, KW, C); `b`: (C) when present.
 
 use anyhow::{bail, Context, Result};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
@@ -120,6 +123,18 @@ impl Nhwc {
     pub fn pixels(&self) -> usize {
         self.n * self.h * self.w
     }
+    /// Elements of one image.
+    pub fn image_len(&self) -> usize {
+        self.h * self.w * self.c
+    }
+}
+
+/// Elements per task of the element-wise passes on rayon's pool.
+pub const CHUNK: usize = 1 << 14;
+
+/// `a += b`, element-wise, on rayon's pool.
+pub fn add_assign(a: &mut [f32], b: &[f32]) {
+    a.par_chunks_mut(CHUNK).zip(b.par_chunks(CHUNK)).for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
 }
 
 /// The graph with its weights as f32.
@@ -333,7 +348,7 @@ impl ConvNet {
                 }
                 Layer::Add { a, b } => {
                     let mut y = vals[*a].clone();
-                    y.data.iter_mut().zip(&vals[*b].data).for_each(|(y, b)| *y += b);
+                    add_assign(&mut y.data, &vals[*b].data);
                     y
                 }
                 Layer::Upsample2 { input } => upsample2(&vals[*input]),
@@ -367,41 +382,58 @@ pub fn conv(x: &Nhwc, w: &[f32], b: &[f32], k: usize, stride: usize, pad: Pad, a
     let mut y = Nhwc::zeros(x.n, oh, ow, cout);
     let p = y.pixels();
     matmul(&mut y.data, cout, p, cout, kk, Mat::n(cols, kk), Mat::t(w, kk), false);
-    for px in y.data.chunks_exact_mut(cout) {
-        px.iter_mut().zip(b).for_each(|(v, b)| *v = act.apply(*v + b));
-    }
+    y.data.par_chunks_mut(cout * (CHUNK / cout).max(1)).for_each(|rows| {
+        for px in rows.chunks_exact_mut(cout) {
+            px.iter_mut().zip(b).for_each(|(v, b)| *v = act.apply(*v + b));
+        }
+    });
     y
 }
 
 /// The (KH, KW, I) taps of every output pixel of a convolution of `x`, row-major, zeros
 /// where a tap falls outside the image.
 pub fn im2col(x: &Nhwc, k: usize, stride: usize, pad: Pad) -> Vec<f32> {
-    let kk = k * k * x.c;
-    let mut cols = vec![0f32; x.n * out_size(x.h, k, stride, pad).0 * out_size(x.w, k, stride, pad).0 * kk];
-    for_each_tap(x, k, stride, pad, |row, tap, src| cols[row * kk + tap * x.c..][..x.c].copy_from_slice(&x.data[src..src + x.c]));
+    let (kk, c) = (k * k * x.c, x.c);
+    let opix = out_size(x.h, k, stride, pad).0 * out_size(x.w, k, stride, pad).0;
+    let mut cols = vec![0f32; x.n * opix * kk];
+    cols.par_chunks_mut(opix * kk).zip(x.data.par_chunks(x.image_len())).for_each(|(cols, xi)| {
+        for_each_tap_of_image(x, k, stride, pad, |row, tap, src| cols[row * kk + tap * c..][..c].copy_from_slice(&xi[src..src + c]))
+    });
     cols
+}
+
+/// Output pixels of one image of a k x k convolution of `x`.
+pub fn out_pixels(x: &Nhwc, k: usize, stride: usize, pad: Pad) -> usize {
+    out_size(x.h, k, stride, pad).0 * out_size(x.w, k, stride, pad).0
 }
 
 /// Calls `f(output pixel, tap index ky * k + kx, offset of the tap's pixel in x.data)`
 /// for every tap of a k x k convolution that falls inside the image.
 pub fn for_each_tap(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnMut(usize, usize, usize)) {
+    let opix = out_pixels(x, k, stride, pad);
+    for n in 0..x.n {
+        for_each_tap_of_image(x, k, stride, pad, |row, tap, src| f(n * opix + row, tap, n * x.image_len() + src));
+    }
+}
+
+/// [`for_each_tap`] within one image of `x`'s size: the output pixel and the tap's
+/// offset count from that image's start.
+pub fn for_each_tap_of_image(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnMut(usize, usize, usize)) {
     let (oh, pt) = out_size(x.h, k, stride, pad);
     let (ow, pl) = out_size(x.w, k, stride, pad);
-    for n in 0..x.n {
-        for oy in 0..oh {
-            for ky in 0..k {
-                let iy = (oy * stride + ky) as isize - pt as isize;
-                if iy < 0 || iy >= x.h as isize {
-                    continue;
-                }
-                for ox in 0..ow {
-                    for kx in 0..k {
-                        let ix = (ox * stride + kx) as isize - pl as isize;
-                        if ix < 0 || ix >= x.w as isize {
-                            continue;
-                        }
-                        f((n * oh + oy) * ow + ox, ky * k + kx, ((n * x.h + iy as usize) * x.w + ix as usize) * x.c);
+    for oy in 0..oh {
+        for ky in 0..k {
+            let iy = (oy * stride + ky) as isize - pt as isize;
+            if iy < 0 || iy >= x.h as isize {
+                continue;
+            }
+            for ox in 0..ow {
+                for kx in 0..k {
+                    let ix = (ox * stride + kx) as isize - pl as isize;
+                    if ix < 0 || ix >= x.w as isize {
+                        continue;
                     }
+                    f(oy * ow + ox, ky * k + kx, (iy as usize * x.w + ix as usize) * x.c);
                 }
             }
         }
@@ -412,17 +444,20 @@ pub fn for_each_tap(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnM
 pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) -> Nhwc {
     let c = x.c;
     let mut y = Nhwc::zeros(x.n, out_size(x.h, k, stride, pad).0, out_size(x.w, k, stride, pad).0, c);
-    for_each_tap(x, k, stride, pad, |row, tap, src| {
-        let (out, xs, wt) = (&mut y.data[row * c..][..c], &x.data[src..src + c], &w[tap * c..][..c]);
-        for ch in 0..c {
-            out[ch] += xs[ch] * wt[ch];
+    let olen = y.image_len();
+    y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| {
+        for_each_tap_of_image(x, k, stride, pad, |row, tap, src| {
+            let (out, xs, wt) = (&mut yi[row * c..][..c], &xi[src..src + c], &w[tap * c..][..c]);
+            for ch in 0..c {
+                out[ch] += xs[ch] * wt[ch];
+            }
+        });
+        for px in yi.chunks_exact_mut(c) {
+            for (ch, v) in px.iter_mut().enumerate() {
+                *v = act.apply(*v + b.map_or(0.0, |b| b[ch]));
+            }
         }
     });
-    for px in y.data.chunks_exact_mut(c) {
-        for (ch, v) in px.iter_mut().enumerate() {
-            *v = act.apply(*v + b.map_or(0.0, |b| b[ch]));
-        }
-    }
     y
 }
 
@@ -440,14 +475,15 @@ pub fn upsample_taps(o: usize, len: usize) -> (usize, usize, f32) {
 pub fn upsample2(x: &Nhwc) -> Nhwc {
     let (oh, ow, c) = (2 * x.h, 2 * x.w, x.c);
     let mut y = Nhwc::zeros(x.n, oh, ow, c);
-    for n in 0..x.n {
+    let olen = y.image_len();
+    y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| {
         for oy in 0..oh {
             let (y0, y1, fy) = upsample_taps(oy, x.h);
             for ox in 0..ow {
                 let (x0, x1, fx) = upsample_taps(ox, x.w);
-                let at = |yy: usize, xx: usize| &x.data[((n * x.h + yy) * x.w + xx) * c..][..c];
+                let at = |yy: usize, xx: usize| &xi[(yy * x.w + xx) * c..][..c];
                 let (a, b, cc, d) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
-                let out = &mut y.data[((n * oh + oy) * ow + ox) * c..][..c];
+                let out = &mut yi[(oy * ow + ox) * c..][..c];
                 for ch in 0..c {
                     let top = a[ch] + (b[ch] - a[ch]) * fx;
                     let bottom = cc[ch] + (d[ch] - cc[ch]) * fx;
@@ -455,7 +491,7 @@ pub fn upsample2(x: &Nhwc) -> Nhwc {
                 }
             }
         }
-    }
+    });
     y
 }
 

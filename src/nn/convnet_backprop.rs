@@ -4,12 +4,32 @@
 //! convolutions and 2x bilinear up-sampling by direct loops, activations from their
 //! outputs. Checked against central differences in the tests.
 
-use super::convnet::{conv, depthwise, for_each_tap, im2col, upsample2, upsample_taps, Act, ConvNetConfig, Layer, Nhwc};
-use super::matmul::{matmul, Mat};
+use super::convnet::{add_assign, conv, depthwise, for_each_tap_of_image, im2col, out_pixels, upsample2, upsample_taps, Act, ConvNetConfig, Layer, Nhwc, CHUNK};
+use super::matmul::{matmul_long_inner, matmul_tall, Mat};
+use rayon::prelude::*;
 use crate::train::flat::ParamLayout;
 use anyhow::{Context, Result};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::ops::Range;
+use std::time::{Duration, Instant};
+
+/// Time per layer kind and direction (`forward conv 3x3/2`, `backward depthwise 3x3/1`,
+/// ...), summed over the calls that were given it: where a step of this network goes.
+pub type LayerTimes = BTreeMap<String, Duration>;
+
+/// The kind a layer's time is booked under.
+fn kind(l: &Layer) -> String {
+    match l {
+        Layer::Conv { k, stride, .. } => format!("conv {k}x{k}/{stride}"),
+        Layer::Depthwise { k, stride, .. } => format!("depthwise {k}x{k}/{stride}"),
+        Layer::Add { .. } => "add".into(),
+        Layer::Upsample2 { .. } => "upsample x2".into(),
+    }
+}
+
+fn book(times: &mut LayerTimes, dir: &str, l: &Layer, since: Instant) {
+    *times.entry(format!("{dir} {}", kind(l))).or_default() += since.elapsed();
+}
 
 /// Where one layer's weights and bias lie in the flat buffer.
 #[derive(Debug, Clone)]
@@ -73,20 +93,27 @@ impl ConvNetBackprop {
 
     /// Every value for input `x` (value 0 is `x`), weights read from `params`.
     pub fn forward(&self, params: &[f32], x: Nhwc) -> Vec<Nhwc> {
+        self.forward_timed(params, x, &mut LayerTimes::new())
+    }
+
+    /// [`Self::forward`], each layer's time added to `times`.
+    pub fn forward_timed(&self, params: &[f32], x: Nhwc, times: &mut LayerTimes) -> Vec<Nhwc> {
         let mut vals = vec![x];
         for (l, s) in self.cfg.layers.iter().zip(&self.slots) {
+            let t = Instant::now();
             let y = match (l, s) {
                 (Layer::Conv { input, k, stride, pad, act, cout, .. }, Some(s)) => conv(&vals[*input], &params[s.w.clone()], &params[s.b.clone().unwrap_or(0..0)], *k, *stride, *pad, *act, *cout),
                 (Layer::Depthwise { input, k, stride, pad, act, .. }, Some(s)) => depthwise(&vals[*input], &params[s.w.clone()], s.b.clone().map(|b| &params[b]), *k, *stride, *pad, *act),
                 (Layer::Add { a, b }, _) => {
                     let mut y = vals[*a].clone();
-                    y.data.iter_mut().zip(&vals[*b].data).for_each(|(y, b)| *y += b);
+                    add_assign(&mut y.data, &vals[*b].data);
                     y
                 }
                 (Layer::Upsample2 { input }, _) => upsample2(&vals[*input]),
                 _ => unreachable!("a conv layer always has slots"),
             };
             vals.push(y);
+            book(times, "forward", l, t);
         }
         vals
     }
@@ -94,22 +121,28 @@ impl ConvNetBackprop {
     /// The parameter gradient (written to `grad`, which is zeroed first) of a loss whose
     /// gradient at the last value is `dout`, given the values of [`Self::forward`].
     pub fn backward(&self, params: &[f32], vals: &[Nhwc], dout: Nhwc, grad: &mut [f32]) {
+        self.backward_timed(params, vals, dout, grad, &mut LayerTimes::new())
+    }
+
+    /// [`Self::backward`], each layer's time added to `times`.
+    pub fn backward_timed(&self, params: &[f32], vals: &[Nhwc], dout: Nhwc, grad: &mut [f32], times: &mut LayerTimes) {
         grad.fill(0.0);
         let mut dvals: Vec<Option<Nhwc>> = vec![None; vals.len()];
         *dvals.last_mut().expect("a network has layers") = Some(dout);
         for (i, (l, s)) in self.cfg.layers.iter().zip(&self.slots).enumerate().rev() {
             let Some(g) = dvals[i + 1].take() else { continue };
+            let t = Instant::now();
             let y = &vals[i + 1];
             match (l, s) {
                 (Layer::Conv { input, k, stride, pad, act, cout, .. }, Some(s)) => {
                     let mut dz = g;
-                    dz.data.iter_mut().zip(&y.data).for_each(|(d, y)| *d *= act_grad(*act, *y));
+                    times_act_grad(&mut dz.data, &y.data, *act);
                     let dx = conv_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *cout, *input != 0);
                     accumulate(&mut dvals[*input], dx);
                 }
                 (Layer::Depthwise { input, k, stride, pad, act, .. }, Some(s)) => {
                     let mut dz = g;
-                    dz.data.iter_mut().zip(&y.data).for_each(|(d, y)| *d *= act_grad(*act, *y));
+                    times_act_grad(&mut dz.data, &y.data, *act);
                     let dx = depthwise_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *input != 0);
                     accumulate(&mut dvals[*input], dx);
                 }
@@ -123,6 +156,7 @@ impl ConvNetBackprop {
                 }
                 _ => unreachable!("a conv layer always has slots"),
             }
+            book(times, "backward", l, t);
         }
     }
 }
@@ -137,21 +171,39 @@ fn layer_name(l: &Layer) -> Option<&str> {
 fn accumulate(slot: &mut Option<Nhwc>, d: Option<Nhwc>) {
     let Some(d) = d else { return };
     match slot {
-        Some(s) => s.data.iter_mut().zip(&d.data).for_each(|(s, d)| *s += d),
+        Some(s) => add_assign(&mut s.data, &d.data),
         None => *slot = Some(d),
+    }
+}
+
+/// `d *= act'(y)`, the activation's derivative read from its output.
+fn times_act_grad(d: &mut [f32], y: &[f32], act: Act) {
+    d.par_chunks_mut(CHUNK).zip(y.par_chunks(CHUNK)).for_each(|(d, y)| d.iter_mut().zip(y).for_each(|(d, y)| *d *= act_grad(act, *y)));
+}
+
+/// `grad += the sum over pixels of dz`, each pixel a row of `c`.
+fn bias_grad(db: &mut [f32], dz: &[f32], c: usize) {
+    let rows = c * (CHUNK / c).max(1);
+    let parts: Vec<Vec<f32>> = dz
+        .par_chunks(rows)
+        .map(|block| {
+            let mut part = vec![0f32; c];
+            block.chunks_exact(c).for_each(|px| part.iter_mut().zip(px).for_each(|(d, g)| *d += g));
+            part
+        })
+        .collect();
+    for part in parts {
+        db.iter_mut().zip(&part).for_each(|(d, p)| *d += p);
     }
 }
 
 /// Weight and bias gradients into `grad`; returns dx when `want_dx`.
 #[allow(clippy::too_many_arguments)]
 fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, cout: usize, want_dx: bool) -> Option<Nhwc> {
-    let kk = k * k * x.c;
+    let (kk, c) = (k * k * x.c, x.c);
     let p = dz.pixels();
     if let Some(b) = &s.b {
-        let db = &mut grad[b.clone()];
-        for px in dz.data.chunks_exact(cout) {
-            db.iter_mut().zip(px).for_each(|(d, g)| *d += g);
-        }
+        bias_grad(&mut grad[b.clone()], &dz.data, cout);
     }
     let direct = k == 1 && stride == 1;
     let owned;
@@ -162,72 +214,85 @@ fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k:
         &owned
     };
     // dW (O x KK) += dz^T (O x P) . cols (P x KK)
-    matmul(&mut grad[s.w.clone()], kk, cout, kk, p, Mat::t(&dz.data, cout), Mat::n(cols, kk), true);
+    matmul_long_inner(&mut grad[s.w.clone()], kk, cout, kk, p, &dz.data, cout, cols, kk, true);
     if !want_dx {
         return None;
     }
     // dcols (P x KK) = dz (P x O) . W (O x KK), then scattered back onto the taps' pixels
     let mut dcols = vec![0f32; p * kk];
-    matmul(&mut dcols, kk, p, kk, cout, Mat::n(&dz.data, cout), Mat::n(w, kk), false);
+    matmul_tall(&mut dcols, kk, p, kk, cout, Mat::n(&dz.data, cout), Mat::n(w, kk), false);
     if direct {
-        return Some(Nhwc { n: x.n, h: x.h, w: x.w, c: x.c, data: dcols });
+        return Some(Nhwc { n: x.n, h: x.h, w: x.w, c, data: dcols });
     }
-    let mut dx = Nhwc::zeros(x.n, x.h, x.w, x.c);
-    for_each_tap(x, k, stride, pad, |row, tap, src| {
-        let d = &dcols[row * kk + tap * x.c..][..x.c];
-        dx.data[src..src + x.c].iter_mut().zip(d).for_each(|(a, b)| *a += b);
+    let mut dx = Nhwc::zeros(x.n, x.h, x.w, c);
+    let opix = out_pixels(x, k, stride, pad);
+    dx.data.par_chunks_mut(x.image_len()).zip(dcols.par_chunks(opix * kk)).for_each(|(dxi, dci)| {
+        for_each_tap_of_image(x, k, stride, pad, |row, tap, src| {
+            let d = &dci[row * kk + tap * c..][..c];
+            dxi[src..src + c].iter_mut().zip(d).for_each(|(a, b)| *a += b);
+        })
     });
     Some(dx)
 }
 
+/// Weight (and bias) gradients into `grad`, one image per task, the images' weight
+/// gradients added in image order; returns dx when `want_dx`.
 #[allow(clippy::too_many_arguments)]
 fn depthwise_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, want_dx: bool) -> Option<Nhwc> {
     let c = x.c;
     if let Some(b) = &s.b {
-        let db = &mut grad[b.clone()];
-        for px in dz.data.chunks_exact(c) {
-            db.iter_mut().zip(px).for_each(|(d, g)| *d += g);
-        }
+        bias_grad(&mut grad[b.clone()], &dz.data, c);
     }
-    let mut dx = want_dx.then(|| Nhwc::zeros(x.n, x.h, x.w, c));
-    let dw_range = s.w.clone();
-    let mut dw = vec![0f32; dw_range.len()];
-    for_each_tap(x, k, stride, pad, |row, tap, src| {
-        let g = &dz.data[row * c..][..c];
-        let xs = &x.data[src..src + c];
-        let dwt = &mut dw[tap * c..][..c];
-        for ch in 0..c {
-            dwt[ch] += xs[ch] * g[ch];
-        }
-        if let Some(dx) = dx.as_mut() {
-            let wt = &w[tap * c..][..c];
-            let d = &mut dx.data[src..src + c];
-            for ch in 0..c {
-                d[ch] += wt[ch] * g[ch];
-            }
-        }
-    });
-    grad[dw_range].iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
-    dx
+    let mut dx = Nhwc::zeros(x.n, x.h, x.w, c);
+    let olen = out_pixels(x, k, stride, pad) * c;
+    let dw_len = s.w.len();
+    let parts: Vec<Vec<f32>> = dx
+        .data
+        .par_chunks_mut(x.image_len())
+        .zip(x.data.par_chunks(x.image_len()))
+        .zip(dz.data.par_chunks(olen))
+        .map(|((dxi, xi), gi)| {
+            let mut dw = vec![0f32; dw_len];
+            for_each_tap_of_image(x, k, stride, pad, |row, tap, src| {
+                let g = &gi[row * c..][..c];
+                let xs = &xi[src..src + c];
+                let dwt = &mut dw[tap * c..][..c];
+                for ch in 0..c {
+                    dwt[ch] += xs[ch] * g[ch];
+                }
+                let wt = &w[tap * c..][..c];
+                let d = &mut dxi[src..src + c];
+                for ch in 0..c {
+                    d[ch] += wt[ch] * g[ch];
+                }
+            });
+            dw
+        })
+        .collect();
+    let gw = &mut grad[s.w.clone()];
+    for dw in parts {
+        gw.iter_mut().zip(&dw).for_each(|(a, b)| *a += b);
+    }
+    want_dx.then_some(dx)
 }
 
 /// The adjoint of [`upsample2`] from an input of `h` x `w`.
 fn upsample2_backward(g: &Nhwc, h: usize, w: usize) -> Nhwc {
     let c = g.c;
     let mut dx = Nhwc::zeros(g.n, h, w, c);
-    for n in 0..g.n {
+    dx.data.par_chunks_mut(h * w * c).zip(g.data.par_chunks(g.image_len())).for_each(|(dxi, gim)| {
         for oy in 0..g.h {
             let (y0, y1, fy) = upsample_taps(oy, h);
             for ox in 0..g.w {
                 let (x0, x1, fx) = upsample_taps(ox, w);
-                let gi = &g.data[((n * g.h + oy) * g.w + ox) * c..][..c];
+                let gi = &gim[(oy * g.w + ox) * c..][..c];
                 for (yy, xx, wt) in [(y0, x0, (1.0 - fy) * (1.0 - fx)), (y0, x1, (1.0 - fy) * fx), (y1, x0, fy * (1.0 - fx)), (y1, x1, fy * fx)] {
-                    let d = &mut dx.data[((n * h + yy) * w + xx) * c..][..c];
+                    let d = &mut dxi[(yy * w + xx) * c..][..c];
                     d.iter_mut().zip(gi).for_each(|(d, g)| *d += g * wt);
                 }
             }
         }
-    }
+    });
     dx
 }
 

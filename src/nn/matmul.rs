@@ -43,6 +43,14 @@ impl<'a> Mat<'a> {
 /// passes, whose buffers are sized from the network's config, so that is a bug, not input.
 #[allow(clippy::too_many_arguments)]
 pub fn matmul(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: Mat, b: Mat, accumulate: bool) {
+    // below about 32^3 multiply-adds the threads cost more than they save
+    matmul_with(c, ldc, m, n, k, a, b, accumulate, m * n * k >= 1 << 15)
+}
+
+/// [`matmul`] on gemm's threads (`threaded`) or on the calling thread alone, for callers
+/// that split a product across threads themselves.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_with(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: Mat, b: Mat, accumulate: bool, threaded: bool) {
     if m == 0 || n == 0 {
         return;
     }
@@ -59,8 +67,7 @@ pub fn matmul(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: Mat, b
     assert!(c.len() >= (m - 1) * ldc + n, "matmul: dst {} elements, needs {}", c.len(), (m - 1) * ldc + n);
     let (ars, acs) = a.strides();
     let (brs, bcs) = b.strides();
-    // below about 32^3 multiply-adds the threads cost more than they save
-    let par = if m * n * k >= 1 << 15 { gemm::Parallelism::Rayon(crate::cpu::threads()) } else { gemm::Parallelism::None };
+    let par = if threaded { gemm::Parallelism::Rayon(crate::cpu::threads()) } else { gemm::Parallelism::None };
     // SAFETY: the asserts above keep every index the strides reach inside the slices; c
     // does not alias a or b (it is borrowed mutably).
     unsafe {
@@ -71,6 +78,59 @@ pub fn matmul(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: Mat, b
             b.data.as_ptr(), bcs, brs,
             1.0, 1.0, false, false, false, par,
         );
+    }
+}
+
+/// Rows per thread below which splitting a product by hand is not worth it.
+const SPLIT_ROWS: usize = 2048;
+
+/// [`matmul`] for tall, thin products (many pixels, few channels: a 1x1 convolution):
+/// the rows of `a` (stored as it is, not transposed) and of `c` split into one block per
+/// thread, each block on the calling thread's gemm. gemm's own threads split such a
+/// product too little to use both cores (measured on MoveNet's 1x1 layers).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_tall(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: Mat, b: Mat, accumulate: bool) {
+    let threads = crate::cpu::threads();
+    if a.t || threads < 2 || m < SPLIT_ROWS * threads {
+        return matmul(c, ldc, m, n, k, a, b, accumulate);
+    }
+    use rayon::prelude::*;
+    let rows = m.div_ceil(threads);
+    c.par_chunks_mut(rows * ldc).enumerate().for_each(|(i, cb)| {
+        let r = rows.min(m - i * rows);
+        let ab = Mat { data: &a.data[i * rows * a.ld..], ..a };
+        matmul_with(cb, ldc, r, n, k, ab, b, accumulate, false)
+    });
+}
+
+/// `c [+]= a^T . b` for `a` stored (k x m) and `b` stored (k x n) with a long shared
+/// dimension k (a weight gradient summed over every pixel): one partial product per
+/// thread over a block of k, added in block order, so the sum does not depend on timing.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_long_inner(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize, a: &[f32], lda: usize, b: &[f32], ldb: usize, accumulate: bool) {
+    let threads = crate::cpu::threads();
+    if threads < 2 || k < SPLIT_ROWS * threads {
+        return matmul(c, ldc, m, n, k, Mat::t(a, lda), Mat::n(b, ldb), accumulate);
+    }
+    use rayon::prelude::*;
+    let rows = k.div_ceil(threads);
+    let parts: Vec<Vec<f32>> = (0..threads)
+        .into_par_iter()
+        .map(|i| {
+            let r = rows.min(k - i * rows);
+            let mut part = vec![0f32; m * n];
+            matmul_with(&mut part, n, m, n, r, Mat::t(&a[i * rows * lda..], lda), Mat::n(&b[i * rows * ldb..], ldb), false, false);
+            part
+        })
+        .collect();
+    for r in 0..m {
+        let row = &mut c[r * ldc..r * ldc + n];
+        if !accumulate {
+            row.fill(0.0);
+        }
+        for part in &parts {
+            row.iter_mut().zip(&part[r * n..(r + 1) * n]).for_each(|(c, p)| *c += p);
+        }
     }
 }
 
@@ -132,5 +192,24 @@ mod tests {
             assert_eq!(&wide[i * (n + 4) + 2..i * (n + 4) + 2 + n], &want[i * n..(i + 1) * n]);
             assert_eq!(wide[i * (n + 4)], 0.0);
         }
+    }
+
+    /// The split products equal the plain one exactly (small integers: every partial sum
+    /// is exact in f32, whatever the order).
+    #[test]
+    fn split_products_equal_the_plain_one() {
+        let (m, n, k) = (SPLIT_ROWS * crate::cpu::threads().max(2) + 37, 19, 23);
+        let a: Vec<f32> = (0..m * k).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
+        let want = naive(m, n, k, &|i, p| a[i * k + p], &|p, j| b[p * n + j]);
+        let mut c = vec![1f32; m * n];
+        matmul_tall(&mut c, n, m, n, k, Mat::n(&a, k), Mat::n(&b, n), false);
+        assert_eq!(c, want, "matmul_tall");
+        // a^T . d with the long dimension m shared: (k x n) from a (m x k) and d (m x n)
+        let d: Vec<f32> = (0..m * n).map(|i| ((i * 3) % 7) as f32 - 3.0).collect();
+        let want = naive(k, n, m, &|i, p| a[p * k + i], &|p, j| d[p * n + j]);
+        let mut g = vec![1f32; k * n];
+        matmul_long_inner(&mut g, n, k, n, m, &a, k, &d, n, true);
+        assert_eq!(g, want.iter().map(|w| w + 1.0).collect::<Vec<_>>(), "matmul_long_inner, accumulating");
     }
 }

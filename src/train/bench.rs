@@ -17,8 +17,11 @@ pub struct TrainBench {
     pub samples_per_s: f64,
     /// FLOPs of forward + backward (3x forward) per second.
     pub gflops: f64,
-    /// Seconds per step of each phase.
+    /// Milliseconds per step of each phase.
     pub phases_ms: Vec<(String, f64)>,
+    /// Milliseconds per step of each layer kind and direction, largest first, where the
+    /// trainer books them (the detector on pretrained features).
+    pub layers_ms: Vec<(String, f64)>,
     pub threads: usize,
     /// This machine's `gemm` on a (1024 x 512) . (512 x 512) product, measured in the same
     /// run: the rate the trainer's GFLOP/s is read against.
@@ -39,6 +42,11 @@ impl TrainBench {
             samples_per_s: batch as f64 / step_s,
             gflops: flops_per_step / step_s / 1e9,
             phases_ms: prof.phases().iter().map(|(k, v)| (k.to_string(), v / n * 1e3)).collect(),
+            layers_ms: {
+                let mut l: Vec<(String, f64)> = prof.layers.iter().map(|(k, v)| (k.clone(), v.as_secs_f64() / n * 1e3)).collect();
+                l.sort_by(|a, b| b.1.total_cmp(&a.1));
+                l
+            },
             threads: crate::cpu::threads(),
             gemm_gflops: crate::nn::matmul::reference_gflops(1024, 512, 512, 10),
         }
@@ -47,9 +55,14 @@ impl TrainBench {
     /// Two lines for a terminal: the rates, then the phases.
     pub fn text(&self) -> String {
         let phases: Vec<String> = self.phases_ms.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
-        format!(
+        let mut text = format!(
             "bench train {} ({} engine, {} threads): batch {}, {} steps: {:.1} ms/step, {:.1} samples/s, {:.1} GFLOP/s ({:.0} % of gemm's {:.1})\n  ms per step: {}",
             self.net, self.engine, self.threads, self.batch, self.steps, self.step_ms, self.samples_per_s, self.gflops, 100.0 * self.gflops / self.gemm_gflops, self.gemm_gflops, phases.join(", ")
-        )
+        );
+        if !self.layers_ms.is_empty() {
+            let layers: Vec<String> = self.layers_ms.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
+            text += &format!("\n  ms per step by layer kind: {}", layers.join(", "));
+        }
+        text
     }
 }

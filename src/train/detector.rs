@@ -179,14 +179,14 @@ fn train_pretrained(robot: &RobotModel, t: &DetectorTraining, start: &ConvNet, d
             Ok((start.from_unit_nchw(&db.x, b, s, 4), BatchTensors::new(db, &t.arch, b, &Device::Cpu)?))
         })?;
         let (vals, loss, dout) = timed(&mut prof.forward, || -> Result<_> {
-            let mut vals = pass.forward(params, x);
+            let mut vals = pass.forward_timed(params, x, &mut prof.layers);
             let out = vals.pop().context("the network has no layers")?;
             let (loss, dout) = loss_and_output_grad(&out.data, &bt, (b, h, k), &t.loss)?;
             vals.push(out);
             Ok((vals, loss, Nhwc { data: dout, ..Nhwc::zeros(b, h, h, 0) }))
         })?;
         let dout = Nhwc { c: k + 1, ..dout };
-        timed(&mut prof.backward, || pass.backward(params, &vals, dout, grad));
+        timed(&mut prof.backward, || pass.backward_timed(params, &vals, dout, grad, &mut prof.layers));
         Ok(loss)
     })
 }

@@ -27,34 +27,48 @@ pub struct CropSample {
     pub prev: Option<usize>,
 }
 
-/// Every frame of the DREAM folders under `root`, with its image and mask.
+/// Every frame of the DREAM folders under `root`, with its image and mask. Sequences are
+/// read on rayon's pool (decoding 50,000 crops takes minutes on one core), in folder order.
 pub fn load_crops(robot: &RobotModel, root: &Path) -> Result<Vec<CropSample>> {
+    use rayon::prelude::*;
     let ds = scan_dataset(root)?;
     let all = vec![true; robot.keypoints.len()];
-    let mut out = Vec::with_capacity(ds.len());
-    for seq in &ds.sequences {
-        let k = seq.intrinsics;
-        if k.width != k.height {
-            bail!("{}: {}x{} images; expected square crops (robokeygen synth --crop SIZE)", seq.dir.display(), k.width, k.height);
-        }
-        for (i, f) in seq.frames.iter().enumerate() {
-            let frame = read_frame(&f.path, LengthUnit::M)?;
-            let input = frame_input(robot, &k, &frame, &all, 0).with_context(|| f.path.display().to_string())?;
-            let img_path = image_path(f).with_context(|| format!("{}: no image beside the frame", f.path.display()))?;
-            let rgb = crate::util::read_rgb(&img_path)?;
-            let mask_path = f.path.with_extension("mask.png");
-            let mask = image::open(&mask_path).with_context(|| format!("{}: cannot read the mask", mask_path.display()))?.to_luma16();
-            if rgb.dimensions() != (k.width, k.height) || mask.dimensions() != (k.width, k.height) {
-                bail!("{}: image or mask size differs from the camera's {}x{}", f.path.display(), k.width, k.height);
+    let per_seq: Vec<Vec<CropSample>> = ds
+        .sequences
+        .par_iter()
+        .map(|seq| -> Result<Vec<CropSample>> {
+            let k = seq.intrinsics;
+            if k.width != k.height {
+                bail!("{}: {}x{} images; expected square crops (robokeygen synth --crop SIZE)", seq.dir.display(), k.width, k.height);
             }
-            out.push(CropSample {
-                size: k.width,
-                rgb: rgb.into_raw(),
-                mask: mask.into_raw().into_iter().map(|m| (m > 0) as u16).collect(),
-                uv: input.uv.iter().map(|p| p.unwrap_or(DVec2::NAN)).collect(),
-                prev: (i > 0).then(|| out.len() - 1),
-            });
-        }
+            let mut out = Vec::with_capacity(seq.frames.len());
+            for (i, f) in seq.frames.iter().enumerate() {
+                let frame = read_frame(&f.path, LengthUnit::M)?;
+                let input = frame_input(robot, &k, &frame, &all, 0).with_context(|| f.path.display().to_string())?;
+                let img_path = image_path(f).with_context(|| format!("{}: no image beside the frame", f.path.display()))?;
+                let rgb = crate::util::read_rgb(&img_path)?;
+                let mask_path = f.path.with_extension("mask.png");
+                let mask = image::open(&mask_path).with_context(|| format!("{}: cannot read the mask", mask_path.display()))?.to_luma16();
+                if rgb.dimensions() != (k.width, k.height) || mask.dimensions() != (k.width, k.height) {
+                    bail!("{}: image or mask size differs from the camera's {}x{}", f.path.display(), k.width, k.height);
+                }
+                out.push(CropSample {
+                    size: k.width,
+                    rgb: rgb.into_raw(),
+                    mask: mask.into_raw().into_iter().map(|m| (m > 0) as u16).collect(),
+                    uv: input.uv.iter().map(|p| p.unwrap_or(DVec2::NAN)).collect(),
+                    // within the sequence for now; made global below
+                    prev: (i > 0).then(|| i - 1),
+                });
+            }
+            Ok(out)
+        })
+        .collect::<Result<_>>()?;
+    let mut out = Vec::with_capacity(per_seq.iter().map(Vec::len).sum());
+    for mut seq in per_seq {
+        let base = out.len();
+        seq.iter_mut().for_each(|s| s.prev = s.prev.map(|p| p + base));
+        out.append(&mut seq);
     }
     if out.is_empty() {
         bail!("{}: no frames found", root.display());

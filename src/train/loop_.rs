@@ -78,6 +78,8 @@ pub struct StepProfile {
     pub ema: Duration,
     /// Progress, the loss log and checkpoints.
     pub log: Duration,
+    /// Within forward and backward, per layer kind, where a trainer books it.
+    pub layers: crate::nn::convnet_backprop::LayerTimes,
 }
 
 impl StepProfile {
