@@ -12,7 +12,8 @@
 //   half_pixel_centers), the taps of nn::convnet::upsample_taps.
 //
 // These are the plain forms: correct on every adapter, not tuned for llvmpipe (conv.wgsl
-// is the tuned NCHW detector kernel).
+// is the tuned NCHW detector kernel). 1x1 stride-1 convolutions, nearly all of the FLOPs,
+// do not come here: src/gpu/convnet.rs runs them as linear.wgsl's tiled matmul.
 //!include math.wgsl
 
 struct Params {

@@ -114,11 +114,13 @@ fn gelu_f(v: f32) -> f32 {
     return 0.5 * v * (1.0 + tanh_acc(0.79788456080286535588 * v * (1.0 + 0.044715 * v * v)));
 }
 
-// 0: none, 1: SiLU, 2: GELU.
+// 0: none, 1: SiLU, 2: GELU, 3: ReLU, 4: ReLU6 (gpu::kernels::Act).
 fn activate(v: f32, act: u32) -> f32 {
     switch (act) {
         case 1u: { return silu_f(v); }
         case 2u: { return gelu_f(v); }
+        case 3u: { return max(v, 0.0); }
+        case 4u: { return clamp(v, 0.0, 6.0); }
         default: { return v; }
     }
 }

@@ -2,9 +2,14 @@
 //! plan per batch size (every value's buffer and one recorded dispatch per layer), one
 //! command buffer per forward, the last value read back. Checked against the CPU forward
 //! of `nn/convnet.rs` in tests/gpu_convnet.rs.
+//!
+//! A 1x1 stride-1 convolution is a product of the (pixels, C_in) activation with the
+//! (C_out, C_in) weights, so it runs as linear.wgsl's tiled matmul (the adapter's kernel,
+//! bias and activation fused): those layers hold nearly all of MobileNetV2's FLOPs, and
+//! convnet.wgsl's one-output-per-invocation form spends two loads per multiply-add.
 
 use super::device::{GpuContext, Readback};
-use super::kernels::{grid_1d, run_ops, Op, StepTable};
+use super::kernels::{grid_1d, linear_op, run_ops, LinearArgs, Op, StepTable};
 use super::pipelines::Family;
 use crate::nn::convnet::{out_size, Act, ConvNet, ConvNetConfig, Layer, Nhwc};
 use anyhow::{bail, Context, Result};
@@ -61,6 +66,15 @@ fn act_code(a: Act) -> u32 {
     }
 }
 
+/// The activation as linear.wgsl fuses it.
+fn linear_act(a: Act) -> super::kernels::Act {
+    match a {
+        Act::None => super::kernels::Act::None,
+        Act::Relu => super::kernels::Act::Relu,
+        Act::Relu6 => super::kernels::Act::Relu6,
+    }
+}
+
 impl GpuConvNet {
     pub fn new(ctx: Arc<GpuContext>, net: &ConvNet) -> Result<GpuConvNet> {
         let mut weights = Vec::new();
@@ -111,6 +125,15 @@ impl GpuConvNet {
         let mut values = vec![ctx.storage(n * h * w * 3, "convnet input")?];
         let (mut ops, mut params) = (Vec::new(), Vec::new());
         for (i, (l, wb)) in self.cfg.layers.iter().zip(&self.weights).enumerate() {
+            if let (Layer::Conv { input, k: 1, stride: 1, act, cout, .. }, Some((wbuf, bbuf))) = (l, wb) {
+                let (hi, wi, ci) = shapes[*input];
+                let y = ctx.storage(n * hi * wi * cout, "convnet value")?;
+                let args = LinearArgs { x: &values[*input], w: wbuf, bias: bbuf.as_ref(), add1: None, add2: None, y: &y, m: n * hi * wi, n: *cout, k: ci, act: linear_act(*act) };
+                ops.push(linear_op(ctx, "convnet 1x1 layer", &args).with_context(|| format!("layer {i}"))?);
+                values.push(y);
+                shapes.push((hi, wi, *cout));
+                continue;
+            }
             let (entry, input, (ho, wo, co), p) = match l {
                 Layer::Conv { input, k, stride, pad, act, cout, .. } | Layer::Depthwise { input, k, stride, pad, act, channels: cout, .. } => {
                     let (hi, wi, ci) = shapes[*input];

@@ -8,12 +8,15 @@ use anyhow::{bail, Result};
 use bytemuck::{Pod, Zeroable};
 use std::sync::Arc;
 
-/// Activation fused into a kernel (linear.wgsl's `ACT`).
+/// Activation fused into a kernel (linear.wgsl's `ACT`, math.wgsl's `activate`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Act {
     None = 0,
     Silu = 1,
     Gelu = 2,
+    /// max(v, 0) and clamp(v, 0, 6): the pretrained networks' 1x1 convolutions.
+    Relu = 3,
+    Relu6 = 4,
 }
 
 /// One dispatch: pipeline, group 0, workgroup counts; group 1 (the step table) is bound
@@ -244,7 +247,7 @@ pub fn act_op(ctx: &GpuContext, label: &'static str, x: &wgpu::Buffer, out: &wgp
     let entry = match act {
         Act::Silu => "silu",
         Act::Gelu => "gelu",
-        Act::None => bail!("{label}: act.wgsl has no identity kernel"),
+        Act::None | Act::Relu | Act::Relu6 => bail!("{label}: act.wgsl has no {act:?} kernel"),
     };
     let pb = ctx.uniform(&CountParams { n: n as u32, _pad: [0; 3] }, label);
     Op::new(ctx, label, Family::Act, entry, &[], &[x, out, &pb], grid_1d(n))

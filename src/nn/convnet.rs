@@ -94,9 +94,9 @@ impl ConvNetConfig {
                 conv(2, 1, 1, Pad::Valid, Act::None, 6, 6, "l2"), // 3
                 Layer::Add { a: 1, b: 3 },                        // 4
                 dw(4, 3, 2, Act::Relu, 6, false, "l4"),           // 5: H/4
-                conv(5, 1, 1, Pad::Valid, Act::None, 6, 4, "l5"), // 6
+                conv(5, 1, 1, Pad::Valid, Act::Relu, 6, 4, "l5"), // 6
                 Layer::Upsample2 { input: 6 },                    // 7: H/2
-                conv(4, 1, 1, Pad::Valid, Act::None, 6, 4, "l7"), // 8
+                conv(4, 1, 1, Pad::Valid, Act::Relu6, 6, 4, "l7"), // 8
                 Layer::Add { a: 7, b: 8 },                        // 9
                 conv(9, 3, 1, Pad::Same, Act::None, 4, 5, "l9"),  // 10
             ],

@@ -20,7 +20,7 @@ fn candle_linear(x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k:
 pub fn linear(ctx: &GpuContext) -> Result<Check> {
     let mut c = Check::new("linear (every matmul kernel)");
     let mut rng = StdRng::seed_from_u64(1);
-    for &(m, n, k, bias, act) in &[(1, 1, 1, true, Act::None), (7, 13, 5, true, Act::None), (65, 70, 17, false, Act::None), (130, 51, 99, true, Act::Silu), (33, 129, 64, true, Act::Gelu), (200, 3, 300, true, Act::None), (70, 300, 132, true, Act::Gelu), (33, 129, 8, false, Act::Silu), (5, 1, 4, true, Act::None)] {
+    for &(m, n, k, bias, act) in &[(1, 1, 1, true, Act::None), (7, 13, 5, true, Act::None), (65, 70, 17, false, Act::None), (130, 51, 99, true, Act::Silu), (33, 129, 64, true, Act::Gelu), (200, 3, 300, true, Act::None), (70, 300, 132, true, Act::Gelu), (33, 129, 8, false, Act::Silu), (5, 1, 4, true, Act::None), (97, 24, 16, true, Act::Relu6), (40, 33, 7, true, Act::Relu)] {
         let x = rand_vec(&mut rng, m * k, -1.0, 1.0);
         let w = rand_vec(&mut rng, n * k, -0.5, 0.5);
         let b = rand_vec(&mut rng, n, -0.5, 0.5);
@@ -30,6 +30,8 @@ pub fn linear(ctx: &GpuContext) -> Result<Check> {
             Act::None => r,
             Act::Silu => r.silu()?,
             Act::Gelu => r.gelu()?,
+            Act::Relu => r.relu()?,
+            Act::Relu6 => r.clamp(0f32, 6f32)?,
         };
         let want = values(&r)?;
         // Vec4 runs where K % 4 == 0 (Regs otherwise)
