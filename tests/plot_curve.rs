@@ -21,6 +21,12 @@ fn plot_curve_draws_and_summarises_at_equal_cpu_time() {
     let row = |name: &str| text.lines().find(|l| l.starts_with(&format!("| {name} |"))).unwrap_or_else(|| panic!("no row {name} in\n{text}")).to_string();
     assert!(row("a").ends_with("| 8.00 |"), "{text}");
     assert!(row("b").ends_with("| 9.00 |") && row("b").contains("| 0.500, 9.00 |"), "{text}");
+    // a,b: b continues a, its x counted on from a's last point (1 h): 1.5 h -> 9 px
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).arg("plot-curve").arg(format!("{},{}", a.display(), b.display())).arg("--label").arg("ab").arg("--out").arg(&png).arg("--summary").arg(&md).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&md).unwrap();
+    let row = text.lines().find(|l| l.starts_with("| ab |")).unwrap_or_else(|| panic!("{text}"));
+    assert!(row.contains("| 4 |") && row.contains("| 1.500, 9.00 |"), "{text}");
     // a bad line names the file and line
     std::fs::write(&b, "{\"cpu_s\": 0}\n").unwrap();
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).arg("plot-curve").arg(&b).arg("--out").arg(&png).output().unwrap();

@@ -7,9 +7,11 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct PlotCurveArgs {
-    /// Validation logs (`WORK_DIR/detector.val.jsonl`), one series each.
+    /// Validation logs (`WORK_DIR/detector.val.jsonl`), one series each. `A,B` is one
+    /// series of a run that B continues (`--init` from A's weights): B's x counts on from
+    /// A's last point.
     #[arg(required = true)]
-    pub logs: Vec<PathBuf>,
+    pub logs: Vec<String>,
     /// The figure to plot (a field of the log lines, e.g. median_px or pck5).
     #[arg(long, default_value = "median_px")]
     pub y: String,
@@ -66,14 +68,18 @@ pub fn run(a: PlotCurveArgs) -> Result<()> {
         other => bail!("--x {other:?}: expected cpu_h, wall_h or step"),
     };
     let mut series = Vec::new();
-    for (i, log) in a.logs.iter().enumerate() {
-        let text = std::fs::read_to_string(log).with_context(|| format!("{}: cannot read", log.display()))?;
-        let mut points = Vec::new();
-        for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-            let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("{}: line {}: not JSON", log.display(), n + 1))?;
-            let get = |k: &str| v.get(k).and_then(serde_json::Value::as_f64).with_context(|| format!("{}: line {}: field {k:?}: expected a number", log.display(), n + 1));
-            points.push((get(x_key)? * x_scale, get(&a.y)?));
+    for (i, chain) in a.logs.iter().enumerate() {
+        let mut points: Vec<(f64, f64)> = Vec::new();
+        for log in chain.split(',').map(std::path::Path::new) {
+            let offset = points.last().map_or(0.0, |p| p.0);
+            let text = std::fs::read_to_string(log).with_context(|| format!("{}: cannot read", log.display()))?;
+            for (n, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+                let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("{}: line {}: not JSON", log.display(), n + 1))?;
+                let get = |k: &str| v.get(k).and_then(serde_json::Value::as_f64).with_context(|| format!("{}: line {}: field {k:?}: expected a number", log.display(), n + 1));
+                points.push((offset + get(x_key)? * x_scale, get(&a.y)?));
+            }
         }
+        let log = PathBuf::from(chain.split(',').next().unwrap_or(chain));
         let name = a.label.get(i).cloned().unwrap_or_else(|| log.parent().and_then(|p| p.file_name()).map(|f| f.to_string_lossy().into_owned()).unwrap_or_else(|| log.display().to_string()));
         series.push(Series { name, points });
     }
