@@ -120,11 +120,11 @@ pub fn convnet_detector(file: &std::path::Path) -> Result<Option<robokeygen::nn:
 /// The stride of `net`'s maps at input side `input`, checked to be K + 1 maps at an
 /// integer stride.
 pub fn heat_stride(net: &robokeygen::nn::convnet::ConvNet, input: usize, k: usize) -> Result<usize> {
-    let out = net.forward(robokeygen::nn::convnet::Nhwc::zeros(1, input, input, 3));
-    if out.h == 0 || input % out.h != 0 || out.c != k + 1 {
-        anyhow::bail!("--input {input}: the network gives {} maps of {}x{}; expected {} maps at an integer stride", out.c, out.h, out.w, k + 1);
+    let (h, w, c) = net.cfg.shapes(input, input).last().copied().unwrap_or((0, 0, 0));
+    if h == 0 || input % h != 0 || c != k + 1 {
+        anyhow::bail!("--input {input}: the network gives {c} maps of {h}x{w}; expected {} maps at an integer stride", k + 1);
     }
-    Ok(input / out.h)
+    Ok(input / h)
 }
 
 pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {

@@ -9,7 +9,7 @@
 use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use super::heatmap::{decode, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
-use crate::nn::convnet::{ConvNet, Nhwc};
+use crate::nn::convnet::ConvNet;
 use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
 use crate::nn::weights::{paths, read_config, DetectorConfig};
 use crate::robot::RobotModel;
@@ -120,12 +120,9 @@ impl Detector {
     pub fn from_convnet(cfg: DetectorConfig, net: ConvNet, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
         let a = &cfg.arch;
         let (s, n) = (a.input, a.heat_size());
-        if net.cfg.input.height != s || net.cfg.input.width != s || net.out_channels() != a.keypoints + 1 || a.heat_stride == 0 || s % a.heat_stride != 0 {
-            bail!("detector network: input {}x{} with {} output channels; the config asks for {s}x{s} in, {} maps of {n}x{n} out", net.cfg.input.height, net.cfg.input.width, net.out_channels(), a.keypoints + 1);
-        }
-        let probe = net.forward(Nhwc::zeros(1, s, s, 3));
-        if (probe.h, probe.w) != (n, n) {
-            bail!("detector network: maps of {}x{} for a {s}x{s} input; the config's heat_stride {} asks for {n}x{n}", probe.h, probe.w, a.heat_stride);
+        let out = net.cfg.shapes(s, s).last().copied().unwrap_or((0, 0, 0));
+        if net.cfg.input.height != s || net.cfg.input.width != s || a.heat_stride == 0 || out != (n, n, a.keypoints + 1) {
+            bail!("detector network: input {}x{} gives {} maps of {}x{}; the config asks for {s}x{s} in, {} maps of {n}x{n} out", net.cfg.input.height, net.cfg.input.width, out.2, out.0, out.1, a.keypoints + 1);
         }
         let engine = match ctx {
             Some(ctx) => Engine::GpuNet(crate::gpu::GpuConvNet::new(ctx, &net)?),

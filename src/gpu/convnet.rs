@@ -121,7 +121,8 @@ impl GpuConvNet {
 
     fn plan(&self, (n, h, w): (usize, usize, usize)) -> Result<Plan> {
         let ctx = &self.ctx;
-        let mut shapes = vec![(h, w, 3usize)];
+        // (h, w, c) of every value; value 0 is the input
+        let shapes = self.cfg.shapes(h, w);
         let mut values = vec![ctx.storage(n * h * w * 3, "convnet input")?];
         let (mut ops, mut params) = (Vec::new(), Vec::new());
         for (i, (l, wb)) in self.cfg.layers.iter().zip(&self.weights).enumerate() {
@@ -131,25 +132,25 @@ impl GpuConvNet {
                 let args = LinearArgs { x: &values[*input], w: wbuf, bias: bbuf.as_ref(), add1: None, add2: None, y: &y, m: n * hi * wi, n: *cout, k: ci, act: linear_act(*act) };
                 ops.push(linear_op(ctx, "convnet 1x1 layer", &args).with_context(|| format!("layer {i}"))?);
                 values.push(y);
-                shapes.push((hi, wi, *cout));
                 continue;
             }
-            let (entry, input, (ho, wo, co), p) = match l {
+            let (ho, wo, _) = shapes[i + 1];
+            let (entry, input, p) = match l {
                 Layer::Conv { input, k, stride, pad, act, cout, .. } | Layer::Depthwise { input, k, stride, pad, act, channels: cout, .. } => {
                     let (hi, wi, ci) = shapes[*input];
-                    let ((ho, pt), (wo, pl)) = (out_size(hi, *k, *stride, *pad), out_size(wi, *k, *stride, *pad));
+                    let (pt, pl) = (out_size(hi, *k, *stride, *pad).1, out_size(wi, *k, *stride, *pad).1);
                     let entry = if matches!(l, Layer::Conv { .. }) { "conv_nhwc" } else { "depthwise_nhwc" };
                     let has_bias = wb.as_ref().is_some_and(|(_, b)| b.is_some()) as u32;
                     let p = Params { n: n as u32, h_in: hi as u32, w_in: wi as u32, c_in: ci as u32, h_out: ho as u32, w_out: wo as u32, c_out: *cout as u32, k: *k as u32, stride: *stride as u32, pad_top: pt as u32, pad_left: pl as u32, act: act_code(*act), has_bias, total: (n * ho * wo * cout) as u32, _pad: [0; 2] };
-                    (entry, *input, (ho, wo, *cout), p)
+                    (entry, *input, p)
                 }
                 Layer::Add { a, .. } => {
                     let (hh, ww, c) = shapes[*a];
-                    ("add_nhwc", *a, (hh, ww, c), Params { n: n as u32, h_in: hh as u32, w_in: ww as u32, c_in: c as u32, h_out: hh as u32, w_out: ww as u32, c_out: c as u32, total: (n * hh * ww * c) as u32, ..Params::zeroed() })
+                    ("add_nhwc", *a, Params { n: n as u32, h_in: hh as u32, w_in: ww as u32, c_in: c as u32, h_out: hh as u32, w_out: ww as u32, c_out: c as u32, total: (n * hh * ww * c) as u32, ..Params::zeroed() })
                 }
                 Layer::Upsample2 { input } => {
                     let (hi, wi, c) = shapes[*input];
-                    ("upsample2_nhwc", *input, (2 * hi, 2 * wi, c), Params { n: n as u32, h_in: hi as u32, w_in: wi as u32, c_in: c as u32, h_out: 2 * hi as u32, w_out: 2 * wi as u32, c_out: c as u32, total: (n * 4 * hi * wi * c) as u32, ..Params::zeroed() })
+                    ("upsample2_nhwc", *input, Params { n: n as u32, h_in: hi as u32, w_in: wi as u32, c_in: c as u32, h_out: ho as u32, w_out: wo as u32, c_out: c as u32, total: (n * ho * wo * c) as u32, ..Params::zeroed() })
                 }
             };
             let total = p.total as usize;
@@ -164,7 +165,6 @@ impl GpuConvNet {
             ops.push(Op::new(ctx, "convnet layer", Family::ConvNet, entry, &[], &[&values[input], wbuf, bbuf, &y, &pb], grid_1d(total)).with_context(|| format!("layer {i}"))?);
             params.push(pb);
             values.push(y);
-            shapes.push((ho, wo, co));
         }
         let out_shape = *shapes.last().expect("a network has layers");
         let rb = Readback::new(ctx, n * out_shape.0 * out_shape.1 * out_shape.2, "convnet out");

@@ -80,6 +80,12 @@ pub struct ConvNetConfig {
 }
 
 impl ConvNetConfig {
+    /// (height, width, channels) of every value for an `h` x `w` RGB input (value 0 is
+    /// the input), for a graph whose layers read earlier values ([`ConvNet::new`] checks).
+    pub fn shapes(&self, h: usize, w: usize) -> Vec<(usize, usize, usize)> {
+        value_shapes(&self.layers, h, w)
+    }
+
     /// A small graph with every layer type, both paddings and both strides, for 3-channel
     /// inputs whose sides are multiples of 4 (the gradient check and the GPU parity check).
     pub fn example() -> ConvNetConfig {
@@ -142,6 +148,26 @@ pub fn add_assign(a: &mut [f32], b: &[f32]) {
 pub struct ConvNet {
     pub cfg: ConvNetConfig,
     pub weights: HashMap<String, Vec<f32>>,
+}
+
+/// [`ConvNetConfig::shapes`] of a list of layers (also a graph being built).
+pub fn value_shapes(layers: &[Layer], h: usize, w: usize) -> Vec<(usize, usize, usize)> {
+    let mut shapes = vec![(h, w, 3)];
+    for l in layers {
+        let s = match l {
+            Layer::Conv { input, k, stride, pad, cout: c, .. } | Layer::Depthwise { input, k, stride, pad, channels: c, .. } => {
+                let (ih, iw, _) = shapes[*input];
+                (out_size(ih, *k, *stride, *pad).0, out_size(iw, *k, *stride, *pad).0, *c)
+            }
+            Layer::Add { a, .. } => shapes[*a],
+            Layer::Upsample2 { input } => {
+                let (ih, iw, c) = shapes[*input];
+                (2 * ih, 2 * iw, c)
+            }
+        };
+        shapes.push(s);
+    }
+    shapes
 }
 
 /// Output size and the padding before the first tap, per axis.
@@ -287,42 +313,22 @@ impl ConvNet {
 
     /// Multiply-adds x 2 of one forward pass for one input image (convolutions only).
     pub fn flops(&self) -> u64 {
-        let mut hw = vec![(self.cfg.input.height, self.cfg.input.width)];
+        let shapes = self.cfg.shapes(self.cfg.input.height, self.cfg.input.width);
         let mut total = 0u64;
-        for l in &self.cfg.layers {
-            let s = match l {
-                Layer::Conv { input, k, stride, pad, .. } | Layer::Depthwise { input, k, stride, pad, .. } => {
-                    let (h, w) = hw[*input];
-                    let (oh, ow) = (out_size(h, *k, *stride, *pad).0, out_size(w, *k, *stride, *pad).0);
-                    let per_px = match l {
-                        Layer::Conv { cin, cout, .. } => k * k * cin * cout,
-                        Layer::Depthwise { channels, .. } => k * k * channels,
-                        _ => 0,
-                    };
-                    total += 2 * (oh * ow * per_px) as u64;
-                    (oh, ow)
-                }
-                Layer::Add { a, .. } => hw[*a],
-                Layer::Upsample2 { input } => (hw[*input].0 * 2, hw[*input].1 * 2),
+        for (l, &(oh, ow, _)) in self.cfg.layers.iter().zip(&shapes[1..]) {
+            let per_px = match l {
+                Layer::Conv { k, cin, cout, .. } => k * k * cin * cout,
+                Layer::Depthwise { k, channels, .. } => k * k * channels,
+                _ => 0,
             };
-            hw.push(s);
+            total += 2 * (oh * ow * per_px) as u64;
         }
         total
     }
 
     /// Channels of the last layer's output.
     pub fn out_channels(&self) -> usize {
-        let mut ch = vec![3usize];
-        for l in &self.cfg.layers {
-            let c = match l {
-                Layer::Conv { cout, .. } => *cout,
-                Layer::Depthwise { channels, .. } => *channels,
-                Layer::Add { a, .. } => ch[*a],
-                Layer::Upsample2 { input } => ch[*input],
-            };
-            ch.push(c);
-        }
-        *ch.last().unwrap_or(&3)
+        self.cfg.shapes(self.cfg.input.height, self.cfg.input.width).last().map_or(3, |s| s.2)
     }
 
     /// Raw RGB pixels (n images of the input size, HWC, 0..255) normalised as the

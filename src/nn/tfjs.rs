@@ -180,19 +180,8 @@ impl Builder<'_> {
     /// (h, w) of value `v`, from the input size and the layers' strides.
     fn spatial(&self, v: usize) -> Result<(usize, usize)> {
         let (_, _, h, w) = self.input.context("the input's size is not known yet")?;
-        let mut hw = vec![(h, w)];
-        for l in &self.layers[..v] {
-            let s = match l {
-                Layer::Conv { input, k, stride, pad, .. } | Layer::Depthwise { input, k, stride, pad, .. } => {
-                    let (ih, iw) = hw[*input];
-                    (super::convnet::out_size(ih, *k, *stride, *pad).0, super::convnet::out_size(iw, *k, *stride, *pad).0)
-                }
-                Layer::Add { a, .. } => hw[*a],
-                Layer::Upsample2 { input } => (hw[*input].0 * 2, hw[*input].1 * 2),
-            };
-            hw.push(s);
-        }
-        Ok(hw[v])
+        let (h, w, _) = super::convnet::value_shapes(&self.layers[..v], h, w)[v];
+        Ok((h, w))
     }
 
     fn conv_layer(&mut self, n: &Value, op: &str, ins: &[String]) -> Result<Layer> {
