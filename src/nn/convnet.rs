@@ -451,6 +451,10 @@ pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize
     let c = x.c;
     let mut y = Nhwc::zeros(x.n, out_size(x.h, k, stride, pad).0, out_size(x.w, k, stride, pad).0, c);
     let olen = y.image_len();
+    if c % LANES == 0 {
+        y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| depthwise_image_lanes(x, xi, yi, w, b, k, stride, pad, act));
+        return y;
+    }
     y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| {
         for_each_tap_of_image(x, k, stride, pad, |row, tap, src| {
             let (out, xs, wt) = (&mut yi[row * c..][..c], &xi[src..src + c], &w[tap * c..][..c]);
@@ -465,6 +469,52 @@ pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize
         }
     });
     y
+}
+
+/// Channels a depthwise accumulator block holds (one AVX register).
+const LANES: usize = 8;
+
+/// [`depthwise`] of one image whose channel count is a multiple of [`LANES`]: per output
+/// pixel, each block of channels sums its taps in registers and is stored once (the
+/// general loop adds each tap into memory). The taps are added in the same order from
+/// 0, then the bias, so the results are the general loop's to the bit.
+#[allow(clippy::too_many_arguments)]
+fn depthwise_image_lanes(x: &Nhwc, xi: &[f32], yi: &mut [f32], w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) {
+    let c = x.c;
+    let (oh, pt) = out_size(x.h, k, stride, pad);
+    let (ow, pl) = out_size(x.w, k, stride, pad);
+    let mut taps: Vec<(usize, usize)> = Vec::with_capacity(k * k);
+    for oy in 0..oh {
+        for ox in 0..ow {
+            taps.clear();
+            for ky in 0..k {
+                let iy = (oy * stride + ky) as isize - pt as isize;
+                if iy < 0 || iy >= x.h as isize {
+                    continue;
+                }
+                for kx in 0..k {
+                    let ix = (ox * stride + kx) as isize - pl as isize;
+                    if ix >= 0 && ix < x.w as isize {
+                        taps.push(((iy as usize * x.w + ix as usize) * c, (ky * k + kx) * c));
+                    }
+                }
+            }
+            let out = &mut yi[(oy * ow + ox) * c..][..c];
+            for (cb, out) in out.chunks_exact_mut(LANES).enumerate() {
+                let o = cb * LANES;
+                let mut acc = [0f32; LANES];
+                for &(src, wt) in &taps {
+                    let (xs, ws) = (&xi[src + o..][..LANES], &w[wt + o..][..LANES]);
+                    for j in 0..LANES {
+                        acc[j] += xs[j] * ws[j];
+                    }
+                }
+                for j in 0..LANES {
+                    out[j] = act.apply(acc[j] + b.map_or(0.0, |b| b[o + j]));
+                }
+            }
+        }
+    }
 }
 
 /// The two source indices and the weight of the second for output index `o` of a 2x
@@ -537,6 +587,25 @@ mod tests {
         assert_eq!((y.h, y.w), (2, 4));
         assert_eq!(&y.data[..4], &[0.0, 1.0, 3.0, 4.0]);
         assert_eq!(&y.data[4..], &[0.0, 1.0, 3.0, 4.0]);
+    }
+
+    /// The register-blocked depthwise path (channels a multiple of 8) gives the general
+    /// loop's values to the bit, both paddings and strides, with and without bias.
+    #[test]
+    fn depthwise_lanes_equal_the_general_loop() {
+        let x = Nhwc { n: 2, h: 7, w: 6, c: 16, data: (0..2 * 7 * 6 * 16).map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0).collect() };
+        let w: Vec<f32> = (0..9 * 16).map(|i| ((i * 13) % 17) as f32 / 8.0 - 1.0).collect();
+        let b: Vec<f32> = (0..16).map(|i| i as f32 / 16.0 - 0.5).collect();
+        for (stride, pad, bias) in [(1, Pad::Same, true), (2, Pad::Same, false), (1, Pad::Valid, false), (2, Pad::Valid, true)] {
+            let fast = depthwise(&x, &w, bias.then_some(&b[..]), 3, stride, pad, Act::Relu6);
+            // the general loop: the same input with one channel more (not a multiple of 8), sliced
+            let wide = Nhwc { c: 17, data: x.data.chunks(16).flat_map(|p| p.iter().copied().chain([0.0])).collect(), ..x.clone() };
+            let ww: Vec<f32> = w.chunks(16).flat_map(|t| t.iter().copied().chain([0.0])).collect();
+            let bw: Vec<f32> = b.iter().copied().chain([0.0]).collect();
+            let slow = depthwise(&wide, &ww, bias.then_some(&bw[..]), 3, stride, pad, Act::Relu6);
+            let slow: Vec<f32> = slow.data.chunks(17).flat_map(|p| p[..16].to_vec()).collect();
+            assert_eq!(fast.data, slow, "stride {stride} {pad:?} bias {bias}");
+        }
     }
 
     #[test]
