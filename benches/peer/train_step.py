@@ -9,6 +9,12 @@ Needs PyTorch in a scratch environment (it is not a test dependency):
     python3 -m venv /tmp/peer && /tmp/peer/bin/pip install torch
     /tmp/peer/bin/python benches/peer/train_step.py --net lift --json
     /tmp/peer/bin/python benches/peer/train_step.py --net detector --json
+    /tmp/peer/bin/python benches/peer/train_step.py --net detector --convnet weights/panda-movenet/detector.json --json
+
+`--convnet DETECTOR.json` builds the graph of a detector on pretrained features (MoveNet's
+MobileNetV2 + FPN and its head: the `convnet` field, src/nn/convnet.rs) instead of the
+compact detector; compare with `robokeygen bench train --net detector --init
+weights/panda-movenet/detector.safetensors`.
 
 The batches are random tensors made once (no data pipeline): the figure is the network's
 step alone, to be read against robokeygen's step time less its `batch` phase as well as
@@ -99,6 +105,51 @@ class Detector(nn.Module):
         return self.head(h)
 
 
+# ---- a detector on pretrained features (src/nn/convnet.rs: the `convnet` graph) ----
+def same_pad(size, k, stride):
+    """TF SAME padding of one axis: (before, after), the odd pixel after."""
+    out = -(-size // stride)
+    total = max((out - 1) * stride + k - size, 0)
+    return total // 2, total - total // 2
+
+
+class ConvNetGraph(nn.Module):
+    """The layer list of a `convnet` config: values numbered from the input (0), layer i
+    writing value i + 1; convolutions and depthwise convolutions with TF padding and their
+    activation fused, adds, and bilinear x2 up-sampling with half-pixel centres."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.layers = cfg["layers"]
+        self.mods = nn.ModuleList()
+        for l in self.layers:
+            if l["op"] == "conv":
+                self.mods.append(nn.Conv2d(l["cin"], l["cout"], l["k"], l["stride"]))
+            elif l["op"] == "depthwise":
+                c = l["channels"]
+                self.mods.append(nn.Conv2d(c, c, l["k"], l["stride"], groups=c, bias=l.get("bias", True)))
+            else:
+                self.mods.append(nn.Identity())
+
+    def forward(self, x):
+        vals = [x]
+        for l, m in zip(self.layers, self.mods):
+            op = l["op"]
+            if op in ("conv", "depthwise"):
+                v = vals[l["input"]]
+                if l["pad"] == "same" and l["k"] > 1:
+                    (t, b), (lt, r) = same_pad(v.shape[2], l["k"], l["stride"]), same_pad(v.shape[3], l["k"], l["stride"])
+                    v = F.pad(v, (lt, r, t, b))
+                y = m(v)
+                y = {"relu": F.relu, "relu6": F.relu6}.get(l["act"], lambda z: z)(y)
+            elif op == "add":
+                y = vals[l["a"]] + vals[l["b"]]
+            else:
+                y = F.interpolate(vals[l["input"]], scale_factor=2, mode="bilinear", align_corners=False)
+            vals.append(y)
+        return vals[-1]
+
+
 def soft_argmax(heat):
     b, k, h, w = heat.shape
     wts = F.relu(heat.reshape(b * k, h * w)) ** 3
@@ -125,6 +176,7 @@ def main():
     ap.add_argument("--steps", type=int, default=10, help="timed steps, after two warm-up steps")
     ap.add_argument("--threads", type=int, help="torch.set_num_threads (default: PyTorch's own)")
     ap.add_argument("--channels-last", action="store_true", help="detector in channels-last memory format")
+    ap.add_argument("--convnet", help="detector: a DETECTOR.json on pretrained features (its `convnet` graph) instead of the compact network")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     if a.threads:
@@ -141,13 +193,18 @@ def main():
         flops = 6.0 * macs * b
     else:
         b = a.batch or 16
-        net = Detector(k)
-        x = torch.randn(b, 4, 128, 128)
+        if a.convnet:
+            cfg = json.load(open(a.convnet))
+            net, s = ConvNetGraph(cfg["convnet"]), cfg["arch"]["input"]
+            x = torch.randn(b, 3, s, s)
+            hs = s // cfg["arch"]["heat_stride"]
+        else:
+            net, x, hs = Detector(k), torch.randn(b, 4, 128, 128), 64
         if a.channels_last:
             net = net.to(memory_format=torch.channels_last)
             x = x.contiguous(memory_format=torch.channels_last)
-        heat, mask = torch.rand(b, k, 64, 64), (torch.rand(b, 1, 64, 64) > 0.5).float()
-        coords, valid = torch.rand(b, k, 2) * 64, torch.ones(b, k)
+        heat, mask = torch.rand(b, k, hs, hs), (torch.rand(b, 1, hs, hs) > 0.5).float()
+        coords, valid = torch.rand(b, k, 2) * hs, torch.ones(b, k)
         loss_fn = lambda: detector_loss(net(x), heat, mask, coords, valid, k)
         flops = None
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=0.0)
@@ -167,7 +224,8 @@ def main():
         step()
     dt = (time.perf_counter() - t0) / a.steps
     r = {"peer": "pytorch", "torch": torch.__version__, "threads": torch.get_num_threads(), "net": a.net, "batch": b,
-         "steps": a.steps, "step_ms": dt * 1e3, "samples_per_s": b / dt, "channels_last": a.channels_last}
+         "steps": a.steps, "step_ms": dt * 1e3, "samples_per_s": b / dt, "channels_last": a.channels_last,
+         "convnet": a.convnet}
     if flops:
         r["gflops"] = flops / dt / 1e9
     if a.json:
