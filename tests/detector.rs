@@ -72,8 +72,8 @@ fn folded_program_matches_the_batch_norm_network() {
 
 #[test]
 fn shipped_detector_is_within_the_flop_budget() {
-    let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&builtin_weights_dir().join("detector.json")).unwrap();
-    let gflops = cfg.arch.flops() as f64 / 1e9;
+    let det = Detector::load(&builtin_weights_dir(), &panda(), Backend::Cpu).unwrap();
+    let gflops = det.flops() as f64 / 1e9;
     // two passes on a first frame, one online
     assert!(2.0 * gflops <= 3.0, "{gflops} GFLOP per pass");
     assert!(DetectorNetConfig::compact(17).flops() as f64 / 1e9 <= 1.5);
@@ -297,7 +297,7 @@ fn pretrained_backbone_trains_loads_and_resumes() {
     // a compact detector's file cannot start a --backbone run
     let o = std::process::Command::new(bin)
         .args(["train-detector", "--data", data.to_str().unwrap(), "--steps", "1", "--backbone", backbone.to_str().unwrap(), "--init"])
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/panda/detector.safetensors"))
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/panda-compact/detector.safetensors"))
         .args(["--out", dir.join("bad").to_str().unwrap(), "--work-dir", dir.join("badwork").to_str().unwrap()])
         .output()
         .unwrap();

@@ -61,7 +61,7 @@ fn write_weight_seeds() {
     robokeygen::nn::angles::AngleNet::new(&ang.arch, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
     save("angles", serde_json::to_string(&ang).unwrap(), &vm);
 
-    let mut det: DetectorConfig = read_config(&root.join("weights/panda/detector.json")).unwrap();
+    let mut det: DetectorConfig = read_config(&root.join("weights/panda-compact/detector.json")).unwrap();
     det.arch.input = 16;
     det.arch.stem = 2;
     det.arch.widths = [2, 2, 2];

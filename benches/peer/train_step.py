@@ -9,12 +9,12 @@ Needs PyTorch in a scratch environment (it is not a test dependency):
     python3 -m venv /tmp/peer && /tmp/peer/bin/pip install torch
     /tmp/peer/bin/python benches/peer/train_step.py --net lift --json
     /tmp/peer/bin/python benches/peer/train_step.py --net detector --json
-    /tmp/peer/bin/python benches/peer/train_step.py --net detector --convnet weights/panda-movenet/detector.json --json
+    /tmp/peer/bin/python benches/peer/train_step.py --net detector --convnet weights/panda/detector.json --json
 
 `--convnet DETECTOR.json` builds the graph of a detector on pretrained features (MoveNet's
 MobileNetV2 + FPN and its head: the `convnet` field, src/nn/convnet.rs) instead of the
 compact detector; compare with `robokeygen bench train --net detector --init
-weights/panda-movenet/detector.safetensors`.
+weights/panda/detector.safetensors`.
 
 The batches are random tensors made once (no data pipeline): the figure is the network's
 step alone, to be read against robokeygen's step time less its `batch` phase as well as

@@ -43,7 +43,7 @@ pub struct BenchTrainArgs {
     #[arg(long)]
     pub data: Vec<PathBuf>,
     /// Detector: time the network of this detector on pretrained features instead of the
-    /// compact one (e.g. weights/panda-movenet/detector.safetensors), at its input size.
+    /// compact one (e.g. weights/panda/detector.safetensors, the shipped one), at its input size.
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// One JSON object instead of text.

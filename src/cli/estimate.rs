@@ -112,27 +112,8 @@ pub struct DemoArgs {
 pub fn demo(a: DemoArgs) -> Result<()> {
     let robot_args = RobotArgs { robot: None, packages: Vec::new() };
     let clip = a.out.join("clip");
-    synth(SynthArgs {
-        sub: None,
-        camera: a.camera.clone(),
-        frames: a.frames,
-        seq_len: a.frames,
-        seed: a.seed,
-        out: Some(clip.clone()),
-        backgrounds: None,
-        props: 2,
-        plain: false,
-        no_msaa: false,
-        cull_back_faces: false,
-        renderers: 0,
-        crop: None,
-        triangles: None,
-        scene: robokeygen::render::randomise::SceneMode::Sequence,
-        shard: None,
-        // the same --out renders the same clip: a second demo reuses it
-        resume: true,
-        robot: robot_args.clone(),
-    })?;
+    // resume: the same --out renders the same clip, so a second demo reuses it
+    synth(SynthArgs { props: 2, resume: true, ..SynthArgs::new(&a.camera, a.frames, a.frames, a.seed, clip.clone(), &robot_args) })?;
     let est = Estimator::load(&builtin_weights_dir(), &robot_dir(&robot_args), a.backend)?;
     let preds = a.out.join("preds.jsonl");
     let overlays = a.out.join("overlay");

@@ -71,27 +71,8 @@ pub fn test_seed(i: usize) -> u64 {
 #[allow(clippy::too_many_arguments)]
 pub fn ensure_rgb_test_set(work_dir: &std::path::Path, camera: &str, i: usize, frames: usize, seq_len: usize, scene: robokeygen::render::randomise::SceneMode, robot: &RobotArgs) -> Result<PathBuf> {
     let out = work_dir.join(format!("test-{camera}"));
-    synth(SynthArgs {
-        sub: None,
-        camera: camera.into(),
-        frames,
-        seq_len,
-        seed: test_seed(i),
-        out: Some(out.clone()),
-        backgrounds: None,
-        props: 3,
-        plain: false,
-        no_msaa: false,
-        cull_back_faces: false,
-        renderers: 0,
-        crop: None,
-        triangles: None,
-        scene,
-        shard: None,
-        // a set already rendered with these settings is reused
-        resume: true,
-        robot: robot.clone(),
-    })?;
+    // resume: a set already rendered with these settings is reused
+    synth(SynthArgs { scene, resume: true, ..SynthArgs::new(camera, frames, seq_len, test_seed(i), out.clone(), robot) })?;
     Ok(out)
 }
 

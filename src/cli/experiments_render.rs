@@ -82,26 +82,7 @@ fn time_synth(a: &RenderExpArgs, triangles: Option<usize>) -> Result<f64> {
         std::fs::remove_dir_all(&out)?;
     }
     let t = std::time::Instant::now();
-    synth(SynthArgs {
-        sub: None,
-        camera: "xbox62".into(),
-        frames: a.synth_frames,
-        seq_len: 3,
-        seed: 1,
-        out: Some(out),
-        resume: false,
-        backgrounds: None,
-        props: 3,
-        plain: false,
-        no_msaa: false,
-        cull_back_faces: false,
-        renderers: 0,
-        crop: None,
-        shard: None,
-        triangles,
-        scene: robokeygen::render::randomise::SceneMode::Sequence,
-        robot: a.robot.clone(),
-    })?;
+    synth(SynthArgs { triangles, ..SynthArgs::new("xbox62", a.synth_frames, 3, 1, out, &a.robot) })?;
     Ok(a.synth_frames as f64 / t.elapsed().as_secs_f64())
 }
 

@@ -105,6 +105,34 @@ pub struct ContactSheetArgs {
 }
 
 /// `--renderers` renderers, each on its own device, sharing the loaded meshes.
+impl SynthArgs {
+    /// A whole-image set as the commands that render their own test sets and clips ask for
+    /// it: the randomiser's defaults (3 props, MSAA, full meshes, sequence scenes), not
+    /// resumed, not sharded.
+    pub fn new(camera: &str, frames: usize, seq_len: usize, seed: u64, out: PathBuf, robot: &RobotArgs) -> SynthArgs {
+        SynthArgs {
+            sub: None,
+            camera: camera.into(),
+            frames,
+            seq_len,
+            seed,
+            out: Some(out),
+            resume: false,
+            backgrounds: None,
+            props: 3,
+            plain: false,
+            no_msaa: false,
+            cull_back_faces: false,
+            renderers: 0,
+            crop: None,
+            shard: None,
+            triangles: None,
+            scene: robokeygen::render::randomise::SceneMode::Sequence,
+            robot: robot.clone(),
+        }
+    }
+}
+
 fn make_renderers(robot: &robokeygen::robot::RobotModel, a: &SynthArgs) -> Result<Vec<Renderer>> {
     let mut geometry = robokeygen::render::RobotGeometry::load(robot)?;
     match a.triangles {

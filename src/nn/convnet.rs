@@ -189,8 +189,8 @@ impl ConvNet {
         let mut channels = vec![3usize];
         let need = |name: &str, len: usize| -> Result<()> {
             match weights.get(name) {
-                None => bail!("{what}: weight {name:?} missing"),
-                Some(w) if w.len() != len => bail!("{what}: weight {name:?} has {} values, expected {len}", w.len()),
+                None => bail!("{what}: tensor {name:?} is missing"),
+                Some(w) if w.len() != len => bail!("{what}: tensor {name:?}: shape of {} values, expected {len}", w.len()),
                 _ => Ok(()),
             }
         };
