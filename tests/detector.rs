@@ -168,6 +168,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         ckpt_every: 1,
         resume: false,
         command: "test".into(),
+        started_from: Vec::new(),
     };
     let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss: robokeygen::train::detector::DetectorLoss { peak_weight: 5.0, coord_weight: 0.2, ..Default::default() }, init: None, opts, engine: Default::default(), validation: None, pretrained: None };
     let weights = dir.join("weights");
@@ -294,6 +295,11 @@ fn pretrained_backbone_trains_loads_and_resumes() {
     run(&second, &["--init", first.join("out/detector.safetensors").to_str().unwrap()]);
     let again = Detector::load(&second.join("out"), &robot, Backend::Cpu).unwrap();
     assert_eq!(again.cfg.convnet.as_ref().map(|c| c.layers.len()), det.cfg.convnet.as_ref().map(|c| c.layers.len()));
+    // its record names the run it continued, then its own command
+    let chain = &again.cfg.training.started_from;
+    assert_eq!(chain.len(), 1, "{chain:?}");
+    assert!(chain[0].command == det.cfg.training.command && chain[0].command.contains("--backbone"), "{chain:?}");
+    assert!(again.cfg.training.command.contains("--init") && again.cfg.training.started_from[0].started_from.is_empty());
     // a compact detector's file cannot start a --backbone run
     let o = std::process::Command::new(bin)
         .args(["train-detector", "--data", data.to_str().unwrap(), "--steps", "1", "--backbone", backbone.to_str().unwrap(), "--init"])

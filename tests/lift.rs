@@ -41,6 +41,7 @@ fn opts(work: &PathBuf, steps: usize) -> TrainOptions {
         ckpt_every: 2,
         resume: true,
         command: "test".into(),
+        started_from: Vec::new(),
     }
 }
 

@@ -101,8 +101,12 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
         }
         _ => return Ok(None),
     };
+    let mut net = net;
     if net.cfg.input.height != a.input {
-        anyhow::bail!("--input {}: the network starting this run was trained at {}", a.input, net.cfg.input.height);
+        // the graph is fully convolutional: only the recorded input size changes
+        eprintln!("train-detector: the starting network saw {} px crops; this run trains it at {}", net.cfg.input.height, a.input);
+        net.cfg.input.height = a.input;
+        net.cfg.input.width = a.input;
     }
     arch.heat_stride = heat_stride(&net, a.input, k)?;
     eprintln!("train-detector: pretrained features, {} layers, maps at stride {}", net.cfg.layers.len(), arch.heat_stride);
@@ -133,7 +137,8 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let mut arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head, heat_stride: 2 };
     let pretrained = pretrained_start(&a, &mut arch)?;
     let init = if pretrained.is_some() { None } else { a.init.clone() };
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts: a.common.options(), engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }), pretrained };
+    let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "detector")?;
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }), pretrained };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

@@ -57,6 +57,17 @@ impl CommonTrain {
     }
 }
 
+/// [`CommonTrain::options`] of a run that may start from an earlier run's `NAME.safetensors`
+/// (`init`): the runs recorded in its `NAME.json` beside it are carried into the new
+/// record, so the weights name their whole chain of commands.
+pub fn options_continuing(c: &CommonTrain, init: Option<&std::path::Path>, name: &str) -> Result<TrainOptions> {
+    let mut opts = c.options();
+    if let Some(json) = init.map(|i| i.with_file_name(format!("{name}.json"))).filter(|j| j.is_file()) {
+        opts.started_from = robokeygen::nn::weights::TrainRecord::chain_of(&json)?;
+    }
+    Ok(opts)
+}
+
 #[derive(clap::Args, Debug)]
 pub struct TrainLiftArgs {
     #[command(flatten)]
@@ -157,7 +168,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         rig: a.data.rig()?,
         augment: a.data.augment(),
         cond: a.data.cond()?,
-        opts: a.common.options(),
+        opts: options_continuing(&a.common, a.init.as_deref(), "lift")?,
         engine: a.engine.engine(),
         init: a.init.clone(),
         validation: a.val_data.clone().map(|data| LiftValidation { data, every: a.val_every, k: a.val_k, steps: a.val_steps, angles: robokeygen::lift::builtin_weights_dir() }),

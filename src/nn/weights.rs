@@ -22,6 +22,24 @@ pub struct TrainRecord {
     pub final_loss: f64,
     /// Free-form summary of the log (loss at a few points).
     pub log_summary: Vec<String>,
+    /// The runs this one continued (`--init`), oldest first, each as its own weights
+    /// recorded it: with `command`, the whole chain that made the file.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub started_from: Vec<TrainRecord>,
+}
+
+impl TrainRecord {
+    /// The chain a run continuing from the weights whose config is `json` carries: that
+    /// file's earlier runs, then its own record (none when the file has no record).
+    pub fn chain_of(json: &Path) -> Result<Vec<TrainRecord>> {
+        let text = std::fs::read_to_string(json).with_context(|| format!("{}: cannot read", json.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", json.display()))?;
+        let Some(t) = v.get("training") else { return Ok(Vec::new()) };
+        let mut rec: TrainRecord = serde_json::from_value(t.clone()).with_context(|| format!("{}: field training: not a training record", json.display()))?;
+        let mut chain = std::mem::take(&mut rec.started_from);
+        chain.push(rec);
+        Ok(chain)
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

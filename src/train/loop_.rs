@@ -38,6 +38,8 @@ pub struct TrainOptions {
     pub resume: bool,
     /// The command line, recorded in the weights config.
     pub command: String,
+    /// The runs whose weights this one starts from (`--init`), recorded beside it.
+    pub started_from: Vec<crate::nn::weights::TrainRecord>,
 }
 
 impl TrainOptions {
@@ -59,6 +61,7 @@ impl TrainOptions {
             ckpt_every,
             resume: false,
             command: String::new(),
+            started_from: Vec::new(),
         }
     }
 }
@@ -264,7 +267,7 @@ impl RunLog {
         self.bar.finish();
         let wall = self.wall();
         let final_loss = if self.recent.is_empty() { f64::NAN } else { self.recent.iter().sum::<f64>() / self.recent.len() as f64 };
-        TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.steps, batch: opts.batch, wall_s: wall, final_loss, log_summary: self.summary }
+        TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.steps, batch: opts.batch, wall_s: wall, final_loss, log_summary: self.summary, started_from: opts.started_from.clone() }
     }
 }
 
