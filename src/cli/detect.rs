@@ -84,7 +84,7 @@ pub enum BackboneInit {
 fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
     use robokeygen::nn::convnet::ConvNet;
     let k = arch.keypoints;
-    let net = match (&a.init, &a.backbone) {
+    let mut net = match (&a.init, &a.backbone) {
         (Some(init), _) if init.with_file_name("detector.json").is_file() => match convnet_detector(init)? {
             Some(net) => net,
             None if a.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), init.with_file_name("detector.json").display()),
@@ -101,7 +101,6 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
         }
         _ => return Ok(None),
     };
-    let mut net = net;
     if net.cfg.input.height != a.input {
         // the graph is fully convolutional: only the recorded input size changes
         eprintln!("train-detector: the starting network saw {} px crops; this run trains it at {}", net.cfg.input.height, a.input);

@@ -413,17 +413,9 @@ pub fn out_pixels(x: &Nhwc, k: usize, stride: usize, pad: Pad) -> usize {
     out_size(x.h, k, stride, pad).0 * out_size(x.w, k, stride, pad).0
 }
 
-/// Calls `f(output pixel, tap index ky * k + kx, offset of the tap's pixel in x.data)`
-/// for every tap of a k x k convolution that falls inside the image.
-pub fn for_each_tap(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnMut(usize, usize, usize)) {
-    let opix = out_pixels(x, k, stride, pad);
-    for n in 0..x.n {
-        for_each_tap_of_image(x, k, stride, pad, |row, tap, src| f(n * opix + row, tap, n * x.image_len() + src));
-    }
-}
-
-/// [`for_each_tap`] within one image of `x`'s size: the output pixel and the tap's
-/// offset count from that image's start.
+/// Calls `f(output pixel, tap index ky * k + kx, offset of the tap's pixel)` for every tap
+/// of a k x k convolution that falls inside one image of `x`'s size, the output pixel and
+/// the offset counted from that image's start (callers run one image per task).
 pub fn for_each_tap_of_image(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f: impl FnMut(usize, usize, usize)) {
     let (oh, pt) = out_size(x.h, k, stride, pad);
     let (ow, pl) = out_size(x.w, k, stride, pad);
