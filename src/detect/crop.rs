@@ -9,6 +9,7 @@
 
 use crate::camera::Intrinsics;
 use glam::DVec2;
+use rayon::prelude::*;
 
 /// A square region of an image, in edge coordinates (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,7 +75,6 @@ impl CropBox {
 /// that thin edges do not alias away.
 pub fn sample_rgb(rgb: &[u8], width: u32, height: u32, bx: &CropBox, s: u32) -> Vec<f32> {
     let n = (s * s) as usize;
-    let mut out = vec![0f32; 3 * n];
     let a = bx.side / s as f64;
     let taps: &[f64] = if a > 2.0 { &[-0.25, 0.25] } else { &[0.0] };
     let w_tap = 1.0 / (taps.len() * taps.len()) as f32;
@@ -86,26 +86,30 @@ pub fn sample_rgb(rgb: &[u8], width: u32, height: u32, bx: &CropBox, s: u32) -> 
             rgb[((y * w + x) * 3) as usize + c] as f32
         }
     };
-    for j in 0..s {
-        for i in 0..s {
-            let mut acc = [0f32; 3];
+    // rows in parallel (a 192 px crop is a few ms on one core), pixel-major, then
+    // transposed to channel-major
+    let mut hwc = vec![0f32; 3 * n];
+    hwc.par_chunks_mut(3 * s as usize).enumerate().for_each(|(j, row)| {
+        for (i, out) in row.chunks_exact_mut(3).enumerate() {
             for &ty in taps {
                 for &tx in taps {
                     let uv = bx.to_image(DVec2::new(i as f64 + tx, j as f64 + ty), s);
                     let (x0, y0) = (uv.x.floor(), uv.y.floor());
                     let (fx, fy) = ((uv.x - x0) as f32, (uv.y - y0) as f32);
                     let (x0, y0) = (x0 as i64, y0 as i64);
-                    for (c, v) in acc.iter_mut().enumerate() {
+                    for (c, v) in out.iter_mut().enumerate() {
                         let top = px(x0, y0, c) * (1.0 - fx) + px(x0 + 1, y0, c) * fx;
                         let bot = px(x0, y0 + 1, c) * (1.0 - fx) + px(x0 + 1, y0 + 1, c) * fx;
                         *v += (top * (1.0 - fy) + bot * fy) * w_tap;
                     }
                 }
             }
-            let o = (j * s + i) as usize;
-            for c in 0..3 {
-                out[c * n + o] = acc[c] / 255.0;
-            }
+        }
+    });
+    let mut out = vec![0f32; 3 * n];
+    for (o, p) in hwc.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            out[c * n + o] = p[c] / 255.0;
         }
     }
     out

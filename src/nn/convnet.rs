@@ -442,11 +442,18 @@ pub fn for_each_tap_of_image(x: &Nhwc, k: usize, stride: usize, pad: Pad, mut f:
 pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) -> Nhwc {
     let c = x.c;
     let mut y = Nhwc::zeros(x.n, out_size(x.h, k, stride, pad).0, out_size(x.w, k, stride, pad).0, c);
-    let olen = y.image_len();
     if c % LANES == 0 {
-        y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| depthwise_image_lanes(x, xi, yi, w, b, k, stride, pad, act));
+        // one output row per task, so that a single image (online detection) uses every
+        // core; each output is the same sum whatever the split
+        let (oh, row_len) = (y.h, y.w * c);
+        let ilen = x.image_len();
+        y.data.par_chunks_mut(row_len).enumerate().for_each(|(r, yr)| {
+            let (img, oy) = (r / oh, r % oh);
+            depthwise_row_lanes(x, &x.data[img * ilen..][..ilen], yr, oy, w, b, k, stride, pad, act)
+        });
         return y;
     }
+    let olen = y.image_len();
     y.data.par_chunks_mut(olen).zip(x.data.par_chunks(x.image_len())).for_each(|(yi, xi)| {
         for_each_tap_of_image(x, k, stride, pad, |row, tap, src| {
             let (out, xs, wt) = (&mut yi[row * c..][..c], &xi[src..src + c], &w[tap * c..][..c]);
@@ -466,44 +473,42 @@ pub fn depthwise(x: &Nhwc, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize
 /// Channels a depthwise accumulator block holds (one AVX register).
 const LANES: usize = 8;
 
-/// [`depthwise`] of one image whose channel count is a multiple of [`LANES`]: per output
-/// pixel, each block of channels sums its taps in registers and is stored once (the
-/// general loop adds each tap into memory). The taps are added in the same order from
-/// 0, then the bias, so the results are the general loop's to the bit.
+/// Output row `oy` of [`depthwise`] of one image whose channel count is a multiple of
+/// [`LANES`]: per output pixel, each block of channels sums its taps in registers and is
+/// stored once (the general loop adds each tap into memory). The taps are added in the
+/// same order from 0, then the bias, so the results are the general loop's to the bit.
 #[allow(clippy::too_many_arguments)]
-fn depthwise_image_lanes(x: &Nhwc, xi: &[f32], yi: &mut [f32], w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) {
+fn depthwise_row_lanes(x: &Nhwc, xi: &[f32], yr: &mut [f32], oy: usize, w: &[f32], b: Option<&[f32]>, k: usize, stride: usize, pad: Pad, act: Act) {
     let c = x.c;
-    let (oh, pt) = out_size(x.h, k, stride, pad);
+    let (_, pt) = out_size(x.h, k, stride, pad);
     let (ow, pl) = out_size(x.w, k, stride, pad);
     let mut taps: Vec<(usize, usize)> = Vec::with_capacity(k * k);
-    for oy in 0..oh {
-        for ox in 0..ow {
-            taps.clear();
-            for ky in 0..k {
-                let iy = (oy * stride + ky) as isize - pt as isize;
-                if iy < 0 || iy >= x.h as isize {
-                    continue;
-                }
-                for kx in 0..k {
-                    let ix = (ox * stride + kx) as isize - pl as isize;
-                    if ix >= 0 && ix < x.w as isize {
-                        taps.push(((iy as usize * x.w + ix as usize) * c, (ky * k + kx) * c));
-                    }
+    for ox in 0..ow {
+        taps.clear();
+        for ky in 0..k {
+            let iy = (oy * stride + ky) as isize - pt as isize;
+            if iy < 0 || iy >= x.h as isize {
+                continue;
+            }
+            for kx in 0..k {
+                let ix = (ox * stride + kx) as isize - pl as isize;
+                if ix >= 0 && ix < x.w as isize {
+                    taps.push(((iy as usize * x.w + ix as usize) * c, (ky * k + kx) * c));
                 }
             }
-            let out = &mut yi[(oy * ow + ox) * c..][..c];
-            for (cb, out) in out.chunks_exact_mut(LANES).enumerate() {
-                let o = cb * LANES;
-                let mut acc = [0f32; LANES];
-                for &(src, wt) in &taps {
-                    let (xs, ws) = (&xi[src + o..][..LANES], &w[wt + o..][..LANES]);
-                    for j in 0..LANES {
-                        acc[j] += xs[j] * ws[j];
-                    }
-                }
+        }
+        let out = &mut yr[ox * c..][..c];
+        for (cb, out) in out.chunks_exact_mut(LANES).enumerate() {
+            let o = cb * LANES;
+            let mut acc = [0f32; LANES];
+            for &(src, wt) in &taps {
+                let (xs, ws) = (&xi[src + o..][..LANES], &w[wt + o..][..LANES]);
                 for j in 0..LANES {
-                    out[j] = act.apply(acc[j] + b.map_or(0.0, |b| b[o + j]));
+                    acc[j] += xs[j] * ws[j];
                 }
+            }
+            for j in 0..LANES {
+                out[j] = act.apply(acc[j] + b.map_or(0.0, |b| b[o + j]));
             }
         }
     }
