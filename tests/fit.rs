@@ -365,3 +365,33 @@ fn anchors_alone_fit_the_kinematic_model_to_3d_points() {
         assert!(err < 1e-6, "trial {trial}: {err} m");
     }
 }
+
+/// Three of 17 keypoints put 60-100 px off (a detector's gross errors): the Cauchy loss's
+/// pull falls off beyond its scale, so from a start near the truth it lands nearer the
+/// truth than Huber, whose far points still pull; both report `robust_px` below `rms_px`,
+/// and with exact points (every error under the scale) the two are equal.
+#[test]
+fn cauchy_refinement_lets_far_off_keypoints_go() {
+    let robot = panda();
+    let k = Intrinsics::preset("xbox62").unwrap();
+    let mut rng = StdRng::seed_from_u64(11);
+    let (mut huber_sum, mut cauchy_sum) = (0.0, 0.0);
+    for trial in 0..20 {
+        let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
+        let mut uv = project_all(&robot, &k, &pose_true, &q_true);
+        let exact = Observation { intrinsics: &k, uv: &uv.clone(), anchor: None };
+        let r = refine(&robot, &exact, pose0, &q0, None, &RefineConfig { loss: RobustLoss::Cauchy, huber_px: 3.0, ..Default::default() }).unwrap();
+        assert!((r.robust_px - r.rms_px).abs() < 1e-6, "trial {trial}: exact points, robust {} rms {}", r.robust_px, r.rms_px);
+        for i in [2, 7, 12] {
+            let a = rng.random_range(0.0..std::f64::consts::TAU);
+            uv[i] = uv[i].map(|p| p + rng.random_range(60.0..100.0) * DVec2::new(a.cos(), a.sin()));
+        }
+        let obs = Observation { intrinsics: &k, uv: &uv, anchor: None };
+        let fit = |loss| refine(&robot, &obs, pose0, &q0, None, &RefineConfig { loss, huber_px: 3.0, ..Default::default() }).unwrap();
+        let (h, c) = (fit(RobustLoss::Huber), fit(RobustLoss::Cauchy));
+        assert!(h.robust_px < h.rms_px && c.robust_px < c.rms_px, "trial {trial}");
+        huber_sum += add(&robot, &h.pose, &h.q, &pose_true, &q_true);
+        cauchy_sum += add(&robot, &c.pose, &c.q, &pose_true, &q_true);
+    }
+    assert!(cauchy_sum < 0.5 * huber_sum, "mean ADD: Cauchy {} m, Huber {} m", cauchy_sum / 20.0, huber_sum / 20.0);
+}

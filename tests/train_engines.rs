@@ -44,3 +44,36 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
         assert!(d < 1e-3, "{k}: EMA weights differ by {d}");
     }
 }
+
+/// `--stop-at` ends a run early with its weights written while the learning rate keeps the
+/// schedule of the full `--steps`, and `--resume` then goes on to the end; the record's
+/// summary is read from the log, so it covers both processes.
+#[test]
+fn a_run_stopped_early_keeps_its_schedule_and_resumes_to_the_end() {
+    let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
+    let dir = common::scratch("train_engines", "stop_at");
+    let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 32, time_dim: 16, blocks: 1, groups: 8, dropout: 0.0 };
+    let (lr, work) = (2e-3, dir.join("work"));
+    let run = |stop_at: Option<usize>, resume: bool| {
+        let opts = TrainOptions { command: "test".into(), stop_at, resume, ..TrainOptions::with_defaults(200, 16, lr, 5, work.clone(), 50) };
+        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: None, validation: None };
+        train_lift(&robot, &t, &dir.join("out")).unwrap().cfg
+    };
+    let stopped = run(Some(100), false);
+    assert_eq!(stopped.training.steps, 100);
+    assert!(dir.join("out/lift.safetensors").is_file());
+    let log: Vec<serde_json::Value> = std::fs::read_to_string(work.join("lift.log.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let last = log.last().unwrap();
+    assert_eq!(last["step"].as_u64(), Some(99));
+    // half way through a cosine schedule of 200 steps the rate is near lr / 2; a schedule
+    // of 100 steps would be at its floor, lr / 100
+    let lr_then = last["lr"].as_f64().unwrap();
+    assert!(lr_then > 0.3 * lr && lr_then < 0.7 * lr, "lr at step 99: {lr_then}");
+    assert!(stopped.training.log_summary.last().unwrap().starts_with("step 100:"), "{:?}", stopped.training.log_summary);
+    let done = run(None, true);
+    assert_eq!(done.training.steps, 200);
+    let summary = &done.training.log_summary;
+    // the first process's lines (the log has every 50th step and each process's last)
+    assert!(summary[0].starts_with("step 1:") && summary.iter().any(|l| l.starts_with("step 100:")), "{summary:?}");
+    assert!(summary.last().unwrap().starts_with("step 200:"), "{summary:?}");
+}

@@ -5,7 +5,8 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::{evaluate, Summary};
-use robokeygen::eval::oracle::oracle_adds;
+use robokeygen::eval::oracle::oracle_adds_with;
+use robokeygen::fit::RobustLoss;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
 use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler};
 use std::path::PathBuf;
@@ -56,6 +57,12 @@ pub struct LiftArgs {
     /// 640 px of width (0 = never).
     #[arg(long, default_value_t = LiftOptions::default().relock_px)]
     pub relock_px: f64,
+    /// The refinement's robust loss on each keypoint's pixel error.
+    #[arg(long, value_enum, default_value_t = LiftOptions::default().loss)]
+    pub loss: RobustLoss,
+    /// The loss's scale, pixels (Huber: its threshold; Cauchy: its c).
+    #[arg(long, default_value_t = LiftOptions::default().huber_px)]
+    pub loss_px: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -145,6 +152,8 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         rescue_starts: a.rescue_starts,
         rescue_px: a.rescue_px,
         max_residual_px: a.max_residual_px,
+        loss: a.loss,
+        huber_px: a.loss_px,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;
@@ -167,6 +176,12 @@ pub struct EvalArgs {
     /// dataset's 2D keypoints (the accuracy limit the 2D noise leaves).
     #[arg(long)]
     pub oracle_floor: bool,
+    /// The oracle's refinement: robust loss on each keypoint's pixel error.
+    #[arg(long, value_enum, default_value_t = LiftOptions::default().loss)]
+    pub loss: RobustLoss,
+    /// The loss's scale, pixels (Huber: its threshold; Cauchy: its c).
+    #[arg(long, default_value_t = LiftOptions::default().huber_px)]
+    pub loss_px: f64,
     /// Keypoints the oracle may use: all, metric, or a comma list.
     #[arg(long, default_value = "all")]
     pub keypoints: String,
@@ -183,7 +198,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let summary = if a.oracle_floor {
         let mask = point_mask(&robot, &a.keypoints)?;
-        let adds: Vec<f64> = oracle_adds(&robot, &a.dataset, a.units, &mask)?;
+        let cfg = LiftOptions { loss: a.loss, huber_px: a.loss_px, ..Default::default() }.refine_config();
+        let adds: Vec<f64> = oracle_adds_with(&robot, &a.dataset, a.units, &mask, &cfg)?;
         Summary::from_adds(&adds)
     } else {
         let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;

@@ -39,6 +39,11 @@ pub struct CommonTrain {
     /// Continue from the checkpoint in --work-dir.
     #[arg(long)]
     pub resume: bool,
+    /// Stop after this many steps (at most --steps), writing the weights as at the end,
+    /// while the learning rate follows the schedule of --steps: a run longer than a session
+    /// stops here and goes on later with --resume (same command, without --stop-at).
+    #[arg(long)]
+    pub stop_at: Option<usize>,
     /// Threads for candle's CPU kernels (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -51,6 +56,7 @@ impl CommonTrain {
         }
         TrainOptions {
             resume: self.resume,
+            stop_at: self.stop_at,
             command: command_line(),
             ..TrainOptions::with_defaults(self.steps, self.batch, self.lr, self.seed, self.work_dir.clone(), self.ckpt_every)
         }

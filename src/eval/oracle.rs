@@ -11,10 +11,9 @@ use std::path::Path;
 
 /// Per-frame ADD (metres; +inf where the frame cannot be refined) in dataset order; a frame
 /// that cannot be read or lacks its ground truth (pose, joints, metric locations) is an error.
-pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool], huber_px: f64) -> Result<Vec<(String, f64)>> {
+pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool], cfg: &RefineConfig) -> Result<Vec<(String, f64)>> {
     let ds = scan_dataset(dataset)?;
     let mut out = Vec::with_capacity(ds.len());
-    let cfg = RefineConfig { huber_px, ..Default::default() };
     for (seq, fr) in ds.frames() {
         // A frame that cannot be read, or lacks the ground truth the oracle starts from, is
         // bad input (an error naming the file and field); one the solver cannot refine is a miss.
@@ -30,7 +29,7 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
         let add = (|| -> Result<f64> {
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
             let obs = Observation { intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
-            let r = refine(robot, &obs, pose, &q, None, &cfg)?;
+            let r = refine(robot, &obs, pose, &q, None, cfg)?;
             Ok(super::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();
         out.push((fr.name.clone(), add.unwrap_or(f64::INFINITY)));
@@ -41,5 +40,10 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
 /// The oracle floor's ADDs alone, at the lifter's default Huber threshold (what every
 /// results table compares with).
 pub fn oracle_adds(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool]) -> Result<Vec<f64>> {
-    Ok(oracle_floor(robot, dataset, units, mask, LiftOptions::default().huber_px)?.into_iter().map(|(_, v)| v).collect())
+    oracle_adds_with(robot, dataset, units, mask, &LiftOptions::default().refine_config())
+}
+
+/// [`oracle_adds`] with the refinement settings `cfg` (another loss or scale).
+pub fn oracle_adds_with(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask: &[bool], cfg: &RefineConfig) -> Result<Vec<f64>> {
+    Ok(oracle_floor(robot, dataset, units, mask, cfg)?.into_iter().map(|(_, v)| v).collect())
 }

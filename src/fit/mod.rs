@@ -15,4 +15,4 @@ pub use ik::SequentialIk;
 pub use multistart::multistart;
 pub use pose::{fit_irls, fit_pose, fit_triplets, kabsch, PoseFitMethod, DEFAULT_POSE_FIT};
 pub use sweep::refine_with_sweeps;
-pub use refine::{refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};
+pub use refine::{refine, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined, RobustLoss};

@@ -47,13 +47,28 @@ pub struct Prior {
     pub w_q: f64,
 }
 
+/// The robust loss on a point's pixel error r, at scale c ([`RefineConfig::huber_px`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobustLoss {
+    /// Quadratic below c, linear above: a far-off point still pulls, with a bounded force.
+    #[default]
+    Huber,
+    /// c^2 / 2 ln(1 + (r / c)^2): the pull of a point falls off beyond c, so a keypoint the
+    /// detector put on the wrong part (tens of pixels off) stops steering the fit; from a
+    /// poor start it can also let good points go, so it suits refinement near an answer.
+    Cauchy,
+}
+
 /// Settings of [`refine`].
 #[derive(Debug, Clone, Copy)]
 pub struct RefineConfig {
     /// Most LM iterations (each one solve; rejected steps count).
     pub max_iters: usize,
-    /// Huber threshold on a point's pixel error: quadratic below, linear above.
+    /// Scale of the robust loss on a point's pixel error (Huber: its threshold, quadratic
+    /// below, linear above; Cauchy: its c).
     pub huber_px: f64,
+    pub loss: RobustLoss,
     /// Stop when the largest step component (rad, m) falls below this.
     pub tol: f64,
     /// Also stop when two accepted steps in a row lower the cost by less than this
@@ -69,7 +84,7 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        RefineConfig { max_iters: 50, huber_px: 5.0, tol: 1e-10, rel_tol: 1e-6, min_depth: 1e-3, lambda_init: 1e-3, fix_joints: false }
+        RefineConfig { max_iters: 50, huber_px: 5.0, loss: RobustLoss::Huber, tol: 1e-10, rel_tol: 1e-6, min_depth: 1e-3, lambda_init: 1e-3, fix_joints: false }
     }
 }
 
@@ -83,6 +98,10 @@ pub struct Refined {
     pub rms_px: f64,
     /// Largest reprojection error over the observed points, pixels.
     pub max_px: f64,
+    /// The error the loss sees, as an RMS: sqrt(2 x mean point cost), pixels. Equal to
+    /// `rms_px` when every error is under the loss's scale; a point beyond it counts for
+    /// less (with Cauchy, far less), so answers are ranked by the keypoints they explain.
+    pub robust_px: f64,
     pub iters: usize,
     /// True when a stopping test (small step, small decreases, zero gradient) ended the run, false when
     /// `max_iters` did or an observed point is still behind the camera.
@@ -105,6 +124,7 @@ struct Problem<'a> {
     limits: Vec<(f64, f64)>,
     prior: Option<&'a Prior>,
     huber: f64,
+    loss: RobustLoss,
     min_depth: f64,
     np: usize,
 }
@@ -199,6 +219,7 @@ impl<'a> Problem<'a> {
             limits: robot.chain.limits(),
             prior,
             huber: cfg.huber_px,
+            loss: cfg.loss,
             min_depth: cfg.min_depth,
             np,
         })
@@ -218,6 +239,23 @@ impl<'a> Problem<'a> {
         if r <= self.huber { 0.5 * r * r } else { self.huber * (r - 0.5 * self.huber) }
     }
 
+    /// The robust cost of an observed point's pixel error `r`.
+    fn pixel_cost(&self, r: f64) -> f64 {
+        match self.loss {
+            RobustLoss::Huber => self.huber_cost(r),
+            RobustLoss::Cauchy => 0.5 * self.huber * self.huber * (r / self.huber).powi(2).ln_1p(),
+        }
+    }
+
+    /// The IRLS weight of an observed point's pixel error `r`: the loss's derivative over r.
+    fn pixel_weight(&self, r: f64) -> f64 {
+        match self.loss {
+            RobustLoss::Huber if r <= self.huber => 1.0,
+            RobustLoss::Huber => self.huber / r,
+            RobustLoss::Cauchy => 1.0 / (1.0 + (r / self.huber).powi(2)),
+        }
+    }
+
     /// Camera-frame position of observed point `i` given the link poses.
     fn point_cam(&self, pose: &DAffine3, links: &[DAffine3], point: usize) -> (DVec3, DVec3) {
         let mp = &self.robot.keypoints.points[point];
@@ -231,8 +269,9 @@ impl<'a> Problem<'a> {
         for &(i, uv) in &self.obs {
             let (_, pc) = self.point_cam(pose, links, i);
             c += if pc.z > self.min_depth {
-                self.huber_cost((self.k.project(pc) - uv).length())
+                self.pixel_cost((self.k.project(pc) - uv).length())
             } else {
+                // a Huber cost whatever the loss: Cauchy's would hardly grow with distance
                 self.huber_cost(BEHIND_PX)
             };
         }
@@ -448,7 +487,7 @@ impl Work {
 }
 
 impl Problem<'_> {
-    /// Normal equations of the Huber-weighted (IRLS) Gauss–Newton model: A = Σ w JᵀJ, g = Σ w Jᵀr.
+    /// Normal equations of the robustly weighted (IRLS) Gauss–Newton model: A = Σ w JᵀJ, g = Σ w Jᵀr.
     fn linearize(&self, pose: &DAffine3, q: &[f64], links: &[DAffine3], frames: &[(DVec3, DVec3)], w: &mut Work) {
         let np = self.np;
         w.a.fill(0.0);
@@ -457,8 +496,7 @@ impl Problem<'_> {
             let Some(r) = self.point_rows(pose, links, frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
                 continue;
             };
-            let n = r.length();
-            let wt = if n <= self.huber { 1.0 } else { self.huber / n };
+            let wt = self.pixel_weight(r.length());
             for a in 0..np {
                 let (ua, va) = (wt * w.ju[a], wt * w.jv[a]);
                 w.g[a] += ua * r.x + va * r.y;
@@ -606,9 +644,10 @@ pub fn refine(
         }
     }
     let (rms_px, max_px) = reprojection_stats(&p, &pose, &links);
+    let robust_px = robust_rms(&p, &pose, &links);
     // Points left behind the camera leave no usable optimum, whatever stopped the loop.
     let converged = converged && rms_px.is_finite();
-    Ok(Refined { pose, q, rms_px, max_px, iters, converged })
+    Ok(Refined { pose, q, rms_px, max_px, robust_px, iters, converged })
 }
 
 /// (RMS, max) pixel error over the observed points; infinite when one is behind the camera.
@@ -627,6 +666,23 @@ fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64,
         mx = mx.max(e);
     }
     ((ss / p.obs.len() as f64).sqrt(), mx)
+}
+
+/// [`Refined::robust_px`]: sqrt(2 x mean robust cost) over the observed points; infinite
+/// when one is behind the camera.
+fn robust_rms(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> f64 {
+    if p.obs.is_empty() {
+        return 0.0;
+    }
+    let mut c = 0.0;
+    for &(i, uv) in &p.obs {
+        let (_, pc) = p.point_cam(pose, links, i);
+        if pc.z <= p.min_depth {
+            return f64::INFINITY;
+        }
+        c += p.pixel_cost((p.k.project(pc) - uv).length());
+    }
+    (2.0 * c / p.obs.len() as f64).sqrt()
 }
 
 /// Unweighted RMS reprojection error (pixels) of the observed points for `pose` and `q`.

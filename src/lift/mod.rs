@@ -15,7 +15,7 @@ pub use models::{builtin_weights_dir, Backend, LiftModels};
 
 use crate::camera::Intrinsics;
 use crate::diffusion::{ddim_sample, ode_sample, DdimConfig, OdeConfig, SampleInit};
-use crate::fit::{multistart, Observation, PoseFitMethod, RefineConfig, SequentialIk, DEFAULT_POSE_FIT};
+use crate::fit::{multistart, Observation, PoseFitMethod, RefineConfig, RobustLoss, SequentialIk, DEFAULT_POSE_FIT};
 use crate::nn::cond::condition_row_in;
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
@@ -60,6 +60,8 @@ pub struct LiftOptions {
     /// the mean, the K candidates and, online, the previous frame).
     pub refine_top: usize,
     pub huber_px: f64,
+    /// The refinement's robust loss on pixel errors, at scale `huber_px`.
+    pub loss: RobustLoss,
     /// Online prior weights per pixel of estimated 2D noise (pixels per radian / metre /
     /// radian at 1 px of noise; tuned on the noisy rs70 sequences, see docs/results.md).
     pub prior_rot: f64,
@@ -97,6 +99,13 @@ pub struct LiftOptions {
 /// pose of the arm puts them all at one point.
 pub const MIN_EXTENT_PX: f64 = 2.0;
 
+impl LiftOptions {
+    /// The refinement's settings these options name (loss and its scale).
+    pub fn refine_config(&self) -> RefineConfig {
+        RefineConfig { huber_px: self.huber_px, loss: self.loss, ..Default::default() }
+    }
+}
+
 impl Default for LiftOptions {
     fn default() -> Self {
         LiftOptions {
@@ -112,6 +121,7 @@ impl Default for LiftOptions {
             fit: DEFAULT_POSE_FIT,
             refine_top: 0,
             huber_px: 3.0,
+            loss: RobustLoss::Huber,
             prior_rot: 100.0,
             prior_trans: 50.0,
             prior_q: 10.0,
@@ -449,7 +459,7 @@ impl Lifter<'_> {
         use rand::SeedableRng;
         let t0 = Instant::now();
         let obs = Observation { intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
-        let cfg = RefineConfig { huber_px: self.opts.huber_px, ..Default::default() };
+        let cfg = self.opts.refine_config();
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;
         Ok(Lifted {

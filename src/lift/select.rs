@@ -143,13 +143,15 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             fitted.push((p.pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
         }
         fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
-        let cfg = RefineConfig { huber_px: l.opts.huber_px, fix_joints: known.is_some(), ..Default::default() };
+        let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
         let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
         let obs = Observation { anchor, ..obs };
         // Reprojection error first; among answers that explain the 2D equally well (few
         // keypoints can leave several), the one nearer the lifted points.
         let lifted = &hyps[0];
-        let score = |r: &Refined| r.rms_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted);
+        // The loss's own error (robust_px), not the RMS: one keypoint put on the wrong
+        // part of the arm would otherwise decide which answer wins.
+        let score = |r: &Refined| r.robust_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted);
         let mut best: Option<(f64, Refined)> = None;
         for (pose, q, _) in fitted.iter().take(if l.opts.refine_top == 0 { usize::MAX } else { l.opts.refine_top }) {
             let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };

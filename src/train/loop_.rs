@@ -36,6 +36,10 @@ pub struct TrainOptions {
     pub work_dir: PathBuf,
     pub ckpt_every: usize,
     pub resume: bool,
+    /// End the run after this many steps, its schedule still that of `steps`: a run
+    /// longer than a session stops at a checkpoint with its weights written, and a later
+    /// `--resume` goes on to `steps` as if it had not stopped.
+    pub stop_at: Option<usize>,
     /// The command line, recorded in the weights config.
     pub command: String,
     /// The runs whose weights this one starts from (`--init`), recorded beside it.
@@ -60,6 +64,7 @@ impl TrainOptions {
             work_dir,
             ckpt_every,
             resume: false,
+            stop_at: None,
             command: String::new(),
             started_from: Vec::new(),
         }
@@ -133,6 +138,13 @@ pub struct TrainOutcome {
     pub profile: StepProfile,
 }
 
+impl TrainOptions {
+    /// The step this process stops after: `steps`, or `stop_at` when that is sooner.
+    pub fn end(&self) -> usize {
+        self.stop_at.map_or(self.steps, |s| s.min(self.steps))
+    }
+}
+
 fn lr_at(o: &TrainOptions, step: usize) -> f64 {
     if step < o.warmup {
         return o.lr * (step + 1) as f64 / o.warmup as f64;
@@ -199,7 +211,6 @@ struct RunLog {
     bar: ProgressBar,
     log: std::fs::File,
     recent: Vec<f64>,
-    summary: Vec<String>,
     t0: Instant,
     wall0: f64,
     /// CPU seconds before this process resumed the run
@@ -214,7 +225,7 @@ impl RunLog {
         bar.set_style(ProgressStyle::with_template("{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} {msg} (eta {eta})").expect("template"));
         bar.set_prefix(name.to_string());
         bar.set_position(start as u64);
-        Ok(RunLog { bar, log, recent, summary: Vec::new(), t0: Instant::now(), wall0, cpu_before })
+        Ok(RunLog { bar, log, recent, t0: Instant::now(), wall0, cpu_before })
     }
 
     fn wall(&self) -> f64 {
@@ -231,13 +242,10 @@ impl RunLog {
         self.bar.set_position(step as u64 + 1);
         self.bar.set_message(format!("loss {avg:.4}"));
         let wall = self.wall();
-        if step % 50 == 0 || step + 1 == opts.steps {
+        if step % 50 == 0 || step + 1 == opts.end() {
             writeln!(self.log, "{}", serde_json::json!({"step": step, "loss": loss, "loss_avg100": avg, "lr": lr_at(opts, step), "grad_norm": grad_norm, "wall_s": wall}))?;
         }
-        if (step + 1) % (opts.steps / 10).max(1) == 0 {
-            self.summary.push(format!("step {}: loss(avg100) {avg:.5}, {wall:.0} s", step + 1));
-        }
-        Ok((step + 1) % opts.ckpt_every == 0 || step + 1 == opts.steps)
+        Ok((step + 1) % opts.ckpt_every == 0 || step + 1 == opts.end())
     }
 
     /// CPU seconds of the run: before this process, plus this process's since `cpu0`.
@@ -263,12 +271,37 @@ impl RunLog {
         Ok(())
     }
 
-    fn finish(self, opts: &TrainOptions) -> TrainRecord {
+    fn finish(self, name: &str, opts: &TrainOptions) -> Result<TrainRecord> {
         self.bar.finish();
         let wall = self.wall();
         let final_loss = if self.recent.is_empty() { f64::NAN } else { self.recent.iter().sum::<f64>() / self.recent.len() as f64 };
-        TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.steps, batch: opts.batch, wall_s: wall, final_loss, log_summary: self.summary, started_from: opts.started_from.clone() }
+        let log_summary = log_summary(&opts.work_dir.join(format!("{name}.log.jsonl")), opts.end())?;
+        Ok(TrainRecord { command: opts.command.clone(), seed: opts.seed, steps: opts.end(), batch: opts.batch, wall_s: wall, final_loss, log_summary, started_from: opts.started_from.clone() })
     }
+}
+
+/// Ten lines of the run's JSONL log, at each tenth of its `end` steps: the loss then and
+/// the wall time. Read from the log, which every process of a resumed run appends to, so
+/// a run in several sessions is summarised whole; when a run went back to an earlier
+/// checkpoint, a step's last line counts.
+fn log_summary(path: &Path, end: usize) -> Result<Vec<String>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut by_step = std::collections::BTreeMap::new();
+    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("{}: line {}: not JSON", path.display(), i + 1))?;
+        let field = |k: &str| v.get(k).and_then(|x| x.as_f64()).with_context(|| format!("{}: line {}: field \"{k}\" missing or not a number", path.display(), i + 1));
+        by_step.insert(field("step")? as usize, (field("loss_avg100")?, field("wall_s")?));
+    }
+    let tenth = (end / 10).max(1);
+    let mut out = Vec::new();
+    for target in (1..=end / tenth).map(|i| i * tenth) {
+        // the last logged step before the tenth's end (the log has every 50th step)
+        if let Some((&s, &(avg, wall))) = by_step.range(..target).next_back() {
+            out.push(format!("step {}: loss(avg100) {avg:.5}, {wall:.0} s", s + 1));
+        }
+    }
+    out.dedup();
+    Ok(out)
 }
 
 fn check_finite(name: &str, loss: f64, step: usize) -> Result<()> {
@@ -304,7 +337,7 @@ where
     let cpu0 = crate::cpu::process_cpu_seconds().unwrap_or(0.0);
     let mut run = RunLog::open(name, opts, start, wall0, cpu_before, recent)?;
     let mut prof = StepProfile::default();
-    for step in start..opts.steps {
+    for step in start..opts.end() {
         let mut rng = step_rng(opts, step);
         opt.set_learning_rate(lr_at(opts, step));
         let loss = loss_fn(step, &mut rng, &mut prof)?;
@@ -344,7 +377,7 @@ where
         prof.step_done(step == start);
     }
     let ema = vars.iter().zip(ema).map(|((k, _), t)| (k.clone(), t)).collect();
-    Ok(TrainOutcome { ema, record: run.finish(opts), profile: prof })
+    Ok(TrainOutcome { ema, record: run.finish(name, opts)?, profile: prof })
 }
 
 /// Which implementation computes a network's training step.
@@ -402,7 +435,7 @@ where
         }
     }
     let mut prof = StepProfile::default();
-    for step in start..opts.steps {
+    for step in start..opts.end() {
         let mut rng = step_rng(opts, step);
         let lv = grad_fn(step, &mut rng, &mut params, &mut grad, &mut prof)?;
         check_finite(name, lv, step)?;
@@ -417,7 +450,7 @@ where
             ckpt.save(&layout.tensors(&params)?, &layout.tensors(&ema)?, &run.state(step + 1, cpu0))?;
         }
         if let Some(v) = validation.as_mut() {
-            if (step + 1) % v.every.max(1) == 0 || step + 1 == opts.steps {
+            if (step + 1) % v.every.max(1) == 0 || step + 1 == opts.end() {
                 let figures = (v.run)(&layout.tensors(&ema)?)?;
                 run.validation(name, opts, step + 1, cpu0, figures)?;
             }
@@ -425,5 +458,5 @@ where
         prof.log += t.elapsed();
         prof.step_done(step == start);
     }
-    Ok(TrainOutcome { ema: layout.tensors(&ema)?, record: run.finish(opts), profile: prof })
+    Ok(TrainOutcome { ema: layout.tensors(&ema)?, record: run.finish(name, opts)?, profile: prof })
 }
