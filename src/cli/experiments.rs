@@ -25,6 +25,8 @@ pub enum Experiments {
     /// The paper's lifting ablations (regression baseline, NCCS, samplers, candidates,
     /// known joints) on our data, with its figures for reference: docs/results-lift.md.
     Lift(super::experiments_lift::LiftExpArgs),
+    /// Which lifter stages earn their time: settings side by side with 20 random starts: docs/results-stages.md.
+    Stages(super::experiments_stages::StagesExpArgs),
     /// The CPU and GPU backends on the same test sets: AUC and per-frame differences.
     Backends(super::experiments_backends::BackendsArgs),
     /// The keypoint detector on rendered test sets, single-frame and online: docs/results-detect.md.
@@ -76,6 +78,7 @@ pub fn run(e: Experiments) -> Result<()> {
     match e {
         Experiments::Targets(a) => targets(a),
         Experiments::Lift(a) => super::experiments_lift::run(a),
+        Experiments::Stages(a) => super::experiments_stages::run(a),
         Experiments::Backends(a) => super::experiments_backends::run(a),
         Experiments::Detect(a) => super::experiments_detect::run(a),
         Experiments::Estimate(a) => super::experiments_estimate::run(a),

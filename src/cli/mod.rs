@@ -27,6 +27,7 @@ mod experiments_estimate;
 mod experiments_lift;
 mod experiments_training;
 mod experiments_render;
+mod experiments_stages;
 mod lift;
 mod merge;
 mod plot_curve;

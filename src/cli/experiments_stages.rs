@@ -1,0 +1,164 @@
+//! `experiments stages`: which of the lifter's stages still earn their time once the
+//! candidates are close. The same test sets as `experiments lift` (exact and noisy 2D),
+//! each lifter setting run side by side with the optimisation-only baseline of 20 random
+//! starts; written as docs/results-stages.md (+ JSON).
+//!
+//! The stages: K candidates from S DDIM steps (sampler), the angle network and the 3D
+//! fit of each (fit: `fit3d_iters` LM iterations), the refinement of the best few by
+//! reprojection error, and the one-joint sweeps after it.
+
+use super::experiments_lift::ensure_test_set;
+use super::{command_line, RobotArgs};
+use anyhow::{Context, Result};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::lift::run::{lift_dataset, DatasetRun};
+use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct StagesExpArgs {
+    #[arg(long, default_value = "docs/results-stages.md")]
+    pub out: PathBuf,
+    /// Cameras of the test sets (exact and noisy 2D each).
+    #[arg(long, value_delimiter = ',', default_value = "rs70,azure93")]
+    pub cameras: Vec<String>,
+    #[arg(long, default_value_t = 400)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 20)]
+    pub seq_len: usize,
+    /// 2D noise of the noisy sets, pixels per 640 px of width.
+    #[arg(long, default_value_t = 1.5)]
+    pub noise_px: f64,
+    /// Lifting weights (lift.*, angles.*); default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Test sets and predictions; the same folder as `experiments lift` shares its sets.
+    #[arg(long, default_value = "runs/experiments-lift")]
+    pub work_dir: PathBuf,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// The baseline every setting is timed against: refinement alone from 20 random starts.
+const BASELINE: &str = "optimisation only, R = 20";
+
+/// A lifter setting: its name and options.
+fn settings() -> Vec<(String, LiftOptions)> {
+    let d = LiftOptions { max_residual_px: 0.0, ..Default::default() };
+    let lean = |k: usize, steps: usize, fit3d_iters: usize| LiftOptions { k, steps, fit3d_iters, refine_top: 1, sweep_rounds: 0, ..d.clone() };
+    let mut v = vec![
+        (BASELINE.to_string(), LiftOptions { opt_starts: 20, ..d.clone() }),
+        (format!("default (K = {}, {} steps, all refined, {} sweep rounds)", d.k, d.steps, d.sweep_rounds), d.clone()),
+        ("default, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..d.clone() }),
+        ("default, best 1 refined".into(), LiftOptions { refine_top: 1, ..d.clone() }),
+        ("default, best 3 refined, no sweeps".into(), LiftOptions { refine_top: 3, sweep_rounds: 0, ..d.clone() }),
+        ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, refine_top: 3, sweep_rounds: 0, ..d.clone() }),
+    ];
+    for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 3, 5), (1, 5, 5), (1, 3, 0)] {
+        v.push((format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, no sweeps"), lean(k, s, f)));
+    }
+    let online = LiftOptions { mode: Mode::Online, ..d.clone() };
+    v.push((format!("online, default ({} steps from t = {})", online.online_steps, online.online_t), online.clone()));
+    for (k, s) in [(3, 2), (1, 2), (1, 1)] {
+        v.push((format!("online, K = {k}, {s} steps, fit 5 iters, best 1 refined, no sweeps"), LiftOptions { k, online_steps: s, fit3d_iters: 5, refine_top: 1, sweep_rounds: 0, ..online.clone() }));
+    }
+    v
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+struct Row {
+    camera: String,
+    cond: String,
+    setting: String,
+    auc: f64,
+    median_mm: f64,
+    ms: Vec<(String, f64)>,
+}
+
+impl Row {
+    fn total(&self) -> f64 {
+        self.ms.iter().find(|(n, _)| n == "total").map_or(f64::NAN, |x| x.1)
+    }
+}
+
+pub fn run(a: StagesExpArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    std::fs::create_dir_all(&a.work_dir).with_context(|| format!("{}: cannot create", a.work_dir.display()))?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let models = LiftModels::load(&weights, &robot)?;
+    let all = point_mask(&robot, "all")?;
+    let mut rows = Vec::new();
+    for cam in &a.cameras {
+        for noisy in [false, true] {
+            let noise = if noisy { a.noise_px } else { 0.0 };
+            let cond = if noisy { format!("noise {} px", a.noise_px) } else { "exact".to_string() };
+            let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise}") } else { "exact".into() }));
+            ensure_test_set(&robot, &dir, cam, noisy, noise, a.frames, a.seq_len)?;
+            for (i, (name, opts)) in settings().into_iter().enumerate() {
+                let lifter = Lifter::new(&robot, &models, opts)?;
+                let out = a.work_dir.join(format!("stages-{cam}-{}-{i}.jsonl", if noisy { "noisy" } else { "exact" }));
+                let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
+                let stats = lift_dataset(&lifter, &run, || {})?;
+                let (s, _) = robokeygen::eval::evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
+                let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms: stats.mean_ms };
+                eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame", row.setting, row.auc, row.total());
+                rows.push(row);
+            }
+        }
+    }
+    write_report(&a, &weights, &rows)
+}
+
+fn ms_of(r: &Row, stage: &str) -> String {
+    r.ms.iter().find(|(n, _)| n == stage).map_or("-".into(), |x| format!("{:.2}", x.1))
+}
+
+fn write_report(a: &StagesExpArgs, weights: &std::path::Path, rows: &[Row]) -> Result<()> {
+    let mut md = String::new();
+    writeln!(md, "# Lifter stages: which still earn their time\n")?;
+    writeln!(
+        md,
+        "Measured by `{}` (release build) on this machine; do not edit by hand. Weights: `{}`. Test sets: those of [results-lift.md](results-lift.md) \
+         (`synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`). Single-frame rows lift batches of 64 frames; online rows one \
+         frame at a time, each warm-started from the one before. ms: CPU wall time per frame inside the lifter (`lift --timings`), every setting run in the \
+         same minutes as the baseline ({BASELINE}). AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
+        command_line(),
+        weights.display(),
+        a.frames,
+        a.seq_len,
+        a.noise_px
+    )?;
+    writeln!(md, "| camera | 2D | setting | AUC@0.1 | median mm | sampler ms | angles ms | fit ms | refine ms | total ms | time / baseline |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+    let baseline = |r: &Row| rows.iter().find(|b| b.camera == r.camera && b.cond == r.cond && b.setting == BASELINE);
+    for r in rows {
+        let ratio = baseline(r).map_or("-".into(), |b| format!("{:.2}", r.total() / b.total()));
+        writeln!(
+            md,
+            "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {ratio} |",
+            r.camera, r.cond, r.setting, r.auc, r.median_mm, ms_of(r, "sampler"), ms_of(r, "angles"), ms_of(r, "fit"), ms_of(r, "refine"), r.total()
+        )?;
+    }
+    writeln!(md, "\n## Targets\n")?;
+    writeln!(md, "Single-frame: at most a third of the baseline's time at its AUC or better (within 0.5). Online: at most a tenth of the baseline's time at its AUC or better.\n")?;
+    writeln!(md, "| camera | 2D | target | cheapest setting that meets it | AUC | time / baseline |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    for b in rows.iter().filter(|r| r.setting == BASELINE) {
+        for (online, limit, slack, what) in [(false, 1.0 / 3.0, 0.5, "single-frame, <= 1/3 time"), (true, 0.1, 0.0, "online, <= 1/10 time")] {
+            let best = rows
+                .iter()
+                .filter(|r| r.camera == b.camera && r.cond == b.cond && r.setting != BASELINE && r.setting.starts_with("online") == online)
+                .filter(|r| r.total() <= limit * b.total() && r.auc >= b.auc - slack)
+                .min_by(|x, y| x.total().total_cmp(&y.total()));
+            match best {
+                Some(r) => writeln!(md, "| {} | {} | {what} | {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, r.setting, r.auc, b.auc, r.total() / b.total())?,
+                None => writeln!(md, "| {} | {} | {what} | **none** | - (baseline {:.2}) | - |", b.camera, b.cond, b.auc)?,
+            }
+        }
+    }
+    robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
+    eprintln!("experiments stages: {} rows -> {}", rows.len(), a.out.display());
+    Ok(())
+}
