@@ -167,6 +167,7 @@ fn tiny_training_run_writes_weights_that_load_and_detect() {
         work_dir: dir.join("work"),
         ckpt_every: 1,
         resume: false,
+        stop_at: None,
         command: "test".into(),
         started_from: Vec::new(),
     };

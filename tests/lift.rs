@@ -40,6 +40,7 @@ fn opts(work: &PathBuf, steps: usize) -> TrainOptions {
         work_dir: work.clone(),
         ckpt_every: 2,
         resume: true,
+        stop_at: None,
         command: "test".into(),
         started_from: Vec::new(),
     }
