@@ -76,4 +76,10 @@ fn a_run_stopped_early_keeps_its_schedule_and_resumes_to_the_end() {
     // the first process's lines (the log has every 50th step and each process's last)
     assert!(summary[0].starts_with("step 1:") && summary.iter().any(|l| l.starts_with("step 100:")), "{summary:?}");
     assert!(summary.last().unwrap().starts_with("step 200:"), "{summary:?}");
+    // a run continuing those weights (another seed) keeps the normalisation they were
+    // trained with, not statistics of its own draw
+    let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(2, 16, lr, 99, dir.join("work-next"), 50) };
+    let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: Some(dir.join("out/lift.safetensors")), validation: None };
+    let next = train_lift(&robot, &t, &dir.join("next")).unwrap().cfg;
+    assert_eq!((next.norm_mean, next.norm_std), (done.norm_mean, done.norm_std));
 }

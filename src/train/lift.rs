@@ -114,11 +114,22 @@ fn lift_config(robot: &RobotModel, t: &LiftTraining, norm: &PointNorm, training:
     }
 }
 
+/// The normalisation of the run's points: that of the network it continues (`--init`'s
+/// lift.json beside it, which the weights were trained with), else statistics of the
+/// run's own sampling envelope.
+fn start_norm(robot: &RobotModel, t: &LiftTraining) -> Result<PointNorm> {
+    if let Some(json) = t.init.as_ref().map(|i| i.with_file_name("lift.json")).filter(|j| j.is_file()) {
+        let cfg: LiftConfig = crate::nn::weights::read_config(&json)?;
+        return Ok(PointNorm { mean: cfg.norm_mean, std: cfg.norm_std });
+    }
+    let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
+    point_stats(robot, &t.rig, 20_000, &mut stat_rng)
+}
+
 /// Trains and writes `out_dir/lift.safetensors` (EMA weights) and `out_dir/lift.json`.
 pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Result<Trained<LiftConfig>> {
     let dev = Device::Cpu;
-    let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
-    let norm = point_stats(robot, &t.rig, 20_000, &mut stat_rng)?;
+    let norm = start_norm(robot, t)?;
     // the reference network gives both engines their initial weights (candle's init)
     let varmap = VarMap::new();
     let net = ScoreNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
