@@ -79,7 +79,7 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     let md = std::fs::read_to_string(&stages_md).unwrap();
     assert!(md.contains("## Targets") && md.contains("optimisation only, R = 20") && md.contains("online, K = 1, 1 steps"), "{md}");
     let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(stages_md.with_extension("json")).unwrap()).unwrap();
-    assert_eq!(rows.len(), 2 * 15, "15 settings on the exact and the noisy set");
+    assert_eq!(rows.len(), 2 * 17, "17 settings on the exact and the noisy set");
     for r in &rows {
         let auc = r["auc"].as_f64().unwrap();
         assert!((0.0..=100.0).contains(&auc), "{r}");

@@ -47,18 +47,21 @@ const BASELINE: &str = "optimisation only, R = 20";
 fn settings() -> Vec<(String, LiftOptions)> {
     let d = LiftOptions { max_residual_px: 0.0, ..Default::default() };
     let lean = |k: usize, steps: usize, fit3d_iters: usize| LiftOptions { k, steps, fit3d_iters, refine_top: 1, sweep_rounds: 0, ..d.clone() };
+    let t = d.thorough();
     let mut v = vec![
         (BASELINE.to_string(), LiftOptions { opt_starts: 20, ..d.clone() }),
-        (format!("default (K = {}, {} steps, all refined, {} sweep rounds)", d.k, d.steps, d.sweep_rounds), d.clone()),
-        ("default, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..d.clone() }),
-        ("default, best 1 refined".into(), LiftOptions { refine_top: 1, ..d.clone() }),
-        ("default, best 3 refined, no sweeps".into(), LiftOptions { refine_top: 3, sweep_rounds: 0, ..d.clone() }),
-        ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, refine_top: 3, sweep_rounds: 0, ..d.clone() }),
+        (format!("thorough (K = {}, {} steps, fit {} iters, all refined, {} sweep rounds; the default before, and now below {} keypoints)", t.k, t.steps, t.fit3d_iters, t.sweep_rounds, d.thorough_below), t.clone()),
+        ("thorough, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..t.clone() }),
+        ("thorough, best 1 refined".into(), LiftOptions { refine_top: 1, ..t.clone() }),
+        ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, steps: 20, fit3d_iters: 15, refine_top: 3, sweep_rounds: 0, ..d.clone() }),
+        (format!("default (K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds)", d.k, d.steps, d.fit3d_iters, d.refine_top, d.sweep_rounds), d.clone()),
+        ("K = 5, 10 steps, fit 15 iters, best 1 refined, 2 sweep rounds".into(), LiftOptions { k: 5, fit3d_iters: 15, ..d.clone() }),
     ];
     for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 3, 5), (1, 5, 5), (1, 3, 0)] {
         v.push((format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, no sweeps"), lean(k, s, f)));
     }
     let online = LiftOptions { mode: Mode::Online, ..d.clone() };
+    v.push((format!("online, thorough ({} steps from t = {})", online.online_steps, online.online_t), LiftOptions { mode: Mode::Online, ..t }));
     v.push((format!("online, default ({} steps from t = {})", online.online_steps, online.online_t), online.clone()));
     for (k, s) in [(3, 2), (1, 2), (1, 1)] {
         v.push((format!("online, K = {k}, {s} steps, fit 5 iters, best 1 refined, no sweeps"), LiftOptions { k, online_steps: s, fit3d_iters: 5, refine_top: 1, sweep_rounds: 0, ..online.clone() }));

@@ -57,6 +57,10 @@ pub struct LiftArgs {
     /// 640 px of width (0 = never).
     #[arg(long, default_value_t = LiftOptions::default().relock_px)]
     pub relock_px: f64,
+    /// Frames observing fewer keypoints than this are lifted thoroughly (30 candidates from
+    /// 20 steps, all refined), the rest with --k / --steps / --refine-top (0 = never).
+    #[arg(long, default_value_t = LiftOptions::default().thorough_below)]
+    pub thorough_below: usize,
     /// The refinement's robust loss on each keypoint's pixel error.
     #[arg(long, value_enum, default_value_t = LiftOptions::default().loss)]
     pub loss: RobustLoss,
@@ -154,6 +158,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         max_residual_px: a.max_residual_px,
         loss: a.loss,
         huber_px: a.loss_px,
+        thorough_below: a.thorough_below,
         ..Default::default()
     };
     let lifter = Lifter::new(&robot, &models, opts)?;

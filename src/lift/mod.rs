@@ -93,6 +93,11 @@ pub struct LiftOptions {
     /// are refused: the frame fails with the residual in its reason, since no pose of the
     /// robot explains those keypoints (0 = answer every frame).
     pub max_residual_px: f64,
+    /// Frames observing fewer keypoints than this are lifted with [`LiftOptions::thorough`]
+    /// (many candidates, every answer refined): few keypoints leave several poses that
+    /// explain them, and only many candidates put one start in the right basin
+    /// (docs/results-stages.md). 0: every frame with the settings above.
+    pub thorough_below: usize,
 }
 
 /// Observed keypoints spanning less than this (pixels per 640 px of width) are refused: no
@@ -100,6 +105,12 @@ pub struct LiftOptions {
 pub const MIN_EXTENT_PX: f64 = 2.0;
 
 impl LiftOptions {
+    /// The settings for frames that observe few keypoints ([`LiftOptions::thorough_below`]):
+    /// 30 candidates from 20 DDIM steps, each fitted in 15 iterations and refined.
+    pub fn thorough(&self) -> LiftOptions {
+        LiftOptions { k: 30, steps: 20, fit3d_iters: 15, refine_top: 0, thorough_below: 0, ..self.clone() }
+    }
+
     /// The refinement's settings these options name (loss and its scale).
     pub fn refine_config(&self) -> RefineConfig {
         RefineConfig { huber_px: self.huber_px, loss: self.loss, ..Default::default() }
@@ -111,22 +122,22 @@ impl Default for LiftOptions {
         LiftOptions {
             mode: Mode::Single,
             sampler: Sampler::Ddim,
-            k: 30,
-            steps: 20,
+            k: 3,
+            steps: 10,
             eta: 1.0,
             seed: 0,
             online_t: 0.1,
             online_steps: 4,
             refine: true,
             fit: DEFAULT_POSE_FIT,
-            refine_top: 0,
+            refine_top: 1,
             huber_px: 3.0,
             loss: RobustLoss::Huber,
             prior_rot: 100.0,
             prior_trans: 50.0,
             prior_q: 10.0,
             anchor_px_per_m: 0.0,
-            fit3d_iters: 15,
+            fit3d_iters: 5,
             sweep_rounds: 2,
             select_px_per_m: 5.0,
             relock_px: 3.0,
@@ -134,6 +145,7 @@ impl Default for LiftOptions {
             rescue_starts: 0,
             rescue_px: 3.0,
             max_residual_px: 50.0,
+            thorough_below: 12,
         }
     }
 }
@@ -279,18 +291,24 @@ impl<'a> Lifter<'a> {
                 groups[(online && prev[i].is_some()) as usize].push(i);
             }
         }
-        for (warm, idx) in groups.iter().enumerate() {
+        let thorough = Lifter { opts: self.opts.thorough(), ik: self.ik.clone(), ..*self };
+        let sparse = |i: &usize| frames[*i].uv.iter().flatten().count() < self.opts.thorough_below;
+        let runs = groups.iter().enumerate().flat_map(|(warm, idx)| {
+            let (few, many): (Vec<usize>, Vec<usize>) = idx.iter().partition(|i| sparse(i));
+            [(warm, few, &thorough), (warm, many, self)]
+        });
+        for (warm, idx, lifter) in runs {
             if idx.is_empty() {
                 continue;
             }
-            match self.lift_group(frames, prev, idx, warm == 1) {
+            match lifter.lift_group(frames, prev, &idx, warm == 1) {
                 Ok(results) => {
                     for (i, r) in idx.iter().zip(results) {
                         out[*i] = Some(r);
                     }
                 }
                 Err(e) => {
-                    for i in idx {
+                    for i in &idx {
                         out[*i] = Some(Err(anyhow::anyhow!("{e:#}")));
                     }
                 }
