@@ -110,24 +110,25 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
             }
         }
     }
-    write_report(&a, &weights, &rows)
+    let label = a.weights.as_ref().map_or("the shipped Panda's (weights/panda)".to_string(), |w| w.display().to_string());
+    write_report(&a, &label, &rows)
 }
 
 fn ms_of(r: &Row, stage: &str) -> String {
     r.ms.iter().find(|(n, _)| n == stage).map_or("-".into(), |x| format!("{:.2}", x.1))
 }
 
-fn write_report(a: &StagesExpArgs, weights: &std::path::Path, rows: &[Row]) -> Result<()> {
+fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
     let mut md = String::new();
     writeln!(md, "# Lifter stages: which still earn their time\n")?;
     writeln!(
         md,
-        "Measured by `{}` (release build) on this machine; do not edit by hand. Weights: `{}`. Test sets: those of [results-lift.md](results-lift.md) \
+        "Measured by `{}` (release build) on this machine; do not edit by hand. Weights: {}. Test sets: those of [results-lift.md](results-lift.md) \
          (`synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`). Single-frame rows lift batches of 64 frames; online rows one \
          frame at a time, each warm-started from the one before. ms: CPU wall time per frame inside the lifter (`lift --timings`), every setting run in the \
          same minutes as the baseline ({BASELINE}). AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
         command_line(),
-        weights.display(),
+        weights,
         a.frames,
         a.seq_len,
         a.noise_px
