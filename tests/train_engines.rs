@@ -73,8 +73,9 @@ fn a_run_stopped_early_keeps_its_schedule_and_resumes_to_the_end() {
     let done = run(None, true);
     assert_eq!(done.training.steps, 200);
     let summary = &done.training.log_summary;
-    // the first process's lines (the log has every 50th step and each process's last)
-    assert!(summary[0].starts_with("step 1:") && summary.iter().any(|l| l.starts_with("step 100:")), "{summary:?}");
+    // one line a tenth, the first five from the first process
+    let tenths: Vec<String> = (1..=10).map(|i| format!("step {}:", 20 * i)).collect();
+    assert!(summary.len() == 10 && summary.iter().zip(&tenths).all(|(l, t)| l.starts_with(t.as_str())), "{summary:?}");
     assert!(summary.last().unwrap().starts_with("step 200:"), "{summary:?}");
     // a run continuing those weights (another seed) keeps the normalisation they were
     // trained with, not statistics of its own draw

@@ -242,7 +242,8 @@ impl RunLog {
         self.bar.set_position(step as u64 + 1);
         self.bar.set_message(format!("loss {avg:.4}"));
         let wall = self.wall();
-        if step % 50 == 0 || step + 1 == opts.end() {
+        // every 50th step, each tenth of the run (the record's summary) and the last
+        if step % 50 == 0 || (step + 1) % (opts.steps / 10).max(1) == 0 || step + 1 == opts.end() {
             writeln!(self.log, "{}", serde_json::json!({"step": step, "loss": loss, "loss_avg100": avg, "lr": lr_at(opts, step), "grad_norm": grad_norm, "wall_s": wall}))?;
         }
         Ok((step + 1) % opts.ckpt_every == 0 || step + 1 == opts.end())
@@ -295,7 +296,7 @@ fn log_summary(path: &Path, end: usize) -> Result<Vec<String>> {
     let tenth = (end / 10).max(1);
     let mut out = Vec::new();
     for target in (1..=end / tenth).map(|i| i * tenth) {
-        // the last logged step before the tenth's end (the log has every 50th step)
+        // the tenth's own line (logs from before it was written have the last 50th step)
         if let Some((&s, &(avg, wall))) = by_step.range(..target).next_back() {
             out.push(format!("step {}: loss(avg100) {avg:.5}, {wall:.0} s", s + 1));
         }
