@@ -23,7 +23,7 @@ pub struct LiftArgs {
     /// some, see docs/results.md).
     #[arg(long, default_value_t = LiftOptions::default().k)]
     pub k: usize,
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = LiftOptions::default().steps)]
     pub steps: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -40,12 +40,12 @@ pub struct LiftArgs {
     #[arg(long, default_value_t = 1e-3)]
     pub ode_atol: f64,
     /// DDIM eta (1 = stochastic, 0 = deterministic).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = LiftOptions::default().eta)]
     pub eta: f64,
     /// Online mode: noise level the previous estimate restarts from, and steps from there.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = LiftOptions::default().online_t)]
     pub online_t: f64,
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = LiftOptions::default().online_steps)]
     pub online_steps: usize,
     /// Hypotheses refined per frame, best first (0 = all).
     #[arg(long, default_value_t = LiftOptions::default().refine_top)]
