@@ -56,6 +56,11 @@ pub struct TrainDetectorArgs {
     /// unused). With --init, the file's detector.json beside it says whether it is one.
     #[arg(long, value_name = "DIR/NAME")]
     pub backbone: Option<PathBuf>,
+    /// Append a branch of this many channels that gives the maps at half the stride, from
+    /// the backbone's finer features (`ConvNet::with_fine_head`; it starts as the old maps
+    /// up-sampled). For a network on pretrained features; 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub fine_head: usize,
     /// `pretrained`: start from the backbone's weights; `random`: the same network with
     /// every weight drawn anew (`ConvNet::reinitialised`), the comparison's other arm.
     #[arg(long, value_enum, default_value = "pretrained")]
@@ -101,6 +106,9 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
         }
         _ => return Ok(None),
     };
+    if a.fine_head > 0 {
+        net = net.with_fine_head(a.fine_head, a.common.seed.wrapping_add(1))?;
+    }
     if net.cfg.input.height != a.input {
         // the graph is fully convolutional: only the recorded input size changes
         eprintln!("train-detector: the starting network saw {} px crops; this run trains it at {}", net.cfg.input.height, a.input);

@@ -287,6 +287,39 @@ impl ConvNet {
         ConvNet::new(cfg, weights, "the network with its new head")
     }
 
+    /// This detector network (its last layer a 1x1 head giving `maps` maps at stride s)
+    /// with a branch that gives the same maps at stride s / 2 (see [`fine_head_layers`]).
+    /// The branch's last convolution starts at zero, so the new network's maps start as
+    /// the old ones bilinearly up-sampled: training begins from what the old one knew.
+    /// A network that already has the branch is returned unchanged (a resumed run).
+    pub fn with_fine_head(&self, width: usize, seed: u64) -> Result<ConvNet> {
+        use rand::{Rng, SeedableRng};
+        if self.weights.contains_key("fine_out.w") {
+            return Ok(self.clone());
+        }
+        let (layers, fresh) = fine_head_layers(&self.cfg, width)?;
+        let mut cfg = self.cfg.clone();
+        for l in &layers {
+            cfg.node_names.push(match l {
+                Layer::Conv { name, .. } | Layer::Depthwise { name, .. } => name.clone(),
+                _ => String::new(),
+            });
+        }
+        cfg.layers.extend(layers);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut weights = self.weights.clone();
+        for (name, len, fan_in, zero) in fresh {
+            let bound = if zero { 0.0 } else { 1.0 / (fan_in as f32).sqrt() };
+            weights.insert(format!("{name}.w"), (0..len).map(|_| if zero { 0.0 } else { rng.random_range(-bound..bound) }).collect());
+        }
+        for l in &cfg.layers {
+            if let Layer::Conv { name, cout, .. } | Layer::Depthwise { name, channels: cout, bias: true, .. } = l {
+                weights.entry(format!("{name}.b")).or_insert_with(|| vec![0.0; *cout]);
+            }
+        }
+        ConvNet::new(cfg, weights, "the network with its fine head")
+    }
+
     /// The same graph with every weight and bias drawn anew as PyTorch initialises a
     /// convolution: uniform in +-1 / sqrt(fan_in), fan_in = k k cin (k k for a depthwise
     /// filter). The "from random weights" arm of the pretrained comparison.
@@ -576,6 +609,21 @@ mod tests {
         assert_eq!(out_size(48, 1, 1, Pad::Valid), (48, 0));
     }
 
+    /// The fine head starts as the old maps up-sampled, exactly, at twice their size; it
+    /// reads the finest value with the fewest channels; adding it twice changes nothing.
+    #[test]
+    fn a_fine_head_starts_as_the_old_maps_upsampled() {
+        let old = crate::gpu::selftest::convnet::example_net(5).unwrap().with_head(3, 8, 1).unwrap();
+        let fine = old.with_fine_head(4, 2).unwrap();
+        let x = Nhwc { n: 2, h: 8, w: 8, c: 3, data: (0..2 * 8 * 8 * 3).map(|i| ((i * 29) % 53) as f32 / 26.0 - 1.0).collect() };
+        let (a, b) = (old.forward(x.clone()), fine.forward(x));
+        assert_eq!((a.h, b.h, b.c), (4, 8, 3));
+        assert_eq!(upsample2(&a).data, b.data);
+        assert!(matches!(fine.cfg.layers.iter().rev().nth(6), Some(Layer::Conv { input: 0, name, .. }) if name == "fine_lateral"));
+        assert_eq!(fine.with_fine_head(4, 3).unwrap().cfg.layers.len(), fine.cfg.layers.len());
+        assert!(fine_head_layers(&ConvNetConfig::example(), 4).is_err(), "the example ends in a 3x3 convolution, not a head");
+    }
+
     #[test]
     fn upsampling_interpolates_between_centres() {
         // 1 x 2 x 1 image [0, 4] -> [0, 1, 3, 4] along x, rows repeated
@@ -634,4 +682,49 @@ mod tests {
             }
         }
     }
+}
+
+/// The layers that [`ConvNet::with_fine_head`] appends, and the new weight tensors (name,
+/// length, fan-in, zero-initialised). With H the head (the last layer, a 1x1 convolution
+/// of the features F at stride s) and L the value at stride s / 2 with the fewest
+/// channels (latest on ties; MoveNet's first block output, 16 channels):
+///
+///   out = up2(H) + conv1x1_out(relu(conv1x1(relu(dw3x3(up2(conv1x1(F)) + conv1x1(L))))))
+///
+/// `width` channels in the branch. up2(H) carries the old maps; the branch adds what the
+/// finer features L see, at a cost of about `width` x 70 multiply-adds per output pixel.
+pub fn fine_head_layers(cfg: &ConvNetConfig, width: usize) -> Result<(Vec<Layer>, Vec<(String, usize, usize, bool)>)> {
+    let (input, maps, head_in) = match cfg.layers.last() {
+        Some(Layer::Conv { input, k: 1, stride: 1, cin, cout, .. }) => (*input, *cout, *cin),
+        _ => bail!("fine head: the network's last layer is not a 1x1 convolution (a head)"),
+    };
+    let size = cfg.input.height;
+    let shapes = cfg.shapes(size, cfg.input.width);
+    let (hh, _, _) = shapes[shapes.len() - 1];
+    let lateral = (0..shapes.len())
+        .filter(|&v| shapes[v].0 == 2 * hh)
+        .min_by_key(|&v| (shapes[v].2, usize::MAX - v))
+        .with_context(|| format!("fine head: no value at twice the head's {hh} x {hh} resolution"))?;
+    let lat_c = shapes[lateral].2;
+    let n = cfg.layers.len(); // the head writes value n
+    let conv = |input, k, act, cin, cout, name: &str| Layer::Conv { input, k, stride: 1, pad: if k == 1 { Pad::Valid } else { Pad::Same }, act, cin, cout, name: name.into() };
+    let layers = vec![
+        conv(input, 1, Act::None, head_in, width, "fine_reduce"),                                    // n + 1: (s, width)
+        Layer::Upsample2 { input: n + 1 },                                                            // n + 2: (s / 2, width)
+        conv(lateral, 1, Act::None, lat_c, width, "fine_lateral"),                                    // n + 3
+        Layer::Add { a: n + 2, b: n + 3 },                                                            // n + 4
+        Layer::Depthwise { input: n + 4, k: 3, stride: 1, pad: Pad::Same, act: Act::Relu, channels: width, bias: true, name: "fine_dw".into() }, // n + 5
+        conv(n + 5, 1, Act::Relu, width, width, "fine_pw"),                                           // n + 6
+        conv(n + 6, 1, Act::None, width, maps, "fine_out"),                                           // n + 7: zero at start
+        Layer::Upsample2 { input: n },                                                                // n + 8: the old maps
+        Layer::Add { a: n + 8, b: n + 7 },                                                            // n + 9: the maps at s / 2
+    ];
+    let fresh = vec![
+        ("fine_reduce".to_string(), width * head_in, head_in, false),
+        ("fine_lateral".to_string(), width * lat_c, lat_c, false),
+        ("fine_dw".to_string(), 9 * width, 9, false),
+        ("fine_pw".to_string(), width * width, width, false),
+        ("fine_out".to_string(), maps * width, width, true),
+    ];
+    Ok((layers, fresh))
 }
