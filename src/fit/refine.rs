@@ -643,46 +643,32 @@ pub fn refine(
             nu *= 2.0;
         }
     }
-    let (rms_px, max_px) = reprojection_stats(&p, &pose, &links);
-    let robust_px = robust_rms(&p, &pose, &links);
+    let (rms_px, max_px, robust_px) = reprojection_stats(&p, &pose, &links);
     // Points left behind the camera leave no usable optimum, whatever stopped the loop.
     let converged = converged && rms_px.is_finite();
     Ok(Refined { pose, q, rms_px, max_px, robust_px, iters, converged })
 }
 
-/// (RMS, max) pixel error over the observed points; infinite when one is behind the camera.
-fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64, f64) {
-    let (mut ss, mut mx) = (0.0, 0.0f64);
+/// The reprojection error of the observed points, in pixels: (RMS, maximum, robust RMS
+/// = sqrt(2 x mean robust cost), [`Refined::robust_px`]); all infinite when a point is
+/// behind the camera, all 0 with no points.
+fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64, f64, f64) {
+    let (mut ss, mut mx, mut cost) = (0.0, 0.0f64, 0.0);
     if p.obs.is_empty() {
-        return (0.0, 0.0);
+        return (0.0, 0.0, 0.0);
     }
     for &(i, uv) in &p.obs {
         let (_, pc) = p.point_cam(pose, links, i);
         if pc.z <= p.min_depth {
-            return (f64::INFINITY, f64::INFINITY);
+            return (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         }
         let e = (p.k.project(pc) - uv).length();
         ss += e * e;
         mx = mx.max(e);
+        cost += p.pixel_cost(e);
     }
-    ((ss / p.obs.len() as f64).sqrt(), mx)
-}
-
-/// [`Refined::robust_px`]: sqrt(2 x mean robust cost) over the observed points; infinite
-/// when one is behind the camera.
-fn robust_rms(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> f64 {
-    if p.obs.is_empty() {
-        return 0.0;
-    }
-    let mut c = 0.0;
-    for &(i, uv) in &p.obs {
-        let (_, pc) = p.point_cam(pose, links, i);
-        if pc.z <= p.min_depth {
-            return f64::INFINITY;
-        }
-        c += p.pixel_cost((p.k.project(pc) - uv).length());
-    }
-    (2.0 * c / p.obs.len() as f64).sqrt()
+    let n = p.obs.len() as f64;
+    ((ss / n).sqrt(), mx, (2.0 * cost / n).sqrt())
 }
 
 /// Unweighted RMS reprojection error (pixels) of the observed points for `pose` and `q`.

@@ -291,16 +291,18 @@ impl<'a> Lifter<'a> {
                 groups[(online && prev[i].is_some()) as usize].push(i);
             }
         }
-        let thorough = Lifter { opts: self.opts.thorough(), ik: self.ik.clone(), ..*self };
+        // built only when a batch has sparse frames (it clones the IK solver)
+        let thorough = std::cell::OnceCell::new();
         let sparse = |i: &usize| frames[*i].uv.iter().flatten().count() < self.opts.thorough_below;
         let runs = groups.iter().enumerate().flat_map(|(warm, idx)| {
             let (few, many): (Vec<usize>, Vec<usize>) = idx.iter().partition(|i| sparse(i));
-            [(warm, few, &thorough), (warm, many, self)]
+            [(warm, few, true), (warm, many, false)]
         });
-        for (warm, idx, lifter) in runs {
+        for (warm, idx, is_sparse) in runs {
             if idx.is_empty() {
                 continue;
             }
+            let lifter = if is_sparse { thorough.get_or_init(|| Lifter { opts: self.opts.thorough(), ik: self.ik.clone(), ..*self }) } else { self };
             match lifter.lift_group(frames, prev, &idx, warm == 1) {
                 Ok(results) => {
                     for (i, r) in idx.iter().zip(results) {
