@@ -3,7 +3,7 @@
 
 mod common;
 
-use glam::DVec3;
+use glam::{DVec2, DVec3};
 use rand::SeedableRng;
 use robokeygen::data::synth::{sample_sequence, sample_view, CameraRig, Motion};
 use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
@@ -149,6 +149,34 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
             state = Some(l.state());
         }
     }
+}
+
+/// The last Cauchy refinement lets a keypoint put on the wrong part of the arm go: with
+/// two of the 17 keypoints moved 40 px per 640 px (as the detector misplaces kp07 and kp13),
+/// the answer with it is nearer the truth, summed over frames, than the Huber answer.
+#[test]
+fn the_cauchy_polish_lets_misplaced_keypoints_go() {
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let rig = CameraRig::from_camera_arg("rs70").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5150);
+    let (mut with, mut without) = (0.0, 0.0);
+    for i in 0..6 {
+        let v = sample_view(&robot, &rig, &mut rng).unwrap();
+        let s = v.intrinsics.width as f64 / 640.0;
+        let mut uv: Vec<Option<DVec2>> = v.uv.iter().map(|p| Some(*p)).collect();
+        for (j, d) in [(7, DVec2::new(40.0, 0.0)), (13, DVec2::new(0.0, -40.0))] {
+            uv[j] = uv[j].map(|p| p + d * s);
+        }
+        let f = FrameInput { intrinsics: v.intrinsics, uv, id: i, joints: None };
+        let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
+        for (polish, sum) in [(LiftOptions::default().polish, &mut with), (None, &mut without)] {
+            let lifter = Lifter::new(&robot, &models, LiftOptions { polish, ..Default::default() }).unwrap();
+            let l = lifter.lift(&[f.clone()], &[None]).remove(0).unwrap();
+            *sum += robokeygen::eval::add(&l.metric_cam, &gt);
+        }
+    }
+    assert!(with < without, "mean ADD {:.4} m with the polish, {:.4} m without", with / 6.0, without / 6.0);
 }
 
 /// A whole DREAM folder through `lift_dataset`: one line per frame, in order.

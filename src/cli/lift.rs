@@ -67,6 +67,16 @@ pub struct LiftArgs {
     /// The loss's scale, pixels (Huber: its threshold; Cauchy: its c).
     #[arg(long, default_value_t = LiftOptions::default().huber_px)]
     pub loss_px: f64,
+    /// The loss of a last refinement of the chosen answer (online: of the pull toward the
+    /// previous frame); `LiftOptions::polish`.
+    #[arg(long, value_enum, default_value_t = LiftOptions::default().polish.unwrap_or(RobustLoss::Cauchy))]
+    pub polish: RobustLoss,
+    /// The last refinement's scale, pixels.
+    #[arg(long, default_value_t = LiftOptions::default().polish_px)]
+    pub polish_px: f64,
+    /// No last refinement: the answer of the selection (and, online, the pull) under --loss.
+    #[arg(long)]
+    pub no_polish: bool,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -157,6 +167,8 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         rescue_px: a.rescue_px,
         max_residual_px: a.max_residual_px,
         loss: a.loss,
+        polish: (!a.no_polish).then_some(a.polish),
+        polish_px: a.polish_px,
         huber_px: a.loss_px,
         thorough_below: a.thorough_below,
         ..Default::default()

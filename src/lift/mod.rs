@@ -62,6 +62,15 @@ pub struct LiftOptions {
     pub huber_px: f64,
     /// The refinement's robust loss on pixel errors, at scale `huber_px`.
     pub loss: RobustLoss,
+    /// The loss of a last refinement of the chosen answer, at scale `polish_px` (None: no
+    /// such pass; online, it is the loss of the pull toward the previous frame). Cauchy,
+    /// whose pull fades beyond its scale, lets a keypoint the detector put on the wrong
+    /// part of the arm go once the fit is near an answer; from a poor start it could let
+    /// good points go too, so it comes last. On the detections of the rendered test sets
+    /// (`robokeygen lift runs/det/detected-CAM-MODE --polish cauchy --polish-px P`), 5 px
+    /// gained on all six camera and mode pairs, 3 px lost on two.
+    pub polish: Option<RobustLoss>,
+    pub polish_px: f64,
     /// Online prior weights per pixel of estimated 2D noise (pixels per radian / metre /
     /// radian at 1 px of noise; tuned on the noisy rs70 sequences, see docs/results.md).
     pub prior_rot: f64,
@@ -133,6 +142,8 @@ impl Default for LiftOptions {
             refine_top: 1,
             huber_px: 3.0,
             loss: RobustLoss::Huber,
+            polish: Some(RobustLoss::Cauchy),
+            polish_px: 5.0,
             prior_rot: 100.0,
             prior_trans: 50.0,
             prior_q: 10.0,

@@ -169,6 +169,14 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             Some(b) => (b.pose, b.q, b.rms_px),
             None => fitted.swap_remove(0),
         };
+        let cfg = match l.opts.polish {
+            Some(loss) => RefineConfig { loss, huber_px: l.opts.polish_px, ..cfg },
+            None => cfg,
+        };
+        let best = match l.opts.polish {
+            Some(_) if prev.is_none() => refine(robot, &obs, best.0, &best.1, None, &cfg).map(|r| (r.pose, r.q, r.rms_px)).unwrap_or(best),
+            _ => best,
+        };
         match prev {
             // Online: pull toward the previous frame in proportion to the 2D noise this
             // frame shows (exact keypoints leave no residual, so no pull and no lag).
