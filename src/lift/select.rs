@@ -169,13 +169,16 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             Some(b) => (b.pose, b.q, b.rms_px),
             None => fitted.swap_remove(0),
         };
-        let cfg = match l.opts.polish {
+        // The last refinement runs under the polish loss (LiftOptions::polish): online it
+        // is the pull toward the previous frame below, single-frame a pass of its own.
+        let last = match l.opts.polish {
             Some(loss) => RefineConfig { loss, huber_px: l.opts.polish_px, ..cfg },
             None => cfg,
         };
-        let best = match l.opts.polish {
-            Some(_) if prev.is_none() => refine(robot, &obs, best.0, &best.1, None, &cfg).map(|r| (r.pose, r.q, r.rms_px)).unwrap_or(best),
-            _ => best,
+        let best = if l.opts.polish.is_some() && prev.is_none() {
+            refine(robot, &obs, best.0, &best.1, None, &last).map(|r| (r.pose, r.q, r.rms_px)).unwrap_or(best)
+        } else {
+            best
         };
         match prev {
             // Online: pull toward the previous frame in proportion to the 2D noise this
@@ -183,7 +186,7 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             Some(p) if best.2.is_finite() && best.2 > 0.0 => {
                 let sigma = noise_estimate(best.2, frame.uv.iter().flatten().count(), 6 + robot.dof());
                 let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
-                match refine(robot, &obs, best.0, &best.1, Some(&prior), &cfg) {
+                match refine(robot, &obs, best.0, &best.1, Some(&prior), &last) {
                     Ok(r) => (r.pose, r.q, r.rms_px),
                     Err(_) => best,
                 }

@@ -308,14 +308,10 @@ impl ConvNet {
         cfg.layers.extend(layers);
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut weights = self.weights.clone();
-        for (name, len, fan_in, zero) in fresh {
-            let bound = if zero { 0.0 } else { 1.0 / (fan_in as f32).sqrt() };
-            weights.insert(format!("{name}.w"), (0..len).map(|_| if zero { 0.0 } else { rng.random_range(-bound..bound) }).collect());
-        }
-        for l in &cfg.layers {
-            if let Layer::Conv { name, cout, .. } | Layer::Depthwise { name, channels: cout, bias: true, .. } = l {
-                weights.entry(format!("{name}.b")).or_insert_with(|| vec![0.0; *cout]);
-            }
+        for t in fresh {
+            let bound = 1.0 / (t.fan_in as f32).sqrt();
+            weights.insert(format!("{}.w", t.name), (0..t.len).map(|_| if t.zero { 0.0 } else { rng.random_range(-bound..bound) }).collect());
+            weights.insert(format!("{}.b", t.name), vec![0.0; t.outputs]);
         }
         ConvNet::new(cfg, weights, "the network with its fine head")
     }
@@ -684,8 +680,17 @@ mod tests {
     }
 }
 
-/// The layers that [`ConvNet::with_fine_head`] appends, and the new weight tensors (name,
-/// length, fan-in, zero-initialised). With H the head (the last layer, a 1x1 convolution
+/// A weight tensor that [`fine_head_layers`] adds: `len` values drawn from +-1 / sqrt(fan_in)
+/// (or zeros), and a zero bias of `outputs` values.
+pub struct FreshTensor {
+    pub name: String,
+    pub len: usize,
+    pub fan_in: usize,
+    pub outputs: usize,
+    pub zero: bool,
+}
+
+/// The layers that [`ConvNet::with_fine_head`] appends, and their new weights. With H the head (the last layer, a 1x1 convolution
 /// of the features F at stride s) and L the value at stride s / 2 with the fewest
 /// channels (latest on ties; MoveNet's first block output, 16 channels):
 ///
@@ -693,14 +698,14 @@ mod tests {
 ///
 /// `width` channels in the branch. up2(H) carries the old maps; the branch adds what the
 /// finer features L see, at a cost of about `width` x 70 multiply-adds per output pixel.
-pub fn fine_head_layers(cfg: &ConvNetConfig, width: usize) -> Result<(Vec<Layer>, Vec<(String, usize, usize, bool)>)> {
+pub fn fine_head_layers(cfg: &ConvNetConfig, width: usize) -> Result<(Vec<Layer>, Vec<FreshTensor>)> {
     let (input, maps, head_in) = match cfg.layers.last() {
         Some(Layer::Conv { input, k: 1, stride: 1, cin, cout, .. }) => (*input, *cout, *cin),
         _ => bail!("fine head: the network's last layer is not a 1x1 convolution (a head)"),
     };
     let size = cfg.input.height;
     let shapes = cfg.shapes(size, cfg.input.width);
-    let (hh, _, _) = shapes[shapes.len() - 1];
+    let (hh, _, _) = *shapes.last().expect("value 0, the input, is always there");
     let lateral = (0..shapes.len())
         .filter(|&v| shapes[v].0 == 2 * hh)
         .min_by_key(|&v| (shapes[v].2, usize::MAX - v))
@@ -719,12 +724,13 @@ pub fn fine_head_layers(cfg: &ConvNetConfig, width: usize) -> Result<(Vec<Layer>
         Layer::Upsample2 { input: n },                                                                // n + 8: the old maps
         Layer::Add { a: n + 8, b: n + 7 },                                                            // n + 9: the maps at s / 2
     ];
+    let t = |name: &str, outputs: usize, fan_in: usize, per_output: usize, zero: bool| FreshTensor { name: name.into(), len: outputs * per_output, fan_in, outputs, zero };
     let fresh = vec![
-        ("fine_reduce".to_string(), width * head_in, head_in, false),
-        ("fine_lateral".to_string(), width * lat_c, lat_c, false),
-        ("fine_dw".to_string(), 9 * width, 9, false),
-        ("fine_pw".to_string(), width * width, width, false),
-        ("fine_out".to_string(), maps * width, width, true),
+        t("fine_reduce", width, head_in, head_in, false),
+        t("fine_lateral", width, lat_c, lat_c, false),
+        t("fine_dw", width, 9, 9, false), // depthwise: (3, 3, C)
+        t("fine_pw", width, width, width, false),
+        t("fine_out", maps, width, width, true),
     ];
     Ok((layers, fresh))
 }
