@@ -195,7 +195,13 @@ fn backprop_and_candle_engines_train_alike() {
     }
     let robot = panda();
     let varmap = candle_nn::VarMap::new();
-    robokeygen::nn::detector::DetectorNet::new(&tiny_arch(), candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &candle_core::Device::Cpu)).unwrap();
+    // A seeded start, so the test is the same run on every machine. Some starts are chaotic:
+    // from one step on (step 5 in the runs looked at) the two engines' losses part at 1e-4
+    // and their weights end 5-15 % of their movement apart, though both are right to float
+    // rounding step by step; an unseeded start was such a one in about half the runs, which
+    // failed CI. Of seeds 1-12 only seed 5 is; seed 1 ends 1e-4 of the movement apart,
+    // 1/1000 of the bound below.
+    robokeygen::nn::detector::DetectorNet::new(&tiny_arch(), robokeygen::nn::init::seeded(&varmap, 1, &candle_core::Device::Cpu)).unwrap();
     let init = dir.join("init.safetensors");
     robokeygen::nn::weights::save_tensors(&robokeygen::nn::weights::varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: robokeygen::train::Engine, name: &str| {

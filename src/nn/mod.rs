@@ -10,6 +10,7 @@ pub mod detector;
 pub mod detector_backprop;
 pub mod half;
 pub mod im2col;
+pub mod init;
 pub mod layers;
 pub mod matmul;
 pub mod norm;

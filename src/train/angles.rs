@@ -7,8 +7,8 @@ use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, AngleConfig};
 use crate::robot::RobotModel;
 use anyhow::Result;
-use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
 use glam::DVec3;
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -25,7 +25,7 @@ pub struct AngleTraining {
 pub fn train_angles(robot: &RobotModel, t: &AngleTraining, out_dir: &Path) -> Result<AngleConfig> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let vb = crate::nn::init::seeded(&varmap, t.opts.seed, &dev);
     let net = AngleNet::new(&t.arch, vb)?;
     let frame = AngleFrame::new(robot);
     let (b, n3, dof) = (t.opts.batch, 3 * t.arch.points, t.arch.dof);

@@ -205,7 +205,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     let flops = t.pretrained.as_ref().map_or(t.arch.flops(), |n| n.flops());
     eprintln!("train-detector: {} crops from {} folder(s), {:.3} GFLOP per crop", data.len(), t.data.len(), flops as f64 / 1e9);
     let varmap = VarMap::new();
-    let net = DetectorNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let net = DetectorNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
         crate::nn::weights::load_into(&varmap, init)?;
         eprintln!("train-detector: starting from {}", init.display());

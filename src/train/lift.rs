@@ -17,8 +17,8 @@ use crate::nn::score_backprop::{ScoreBackprop, ScoreBatch};
 use crate::nn::weights::{paths, save_tensors, varmap_tensors, write_config, LiftConfig, TrainRecord};
 use crate::robot::RobotModel;
 use anyhow::Result;
-use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
 use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 
@@ -132,7 +132,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     let norm = start_norm(robot, t)?;
     // the reference network gives both engines their initial weights (candle's init)
     let varmap = VarMap::new();
-    let net = ScoreNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let net = ScoreNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
         crate::nn::weights::load_into(&varmap, init)?;
         eprintln!("train-lift: starting from {}", init.display());

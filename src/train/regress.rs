@@ -9,8 +9,8 @@ use crate::nn::regress::{RegressNet, RegressNetConfig};
 use crate::nn::weights::{paths, save_tensors, write_config, RegressConfig};
 use crate::robot::RobotModel;
 use anyhow::Result;
-use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
 use rand::SeedableRng;
 use std::path::Path;
 
@@ -29,7 +29,7 @@ pub fn train_regress(robot: &RobotModel, t: &RegressTraining, out_dir: &Path) ->
     let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
     let norm = point_stats(robot, &t.rig, 20_000, &mut stat_rng)?;
     let varmap = VarMap::new();
-    let net = RegressNet::new(&t.arch, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+    let net = RegressNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
     let (b, n3) = (t.opts.batch, 3 * t.arch.points);
     let outcome = train(&varmap, "regress", &t.opts, |_, rng, prof| {
         let (x0, cond) = timed(&mut prof.batch, || lift_batch(robot, &t.rig, &t.augment, &norm, t.cond, b, rng))?;
