@@ -4,8 +4,8 @@
 
 mod common;
 
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
+use candle_core::Device;
+use candle_nn::VarMap;
 use robokeygen::data::synth::CameraRig;
 use robokeygen::nn::score::{ScoreNet, ScoreNetConfig};
 use robokeygen::nn::weights::{save_tensors, varmap_tensors};
@@ -19,7 +19,8 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
     let dir = common::scratch("train_engines", "same_loss");
     let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 64, time_dim: 32, blocks: 2, groups: 8, dropout: 0.0 };
     let varmap = VarMap::new();
-    ScoreNet::new(&arch, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu)).unwrap();
+    // a seeded start, so the test is the same run on every machine
+    ScoreNet::new(&arch, robokeygen::nn::init::seeded(&varmap, 1, &Device::Cpu)).unwrap();
     let init = dir.join("init.safetensors");
     save_tensors(&varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: Engine, name: &str| {
