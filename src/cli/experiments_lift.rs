@@ -351,9 +351,10 @@ fn stage_table(md: &mut String, cx: &Ctx) -> Result<()> {
         write!(md, " {c} |")?;
     }
     writeln!(md, "\n|---|{}", "---|".repeat(cx.stages.len()))?;
-    let rows: [(&str, fn(&StageErrors) -> f64, f64, &str); 12] = [
+    let rows: [(&str, fn(&StageErrors) -> f64, f64, &str); 16] = [
         ("a candidate's distance to the true points", |s| s.candidate, 1e3, "mm"),
         ("the same, each candidate scaled to the true depth", |s| s.candidate_true_depth, 1e3, "mm"),
+        ("the same, each candidate scaled to the robot's rigid distances (no truth)", |s| s.candidate_rigid_scale, 1e3, "mm"),
         ("the best of the K candidates", |s| s.best_candidate, 1e3, "mm"),
         ("the candidates' mean (the paper's lifted answer)", |s| s.mean, 1e3, "mm"),
         ("the mean's depth error", |s| s.mean_depth, 1e3, "mm"),
@@ -364,6 +365,9 @@ fn stage_table(md: &mut String, cx: &Ctx) -> Result<()> {
         ("ADD, mean, closed-form IK + rigid fit", |s| s.add_ik_mean, 1e3, "mm"),
         ("ADD, best candidate, angle network + rigid fit", |s| s.add_net_best, 1e3, "mm"),
         ("ADD, best candidate, closed-form IK + rigid fit", |s| s.add_ik_best, 1e3, "mm"),
+        ("the mean of the candidates scaled to the rigid distances", |s| s.rigid_mean, 1e3, "mm"),
+        ("ADD, that mean, angle network + rigid fit", |s| s.add_net_rigid_mean, 1e3, "mm"),
+        ("ADD, that mean, closed-form IK + rigid fit", |s| s.add_ik_rigid_mean, 1e3, "mm"),
     ];
     for (name, get, scale, unit) in rows {
         write!(md, "| {name} ({unit}) |")?;

@@ -9,6 +9,7 @@ use crate::diffusion::{ddim_sample, DdimConfig, SampleInit};
 use crate::fit::{fit_pose, SequentialIk, DEFAULT_POSE_FIT};
 use super::add;
 use crate::lift::select::{angles, mean_points};
+use crate::lift::scale::to_rigid_scale;
 use crate::lift::{frame_input, frame_joints, LiftModels};
 use crate::nn::cond::condition_row_in;
 use crate::robot::RobotModel;
@@ -25,6 +26,8 @@ pub struct StageErrors {
     pub candidate: f64,
     /// The same after scaling each candidate about the camera to the true mean depth.
     pub candidate_true_depth: f64,
+    /// The same after scaling each candidate to the robot's rigid distances (no truth).
+    pub candidate_rigid_scale: f64,
     /// The candidate nearest the truth, per frame.
     pub best_candidate: f64,
     /// The candidates' mean (the paper's answer).
@@ -40,6 +43,10 @@ pub struct StageErrors {
     pub add_ik_mean: f64,
     pub add_net_best: f64,
     pub add_ik_best: f64,
+    /// The mean of the candidates each scaled to the rigid distances, and its ADD.
+    pub rigid_mean: f64,
+    pub add_net_rigid_mean: f64,
+    pub add_ik_rigid_mean: f64,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -89,7 +96,8 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         let qi = ik.solve(robot, x, &qn).map(|(_, q)| q).unwrap_or_else(|| qn.clone());
         Ok((add_fit(x, &qn, gt), add_fit(x, &qi, gt), qn))
     };
-    let mut col: [Vec<f64>; 12] = Default::default();
+    let pairs = robot.rigid_distances();
+    let mut col: [Vec<f64>; 16] = Default::default();
     for (fi, (t, (gt, q_true))) in truth.iter().zip(&metric).enumerate() {
         let cs: Vec<Vec<DVec3>> = xs[fi * k * 3 * n..(fi + 1) * k * 3 * n].chunks_exact(3 * n).map(|r| norm.denormalise(r)).collect();
         let errs: Vec<f64> = cs.iter().map(|c| add(c, t)).collect();
@@ -113,13 +121,21 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         let (net, by_ik, _) = fits(&cs[bi], gt)?;
         col[10].push(net);
         col[11].push(by_ik);
+        let scaled: Vec<Vec<DVec3>> = cs.iter().map(|c| to_rigid_scale(c, &pairs)).collect();
+        col[12].extend(scaled.iter().map(|c| add(c, t)));
+        let rigid_mean = mean_points(&scaled);
+        col[13].push(add(&rigid_mean, t));
+        let (net, by_ik, _) = fits(&rigid_mean, gt)?;
+        col[14].push(net);
+        col[15].push(by_ik);
     }
-    let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11] = col.map(median);
+    let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13, c14, c15] = col.map(median);
     Ok(StageErrors {
         frames: f,
         k,
         candidate: c0,
         candidate_true_depth: c1,
+        candidate_rigid_scale: c12,
         best_candidate: c2,
         mean: c3,
         mean_depth: c4,
@@ -130,5 +146,8 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         add_ik_mean: c9,
         add_net_best: c10,
         add_ik_best: c11,
+        rigid_mean: c13,
+        add_net_rigid_mean: c14,
+        add_ik_rigid_mean: c15,
     })
 }

@@ -8,6 +8,7 @@ pub mod input;
 pub mod models;
 pub mod bench;
 pub mod run;
+pub mod scale;
 pub(crate) mod select;
 
 pub use input::{frame_input, frame_joints, point_mask};

@@ -67,6 +67,27 @@ impl RobotModel {
         self.metric_points_cam(&glam::DAffine3::IDENTITY, q)
     }
 
+    /// Pairs of model points `(i, j, metres)` whose distance no joint changes (two points
+    /// of one link, or of links joined only through joints whose axis passes through
+    /// both), found by forward kinematics at the chain's probe configurations. They fix
+    /// the scale of lifted points, and so their depth (see `lift::scale`).
+    pub fn rigid_distances(&self) -> Vec<(usize, usize, f64)> {
+        let sets: Vec<Vec<glam::DVec3>> = self.chain.probe_configurations(8).iter().map(|q| self.model_points_base(q)).collect();
+        let n = self.keypoints.len();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let d: Vec<f64> = sets.iter().map(|p| (p[i] - p[j]).length()).collect();
+                let (lo, hi) = d.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+                // 1 cm: two points at one place say nothing of the scale
+                if hi - lo < 1e-6 && lo > 0.01 {
+                    pairs.push((i, j, lo));
+                }
+            }
+        }
+        pairs
+    }
+
     /// Camera-frame positions of the metric keypoints (the ADD set).
     pub fn metric_points_cam(&self, t_cam_base: &glam::DAffine3, q: &[f64]) -> Vec<glam::DVec3> {
         let all = self.model_points_cam(t_cam_base, q);
