@@ -615,6 +615,7 @@ fn every_command_over_the_broken_input_corpus() {
     r.check(fail("detect --mode sideways", args!["detect", c("dream/images"), "--out", &out, "--mode", "sideways"], 2, &["--mode", "sideways"]).out(&out));
     r.check(fail("estimate --backend quantum", args!["estimate", c("dream/images"), "--out", &out, "--backend", "quantum"], 2, &["--backend", "quantum"]).out(&out));
     r.check(fail("lift --k not-a-number", args!["lift", c("dream/frames"), "--out", &out, "--k", "many"], 2, &["--k", "many"]).out(&out));
+    r.check(fail("train-lift --ema-decay 1.5", args!["train-lift", "--ema-decay", "1.5", "--out", &out], 2, &["--ema-decay", "1.5", "expected a number in [0, 1)"]).out(&out));
     r.check(fail("an unknown command", args!["lift-off"], 2, &["lift-off"]));
     {
         let _ = std::fs::remove_dir_all(&synth_out);

@@ -47,6 +47,18 @@ pub struct CommonTrain {
     /// Threads for candle's CPU kernels (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Decay of the weights' moving average (the shipped weights are the average): about
+    /// 1 / (1 - d) steps of memory, so a short run wants a shorter one (the paper: 0.9999).
+    #[arg(long, default_value_t = 0.999, value_parser = decay)]
+    pub ema_decay: f64,
+}
+
+/// A decay in [0, 1).
+fn decay(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(d) if (0.0..1.0).contains(&d) => Ok(d),
+        _ => Err(format!("expected a number in [0, 1), e.g. 0.999; got {s}")),
+    }
 }
 
 impl CommonTrain {
@@ -58,6 +70,7 @@ impl CommonTrain {
             resume: self.resume,
             stop_at: self.stop_at,
             command: command_line(),
+            ema_decay: self.ema_decay,
             ..TrainOptions::with_defaults(self.steps, self.batch, self.lr, self.seed, self.work_dir.clone(), self.ckpt_every)
         }
     }
