@@ -57,20 +57,19 @@ fn draw(shape: &Shape, init: Init, seed: u64) -> Result<Tensor> {
     let vals = match init {
         Init::Const(c) => vec![c as f32; n],
         Init::Uniform { lo, up } => uniform(lo, up),
-        Init::Randn { mean, stdev } => normal(n, mean, stdev, seed),
+        Init::Randn { mean, stdev } => normal(n, mean, stdev, &mut rng),
         Init::Kaiming { dist, fan, non_linearity } => {
             let std = non_linearity.gain() / (fan.for_shape(shape) as f64).sqrt();
             match dist {
                 NormalOrUniform::Uniform => uniform(-3f64.sqrt() * std, 3f64.sqrt() * std),
-                NormalOrUniform::Normal => normal(n, 0.0, std, seed),
+                NormalOrUniform::Normal => normal(n, 0.0, std, &mut rng),
             }
         }
     };
     Tensor::from_vec(vals, shape.clone(), &Device::Cpu)
 }
 
-fn normal(n: usize, mean: f64, std: f64, seed: u64) -> Vec<f32> {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+fn normal(n: usize, mean: f64, std: f64, rng: &mut rand::rngs::StdRng) -> Vec<f32> {
     (0..n).map(|_| (mean + std * rng.sample::<f64, _>(rand_distr::StandardNormal)) as f32).collect()
 }
 

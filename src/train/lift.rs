@@ -130,7 +130,7 @@ fn start_norm(robot: &RobotModel, t: &LiftTraining) -> Result<PointNorm> {
 pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Result<Trained<LiftConfig>> {
     let dev = Device::Cpu;
     let norm = start_norm(robot, t)?;
-    // the reference network gives both engines their initial weights (candle's init)
+    // the reference network gives both engines their initial weights (drawn from the seed)
     let varmap = VarMap::new();
     let net = ScoreNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
