@@ -94,7 +94,7 @@ fn eval_2d_scores_perfect_lines_and_counts_misses() {
             continue; // a frame without a line: all its keypoints are misses
         }
         let f = read_frame(&fr.path, LengthUnit::M).unwrap();
-        let kps = f.keypoints.iter().filter_map(|k| Some((k.name.clone(), Keypoint2d { uv: k.projected_location?.to_array(), confidence: 1.0 }))).collect();
+        let kps = f.keypoints.iter().filter_map(|k| Some((k.name.clone(), Keypoint2d { uv: k.projected_location?.to_array(), confidence: 1.0, second: None }))).collect();
         w.write_line(&KeypointLine { frame: fr.name.clone(), ok: true, keypoints: Some(kps), ms: None, error: None }).unwrap();
     }
     drop(w);

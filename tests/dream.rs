@@ -133,8 +133,8 @@ fn write_read_round_trip() {
         location: None,
         rotation: None,
         keypoints: vec![
-            FrameKeypoint { name: "a".into(), location: Some(DVec3::new(0.1, -0.2, 1.0 / 3.0)), projected_location: None, visible: Some(false) },
-            FrameKeypoint { name: "b".into(), location: None, projected_location: Some(DVec2::new(1e-300, 7.25)), visible: None },
+            FrameKeypoint { name: "a".into(), location: Some(DVec3::new(0.1, -0.2, 1.0 / 3.0)), projected_location: None, second_projected_location: Some(DVec2::new(-3.5, 2.0)), visible: Some(false) },
+            FrameKeypoint { name: "b".into(), location: None, projected_location: Some(DVec2::new(1e-300, 7.25)), second_projected_location: None, visible: None },
         ],
         joints: vec![],
         extra: serde_json::Map::new(),

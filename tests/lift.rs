@@ -63,7 +63,7 @@ fn frames(robot: &RobotModel, n: usize, seed: u64) -> Vec<FrameInput> {
     (0..n)
         .map(|i| {
             let v = sample_view(robot, &rig, &mut rng).unwrap();
-            FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }
+            FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }
         })
         .collect()
 }
@@ -141,7 +141,7 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
         let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..Default::default() }).unwrap();
         let mut state: Option<TrackState> = None;
         for (i, v) in views.iter().enumerate() {
-            let f = FrameInput { intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None };
+            let f = FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None };
             let l = lifter.lift(&[f], &[state.clone()]).remove(0).unwrap();
             let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
             let add = robokeygen::eval::add(&l.metric_cam, &gt);
@@ -168,7 +168,7 @@ fn the_cauchy_polish_lets_misplaced_keypoints_go() {
         for (j, d) in [(7, DVec2::new(40.0, 0.0)), (13, DVec2::new(0.0, -40.0))] {
             uv[j] = uv[j].map(|p| p + d * s);
         }
-        let f = FrameInput { intrinsics: v.intrinsics, uv, id: i, joints: None };
+        let f = FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv, id: i, joints: None };
         let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
         for (polish, sum) in [(LiftOptions::default().polish, &mut with), (None, &mut without)] {
             let lifter = Lifter::new(&robot, &models, LiftOptions { polish, ..Default::default() }).unwrap();

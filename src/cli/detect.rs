@@ -180,6 +180,10 @@ pub struct DetectArgs {
     /// Length unit of the dataset's locations (only read with --write-dream).
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
+    /// Side of the crop around the keypoints (of the first pass or the previous frame), in
+    /// units of their bounding box's longer edge.
+    #[arg(long, default_value_t = robokeygen::detect::detector::CROP_MARGIN)]
+    pub crop_margin: f64,
     #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
@@ -190,7 +194,8 @@ pub fn detect(a: DetectArgs) -> Result<()> {
     let output = a.output.options(&a.out)?;
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
-    let detector = Detector::load(&weights, &robot, a.backend)?;
+    let mut detector = Detector::load(&weights, &robot, a.backend)?;
+    detector.margin = a.crop_margin;
     let mode = match a.mode {
         DetectModeArg::Single => DetectMode::Single,
         DetectModeArg::Online => DetectMode::Online,

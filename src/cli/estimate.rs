@@ -61,6 +61,10 @@ pub struct EstimateArgs {
     /// (default: never; see `TrackLimits::spread_m`).
     #[arg(long, default_value_t = robokeygen::estimate::TrackLimits::default().spread_m)]
     pub lost_spread_m: f64,
+    /// Decode each keypoint's second heatmap peak when it reaches this share of the first,
+    /// and let the pose fits take it where it is the nearer of the two (0: off).
+    #[arg(long, default_value_t = robokeygen::detect::detector::SECOND_PEAK_RATIO)]
+    pub second_peak: f32,
     #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
@@ -88,6 +92,7 @@ pub fn estimate(a: EstimateArgs) -> Result<()> {
     est.opts.max_residual_px = a.max_residual_px;
     est.track.residual_px = a.lost_residual_px;
     est.track.spread_m = a.lost_spread_m;
+    est.detector.second_peak = (a.second_peak > 0.0).then_some(a.second_peak);
     let run = EstimateRun { input: &a.input, camera, out: &a.out, mode: a.mode.into(), overlay: a.overlay.as_deref(), units: a.units, output };
     run_estimate(&est, &run).map(|_| ())
 }

@@ -4,7 +4,8 @@ use super::{OutputArgs, RobotArgs};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
-use robokeygen::eval::{evaluate, Summary};
+use robokeygen::eval::sight::{split, SightSummary};
+use robokeygen::eval::{add, matched_points, Summary};
 use robokeygen::eval::oracle::oracle_adds_with;
 use robokeygen::fit::RobustLoss;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
@@ -213,19 +214,29 @@ pub struct EvalArgs {
 
 pub fn eval(a: EvalArgs) -> Result<()> {
     let robot = a.robot.load()?;
-    let summary = if a.oracle_floor {
+    let (summary, sight) = if a.oracle_floor {
         let mask = point_mask(&robot, &a.keypoints)?;
         let cfg = LiftOptions { loss: a.loss, huber_px: a.loss_px, ..Default::default() }.refine_config();
         let adds: Vec<f64> = oracle_adds_with(&robot, &a.dataset, a.units, &mask, &cfg)?;
-        Summary::from_adds(&adds)
+        (Summary::from_adds(&adds), None)
     } else {
         let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;
-        evaluate(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?.0
+        let frames = matched_points(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?;
+        let adds: Vec<f64> = frames.iter().map(|(_, m)| m.as_ref().map_or(f64::INFINITY, |(p, g)| add(p, g))).collect();
+        let splits: Vec<_> = frames.iter().filter_map(|(_, m)| m.as_ref().and_then(|(p, g)| split(p, g))).collect();
+        (Summary::from_adds(&adds), Some(SightSummary::from_frames(&splits)))
     };
     if a.json {
-        outln!("{}", summary.to_json());
+        let mut j = summary.to_json();
+        if let Some(s) = &sight {
+            j["sight"] = serde_json::to_value(s)?;
+        }
+        outln!("{j}");
     } else {
         outln!("{summary}");
+        if let Some(s) = &sight {
+            outln!("{s}");
+        }
     }
     Ok(())
 }

@@ -154,6 +154,22 @@ pub struct LiftData {
     pub cond: CondArg,
     #[arg(long, default_value_t = 640.0)]
     pub pixel_scale: f64,
+    /// Share of training samples that keep only the metric (DREAM) keypoints, so that the
+    /// network lifts from those alone (the paper trains on full sets only: 0).
+    #[arg(long, default_value_t = CondAugment::default().p_metric_only, value_parser = share)]
+    pub p_metric_only: f64,
+    /// Share of training samples with random keypoint drop (each point dropped with
+    /// probability U(0, 0.5)), for occluded or missed points (the paper: 0).
+    #[arg(long, default_value_t = CondAugment::default().p_random_drop, value_parser = share)]
+    pub p_random_drop: f64,
+}
+
+/// A share in [0, 1].
+fn share(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(d) if (0.0..=1.0).contains(&d) => Ok(d),
+        _ => Err(format!("expected a share in [0, 1], e.g. 0.3; got {s}")),
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -173,8 +189,11 @@ impl LiftData {
             CondArg::Pixels => anyhow::bail!("--pixel-scale {}: expected a number > 0", self.pixel_scale),
         }
     }
-    pub fn augment(&self) -> CondAugment {
-        CondAugment { noise_px_max: self.noise_px, ..Default::default() }
+    pub fn augment(&self) -> Result<CondAugment> {
+        if self.p_metric_only + self.p_random_drop > 1.0 {
+            anyhow::bail!("--p-metric-only {} + --p-random-drop {}: expected shares that sum to at most 1", self.p_metric_only, self.p_random_drop);
+        }
+        Ok(CondAugment { noise_px_max: self.noise_px, p_metric_only: self.p_metric_only, p_random_drop: self.p_random_drop })
     }
 }
 
@@ -185,7 +204,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         arch,
         schedule: VpSchedule::default(),
         rig: a.data.rig()?,
-        augment: a.data.augment(),
+        augment: a.data.augment()?,
         cond: a.data.cond()?,
         opts: options_continuing(&a.common, a.init.as_deref(), "lift")?,
         engine: a.engine.engine(),
@@ -234,7 +253,7 @@ pub struct TrainRegressArgs {
 pub fn train_regress(a: TrainRegressArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let arch = RegressNetConfig { points: robot.keypoints.len(), hidden: a.hidden, blocks: a.blocks, dropout: a.dropout };
-    let t = RegressTraining { arch, rig: a.data.rig()?, augment: a.data.augment(), cond: a.data.cond()?, opts: a.common.options() };
+    let t = RegressTraining { arch, rig: a.data.rig()?, augment: a.data.augment()?, cond: a.data.cond()?, opts: a.common.options() };
     let cfg = run_regress(&robot, &t, &a.common.out)?;
     outln!("regress: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

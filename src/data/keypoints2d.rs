@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! {"frame": "seq0000/000012", "ok": true,
-//!  "keypoints": {"kp00": {"uv": [u, v], "confidence": c}, ...}, "ms": {...}}
+//!  "keypoints": {"kp00": {"uv": [u, v], "confidence": c, "second": [u2, v2]}, ...}, "ms": {...}}
 //! {"frame": "seq0000/000013", "ok": false, "error": "..."}
 //! ```
 //! `uv` in image pixels (pixel centres at whole numbers), one entry per model point under
@@ -19,6 +19,9 @@ use std::path::Path;
 pub struct Keypoint2d {
     pub uv: [f64; 2],
     pub confidence: f64,
+    /// The detector's second peak, image pixels, where it found one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub second: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,6 +61,9 @@ pub fn parse_keypoint_lines(text: &str, path: &Path) -> Result<Vec<KeypointLine>
         for (name, k) in l.keypoints.iter().flatten() {
             if !(k.uv.iter().all(|v| v.is_finite()) && k.confidence.is_finite()) {
                 bail!("{}: line {}: keypoint {name:?}: expected finite uv and confidence", path.display(), i + 1);
+            }
+            if k.second.is_some_and(|s| !s.iter().all(|v| v.is_finite())) {
+                bail!("{}: line {}: keypoint {name:?}: expected a finite second", path.display(), i + 1);
             }
         }
         out.push(l);

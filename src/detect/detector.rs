@@ -7,7 +7,7 @@
 //! around the prior, which also fills the prior channel.
 
 use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
-use super::heatmap::{decode, heat_to_crop, Peak};
+use super::heatmap::{decode, decode_second, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::convnet::ConvNet;
 use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
@@ -41,6 +41,9 @@ pub struct Detection {
     pub uv: Vec<DVec2>,
     /// Heatmap peak per keypoint, in [0, 1].
     pub confidence: Vec<f32>,
+    /// Each keypoint's second peak, image pixels ([`Detector::second_peak`]): None where
+    /// there is none; empty when not decoded (off, or the compact network's GPU decoding).
+    pub second: Vec<Option<DVec2>>,
     /// The crop of the final pass.
     pub crop: CropBox,
     /// Network passes run (1 with a prior, 2 without).
@@ -61,6 +64,16 @@ pub fn mean_confidence(c: &[f32]) -> f32 {
     c.iter().sum::<f32>() / c.len().max(1) as f32
 }
 
+/// Crop side over the keypoints' extent, by default.
+pub const CROP_MARGIN: f64 = 1.3;
+
+/// Second peaks are sought this far from the first, crop pixels (12 are 25-40 pixels of a
+/// 640 px frame for the arm at 1 to 3 m).
+pub const SECOND_PEAK_RADIUS_PX: f64 = 12.0;
+
+/// A second peak counts when it is at least this share of the first, by default.
+pub const SECOND_PEAK_RATIO: f32 = 0.5;
+
 pub struct Detector {
     pub cfg: DetectorConfig,
     net: Net,
@@ -69,6 +82,9 @@ pub struct Detector {
     pub margin: f64,
     /// Keypoints below this confidence do not shape the crop of the second pass.
     pub min_confidence: f32,
+    /// Decode each keypoint's second peak when it reaches this share of the first
+    /// ([`super::heatmap::decode_second`]); None: off.
+    pub second_peak: Option<f32>,
 }
 
 impl Detector {
@@ -112,7 +128,7 @@ impl Detector {
             Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };
-        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: 1.3, min_confidence: 0.2 })
+        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO) })
     }
 
     /// A detector on pretrained features: `net` maps an RGB crop of `cfg.arch.input` to
@@ -128,7 +144,7 @@ impl Detector {
             Some(ctx) => Engine::GpuNet(crate::gpu::GpuConvNet::new(ctx, &net)?),
             None => Engine::Cpu,
         };
-        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: 1.3, min_confidence: 0.2 })
+        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO) })
     }
 
     /// Multiply-adds x 2 of one network pass.
@@ -152,8 +168,15 @@ impl Detector {
         }
     }
 
-    /// Network on a batch of inputs (B, 4, S, S): the decoded peaks of each crop.
-    pub fn peaks(&self, x: &[f32], b: usize) -> Result<Vec<Vec<Peak>>> {
+    /// Network on a batch of inputs (B, 4, S, S): the decoded peaks of each crop, each
+    /// keypoint's with its second peak where [`Detector::second_peak`] finds one.
+    pub fn peaks(&self, x: &[f32], b: usize) -> Result<Vec<Vec<(Peak, Option<Peak>)>>> {
+        let radius = SECOND_PEAK_RADIUS_PX / self.arch().heat_stride as f64;
+        let both = |map: &[f32], n: usize| {
+            let first = decode(map, n);
+            let second = self.second_peak.and_then(|r| decode_second(map, n, &first, radius, r));
+            (first, second)
+        };
         let (s, n, k) = (self.arch().input, self.arch().heat_size(), self.arch().keypoints);
         if x.len() != b * 4 * s * s {
             bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
@@ -171,7 +194,7 @@ impl Detector {
                         (0..k)
                             .map(|j| {
                                 let map: Vec<f32> = (0..n * n).map(|p| out.data[(bi * n * n + p) * c + j]).collect();
-                                decode(&map, n)
+                                both(&map, n)
                             })
                             .collect()
                     })
@@ -181,12 +204,12 @@ impl Detector {
                 let out = program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?;
                 let out = out.flatten_all()?.to_vec1::<f32>()?;
                 Ok((0..b)
-                    .map(|bi| (0..k).map(|j| decode(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
+                    .map(|bi| (0..k).map(|j| both(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
                     .collect())
             }
             (Engine::Gpu(g), _) => {
                 let (_, peaks) = g.forward_decoded(x, b)?;
-                Ok(peaks.chunks(k).map(|c| c.iter().map(|p| Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }).collect()).collect())
+                Ok(peaks.chunks(k).map(|c| c.iter().map(|p| (Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }, None)).collect()).collect())
             }
             (Engine::GpuNet(_), Net::Folded(_)) => bail!("detector: a folded network on the pretrained-network engine (not made by the constructors)"),
         }
@@ -208,9 +231,12 @@ impl Detector {
         let t1 = Instant::now();
         let peaks = self.peaks(&x, 1)?.pop().context("detector: no output")?;
         let t2 = Instant::now();
-        let uv = peaks.iter().map(|p| bx.to_image(heat_to_crop(p.p, self.arch().heat_stride), s)).collect();
+        let to_image = |p: &Peak| bx.to_image(heat_to_crop(p.p, self.arch().heat_stride), s);
+        let uv = peaks.iter().map(|(p, _)| to_image(p)).collect();
+        let decoded_second = self.second_peak.is_some() && !matches!(self.engine, Engine::Gpu(_));
+        let second = if decoded_second { peaks.iter().map(|(_, q)| q.as_ref().map(to_image)).collect() } else { Vec::new() };
         let ms = [(t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, t2.elapsed().as_secs_f64() * 1e3];
-        Ok(Detection { uv, confidence: peaks.iter().map(|p| p.confidence).collect(), crop: *bx, passes: 1, ms })
+        Ok(Detection { uv, confidence: peaks.iter().map(|(p, _)| p.confidence).collect(), second, crop: *bx, passes: 1, ms })
     }
 
     /// Keypoints of a frame: one pass around `prior` when given, else the full-image pass

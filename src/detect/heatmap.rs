@@ -57,6 +57,33 @@ pub fn decode(h: &[f32], n: usize) -> Peak {
             bi = i;
         }
     }
+    peak_at(h, n, bi)
+}
+
+/// The highest local maximum (not below any of its 8 neighbours) at least `radius` heat
+/// pixels from `first`, refined like [`decode`]; None when there is none or it is under
+/// `min_ratio` of `first`'s value. A keypoint that looks alike from two sides (an axis
+/// point on a round housing) gets two peaks, and the higher one is sometimes the wrong
+/// one: the second is what a fit can take instead.
+pub fn decode_second(h: &[f32], n: usize, first: &Peak, radius: f64, min_ratio: f32) -> Option<Peak> {
+    let (mut best, mut bi) = (f32::NEG_INFINITY, None);
+    for (i, &v) in h.iter().enumerate() {
+        let (x, y) = (i % n, i / n);
+        if v <= best || (DVec2::new(x as f64, y as f64) - first.p).length() < radius {
+            continue;
+        }
+        let is_max = (y.saturating_sub(1)..(y + 2).min(n)).all(|yy| (x.saturating_sub(1)..(x + 2).min(n)).all(|xx| h[yy * n + xx] <= v));
+        if is_max {
+            best = v;
+            bi = Some(i);
+        }
+    }
+    bi.map(|i| peak_at(h, n, i)).filter(|p| p.confidence >= min_ratio * first.confidence)
+}
+
+/// Peak at cell `bi`, with the per-axis log-parabola offset.
+fn peak_at(h: &[f32], n: usize, bi: usize) -> Peak {
+    let best = h[bi];
     let (x, y) = (bi % n, bi / n);
     let ln = |v: f32| (v.max(1e-6) as f64).ln();
     let offset = |a: f32, c: f32, b: f32| -> f64 {
@@ -103,5 +130,28 @@ mod tests {
         draw_gaussian(&mut h, 16, DVec2::new(5.0, 40.0), 1.5);
         draw_gaussian(&mut h, 16, DVec2::NAN, 1.5);
         assert!(h.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn second_peak_is_the_other_blob_or_none() {
+        let n = 32;
+        let mut h = vec![0f32; n * n];
+        draw_gaussian(&mut h, n, DVec2::new(8.2, 9.0), 1.5);
+        let first = decode(&h, n);
+        // one blob: its shoulder is no peak
+        assert_eq!(decode_second(&h, n, &first, 4.0, 0.1), None);
+        let mut lower = vec![0f32; n * n];
+        draw_gaussian(&mut lower, n, DVec2::new(22.6, 20.1), 1.5);
+        for (a, b) in h.iter_mut().zip(&lower) {
+            *a = a.max(0.6 * b);
+        }
+        let first = decode(&h, n);
+        assert!((first.p - DVec2::new(8.2, 9.0)).length() < 0.05);
+        let second = decode_second(&h, n, &first, 4.0, 0.1).expect("the lower blob");
+        assert!((second.p - DVec2::new(22.6, 20.1)).length() < 0.05, "{second:?}");
+        assert!((second.confidence - 0.6).abs() < 0.05);
+        // under the ratio, or inside the radius: none
+        assert_eq!(decode_second(&h, n, &first, 4.0, 0.7), None);
+        assert_eq!(decode_second(&h, n, &first, 40.0, 0.1), None);
     }
 }

@@ -48,7 +48,16 @@ pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>, timi
             frame: name.into(),
             ok: true,
             keypoints: Some(
-                robot.keypoints.points.iter().zip(d.uv.iter().zip(&d.confidence)).map(|(p, (uv, c))| (p.names[0].clone(), Keypoint2d { uv: [uv.x, uv.y], confidence: *c as f64 })).collect(),
+                robot
+                    .keypoints
+                    .points
+                    .iter()
+                    .enumerate()
+                    .map(|(j, p)| {
+                        let second = d.second.get(j).copied().flatten().map(|s| s.to_array());
+                        (p.names[0].clone(), Keypoint2d { uv: d.uv[j].to_array(), confidence: d.confidence[j] as f64, second })
+                    })
+                    .collect(),
             ),
             ms: timings.then(|| vec![("crop".into(), d.ms[0]), ("network".into(), d.ms[1]), ("decode".into(), d.ms[2])]),
             error: None,
@@ -59,11 +68,21 @@ pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>, timi
 
 /// `frame` with every keypoint name of a model point given that point's detection.
 pub fn with_detections(robot: &RobotModel, mut frame: DreamFrame, d: &Detection) -> DreamFrame {
-    for (p, uv) in robot.keypoints.points.iter().zip(&d.uv) {
+    for (j, (p, uv)) in robot.keypoints.points.iter().zip(&d.uv).enumerate() {
+        let second = d.second.get(j).copied().flatten();
         for name in &p.names {
             match frame.keypoints.iter_mut().find(|k| &k.name == name) {
-                Some(k) => k.projected_location = Some(*uv),
-                None if name == &p.names[0] => frame.keypoints.push(crate::data::dream::FrameKeypoint { name: name.clone(), location: None, projected_location: Some(*uv), visible: None }),
+                Some(k) => {
+                    k.projected_location = Some(*uv);
+                    k.second_projected_location = second;
+                }
+                None if name == &p.names[0] => frame.keypoints.push(crate::data::dream::FrameKeypoint {
+                    name: name.clone(),
+                    location: None,
+                    projected_location: Some(*uv),
+                    second_projected_location: second,
+                    visible: None,
+                }),
                 None => {}
             }
         }

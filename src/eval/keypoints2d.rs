@@ -48,6 +48,26 @@ pub struct Eval2d {
     /// Keypoints the frame marks visible (not occluded), where it says.
     pub visible: Eval2dRow,
     pub per_keypoint: Vec<Eval2dRow>,
+    /// Per frame, the least-squares scale of the detected keypoints about their centroid
+    /// against the true ones ([`skeleton_scale`]): 25th, 50th and 75th percentiles over the
+    /// frames with at least 3 answers. Below 1, the skeleton is seen too small, and a pose
+    /// fitted to it is placed too far.
+    pub skeleton_scale: [f64; 3],
+}
+
+/// The s that best maps the true points about their centroid onto the detected ones about
+/// theirs, `sum (d - d̄) . (g - ḡ) / sum |g - ḡ|²`; None under 3 points or for a degenerate
+/// truth.
+pub fn skeleton_scale(pairs: &[(glam::DVec2, glam::DVec2)]) -> Option<f64> {
+    if pairs.len() < 3 {
+        return None;
+    }
+    let n = pairs.len() as f64;
+    let dc = pairs.iter().map(|p| p.0).sum::<glam::DVec2>() / n;
+    let gc = pairs.iter().map(|p| p.1).sum::<glam::DVec2>() / n;
+    let num: f64 = pairs.iter().map(|(d, g)| (*d - dc).dot(*g - gc)).sum();
+    let den: f64 = pairs.iter().map(|(_, g)| (*g - gc).length_squared()).sum();
+    (den > 1e-12).then(|| num / den)
 }
 
 /// Compares a keypoint file with a DREAM folder's `projected_location`s (by frame name).
@@ -61,6 +81,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let (mut all_vis, mut miss_vis) = (Vec::new(), 0usize);
     let mut failed = 0;
     let mut matched = 0;
+    let mut scales = Vec::new();
     for (seq, fr) in ds.frames() {
         let scale = 640.0 / seq.intrinsics.width as f64;
         let frame = read_frame(&fr.path, unit)?;
@@ -70,6 +91,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
         if ok_line.is_none() {
             failed += 1;
         }
+        let mut pairs = Vec::new();
         for (j, p) in robot.keypoints.points.iter().enumerate() {
             let gt = p.names.iter().find_map(|n| frame.keypoint(n));
             let Some(gt_kp) = gt else { continue };
@@ -80,6 +102,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
                 Some(kp) => {
                     let e = ((kp.uv[0] - gt_uv.x).powi(2) + (kp.uv[1] - gt_uv.y).powi(2)).sqrt() * scale;
                     per[j].push(e);
+                    pairs.push((glam::DVec2::new(kp.uv[0], kp.uv[1]), gt_uv));
                     if visible {
                         all_vis.push(e);
                     }
@@ -90,6 +113,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
                 }
             }
         }
+        scales.extend(skeleton_scale(&pairs));
     }
     if ds.is_empty() {
         bail!("{}: no frames", dataset.display());
@@ -101,7 +125,9 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let all = Eval2dRow::from_errors("all", &mut everything, misses.iter().sum());
     let visible = Eval2dRow::from_errors("visible", &mut all_vis, miss_vis);
     let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).map(|(p, (e, m))| Eval2dRow::from_errors(&p.names[0], e, *m)).collect();
-    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint })
+    scales.sort_by(f64::total_cmp);
+    let skeleton_scale = [0.25, 0.5, 0.75].map(|q| super::quantile(&scales, q));
+    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale })
 }
 
 impl Eval2d {
@@ -111,6 +137,8 @@ impl Eval2d {
         for r in self.per_keypoint.iter().chain([&self.visible, &self.all]) {
             s += &format!("| {} | {} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {} |\n", r.name, r.n, r.median_px, r.mean_px, r.pck[0], r.pck[1], r.pck[2], r.misses);
         }
+        let q = self.skeleton_scale;
+        s += &format!("\nskeleton scale, detected / true: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
         s
     }
 }
@@ -126,5 +154,15 @@ mod tests {
         assert_eq!(r.median_px, 4.5);
         assert_eq!(r.pck, [20.0, 40.0, 60.0]);
         assert_eq!(r.misses, 1);
+    }
+
+    #[test]
+    fn skeleton_scale_of_a_shrunk_shifted_copy() {
+        use glam::DVec2;
+        let g = [DVec2::new(0.0, 0.0), DVec2::new(10.0, 0.0), DVec2::new(0.0, 20.0), DVec2::new(7.0, 3.0)];
+        let pairs: Vec<_> = g.iter().map(|&p| (p * 0.9 + DVec2::new(5.0, -2.0), p)).collect();
+        assert!((skeleton_scale(&pairs).unwrap() - 0.9).abs() < 1e-12);
+        assert_eq!(skeleton_scale(&pairs[..2]), None);
+        assert_eq!(skeleton_scale(&[(g[0], g[0]); 3]), None);
     }
 }

@@ -4,6 +4,7 @@
 pub mod keypoints2d;
 pub mod lift_stages;
 pub mod oracle;
+pub mod sight;
 
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::read_predictions;
@@ -16,6 +17,14 @@ use std::path::Path;
 pub const AUC_MAX: f64 = 0.1;
 /// DREAM's threshold step, metres.
 pub const AUC_STEP: f64 = 1e-5;
+
+/// The value at fraction `q` of sorted values (nearest rank; NaN for none).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+}
 
 /// ADD: mean Euclidean distance between corresponding points.
 ///
@@ -118,6 +127,20 @@ impl std::fmt::Display for Summary {
 /// line's `keypoints`. A frame without a line, or with `ok: false`, is a miss. Returns the
 /// summary and every frame's ADD (metres, +inf for a miss) in dataset order.
 pub fn evaluate(dataset_root: &Path, preds: &Path, unit: LengthUnit, metric_names: &[String]) -> Result<(Summary, Vec<(String, f64)>)> {
+    let per_frame: Vec<(String, f64)> = matched_points(dataset_root, preds, unit, metric_names)?
+        .into_iter()
+        .map(|(name, pts)| (name, pts.map_or(f64::INFINITY, |(pred, gt)| add(&pred, &gt))))
+        .collect();
+    let adds: Vec<f64> = per_frame.iter().map(|(_, a)| *a).collect();
+    Ok((Summary::from_adds(&adds), per_frame))
+}
+
+/// Each frame of the folder in order, with its predicted and true metric points (camera
+/// frame, metres) where the prediction file answers it (None: no line, or `ok: false`).
+pub type MatchedFrame = (String, Option<(Vec<DVec3>, Vec<DVec3>)>);
+
+/// The points [`evaluate`] compares, frame by frame; the same errors for bad input.
+pub fn matched_points(dataset_root: &Path, preds: &Path, unit: LengthUnit, metric_names: &[String]) -> Result<Vec<MatchedFrame>> {
     if metric_names.is_empty() {
         bail!("no metric keypoint names given; expected the robot's metric keypoints");
     }
@@ -154,12 +177,11 @@ pub fn evaluate(dataset_root: &Path, preds: &Path, unit: LengthUnit, metric_name
                         })
                     })
                     .collect::<Result<Vec<DVec3>>>()?;
-                add(&pred, &gt)
+                Some((pred, gt))
             }
-            _ => f64::INFINITY,
+            _ => None,
         };
         per_frame.push((fr.name.clone(), value));
     }
-    let adds: Vec<f64> = per_frame.iter().map(|(_, a)| *a).collect();
-    Ok((Summary::from_adds(&adds), per_frame))
+    Ok(per_frame)
 }

@@ -18,6 +18,10 @@ pub struct Observation<'a> {
     pub intrinsics: &'a Intrinsics,
     /// One entry per model point (`robot.keypoints.points`), pixels; None = not observed.
     pub uv: &'a [Option<DVec2>],
+    /// A second guess per model point, or empty for none: a point's error is then that of
+    /// the nearer of its two positions (a max-mixture), so a detector's second peak counts
+    /// where the fit puts the point, and the wrong peak does not pull.
+    pub alt: &'a [Option<DVec2>],
     /// Optional pull toward 3D points (e.g. the lifted keypoints), or, with no 2D points,
     /// a plain 3D fit of the kinematic model to them.
     pub anchor: Option<Anchor3d<'a>>,
@@ -118,6 +122,8 @@ struct Problem<'a> {
     k: Intrinsics,
     /// (model point index, observed pixel).
     obs: Vec<(usize, DVec2)>,
+    /// Each observation's second guess ([`Observation::alt`]), in `obs` order.
+    alt: Vec<Option<DVec2>>,
     /// (model point index, 3D anchor) and the anchor weight (pixels per metre).
     anchors: Vec<(usize, DVec3)>,
     w3: f64,
@@ -149,13 +155,21 @@ impl<'a> Problem<'a> {
         if obs.uv.len() != n {
             bail!("refine: observation uv has {} entries; expected one per model point ({n})", obs.uv.len());
         }
-        let mut list = Vec::with_capacity(n);
+        if !(obs.alt.is_empty() || obs.alt.len() == n) {
+            bail!("refine: observation alt has {} entries; expected none or one per model point ({n})", obs.alt.len());
+        }
+        let (mut list, mut alt) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for (i, uv) in obs.uv.iter().enumerate() {
             if let Some(uv) = uv {
                 if !uv.is_finite() {
                     bail!("refine: observation uv[{i}] = {uv}: expected finite pixel coordinates or None");
                 }
+                let second = obs.alt.get(i).copied().flatten();
+                if second.is_some_and(|a| !a.is_finite()) {
+                    bail!("refine: observation alt[{i}]: expected finite pixel coordinates or None");
+                }
                 list.push((i, *uv));
+                alt.push(second);
             }
         }
         let dof = robot.dof();
@@ -214,6 +228,7 @@ impl<'a> Problem<'a> {
             robot,
             k: *obs.intrinsics,
             obs: list,
+            alt,
             anchors,
             w3,
             limits: robot.chain.limits(),
@@ -263,13 +278,25 @@ impl<'a> Problem<'a> {
         (pb, pose.transform_point3(pb))
     }
 
+    /// Observation `k`'s residual given `r`, its residual (predicted - observed) against
+    /// the first guess: the shorter of that and the one against its second guess.
+    fn nearer(&self, k: usize, r: DVec2) -> DVec2 {
+        match self.alt[k] {
+            Some(a) => {
+                let r2 = r + self.obs[k].1 - a;
+                if r2.length_squared() < r.length_squared() { r2 } else { r }
+            }
+            None => r,
+        }
+    }
+
     /// Total cost: Huber over the points plus half the squared prior residuals.
     fn cost(&self, pose: &DAffine3, links: &[DAffine3], q: &[f64]) -> f64 {
         let mut c = 0.0;
-        for &(i, uv) in &self.obs {
+        for (k, &(i, uv)) in self.obs.iter().enumerate() {
             let (_, pc) = self.point_cam(pose, links, i);
             c += if pc.z > self.min_depth {
-                self.pixel_cost((self.k.project(pc) - uv).length())
+                self.pixel_cost(self.nearer(k, self.k.project(pc) - uv).length())
             } else {
                 // a Huber cost whatever the loss: Cauchy's would hardly grow with distance
                 self.huber_cost(BEHIND_PX)
@@ -492,10 +519,11 @@ impl Problem<'_> {
         let np = self.np;
         w.a.fill(0.0);
         w.g.fill(0.0);
-        for &(i, uv) in &self.obs {
+        for (k, &(i, uv)) in self.obs.iter().enumerate() {
             let Some(r) = self.point_rows(pose, links, frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
                 continue;
             };
+            let r = self.nearer(k, r);
             let wt = self.pixel_weight(r.length());
             for a in 0..np {
                 let (ua, va) = (wt * w.ju[a], wt * w.jv[a]);
@@ -657,12 +685,12 @@ fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64,
     if p.obs.is_empty() {
         return (0.0, 0.0, 0.0);
     }
-    for &(i, uv) in &p.obs {
+    for (k, &(i, uv)) in p.obs.iter().enumerate() {
         let (_, pc) = p.point_cam(pose, links, i);
         if pc.z <= p.min_depth {
             return (f64::INFINITY, f64::INFINITY, f64::INFINITY);
         }
-        let e = (p.k.project(pc) - uv).length();
+        let e = p.nearer(k, p.k.project(pc) - uv).length();
         ss += e * e;
         mx = mx.max(e);
         cost += p.pixel_cost(e);
@@ -700,10 +728,11 @@ pub fn jacobian_for_test(
     let mut w = Work::new(p.np);
     let (links, frames) = robot.chain.fk_with_joint_frames(q);
     let (mut r, mut j) = (Vec::new(), Vec::new());
-    for &(i, uv) in &p.obs {
+    for (k, &(i, uv)) in p.obs.iter().enumerate() {
         let Some(res) = p.point_rows(&pose, &links, &frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
             bail!("model point {i} is behind the camera");
         };
+        let res = p.nearer(k, res);
         r.extend([res.x, res.y]);
         j.extend_from_slice(&w.ju);
         j.extend_from_slice(&w.jv);

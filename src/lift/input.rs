@@ -54,12 +54,23 @@ pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFra
             p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.projected_location))
         })
         .collect::<Vec<_>>();
+    // the second guesses, where the frame has any (`detect --write-dream`)
+    let mut alt: Vec<Option<glam::DVec2>> = robot
+        .keypoints
+        .points
+        .iter()
+        .zip(&uv)
+        .map(|(p, seen)| seen.and(p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.second_projected_location))))
+        .collect();
+    if alt.iter().all(Option::is_none) {
+        alt.clear();
+    }
     check_in_reach(intrinsics, frame, robot, use_point)?;
     if uv.iter().flatten().count() == 0 {
         let names: Vec<&str> = robot.keypoints.points.iter().map(|p| p.names[0].as_str()).collect();
         bail!("objects[0].keypoints: none of the model's keypoints {names:?} has a projected_location");
     }
-    Ok(FrameInput { intrinsics: *intrinsics, uv, id, joints: None })
+    Ok(FrameInput { alt, intrinsics: *intrinsics, uv, id, joints: None })
 }
 
 /// Whether pixel `p` lies more than [`MAX_OUTSIDE_IMAGE_SIZES`] image sizes outside the image.

@@ -167,6 +167,9 @@ impl Default for LiftOptions {
 pub struct FrameInput {
     pub intrinsics: Intrinsics,
     pub uv: Vec<Option<DVec2>>,
+    /// A second guess per model point for the fits (e.g. the detector's second peak), or
+    /// empty for none ([`crate::fit::Observation::alt`]); the network sees `uv` only.
+    pub alt: Vec<Option<DVec2>>,
     /// Identity of the frame for its noise stream (e.g. its index in the dataset).
     pub id: u64,
     /// Known joint angles (robot DOF order): only the base pose is estimated.
@@ -262,8 +265,11 @@ impl<'a> Lifter<'a> {
             bail!("expected {n} keypoint slots, got {}", f.uv.len());
         }
         let seen = f.uv.iter().flatten().count();
-        if let Some(p) = f.uv.iter().flatten().find(|p| !p.is_finite()) {
+        if let Some(p) = f.uv.iter().chain(&f.alt).flatten().find(|p| !p.is_finite()) {
             bail!("keypoint at {p}: expected finite pixel coordinates");
+        }
+        if !(f.alt.is_empty() || f.alt.len() == n) {
+            bail!("second guesses: expected none or {n} keypoint slots, got {}", f.alt.len());
         }
         if seen < 4 {
             bail!("only {seen} keypoints observed; at least 4 are needed");
@@ -490,7 +496,7 @@ impl Lifter<'_> {
     fn optimise_only(&self, f: &FrameInput, starts: usize) -> Result<Lifted> {
         use rand::SeedableRng;
         let t0 = Instant::now();
-        let obs = Observation { intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
+        let obs = Observation { alt: &f.alt, intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
         let cfg = self.opts.refine_config();
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;

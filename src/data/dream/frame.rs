@@ -21,6 +21,10 @@ pub struct FrameKeypoint {
     pub location: Option<DVec3>,
     /// Pixels.
     pub projected_location: Option<DVec2>,
+    /// A second guess at `projected_location`, pixels (`second_projected_location`, this
+    /// project's own field: `detect --write-dream` writes the detector's second peak there,
+    /// and the lifter's fits may take it instead).
+    pub second_projected_location: Option<DVec2>,
     /// From a `visible` (bool) or `visibility` (number, non-zero = visible) field; written
     /// back as `visible`.
     pub visible: Option<bool>,
@@ -123,12 +127,16 @@ fn frame_from_json(root: Value, path: &Path, unit: LengthUnit) -> Result<DreamFr
                 Some(v) => Some(DVec2::from_array(c.numbers::<2>(v, &join(&at, "projected_location"))?)),
                 None => None,
             };
+            let second_projected_location = match kp.get("second_projected_location") {
+                Some(v) => Some(DVec2::from_array(c.numbers::<2>(v, &join(&at, "second_projected_location"))?)),
+                None => None,
+            };
             let visible = match kp.get("visible").map(|v| ("visible", v)).or(kp.get("visibility").map(|v| ("visibility", v))) {
                 None => None,
                 Some((_, Value::Bool(b))) => Some(*b),
                 Some((key, v)) => Some(c.number(v, &join(&at, key)).map_err(|_| c.err(&join(&at, key), "a boolean or a number", Some(v)))? != 0.0),
             };
-            keypoints.push(FrameKeypoint { name, location, projected_location, visible });
+            keypoints.push(FrameKeypoint { name, location, projected_location, second_projected_location, visible });
         }
     }
 
@@ -159,6 +167,8 @@ struct KeypointOut<'a> {
     location: Option<[f64; 3]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     projected_location: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    second_projected_location: Option<[f64; 2]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     visible: Option<bool>,
 }
@@ -242,7 +252,11 @@ pub fn write_frame(path: &Path, frame: &DreamFrame) -> Result<()> {
         if let Some(p) = &projected_location {
             finite(path, &format!("keypoint {:?} projected_location", k.name), p)?;
         }
-        keypoints.push(KeypointOut { name: &k.name, location, projected_location, visible: k.visible });
+        let second_projected_location = k.second_projected_location.map(|p| p.to_array());
+        if let Some(p) = &second_projected_location {
+            finite(path, &format!("keypoint {:?} second_projected_location", k.name), p)?;
+        }
+        keypoints.push(KeypointOut { name: &k.name, location, projected_location, second_projected_location, visible: k.visible });
     }
     let mut joints = Vec::with_capacity(frame.joints.len());
     for (name, position) in &frame.joints {
