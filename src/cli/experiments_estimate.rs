@@ -130,7 +130,7 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | *18 (12 single-frame)* | |")?;
     writeln!(
         md,
-        "\nThe *floor* rows refine the online detections from the ground-truth pose and joints, each frame on its own: a single-frame fit of those keypoints \
+        "\nThe *floor* rows refine the online detections (with their second peaks, as every fit of the pipeline) from the ground-truth pose and joints, each frame on its own: a single-frame fit of those keypoints \
          does no better on average (the online pipeline can, a little: its pull toward the previous frame averages the detector's noise). So the gap \
          from the floor to 99.99 is what the detector loses, and the gap from the online row to the floor what the lifting loses. \
          How much 2D noise the lifting tolerates is in [docs/results-lift.md](results-lift.md) (Table A's oracle rows, noise 1.5 px per 640 px).\n"
