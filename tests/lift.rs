@@ -49,7 +49,7 @@ fn opts(work: &PathBuf, steps: usize) -> TrainOptions {
 /// Tiny models trained for a few steps into `dir`.
 fn tiny_weights(robot: &RobotModel, dir: &PathBuf) {
     let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 32, time_dim: 16, blocks: 1, groups: 8, dropout: 0.1 };
-    let t = LiftTraining { arch, schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(&dir.join("work"), 3), engine: Default::default(), init: None, validation: None };
+    let t = LiftTraining { arch, schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(&dir.join("work"), 3), engine: Default::default(), init: None, validation: None, loss_weight: Default::default() };
     let cfg = train_lift(robot, &t, dir).unwrap().cfg;
     assert!(cfg.training.final_loss.is_finite());
     let arch = AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![16] };

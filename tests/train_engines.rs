@@ -25,7 +25,7 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
     save_tensors(&varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: Engine, name: &str| {
         let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(40, 64, 2e-3, 5, dir.join(name).join("work"), 1000) };
-        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()), validation: None };
+        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine, init: Some(init.clone()), validation: None, loss_weight: Default::default() };
         train_lift(&robot, &t, &dir.join(name)).unwrap().cfg
     };
     let ours = run(Engine::Backprop, "backprop");
@@ -57,7 +57,7 @@ fn a_run_stopped_early_keeps_its_schedule_and_resumes_to_the_end() {
     let (lr, work) = (2e-3, dir.join("work"));
     let run = |stop_at: Option<usize>, resume: bool| {
         let opts = TrainOptions { command: "test".into(), stop_at, resume, ..TrainOptions::with_defaults(200, 16, lr, 5, work.clone(), 50) };
-        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: None, validation: None };
+        let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: None, validation: None, loss_weight: Default::default() };
         train_lift(&robot, &t, &dir.join("out")).unwrap().cfg
     };
     let stopped = run(Some(100), false);
@@ -81,7 +81,7 @@ fn a_run_stopped_early_keeps_its_schedule_and_resumes_to_the_end() {
     // a run continuing those weights (another seed) keeps the normalisation they were
     // trained with, not statistics of its own draw
     let opts = TrainOptions { command: "test".into(), ..TrainOptions::with_defaults(2, 16, lr, 99, dir.join("work-next"), 50) };
-    let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: Some(dir.join("out/lift.safetensors")), validation: None };
+    let t = LiftTraining { arch: arch.clone(), schedule: Default::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts, engine: Engine::Backprop, init: Some(dir.join("out/lift.safetensors")), validation: None, loss_weight: Default::default() };
     let next = train_lift(&robot, &t, &dir.join("next")).unwrap().cfg;
     assert_eq!((next.norm_mean, next.norm_std), (done.norm_mean, done.norm_std));
 }

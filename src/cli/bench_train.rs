@@ -67,7 +67,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
             };
             let batch = a.batch.unwrap_or(1024);
             let flops = ScoreBackprop::new(&arch).flops_per_step(batch);
-            let t = LiftTraining { arch, schedule: VpSchedule::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(batch), engine: a.engine.engine(), init: None, validation: None };
+            let t = LiftTraining { arch, schedule: VpSchedule::default(), rig: CameraRig::default(), augment: Default::default(), cond: Default::default(), opts: opts(batch), engine: a.engine.engine(), init: None, validation: None, loss_weight: Default::default() };
             train_lift(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("lift", &engine, batch, &r.profile, flops))
         }
         NetArg::Detector => {

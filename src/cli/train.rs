@@ -11,7 +11,7 @@ use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::train::regress::{train_regress as run_regress, RegressTraining};
 use robokeygen::train::angles::{train_angles as run_angles, AngleTraining};
 use robokeygen::train::batch::CondAugment;
-use robokeygen::train::lift::{train_lift as run_lift, LiftTraining, LiftValidation};
+use robokeygen::train::lift::{train_lift as run_lift, LiftTraining, LiftValidation, LossWeight};
 use robokeygen::train::Engine;
 use robokeygen::train::TrainOptions;
 use std::path::PathBuf;
@@ -121,6 +121,10 @@ pub struct TrainLiftArgs {
     pub val_k: usize,
     #[arg(long, default_value_t = 20)]
     pub val_steps: usize,
+    /// Weight of each sample's noise error by its time: uniform (plain MSE) or the paper's
+    /// lambda(t) = beta(t) (normalised to mean 1).
+    #[arg(long, value_enum, default_value_t = LossWeight::Uniform)]
+    pub loss_weight: LossWeight,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -209,6 +213,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         opts: options_continuing(&a.common, a.init.as_deref(), "lift")?,
         engine: a.engine.engine(),
         init: a.init.clone(),
+        loss_weight: a.loss_weight,
         validation: a.val_data.clone().map(|data| LiftValidation { data, every: a.val_every, k: a.val_k, steps: a.val_steps, angles: robokeygen::lift::builtin_weights_dir() }),
     };
     let cfg = run_lift(&robot, &t, &a.common.out)?.cfg;

@@ -42,6 +42,8 @@ pub struct ScoreBatch<'a> {
     pub cond: &'a [f32],
     /// (B, 3N)
     pub target: &'a [f32],
+    /// (B) or empty: each sample's weight in the loss (empty: all 1).
+    pub weight: &'a [f32],
 }
 
 /// Activations kept from the forward pass for the backward one; sized for one batch size
@@ -227,7 +229,8 @@ impl ScoreBackprop {
         self.ws.eps.clone()
     }
 
-    /// The loss mean((eps(x, t, cond) - target)^2) of one batch; its gradient with respect
+    /// The loss mean(w (eps(x, t, cond) - target)^2) of one batch (w: each row's
+    /// `weight`, or 1); its gradient with respect
     /// to the parameters `p` is written into `grad` (same layout, overwritten). With
     /// `dropout` = (p, rng), each sub-layer's output is dropped as in training.
     pub fn loss_and_grad<R: Rng>(&mut self, p: &[f32], batch: &ScoreBatch, dropout: Option<(f32, &mut R)>, grad: &mut [f32]) -> f64 {
@@ -237,10 +240,11 @@ impl ScoreBackprop {
         // d loss / d eps = 2 (eps - target) / (B 3N); reuse eps for it
         let scale = 2.0 / (b * n3) as f32;
         let mut loss = 0f64;
-        for (e, z) in self.ws.eps.iter_mut().zip(batch.target) {
+        for (j, (e, z)) in self.ws.eps.iter_mut().zip(batch.target).enumerate() {
+            let w = batch.weight.get(j / n3).copied().unwrap_or(1.0);
             let d = *e - z;
-            loss += (d as f64) * (d as f64);
-            *e = d * scale;
+            loss += (w as f64) * (d as f64) * (d as f64);
+            *e = w * d * scale;
         }
         self.backward_pass(p, batch.x, batch.cond, grad);
         loss / (b * n3) as f64
@@ -474,7 +478,10 @@ mod tests {
         let dev = Device::Cpu;
         let n3 = 3 * cfg.points;
         let eps = net.forward(&Tensor::from_slice(&x, (b, n3), &dev).unwrap(), &Tensor::from_slice(&t, b, &dev).unwrap(), &Tensor::from_slice(&cond, (b, n3), &dev).unwrap(), false).unwrap();
-        let loss = (eps.clone() - Tensor::from_slice(&target, (b, n3), &dev).unwrap()).unwrap().sqr().unwrap().mean_all().unwrap();
+        // per-row weights, as the paper's lambda(t) gives
+        let weight: Vec<f32> = (0..b).map(|i| 0.5 + i as f32 / b as f32).collect();
+        let w = Tensor::from_slice(&weight, (b, 1), &dev).unwrap();
+        let loss = (eps.clone() - Tensor::from_slice(&target, (b, n3), &dev).unwrap()).unwrap().sqr().unwrap().broadcast_mul(&w).unwrap().mean_all().unwrap();
         let grads = loss.backward().unwrap();
         // the forward alone
         let ours = pass.forward(&p, &x, &t, &cond);
@@ -482,7 +489,7 @@ mod tests {
         let fwd_err = ours.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(fwd_err < 1e-4, "forward differs by {fwd_err}");
         let mut g = vec![0f32; p.len()];
-        let l = pass.loss_and_grad(&p, &ScoreBatch { x: &x, t: &t, cond: &cond, target: &target }, None::<(f32, &mut rand::rngs::StdRng)>, &mut g);
+        let l = pass.loss_and_grad(&p, &ScoreBatch { x: &x, t: &t, cond: &cond, target: &target, weight: &weight }, None::<(f32, &mut rand::rngs::StdRng)>, &mut g);
         let lc = loss.to_scalar::<f32>().unwrap() as f64;
         assert!((l - lc).abs() < 1e-5 * lc.max(1.0), "loss {l} against candle's {lc}");
         let ours = pass.layout.tensors(&g).unwrap();
@@ -500,7 +507,7 @@ mod tests {
         let cfg = ScoreNetConfig { dropout: 0.3, ..tiny() };
         let (_, _, mut pass, p) = nets(&cfg);
         let (x, t, cond, target) = batch(&cfg, 4, 2);
-        let bt = ScoreBatch { x: &x, t: &t, cond: &cond, target: &target };
+        let bt = ScoreBatch { x: &x, t: &t, cond: &cond, target: &target, weight: &[] };
         // the same dropout masks at every evaluation: the RNG restarts from one seed
         let mut eval = |p: &[f32], g: &mut [f32]| pass.loss_and_grad(p, &bt, Some((0.3, &mut rand::rngs::StdRng::seed_from_u64(9))), g);
         let mut g = vec![0f32; p.len()];

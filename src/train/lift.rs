@@ -36,6 +36,37 @@ pub struct LiftTraining {
     /// Measure the EMA weights on a fixed keypoint set every so many steps (hand-written
     /// engine): `lift.val.jsonl` in the work folder.
     pub validation: Option<LiftValidation>,
+    /// How the noise-prediction error of each sample is weighted by its time.
+    pub loss_weight: LossWeight,
+}
+
+/// The weight of a sample at time t in the loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum LossWeight {
+    /// Every time alike: plain noise-prediction MSE (DDPM's simple loss).
+    #[default]
+    Uniform,
+    /// The paper's lambda(t) = beta(t) on ||score + z / sigma||^2, which is beta(t) /
+    /// sigma(t)^2 on the noise error: 20 at t = 0.1 and at t = 1, 11 near t = 0.5, and
+    /// rising as 1 / t below 0.1 (1100 at t = 0.001).
+    /// Divided by its mean over t ~ U(t_eps, 1), so that the loss keeps its scale.
+    Beta,
+}
+
+impl LossWeight {
+    /// Each sample's weight at times `ts` (empty for uniform).
+    pub fn weights(self, sched: &VpSchedule, ts: &[f32]) -> Vec<f32> {
+        match self {
+            LossWeight::Uniform => Vec::new(),
+            LossWeight::Beta => {
+                let w = |t: f64| sched.beta(t) / (1.0 - sched.alpha_bar(t));
+                // the mean over U(t_eps, 1), by the midpoint rule on a fine grid
+                let n = 20_000;
+                let mean = (0..n).map(|i| w(sched.t_eps + (1.0 - sched.t_eps) * (i as f64 + 0.5) / n as f64)).sum::<f64>() / n as f64;
+                ts.iter().map(|&t| (w(t as f64) / mean) as f32).collect()
+            }
+        }
+    }
 }
 
 /// A fixed validation set for learning curves: the paper's pipeline (no refinement) on
@@ -81,6 +112,8 @@ pub struct DiffusionBatch {
     pub cond: Vec<f32>,
     /// (B, 3N): the noise the network predicts
     pub z: Vec<f32>,
+    /// (B) or empty: each sample's loss weight ([`LossWeight`]).
+    pub w: Vec<f32>,
 }
 
 /// Draws one step's batch (both engines draw it alike, from the step's RNG).
@@ -98,7 +131,8 @@ pub fn diffusion_batch<R: Rng>(robot: &RobotModel, t: &LiftTraining, norm: &Poin
         let (sa, sb) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
         xt.extend((i * n3..(i + 1) * n3).map(|j| x0[j] * sa + z[j] * sb));
     }
-    Ok(DiffusionBatch { xt, t: ts, cond, z })
+    let w = t.loss_weight.weights(&sched, &ts);
+    Ok(DiffusionBatch { xt, t: ts, cond, z, w })
 }
 
 fn lift_config(robot: &RobotModel, t: &LiftTraining, norm: &PointNorm, training: TrainRecord) -> LiftConfig {
@@ -147,7 +181,9 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
                 let z = Tensor::from_vec(d.z, (b, n3), &dev)?;
                 let tt = Tensor::from_vec(d.t, b, &dev)?;
                 let eps = net.forward(&xt, &tt, &cond, true)?;
-                Ok((eps - z)?.sqr()?.mean_all()?)
+                let err = (eps - z)?.sqr()?;
+                let err = if d.w.is_empty() { err } else { err.broadcast_mul(&Tensor::from_vec(d.w, (b, 1), &dev)?)? };
+                Ok(err.mean_all()?)
             })
         })?,
         Engine::Backprop => {
@@ -159,7 +195,7 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
             let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &std::collections::HashMap<String, Tensor>| validate_lift(robot, &cfg, w, v, &t.opts.work_dir)) });
             train_flat(&layout, init, &[], "lift", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let d = timed(&mut prof.batch, || diffusion_batch(robot, t, &norm, rng))?;
-                let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z };
+                let batch = ScoreBatch { x: &d.xt, t: &d.t, cond: &d.cond, target: &d.z, weight: &d.w };
                 // forward and backward are one call; its time is booked as forward
                 Ok(timed(&mut prof.forward, || pass.loss_and_grad(params, &batch, (p > 0.0).then_some((p, rng)), grad)))
             })?
@@ -170,4 +206,25 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     save_tensors(&outcome.ema, &ps)?;
     write_config(&pj, &cfg)?;
     Ok(Trained { cfg, profile: outcome.profile })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beta_weights_average_one_and_favour_small_times() {
+        let s = VpSchedule::default();
+        assert!(LossWeight::Uniform.weights(&s, &[0.1, 0.5]).is_empty());
+        let n = 100_000;
+        let ts: Vec<f32> = (0..n).map(|i| (s.t_eps + (1.0 - s.t_eps) * (i as f64 + 0.5) / n as f64) as f32).collect();
+        let w = LossWeight::Beta.weights(&s, &ts);
+        let mean = w.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        assert!((mean - 1.0).abs() < 1e-3, "mean weight {mean}");
+        let at = |t: f32| LossWeight::Beta.weights(&s, &[t])[0];
+        // beta / sigma^2 before normalising: 20.2 at t = 0.1, 10.9 at 0.5, 20.0 at 1
+        assert!((at(0.1) / at(1.0) - 1.01).abs() < 0.02, "{} {}", at(0.1), at(1.0));
+        assert!((at(0.5) / at(1.0) - 0.546).abs() < 0.02, "{} {}", at(0.5), at(1.0));
+        assert!(at(0.001) > 20.0 * at(0.5), "{} {}", at(0.001), at(0.5));
+    }
 }
