@@ -47,8 +47,10 @@ pub struct CommonTrain {
     /// Threads for candle's CPU kernels (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Decay of the weights' moving average (the shipped weights are the average): about
-    /// 1 / (1 - d) steps of memory, so a short run wants a shorter one (the paper: 0.9999).
+    /// Decay of the weights' moving average (the shipped weights are the average). Step s
+    /// uses min(d, (1 + s) / (10 + s)): a warm-up that averages about the last ninth of the
+    /// steps, until that is more than the 1 / (1 - d) steps d keeps (the paper: 0.9999,
+    /// which the warm-up governs for the first 90,000 steps).
     #[arg(long, default_value_t = 0.999, value_parser = decay)]
     pub ema_decay: f64,
 }
