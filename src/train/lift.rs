@@ -60,9 +60,10 @@ impl LossWeight {
             LossWeight::Uniform => Vec::new(),
             LossWeight::Beta => {
                 let w = |t: f64| sched.beta(t) / (1.0 - sched.alpha_bar(t));
-                // the mean over U(t_eps, 1), by the midpoint rule on a fine grid
-                let n = 20_000;
-                let mean = (0..n).map(|i| w(sched.t_eps + (1.0 - sched.t_eps) * (i as f64 + 0.5) / n as f64)).sum::<f64>() / n as f64;
+                // The mean over U(t_eps, 1) in closed form: with u = 1 - alpha_bar,
+                // du = alpha_bar beta dt, so beta / u dt = du / (u (1 - u)) = d ln(u / (1 - u)).
+                let logit = |t: f64| ((1.0 - sched.alpha_bar(t)) / sched.alpha_bar(t)).ln();
+                let mean = (logit(1.0) - logit(sched.t_eps)) / (1.0 - sched.t_eps);
                 ts.iter().map(|&t| (w(t as f64) / mean) as f32).collect()
             }
         }
