@@ -42,7 +42,8 @@ pub struct Detection {
     /// Heatmap peak per keypoint, in [0, 1].
     pub confidence: Vec<f32>,
     /// Each keypoint's second peak, image pixels ([`Detector::second_peak`]): None where
-    /// there is none; empty when not decoded (off, or the compact network's GPU decoding).
+    /// there is none, and for every keypoint when off or on the compact network's GPU
+    /// decoding.
     pub second: Vec<Option<DVec2>>,
     /// The crop of the final pass.
     pub crop: CropBox,
@@ -233,8 +234,7 @@ impl Detector {
         let t2 = Instant::now();
         let to_image = |p: &Peak| bx.to_image(heat_to_crop(p.p, self.arch().heat_stride), s);
         let uv = peaks.iter().map(|(p, _)| to_image(p)).collect();
-        let decoded_second = self.second_peak.is_some() && !matches!(self.engine, Engine::Gpu(_));
-        let second = if decoded_second { peaks.iter().map(|(_, q)| q.as_ref().map(to_image)).collect() } else { Vec::new() };
+        let second = peaks.iter().map(|(_, q)| q.as_ref().map(to_image)).collect();
         let ms = [(t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3, t2.elapsed().as_secs_f64() * 1e3];
         Ok(Detection { uv, confidence: peaks.iter().map(|(p, _)| p.confidence).collect(), second, crop: *bx, passes: 1, ms })
     }
