@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::sight::{split, SightSummary};
-use robokeygen::eval::{add, matched_points, Summary};
+use robokeygen::eval::{frame_adds, matched_points, Summary};
 use robokeygen::eval::oracle::oracle_adds_with;
 use robokeygen::fit::RobustLoss;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
@@ -222,7 +222,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     } else {
         let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;
         let frames = matched_points(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?;
-        let adds: Vec<f64> = frames.iter().map(|(_, m)| m.as_ref().map_or(f64::INFINITY, |(p, g)| add(p, g))).collect();
+        let adds = frame_adds(&frames);
         let splits: Vec<_> = frames.iter().filter_map(|(_, m)| m.as_ref().and_then(|(p, g)| split(p, g))).collect();
         (Summary::from_adds(&adds), Some(SightSummary::from_frames(&splits)))
     };

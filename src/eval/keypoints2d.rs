@@ -125,8 +125,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let all = Eval2dRow::from_errors("all", &mut everything, misses.iter().sum());
     let visible = Eval2dRow::from_errors("visible", &mut all_vis, miss_vis);
     let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).map(|(p, (e, m))| Eval2dRow::from_errors(&p.names[0], e, *m)).collect();
-    scales.sort_by(f64::total_cmp);
-    let skeleton_scale = [0.25, 0.5, 0.75].map(|q| super::quantile(&scales, q));
+    let skeleton_scale = super::quantiles(scales, [0.25, 0.5, 0.75]);
     Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale })
 }
 

@@ -49,11 +49,6 @@ pub struct StageErrors {
     pub add_ik_rigid_mean: f64,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
 fn mean_depth(p: &[DVec3]) -> f64 {
     p.iter().map(|p| p.z).sum::<f64>() / p.len() as f64
 }
@@ -129,7 +124,7 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
         col[14].push(net);
         col[15].push(by_ik);
     }
-    let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13, c14, c15] = col.map(median);
+    let [c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13, c14, c15] = col.map(|v| super::quantiles(v, [0.5])[0]);
     Ok(StageErrors {
         frames: f,
         k,

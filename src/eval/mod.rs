@@ -18,12 +18,14 @@ pub const AUC_MAX: f64 = 0.1;
 /// DREAM's threshold step, metres.
 pub const AUC_STEP: f64 = 1e-5;
 
-/// The value at fraction `q` of sorted values (nearest rank; NaN for none).
-pub fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+/// The values at fractions `qs` of `values` (nearest rank, so the median of an even count
+/// is the upper of the two middle values; NaN for no values).
+pub fn quantiles<const N: usize>(mut values: Vec<f64>, qs: [f64; N]) -> [f64; N] {
+    values.sort_by(f64::total_cmp);
+    qs.map(|q| match values.len() {
+        0 => f64::NAN,
+        n => values[((n - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize],
+    })
 }
 
 /// ADD: mean Euclidean distance between corresponding points.
@@ -127,12 +129,15 @@ impl std::fmt::Display for Summary {
 /// line's `keypoints`. A frame without a line, or with `ok: false`, is a miss. Returns the
 /// summary and every frame's ADD (metres, +inf for a miss) in dataset order.
 pub fn evaluate(dataset_root: &Path, preds: &Path, unit: LengthUnit, metric_names: &[String]) -> Result<(Summary, Vec<(String, f64)>)> {
-    let per_frame: Vec<(String, f64)> = matched_points(dataset_root, preds, unit, metric_names)?
-        .into_iter()
-        .map(|(name, pts)| (name, pts.map_or(f64::INFINITY, |(pred, gt)| add(&pred, &gt))))
-        .collect();
-    let adds: Vec<f64> = per_frame.iter().map(|(_, a)| *a).collect();
+    let frames = matched_points(dataset_root, preds, unit, metric_names)?;
+    let adds = frame_adds(&frames);
+    let per_frame = frames.into_iter().zip(&adds).map(|((name, _), a)| (name, *a)).collect();
     Ok((Summary::from_adds(&adds), per_frame))
+}
+
+/// Each matched frame's ADD, metres (+inf for a frame without an answer).
+pub fn frame_adds(frames: &[MatchedFrame]) -> Vec<f64> {
+    frames.iter().map(|(_, m)| m.as_ref().map_or(f64::INFINITY, |(pred, gt)| add(pred, gt))).collect()
 }
 
 /// Each frame of the folder in order, with its predicted and true metric points (camera
@@ -184,4 +189,16 @@ pub fn matched_points(dataset_root: &Path, preds: &Path, unit: LengthUnit, metri
         per_frame.push((fr.name.clone(), value));
     }
     Ok(per_frame)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_take_the_nearest_rank() {
+        assert_eq!(quantiles(vec![4.0, 1.0, 3.0, 2.0], [0.0, 0.5, 1.0]), [1.0, 3.0, 4.0]);
+        assert_eq!(quantiles(vec![5.0, 1.0, 3.0], [0.5]), [3.0]);
+        assert!(quantiles(Vec::new(), [0.5])[0].is_nan());
+    }
 }

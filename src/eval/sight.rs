@@ -3,7 +3,7 @@
 //! placed a few per cent too far, so the split says whether better 2D or better lifting
 //! would shrink the ADD.
 
-use super::quantile;
+use super::quantiles;
 use glam::DVec3;
 use serde::Serialize;
 
@@ -49,17 +49,12 @@ pub struct SightSummary {
 
 impl SightSummary {
     pub fn from_frames(frames: &[FrameSplit]) -> SightSummary {
-        let sorted = |f: fn(&FrameSplit) -> f64| {
-            let mut v: Vec<f64> = frames.iter().map(f).collect();
-            v.sort_by(f64::total_cmp);
-            v
-        };
-        let (along, across, ratio) = (sorted(|s| s.along_m), sorted(|s| s.across_m), sorted(|s| s.range_ratio));
+        let each = |f: fn(&FrameSplit) -> f64| frames.iter().map(f).collect::<Vec<f64>>();
         SightSummary {
             frames: frames.len(),
-            median_along_m: quantile(&along, 0.5),
-            median_across_m: quantile(&across, 0.5),
-            range_ratio: [0.25, 0.5, 0.75].map(|q| quantile(&ratio, q)),
+            median_along_m: quantiles(each(|s| s.along_m), [0.5])[0],
+            median_across_m: quantiles(each(|s| s.across_m), [0.5])[0],
+            range_ratio: quantiles(each(|s| s.range_ratio), [0.25, 0.5, 0.75]),
         }
     }
 }
