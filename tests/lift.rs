@@ -9,7 +9,7 @@ use robokeygen::data::synth::{sample_sequence, sample_view, CameraRig, Motion};
 use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
-use robokeygen::lift::{builtin_weights_dir, point_mask, FrameInput, LiftModels, LiftOptions, Lifter, Mode, TrackState};
+use robokeygen::lift::{builtin_weights_dir, point_mask, FrameInput, LiftModels, LiftOptions, Lifter, Mode, TrackState, Unrefined};
 use robokeygen::nn::angles::AngleNetConfig;
 use robokeygen::nn::score::ScoreNetConfig;
 use robokeygen::robot::{PackageMap, RobotModel};
@@ -149,6 +149,34 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
             state = Some(l.state());
         }
     }
+}
+
+/// Without refinement, choosing among the candidates by their own fits' reprojection
+/// (`Unrefined::Chosen`) is nearer the truth than the paper's mean of them: on the rs70
+/// exact sets of docs/results.md the median ADD goes from 70 to 35 mm. Here, summed over 24
+/// exact frames of four sequences, at least a fifth lower.
+#[test]
+fn choosing_the_best_reprojecting_candidate_beats_their_mean() {
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let rig = CameraRig::from_camera_arg("rs70").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(515151);
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    for _ in 0..4 {
+        for v in sample_sequence(&robot, &rig, &Motion::default(), 6, &mut rng).unwrap() {
+            frames.push(FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: frames.len() as u64, joints: None });
+            truth.push(robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect::<Vec<DVec3>>());
+        }
+    }
+    let summed = |unrefined: Unrefined| -> f64 {
+        let opts = LiftOptions { k: 10, steps: 20, refine: false, unrefined, max_residual_px: 0.0, ..Default::default() };
+        let lifter = Lifter::new(&robot, &models, opts).unwrap();
+        let none = vec![None; frames.len()];
+        lifter.lift(&frames, &none).into_iter().zip(&truth).map(|(l, gt)| robokeygen::eval::add(&l.unwrap().metric_cam, gt)).sum()
+    };
+    let (mean, chosen) = (summed(Unrefined::Mean), summed(Unrefined::Chosen));
+    assert!(chosen < 0.8 * mean, "summed ADD over 24 frames: chosen {chosen:.3} m, mean {mean:.3} m");
 }
 
 /// The last Cauchy refinement lets a keypoint put on the wrong part of the arm go: with

@@ -12,7 +12,7 @@ use robokeygen::lift::bench::{bench_lift, bench_table, BenchRow};
 use robokeygen::lift::run::{lift_dataset, DatasetRun, RunStats};
 use robokeygen::nn::angles::AngleNetConfig;
 use robokeygen::nn::score::ScoreNetConfig;
-use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode};
+use robokeygen::lift::{builtin_weights_dir, point_mask, LiftModels, LiftOptions, Lifter, Mode, Unrefined};
 use serde_json::json;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -54,6 +54,9 @@ pub struct TargetsArgs {
     /// more ambiguity; more candidates find the right answer more often).
     #[arg(long, default_value_t = 30)]
     pub k_metric: usize,
+    /// Candidates for the rows without refinement (the issue's and the paper's K = 10).
+    #[arg(long, default_value_t = 10)]
+    pub k_norefine: usize,
     #[arg(long, default_value_t = 20)]
     pub steps: usize,
     /// 2D noise of the noisy sets, pixels per 640 px of width.
@@ -116,17 +119,31 @@ fn targets(a: TargetsArgs) -> Result<()> {
                 let mask = point_mask(&robot, kp)?;
                 let adds: Vec<f64> = oracle_adds(&robot, &dir, LengthUnit::M, &mask)?;
                 rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), k: 0, s: Summary::from_adds(&adds), stats: None });
-                let k = if kp == "metric" { a.k_metric } else { a.k };
                 for mode in [Mode::Single, Mode::Online] {
-                    for refine in [true, false] {
-                        let opts = LiftOptions { mode, k, steps: a.steps, refine, max_residual_px: 0.0, ..Default::default() };
+                    for (refine, unrefined) in [(true, Unrefined::Mean), (false, Unrefined::Mean), (false, Unrefined::Chosen)] {
+                        // Without refinement, the issue's setting of K (the paper's 10).
+                        let k = match (refine, kp) {
+                            (false, _) => a.k_norefine,
+                            (true, "metric") => a.k_metric,
+                            (true, _) => a.k,
+                        };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, unrefined, max_residual_px: 0.0, ..Default::default() };
                         let lifter = Lifter::new(&robot, &models, opts)?;
-                        let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, if refine { "" } else { "-norefine" });
+                        let variant = match (refine, unrefined) {
+                            (true, _) => "",
+                            (false, Unrefined::Mean) => "-norefine",
+                            (false, Unrefined::Chosen) => "-norefine-chosen",
+                        };
+                        let name = format!("{}-{kp}-{}{variant}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" });
                         let out = a.work_dir.join(format!("{name}.jsonl"));
                         let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false, output: Default::default() };
                         let stats = lift_dataset(&lifter, &run, || {})?;
                         let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
-                        let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, if refine { "+ refine" } else { "(paper pipeline, no refine)" });
+                        let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, match (refine, unrefined) {
+                            (true, _) => "+ refine",
+                            (false, Unrefined::Mean) => NOREFINE_MEAN,
+                            (false, Unrefined::Chosen) => NOREFINE_CHOSEN,
+                        });
                         eprintln!("{cam} noisy={noisy} {kp} {method}: {s}");
                         rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method, k, s, stats: Some(stats) });
                     }
@@ -152,6 +169,10 @@ fn targets(a: TargetsArgs) -> Result<()> {
     write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }
 
+/// The two answers without refinement (`Unrefined`), as the method column names them.
+const NOREFINE_MEAN: &str = "(paper pipeline, no refine)";
+const NOREFINE_CHOSEN: &str = "(no refine, best-reprojecting candidate)";
+
 fn mm(v: f64) -> String {
     if v.is_finite() { format!("{:.2}", v * 1e3) } else { "inf".into() }
 }
@@ -162,8 +183,8 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
     writeln!(md, "# Lifting results (CPU reference)\n")?;
     writeln!(md, "Measured by `{cmd}` (release build) on this machine ({} CPU threads); do not edit by hand.\n", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))?;
     writeln!(md, "Test sets: `robokeygen synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`, seeds 1000*(camera index+1)+1 (exact) / +2 (noisy), never used in training. \
-        2D noise: Gaussian, {} px per 640 px of image width. K = {} (rows with the 7 DREAM keypoints only: K = {}), DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
-        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.k_metric, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
+        2D noise: Gaussian, {} px per 640 px of image width. K = {} (rows with the 7 DREAM keypoints only: K = {}; rows without refinement: K = {}), DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
+        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.k_metric, a.k_norefine, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
     let tl = &models.lift_cfg.training;
     let ta = &models.angle_cfg.training;
     writeln!(md, "Weights: score network `{}` ({} steps, {:.0} s, final loss {:.4}); angle network `{}` ({} steps, {:.0} s, final L1 {:.4} rad).\n", tl.command, tl.steps, tl.wall_s, tl.final_loss, ta.command, ta.steps, ta.wall_s, ta.final_loss)?;
@@ -191,6 +212,10 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
                 check(format!("7 DREAM keypoints, exact 2D, {}: AUC >= 90", mode.trim_end_matches(" +")), format!("{:.2}", s.auc), s.auc >= 90.0)?;
             }
         }
+        if let (Some(p), Some(c)) = (find(false, "all", &format!("single-frame {NOREFINE_MEAN}")), find(false, "all", &format!("single-frame {NOREFINE_CHOSEN}"))) {
+            let best = p.auc.max(c.auc);
+            check(format!("exact 2D, single-frame, K = {}, no refinement: AUC >= 83.5 (the paper's mean / the best-reprojecting candidate)", a.k_norefine), format!("{:.2} / {:.2}", p.auc, c.auc), best >= 83.5)?;
+        }
         if let (Some(o), Some(sf), Some(on)) = (find(true, "all", "oracle"), find(true, "all", "single-frame +"), find(true, "all", "online +")) {
             check("noisy 2D: single-frame within 2 points of the oracle floor".into(), format!("{:.2} vs {:.2}", sf.auc, o.auc), sf.auc >= o.auc - 2.0)?;
             check("noisy 2D: online >= single-frame + 3".into(), format!("{:.2} vs {:.2}", on.auc, sf.auc), on.auc >= sf.auc + 3.0)?;
@@ -217,7 +242,7 @@ fn finish_report(a: &TargetsArgs, md: &str, rows: &[Row]) -> Result<()> {
             "ms": r.stats.as_ref().map(|s| s.mean_ms.iter().map(|(n, v)| (n.clone(), json!(v))).collect::<serde_json::Map<_, _>>()),
             "nfe_per_frame": r.stats.as_ref().map(|s| s.nfe_per_frame)}))
         .collect();
-    let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "k_metric": a.k_metric, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
+    let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "k_metric": a.k_metric, "k_norefine": a.k_norefine, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
     eprintln!("wrote {} and its .json", a.out.display());

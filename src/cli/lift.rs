@@ -9,7 +9,7 @@ use robokeygen::eval::{frame_adds, matched_points, Summary};
 use robokeygen::eval::oracle::oracle_adds_with;
 use robokeygen::fit::RobustLoss;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
-use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler};
+use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler, Unrefined};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -31,6 +31,10 @@ pub struct LiftArgs {
     /// The paper's pipeline: no reprojection refinement.
     #[arg(long)]
     pub no_refine: bool,
+    /// With --no-refine: the answer is the candidates' mean (`mean`, the paper's) or the
+    /// candidate whose own fit reprojects best (`chosen`; the 2D chooses, nothing is refined).
+    #[arg(long, value_enum, default_value = "mean")]
+    pub unrefined: Unrefined,
     /// Sampler: DDIM (fixed grid of --steps) or the probability-flow ODE (adaptive
     /// Dormand-Prince, CPU only).
     #[arg(long, value_enum, default_value = "ddim")]
@@ -158,6 +162,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         online_t: a.online_t,
         online_steps: a.online_steps,
         refine: !a.no_refine,
+        unrefined: a.unrefined,
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
         sweep_rounds: a.sweep_rounds,

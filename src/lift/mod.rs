@@ -41,6 +41,17 @@ pub enum Sampler {
     Ode { rtol: f64, atol: f64 },
 }
 
+/// The answer of a frame lifted without refinement (`LiftOptions::refine` off).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Unrefined {
+    /// The paper's: the candidates' mean, the angle network's joints and a rigid fit.
+    Mean,
+    /// The mean and every candidate, each fitted to its own 3D points (the angle network
+    /// and closed-form IK, then LM on those points); the fit that reprojects best onto the
+    /// 2D keypoints is the answer. The 2D only chooses: no step moves a pose toward it.
+    Chosen,
+}
+
 #[derive(Debug, Clone)]
 pub struct LiftOptions {
     pub mode: Mode,
@@ -56,6 +67,8 @@ pub struct LiftOptions {
     pub online_steps: usize,
     /// Refine by reprojection LM (off: the paper's pipeline).
     pub refine: bool,
+    /// Without refinement, which answer a frame gets.
+    pub unrefined: Unrefined,
     pub fit: PoseFitMethod,
     /// Hypotheses refined per frame, best initial reprojection error first (0: all of them:
     /// the mean, the K candidates and, online, the previous frame).
@@ -121,6 +134,12 @@ impl LiftOptions {
         LiftOptions { k: 30, steps: 20, fit3d_iters: 15, refine_top: 0, thorough_below: 0, ..self.clone() }
     }
 
+    /// Whether every candidate is a hypothesis of its own (fitted and scored), not only their
+    /// mean: with refinement, or when the unrefined answer is chosen among them.
+    pub fn fits_every_candidate(&self) -> bool {
+        self.refine || self.unrefined == Unrefined::Chosen
+    }
+
     /// The refinement's settings these options name (loss and its scale).
     pub fn refine_config(&self) -> RefineConfig {
         RefineConfig { huber_px: self.huber_px, loss: self.loss, ..Default::default() }
@@ -139,6 +158,7 @@ impl Default for LiftOptions {
             online_t: 0.1,
             online_steps: 4,
             refine: true,
+            unrefined: Unrefined::Mean,
             fit: DEFAULT_POSE_FIT,
             refine_top: 1,
             huber_px: 3.0,
@@ -450,7 +470,7 @@ impl<'a> Lifter<'a> {
         let sampler_ms = t0.elapsed().as_secs_f64() * 1e3 / f as f64;
         // Candidates back in metres: cands[frame][k][point]
         let cands: Vec<Vec<Vec<DVec3>>> = xs.chunks_exact(k * 3 * n).map(|frame| frame.chunks_exact(3 * n).map(|row| norm.denormalise(row)).collect()).collect();
-        let hyps = select::hypotheses(&cands, self.opts.refine);
+        let hyps = select::hypotheses(&cands, self.opts.fits_every_candidate());
         // --- angles (all hypotheses of all frames in one batch)
         let t1 = Instant::now();
         let qs = select::angles(m, &hyps)?;

@@ -1,11 +1,13 @@
 //! From K candidates to one answer. Without refinement (the paper's pipeline): the
-//! candidates' mean, its joint angles from the network and a rigid fit. With refinement:
+//! candidates' mean, its joint angles from the network and a rigid fit; or
+//! ([`Unrefined::Chosen`]) every candidate fitted to its own points and the one that
+//! reprojects best. With refinement:
 //! the mean and every candidate are hypotheses, each gets joint angles (network and
 //! closed-form IK, each fitted to its 3D points), all are refined against the 2D keypoints,
 //! the best by reprojection error (tie-break: nearness to the lifted points) goes through
 //! joint sweeps, and online mode then pulls it toward the previous frame.
 
-use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState};
+use super::{FrameInput, Lifted, Lifter, StageTimes, TrackState, Unrefined};
 use crate::fit::multistart::place;
 use crate::fit::{fit_pose, refine, refine_with_sweeps, reprojection_rms, Anchor3d, Observation, Prior, RefineConfig, Refined};
 use crate::camera::Intrinsics;
@@ -88,7 +90,7 @@ fn cost3d(l: &Lifter, pose: &DAffine3, q: &[f64], x: &[DVec3]) -> f64 {
 fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], valid: &[bool], known: bool) -> Option<(DAffine3, Vec<f64>)> {
     let robot = l.robot;
     let net = fit_pose(l.opts.fit, &robot.model_points_base(q_net), x, valid).map(|p| (p, q_net.to_vec()));
-    if !l.opts.refine {
+    if !l.opts.fits_every_candidate() {
         return net;
     }
     let none = vec![None; robot.keypoints.len()];
@@ -135,7 +137,13 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
     let sp = spread(cands, &hyps[0]);
     let t1 = Instant::now();
     let (pose, q, residual) = if !l.opts.refine {
-        fitted.swap_remove(0)
+        match l.opts.unrefined {
+            Unrefined::Mean => fitted.swap_remove(0),
+            Unrefined::Chosen => {
+                let best = (0..fitted.len()).min_by(|&a, &b| fitted[a].2.total_cmp(&fitted[b].2)).expect("not empty");
+                fitted.swap_remove(best)
+            }
+        }
     } else {
         if let Some(p) = prev {
             let q = known.unwrap_or(&p.q).clone();
