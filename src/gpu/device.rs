@@ -79,6 +79,12 @@ fn unfit(adapter: &wgpu::Adapter) -> Option<String> {
     if !adapter.get_downlevel_capabilities().flags.contains(wgpu::DownlevelFlags::COMPUTE_SHADERS) {
         return Some("no compute shaders".into());
     }
+    // The renderer writes camera depth to an R32Float target; GL drivers (wgpu's fallback
+    // where no Vulkan driver is installed) cannot, and would fail later at pipeline creation.
+    let zcam = adapter.get_texture_format_features(wgpu::TextureFormat::R32Float);
+    if !zcam.allowed_usages.contains(wgpu::TextureUsages::RENDER_ATTACHMENT) {
+        return Some("cannot render to R32Float (the renderer's depth target)".into());
+    }
     let checks: [(&str, u64, u64); 8] = [
         ("max_compute_invocations_per_workgroup", l.max_compute_invocations_per_workgroup as u64, n.invocations_per_workgroup as u64),
         ("max_compute_workgroup_size_x", l.max_compute_workgroup_size_x as u64, n.workgroup_size_x as u64),
