@@ -54,6 +54,9 @@ pub struct TargetsArgs {
     /// more ambiguity; more candidates find the right answer more often).
     #[arg(long, default_value_t = 30)]
     pub k_metric: usize,
+    /// The regression baseline (regress.*), for its rows without refinement.
+    #[arg(long, default_value = "weights/panda-regress")]
+    pub regressor: PathBuf,
     /// Candidates for the rows without refinement (the and the paper's K = 10).
     #[arg(long, default_value_t = 10)]
     pub k_norefine: usize,
@@ -104,6 +107,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let models = LiftModels::load(&weights, &robot)?;
+    let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
     let mut rows: Vec<Row> = Vec::new();
     for (ci, cam) in a.cameras.iter().enumerate() {
         let rig = CameraRig::from_camera_arg(cam)?;
@@ -120,31 +124,35 @@ fn targets(a: TargetsArgs) -> Result<()> {
                 let adds: Vec<f64> = oracle_adds(&robot, &dir, LengthUnit::M, &mask)?;
                 rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method: "oracle floor (refine from ground truth)".into(), k: 0, s: Summary::from_adds(&adds), stats: None });
                 for mode in [Mode::Single, Mode::Online] {
-                    for (refine, unrefined) in [(true, Unrefined::Mean), (false, Unrefined::Mean), (false, Unrefined::Chosen)] {
+                    for v in Variant::ALL {
+                        // The regression baseline is a single-frame comparison on all keypoints.
+                        if v == Variant::Regression && (mode == Mode::Online || kp == "metric") {
+                            continue;
+                        }
                         // Without refinement, the setting of K (the paper's 10).
-                        let k = match (refine, kp) {
-                            (false, _) => a.k_norefine,
-                            (true, "metric") => a.k_metric,
-                            (true, _) => a.k,
+                        let k = match (v, kp) {
+                            (Variant::Refined, "metric") => a.k_metric,
+                            (Variant::Refined, _) => a.k,
+                            _ => a.k_norefine,
                         };
-                        let opts = LiftOptions { mode, k, steps: a.steps, refine, unrefined, max_residual_px: 0.0, ..Default::default() };
-                        let lifter = Lifter::new(&robot, &models, opts)?;
-                        let variant = match (refine, unrefined) {
-                            (true, _) => "",
-                            (false, Unrefined::Mean) => "-norefine",
-                            (false, Unrefined::Chosen) => "-norefine-chosen",
+                        let (refine, unrefined) = match v {
+                            Variant::Refined => (true, Unrefined::Mean),
+                            Variant::Chosen => (false, Unrefined::Chosen),
+                            Variant::Mean | Variant::Regression => (false, Unrefined::Mean),
                         };
-                        let name = format!("{}-{kp}-{}{variant}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" });
+                        // Without refinement, every frame at that K: the thorough settings for
+                        // sparse frames (LiftOptions::thorough_below) would lift them at 30.
+                        let thorough_below = if refine { LiftOptions::default().thorough_below } else { 0 };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, unrefined, max_residual_px: 0.0, thorough_below, ..Default::default() };
+                        let lifter = Lifter::new(&robot, if v == Variant::Regression { &regress } else { &models }, opts)?;
+                        let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, v.file_suffix());
                         let out = a.work_dir.join(format!("{name}.jsonl"));
                         let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false, output: Default::default() };
                         let stats = lift_dataset(&lifter, &run, || {})?;
                         let (s, _) = evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
-                        let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, match (refine, unrefined) {
-                            (true, _) => "+ refine",
-                            (false, Unrefined::Mean) => NOREFINE_MEAN,
-                            (false, Unrefined::Chosen) => NOREFINE_CHOSEN,
-                        });
+                        let method = format!("{} {}", if mode == Mode::Single { "single-frame" } else { "online" }, v.method());
                         eprintln!("{cam} noisy={noisy} {kp} {method}: {s}");
+                        let k = if v == Variant::Regression { 0 } else { k };
                         rows.push(Row { camera: cam.clone(), noisy, keypoints: kp, method, k, s, stats: Some(stats) });
                     }
                 }
@@ -169,9 +177,45 @@ fn targets(a: TargetsArgs) -> Result<()> {
     write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }
 
-/// The two answers without refinement (`Unrefined`), as the method column names them.
+/// The methods of the targets table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Variant {
+    /// The lifter's default: refinement against the 2D.
+    Refined,
+    /// The paper's pipeline: the candidates' mean, no refinement.
+    Mean,
+    /// No refinement; the candidate whose own fit reprojects best (`Unrefined::Chosen`).
+    Chosen,
+    /// The regression baseline (one answer per frame) through the paper's pipeline.
+    Regression,
+}
+
+impl Variant {
+    const ALL: [Variant; 4] = [Variant::Refined, Variant::Mean, Variant::Chosen, Variant::Regression];
+
+    fn method(self) -> &'static str {
+        match self {
+            Variant::Refined => "+ refine",
+            Variant::Mean => NOREFINE_MEAN,
+            Variant::Chosen => NOREFINE_CHOSEN,
+            Variant::Regression => NOREFINE_REGRESSION,
+        }
+    }
+
+    /// The prediction file's suffix (the refined rows keep their former names).
+    fn file_suffix(self) -> &'static str {
+        match self {
+            Variant::Refined => "",
+            Variant::Mean => "-norefine",
+            Variant::Chosen => "-norefine-chosen",
+            Variant::Regression => "-regression",
+        }
+    }
+}
+
 const NOREFINE_MEAN: &str = "(paper pipeline, no refine)";
 const NOREFINE_CHOSEN: &str = "(no refine, best-reprojecting candidate)";
+const NOREFINE_REGRESSION: &str = "regression baseline (paper pipeline, no refine)";
 
 fn mm(v: f64) -> String {
     if v.is_finite() { format!("{:.2}", v * 1e3) } else { "inf".into() }
@@ -215,6 +259,13 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
         if let (Some(p), Some(c)) = (find(false, "all", &format!("single-frame {NOREFINE_MEAN}")), find(false, "all", &format!("single-frame {NOREFINE_CHOSEN}"))) {
             let best = p.auc.max(c.auc);
             check(format!("exact 2D, single-frame, K = {}, no refinement: AUC >= 83.5 (the paper's mean / the best-reprojecting candidate)", a.k_norefine), format!("{:.2} / {:.2}", p.auc, c.auc), best >= 83.5)?;
+        }
+        for noisy in [false, true] {
+            let best = [NOREFINE_MEAN, NOREFINE_CHOSEN].iter().filter_map(|m| find(noisy, "all", &format!("single-frame {m}"))).map(|s| s.auc).fold(f64::NEG_INFINITY, f64::max);
+            if let Some(r) = find(noisy, "all", &format!("single-frame {NOREFINE_REGRESSION}")) {
+                let cond = if noisy { "noisy" } else { "exact" };
+                check(format!("{cond} 2D, single-frame, no refinement: generation (the better of the two rows) >= regression + 20"), format!("{best:.2} vs {:.2}", r.auc), best >= r.auc + 20.0)?;
+            }
         }
         if let (Some(o), Some(sf), Some(on)) = (find(true, "all", "oracle"), find(true, "all", "single-frame +"), find(true, "all", "online +")) {
             check("noisy 2D: single-frame within 2 points of the oracle floor".into(), format!("{:.2} vs {:.2}", sf.auc, o.auc), sf.auc >= o.auc - 2.0)?;
