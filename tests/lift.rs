@@ -129,22 +129,33 @@ fn bad_frames_get_their_own_error_and_the_rest_go_on() {
     assert!(format!("{:#}", out[2].as_ref().err().unwrap()).contains("fx"));
 }
 
+/// `seqs` sequences of 6 frames at rs70 with exact 2D: the lifter's inputs and the true 3D
+/// of the 7 DREAM keypoints.
+fn exact_rs70_sequences(robot: &RobotModel, seqs: usize, seed: u64) -> (Vec<FrameInput>, Vec<Vec<DVec3>>) {
+    let rig = CameraRig::from_camera_arg("rs70").unwrap();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let (mut frames, mut truth) = (Vec::new(), Vec::new());
+    for _ in 0..seqs {
+        for v in sample_sequence(robot, &rig, &Motion::default(), 6, &mut rng).unwrap() {
+            frames.push(FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: frames.len() as u64, joints: None });
+            truth.push(robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect());
+        }
+    }
+    (frames, truth)
+}
+
 /// The shipped weights on small fixed inputs: exact 2D gives millimetre answers.
 #[test]
 fn shipped_weights_lift_exact_keypoints_to_millimetres() {
     let robot = panda();
     let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
-    let rig = CameraRig::from_camera_arg("rs70").unwrap();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(424242);
-    let views = sample_sequence(&robot, &rig, &Motion::default(), 6, &mut rng).unwrap();
+    let (frames, truth) = exact_rs70_sequences(&robot, 1, 424242);
     for mode in [Mode::Single, Mode::Online] {
         let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..Default::default() }).unwrap();
         let mut state: Option<TrackState> = None;
-        for (i, v) in views.iter().enumerate() {
-            let f = FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None };
-            let l = lifter.lift(&[f], &[state.clone()]).remove(0).unwrap();
-            let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
-            let add = robokeygen::eval::add(&l.metric_cam, &gt);
+        for (i, (f, gt)) in frames.iter().zip(&truth).enumerate() {
+            let l = lifter.lift(std::slice::from_ref(f), &[state.clone()]).remove(0).unwrap();
+            let add = robokeygen::eval::add(&l.metric_cam, gt);
             assert!(add < 0.003, "{mode:?} frame {i}: ADD {add} m");
             state = Some(l.state());
         }
@@ -159,16 +170,7 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
 fn choosing_the_best_reprojecting_candidate_beats_their_mean() {
     let robot = panda();
     let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
-    let rig = CameraRig::from_camera_arg("rs70").unwrap();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(515151);
-    let mut frames = Vec::new();
-    let mut truth = Vec::new();
-    for _ in 0..4 {
-        for v in sample_sequence(&robot, &rig, &Motion::default(), 6, &mut rng).unwrap() {
-            frames.push(FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: frames.len() as u64, joints: None });
-            truth.push(robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect::<Vec<DVec3>>());
-        }
-    }
+    let (frames, truth) = exact_rs70_sequences(&robot, 4, 515151);
     let summed = |unrefined: Unrefined| -> f64 {
         let opts = LiftOptions { k: 10, steps: 20, refine: false, unrefined, max_residual_px: 0.0, ..Default::default() };
         let lifter = Lifter::new(&robot, &models, opts).unwrap();
