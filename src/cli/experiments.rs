@@ -256,13 +256,14 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
                 check(format!("7 DREAM keypoints, exact 2D, {}: AUC >= 90", mode.trim_end_matches(" +")), format!("{:.2}", s.auc), s.auc >= 90.0)?;
             }
         }
-        if let (Some(p), Some(c)) = (find(false, "all", &format!("single-frame {NOREFINE_MEAN}")), find(false, "all", &format!("single-frame {NOREFINE_CHOSEN}"))) {
-            let best = p.auc.max(c.auc);
-            check(format!("exact 2D, single-frame, K = {}, no refinement: AUC >= 83.5 (the paper's mean / the best-reprojecting candidate)", a.k_norefine), format!("{:.2} / {:.2}", p.auc, c.auc), best >= 83.5)?;
-        }
         for noisy in [false, true] {
-            let best = [NOREFINE_MEAN, NOREFINE_CHOSEN].iter().filter_map(|m| find(noisy, "all", &format!("single-frame {m}"))).map(|s| s.auc).fold(f64::NEG_INFINITY, f64::max);
-            if let Some(r) = find(noisy, "all", &format!("single-frame {NOREFINE_REGRESSION}")) {
+            let unrefined = |method: &str| find(noisy, "all", &format!("single-frame {method}"));
+            let (mean, chosen) = (unrefined(NOREFINE_MEAN), unrefined(NOREFINE_CHOSEN));
+            let best = [mean, chosen].into_iter().flatten().map(|s| s.auc).fold(f64::NEG_INFINITY, f64::max);
+            if let (false, Some(p), Some(c)) = (noisy, mean, chosen) {
+                check(format!("exact 2D, single-frame, K = {}, no refinement: AUC >= 83.5 (the paper's mean / the best-reprojecting candidate)", a.k_norefine), format!("{:.2} / {:.2}", p.auc, c.auc), best >= 83.5)?;
+            }
+            if let Some(r) = unrefined(NOREFINE_REGRESSION) {
                 let cond = if noisy { "noisy" } else { "exact" };
                 check(format!("{cond} 2D, single-frame, no refinement: generation (the better of the two rows) >= regression + 20"), format!("{best:.2} vs {:.2}", r.auc), best >= r.auc + 20.0)?;
             }
