@@ -162,6 +162,51 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
     }
 }
 
+/// Online, a frame first refines the previous answer (`LiftOptions::track_px`): on noisy
+/// sequences most frames after the first keep it without drawing candidates, at the
+/// accuracy of lifting every frame; a frame whose previous answer belongs to another view
+/// reprojects badly and is lifted as usual.
+#[test]
+fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() {
+    use rand_distr::{Distribution, Normal};
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let (mut frames, truth) = exact_rs70_sequences(&robot, 4, 626262);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    for f in &mut frames {
+        let noise = Normal::new(0.0, f.intrinsics.noise_px(1.5)).unwrap();
+        for p in f.uv.iter_mut().flatten() {
+            *p += DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+        }
+    }
+    // (summed ADD, frames after a sequence's first answered without candidates)
+    let run = |track_px: f64| -> (f64, usize) {
+        let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, track_px, max_residual_px: 0.0, ..Default::default() }).unwrap();
+        let (mut sum, mut kept, mut state) = (0.0, 0, None);
+        for (i, (f, gt)) in frames.iter().zip(&truth).enumerate() {
+            let prev = if i % 6 == 0 { None } else { state.clone() };
+            let l = lifter.lift(std::slice::from_ref(f), &[prev]).remove(0).unwrap();
+            sum += robokeygen::eval::add(&l.metric_cam, gt);
+            kept += (i % 6 != 0 && l.nfe == 0) as usize;
+            state = Some(l.state());
+        }
+        (sum, kept)
+    };
+    let ((tracked, kept), (lifted, none)) = (run(3.0), run(0.0));
+    assert_eq!(none, 0, "track_px 0 lifts every frame");
+    assert!(kept >= 16, "{kept} of 20 frames after a first kept the tracked answer");
+    assert!(tracked <= 1.15 * lifted + 0.005, "summed ADD over 24 noisy frames: tracked {tracked:.4} m, every frame lifted {lifted:.4} m");
+    // A previous answer that no refinement can use (the arm moved behind the camera): the
+    // frame is lifted, and right.
+    let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, ..Default::default() }).unwrap();
+    let mut lost = lifter.lift(&frames[0..1], &[None]).remove(0).unwrap().state();
+    lost.pose.translation.z -= 10.0;
+    let l = lifter.lift(&frames[1..2], &[Some(lost)]).remove(0).unwrap();
+    assert!(l.nfe > 0, "a previous answer behind the camera was kept (residual {:.2} px)", l.residual_px);
+    let add = robokeygen::eval::add(&l.metric_cam, &truth[1]);
+    assert!(add < 0.05, "ADD {add:.4} m after a previous answer behind the camera");
+}
+
 /// Without refinement, choosing among the candidates by their own fits' reprojection
 /// (`Unrefined::Chosen`) is nearer the truth than the paper's mean of them: on the rs70
 /// exact sets of docs/results.md the median ADD goes from 70 to 35 mm. Here, summed over 24

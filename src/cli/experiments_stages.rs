@@ -36,12 +36,20 @@ pub struct StagesExpArgs {
     /// Test sets and predictions; the same folder as `experiments lift` shares its sets.
     #[arg(long, default_value = "runs/experiments-lift")]
     pub work_dir: PathBuf,
+    /// Run only the settings whose name contains one of these (the baseline always runs);
+    /// default: all of them.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
 
 /// The baseline every setting is timed against: refinement alone from 20 random starts.
 const BASELINE: &str = "optimisation only, R = 20";
+
+/// The names the defaults' rows start with (the targets name them).
+const DEFAULT_SINGLE: &str = "default";
+const DEFAULT_ONLINE: &str = "online, default";
 
 /// A lifter setting: its name and options.
 fn settings() -> Vec<(String, LiftOptions)> {
@@ -54,18 +62,32 @@ fn settings() -> Vec<(String, LiftOptions)> {
         ("thorough, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..t.clone() }),
         ("thorough, best 1 refined".into(), LiftOptions { refine_top: 1, ..t.clone() }),
         ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, steps: 20, fit3d_iters: 15, refine_top: 3, sweep_rounds: 0, ..d.clone() }),
-        (format!("default (K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds)", d.k, d.steps, d.fit3d_iters, d.refine_top, d.sweep_rounds), d.clone()),
+        (format!("{DEFAULT_SINGLE} (K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds)", d.k, d.steps, d.fit3d_iters, d.refine_top, d.sweep_rounds), d.clone()),
         ("K = 5, 10 steps, fit 15 iters, best 1 refined, 2 sweep rounds".into(), LiftOptions { k: 5, fit3d_iters: 15, ..d.clone() }),
     ];
     for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 3, 5), (1, 5, 5), (1, 3, 0)] {
         v.push((format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, no sweeps"), lean(k, s, f)));
     }
-    let online = LiftOptions { mode: Mode::Online, ..d.clone() };
-    v.push((format!("online, thorough ({} steps from t = {})", online.online_steps, online.online_t), LiftOptions { mode: Mode::Online, ..t }));
-    v.push((format!("online, default ({} steps from t = {})", online.online_steps, online.online_t), online.clone()));
-    for (k, s) in [(3, 2), (1, 2), (1, 1)] {
-        v.push((format!("online, K = {k}, {s} steps, fit 5 iters, best 1 refined, no sweeps"), LiftOptions { k, online_steps: s, fit3d_iters: 5, refine_top: 1, sweep_rounds: 0, ..online.clone() }));
+    for (k, s) in [(3, 10), (3, 5), (2, 3), (1, 5)] {
+        for px in [1.0, 3.0] {
+            v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {px} px"), LiftOptions { k, steps: s, sweep_px: px, ..d.clone() }));
+        }
     }
+    let online = LiftOptions { mode: Mode::Online, ..d.clone() };
+    // Every frame lifted, none kept from tracking alone (the online default before).
+    let lifted = LiftOptions { track_px: 0.0, ..online.clone() };
+    v.push((format!("online, thorough ({} steps from t = {}), every frame lifted", online.online_steps, online.online_t), LiftOptions { mode: Mode::Online, track_px: 0.0, ..t }));
+    v.push((format!("{DEFAULT_ONLINE} (tracked within {} px, else lifted: {} steps from t = {})", online.track_px, online.online_steps, online.online_t), online.clone()));
+    v.push(("online, every frame lifted (the default before)".into(), lifted.clone()));
+    for (k, s) in [(3, 2), (1, 2), (1, 1)] {
+        v.push((format!("online, every frame lifted, K = {k}, {s} steps, fit 5 iters, best 1 refined, no sweeps"), LiftOptions { k, online_steps: s, fit3d_iters: 5, refine_top: 1, sweep_rounds: 0, ..lifted.clone() }));
+    }
+    for px in [2.0, 4.0] {
+        v.push((format!("online, tracked within {px} px"), LiftOptions { track_px: px, ..online.clone() }));
+    }
+    // A sequence's first frame is lifted from noise; these make it cheaper.
+    v.push(("online, tracked, first frames K = 2, 3 steps".into(), LiftOptions { k: 2, steps: 3, ..online.clone() }));
+    v.push(("online, tracked, first frames K = 2, 3 steps, sweeps above 3 px".into(), LiftOptions { k: 2, steps: 3, sweep_px: 3.0, ..online.clone() }));
     v
 }
 
@@ -99,6 +121,9 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
             let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise}") } else { "exact".into() }));
             ensure_test_set(&robot, &dir, cam, noisy, noise, a.frames, a.seq_len)?;
             for (i, (name, opts)) in settings().into_iter().enumerate() {
+                if !(name == BASELINE || a.only.is_empty() || a.only.iter().any(|o| name.contains(o.as_str()))) {
+                    continue;
+                }
                 let lifter = Lifter::new(&robot, &models, opts)?;
                 let out = a.work_dir.join(format!("stages-{cam}-{}-{i}.jsonl", if noisy { "noisy" } else { "exact" }));
                 let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
@@ -158,6 +183,11 @@ fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
             match best {
                 Some(r) => writeln!(md, "| {} | {} | {what} | {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, r.setting, r.auc, b.auc, r.total() / b.total())?,
                 None => writeln!(md, "| {} | {} | {what} | **none** | - (baseline {:.2}) | - |", b.camera, b.cond, b.auc)?,
+            }
+            let default = if online { DEFAULT_ONLINE } else { DEFAULT_SINGLE };
+            if let Some(r) = rows.iter().find(|r| r.camera == b.camera && r.cond == b.cond && r.setting.starts_with(&format!("{default} ("))) {
+                let met = r.total() <= limit * b.total() && r.auc >= b.auc - slack;
+                writeln!(md, "| {} | {} | {what} | the default: {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, if met { "met" } else { "**not met**" }, r.auc, b.auc, r.total() / b.total())?;
             }
         }
     }

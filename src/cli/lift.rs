@@ -85,6 +85,15 @@ pub struct LiftArgs {
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
+    /// Sweep only answers reprojecting worse than this, RMS pixels per 640 px of width
+    /// (0 = every answer).
+    #[arg(long, default_value_t = LiftOptions::default().sweep_px)]
+    pub sweep_px: f64,
+    /// Online: keep the previous frame's answer, refined on this frame, when it reprojects
+    /// within this (RMS pixels per 640 px of width), and lift only the other frames (0 =
+    /// lift every frame).
+    #[arg(long, default_value_t = LiftOptions::default().track_px)]
+    pub track_px: f64,
     /// LM iterations of each hypothesis' 3D fit.
     #[arg(long, default_value_t = LiftOptions::default().fit3d_iters)]
     pub fit3d_iters: usize,
@@ -166,6 +175,8 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
         sweep_rounds: a.sweep_rounds,
+        sweep_px: a.sweep_px,
+        track_px: a.track_px,
         relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,
         opt_starts: a.opt_starts,

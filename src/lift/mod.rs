@@ -98,6 +98,17 @@ pub struct LiftOptions {
     pub select_px_per_m: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
     pub sweep_rounds: usize,
+    /// Sweeps run only on answers reprojecting worse than this (RMS pixels per 640 px of
+    /// width; 0 = on every answer): one that explains the keypoints to within their noise
+    /// has no wrong joint left for a sweep to find.
+    pub sweep_px: f64,
+    /// Online: each frame first refines the previous frame's answer against its own
+    /// keypoints, without drawing candidates ([`select::track`]); the answer is kept when it
+    /// reprojects within this (RMS pixels per 640 px of width), and the frame is lifted as
+    /// usual otherwise (0 = lift every frame). On the noisy and exact test sets of
+    /// docs/results-stages.md, 3 px keeps every frame after a sequence's first, at the
+    /// lifted answers' AUC within 0.2 and a tenth of their time.
+    pub track_px: f64,
     /// LM iterations of the 3D fit of each hypothesis (a start for the 2D refinement).
     pub fit3d_iters: usize,
     /// Final refinement's pull toward the candidates' mean (pixels per metre; 0 = off).
@@ -171,6 +182,8 @@ impl Default for LiftOptions {
             anchor_px_per_m: 0.0,
             fit3d_iters: 5,
             sweep_rounds: 2,
+            sweep_px: 0.0,
+            track_px: 3.0,
             select_px_per_m: 5.0,
             relock_px: 3.0,
             opt_starts: 0,
@@ -320,9 +333,21 @@ impl<'a> Lifter<'a> {
             return frames.iter().map(|f| self.refuse_unexplained(self.check(f).and_then(|_| self.optimise_only(f, self.opts.opt_starts)), f)).collect();
         }
         let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
+        let online = self.opts.mode == Mode::Online;
+        // Milliseconds spent tracking frames whose tracked answer was not kept.
+        let mut tried = vec![0.0; frames.len()];
+        if online && self.opts.track_px > 0.0 {
+            for (i, f) in frames.iter().enumerate() {
+                let (None, Some(p)) = (&out[i], &prev[i]) else { continue };
+                match select::track(self, f, p) {
+                    Ok(l) if l.residual_px <= f.intrinsics.noise_px(self.opts.track_px) => out[i] = Some(Ok(l)),
+                    Ok(l) => tried[i] = l.ms.refine,
+                    Err(_) => {}
+                }
+            }
+        }
         // Frames that start from noise and frames that start from their previous estimate
         // run as two batches (different time grids).
-        let online = self.opts.mode == Mode::Online;
         let mut groups: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
         for i in 0..frames.len() {
             if out[i].is_none() {
@@ -344,7 +369,11 @@ impl<'a> Lifter<'a> {
             match lifter.lift_group(frames, prev, &idx, warm == 1) {
                 Ok(results) => {
                     for (i, r) in idx.iter().zip(results) {
-                        out[*i] = Some(r);
+                        // a tracking try that was not kept still took its time
+                        out[*i] = Some(r.map(|mut l| {
+                            l.ms.refine += tried[*i];
+                            l
+                        }));
                     }
                 }
                 Err(e) => {

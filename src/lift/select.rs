@@ -169,37 +169,21 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             }
         }
         let best = match best.map(|b| b.1) {
-            // Sweeps move joints: not with known joints.
-            Some(b) if l.opts.sweep_rounds > 0 && known.is_none() => {
+            // Sweeps move joints: not with known joints. An answer that already explains
+            // the keypoints to within `sweep_px` is not swept (LiftOptions::sweep_px).
+            Some(b) if l.opts.sweep_rounds > 0 && known.is_none() && b.rms_px > frame.intrinsics.noise_px(l.opts.sweep_px) => {
                 let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score, &l.ik)?;
                 (b.pose, b.q, b.rms_px)
             }
             Some(b) => (b.pose, b.q, b.rms_px),
             None => fitted.swap_remove(0),
         };
-        // The last refinement runs under the polish loss (LiftOptions::polish): online it
-        // is the pull toward the previous frame below, single-frame a pass of its own.
-        let last = match l.opts.polish {
-            Some(loss) => RefineConfig { loss, huber_px: l.opts.polish_px, ..cfg },
-            None => cfg,
-        };
-        let best = if l.opts.polish.is_some() && prev.is_none() {
-            refine(robot, &obs, best.0, &best.1, None, &last).map(|r| (r.pose, r.q, r.rms_px)).unwrap_or(best)
-        } else {
-            best
-        };
+        let last = polish_config(l, cfg);
         match prev {
-            // Online: pull toward the previous frame in proportion to the 2D noise this
-            // frame shows (exact keypoints leave no residual, so no pull and no lag).
-            Some(p) if best.2.is_finite() && best.2 > 0.0 => {
-                let sigma = noise_estimate(best.2, frame.uv.iter().flatten().count(), 6 + robot.dof());
-                let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
-                match refine(robot, &obs, best.0, &best.1, Some(&prior), &last) {
-                    Ok(r) => (r.pose, r.q, r.rms_px),
-                    Err(_) => best,
-                }
-            }
-            _ => best,
+            Some(p) => pull_toward(l, frame, &obs, best, p, &last),
+            // single-frame, the last refinement is a pass of its own
+            None if l.opts.polish.is_some() => refine(robot, &obs, best.0, &best.1, None, &last).map(|r| (r.pose, r.q, r.rms_px)).unwrap_or(best),
+            None => best,
         }
     };
     let refine_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -215,5 +199,55 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         residual_px: residual,
         nfe: 0,
         ms: StageTimes { sampler: 0.0, angles: 0.0, fit: fit_ms, refine: refine_ms },
+    })
+}
+
+/// The last refinement runs under the polish loss (LiftOptions::polish): online it is the
+/// pull toward the previous frame, single-frame a pass of its own.
+fn polish_config(l: &Lifter, cfg: RefineConfig) -> RefineConfig {
+    match l.opts.polish {
+        Some(loss) => RefineConfig { loss, huber_px: l.opts.polish_px, ..cfg },
+        None => cfg,
+    }
+}
+
+/// Online: the answer pulled toward the previous frame in proportion to the 2D noise this
+/// frame shows (exact keypoints leave no residual, so no pull and no lag).
+fn pull_toward(l: &Lifter, frame: &FrameInput, obs: &Observation, best: (DAffine3, Vec<f64>, f64), p: &TrackState, last: &RefineConfig) -> (DAffine3, Vec<f64>, f64) {
+    if !(best.2.is_finite() && best.2 > 0.0) {
+        return best;
+    }
+    let sigma = noise_estimate(best.2, frame.uv.iter().flatten().count(), 6 + l.robot.dof());
+    let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
+    match refine(l.robot, obs, best.0, &best.1, Some(&prior), last) {
+        Ok(r) => (r.pose, r.q, r.rms_px),
+        Err(_) => best,
+    }
+}
+
+/// Online, before any candidate is drawn: the previous frame's answer refined against this
+/// frame's keypoints and pulled toward itself, as a lifted answer's last steps are. No
+/// network runs, so `spread_m` and `nfe` are 0; the lifter keeps this answer only when it
+/// reprojects within `LiftOptions::track_px`, and lifts the frame otherwise.
+pub fn track(l: &Lifter, frame: &FrameInput, prev: &TrackState) -> Result<Lifted> {
+    let robot = l.robot;
+    let obs = Observation { alt: &frame.alt, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+    let t0 = Instant::now();
+    let known = frame.joints.as_ref();
+    let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
+    let r = refine(robot, &obs, prev.pose, known.unwrap_or(&prev.q), None, &cfg)?;
+
+    let (pose, q, residual) = pull_toward(l, frame, &obs, (r.pose, r.q, r.rms_px), prev, &polish_config(l, cfg));
+    if !residual.is_finite() {
+        bail!("the previous answer puts an observed keypoint behind the camera");
+    }
+    Ok(Lifted {
+        pose,
+        metric_cam: robot.metric_points_cam(&pose, &q),
+        q,
+        spread_m: 0.0,
+        residual_px: residual,
+        nfe: 0,
+        ms: StageTimes { refine: t0.elapsed().as_secs_f64() * 1e3, ..Default::default() },
     })
 }
