@@ -20,6 +20,9 @@ pub const PRESETS: &[(&str, Intrinsics)] = &[
     ("xbox62", Intrinsics { fx: 525.0, fy: 525.0, cx: 320.0, cy: 240.0, width: 640, height: 480 }),
     ("rs70", Intrinsics { fx: 910.5, fy: 910.5, cx: 640.0, cy: 360.0, width: 1280, height: 720 }),
     ("azure93", Intrinsics { fx: 607.2, fy: 607.2, cx: 640.0, cy: 360.0, width: 1280, height: 720 }),
+    // No test set of docs/results*.md and no training run uses it: a camera for checks on
+    // views nothing was tuned on (1920 x 1080, 81 degrees horizontal).
+    ("fhd81", Intrinsics { fx: 1124.0, fy: 1124.0, cx: 959.5, cy: 539.5, width: 1920, height: 1080 }),
 ];
 
 impl Intrinsics {

@@ -77,13 +77,30 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     let stages_md = dir.join("docs/results-stages.md");
     robokeygen(&["experiments", "stages", "--out", s(&stages_md), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--cameras", "rs70"]);
     let md = std::fs::read_to_string(&stages_md).unwrap();
-    assert!(md.contains("## Targets") && md.contains("optimisation only, R = 20") && md.contains("online, K = 1, 1 steps"), "{md}");
+    assert!(md.contains("## Targets") && md.contains("optimisation only, R = 20") && md.contains("online, every frame lifted, K = 1, 1 steps"), "{md}");
+    // each target is also checked against the default
+    assert_eq!(md.matches("| the default: ").count(), 4, "{md}");
     let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(stages_md.with_extension("json")).unwrap()).unwrap();
-    assert_eq!(rows.len(), 2 * 17, "17 settings on the exact and the noisy set");
+    assert_eq!(rows.len(), 2 * 30, "30 settings on the exact and the noisy set");
     for r in &rows {
         let auc = r["auc"].as_f64().unwrap();
         assert!((0.0..=100.0).contains(&auc), "{r}");
     }
+}
+
+/// `experiments targets` (the command behind docs/results.md and docs/results-unseen.md) on
+/// a few frames of the camera no test set uses, with the shipped weights: the seeds follow
+/// --seed-base, and every target row is there for the camera.
+#[test]
+fn experiments_targets_tiny_checks_every_target_on_a_new_camera() {
+    let dir = common::scratch("experiments-lift", "targets");
+    let out = dir.join("results-unseen.md");
+    robokeygen(&["experiments", "targets", "--out", s(&out), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--cameras", "fhd81", "--seed-base", "9000", "--skip-bench"]);
+    let md = std::fs::read_to_string(&out).unwrap();
+    assert!(md.contains("seeds 9000 + 1000*(camera index)+1"), "{md}");
+    let rows = md.lines().filter(|l| l.starts_with("| fhd81 | ") && (l.ends_with("| yes |") || l.ends_with("| **no** |"))).count();
+    assert_eq!(rows, 11, "one row per target:\n{md}");
+    assert!(md.contains("online >= the oracle floor + 1"), "{md}");
 }
 
 #[test]

@@ -164,8 +164,8 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
 
 /// Online, a frame first refines the previous answer (`LiftOptions::track_px`): on noisy
 /// sequences most frames after the first keep it without drawing candidates, at the
-/// accuracy of lifting every frame; a frame whose previous answer belongs to another view
-/// reprojects badly and is lifted as usual.
+/// accuracy of lifting every frame; without refinement, or from a previous answer no
+/// refinement can use, the frame is lifted as usual.
 #[test]
 fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() {
     use rand_distr::{Distribution, Normal};
@@ -196,6 +196,10 @@ fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() 
     assert_eq!(none, 0, "track_px 0 lifts every frame");
     assert!(kept >= 16, "{kept} of 20 frames after a first kept the tracked answer");
     assert!(tracked <= 1.15 * lifted + 0.005, "summed ADD over 24 noisy frames: tracked {tracked:.4} m, every frame lifted {lifted:.4} m");
+    // Without refinement (the paper's pipeline) nothing is tracked: tracking refines.
+    let paper = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, refine: false, ..Default::default() }).unwrap();
+    let prev = paper.lift(&frames[0..1], &[None]).remove(0).unwrap().state();
+    assert!(paper.lift(&frames[1..2], &[Some(prev)]).remove(0).unwrap().nfe > 0, "a frame without refinement was tracked");
     // A previous answer that no refinement can use (the arm moved behind the camera): the
     // frame is lifted, and right.
     let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, ..Default::default() }).unwrap();

@@ -71,6 +71,10 @@ pub struct TargetsArgs {
     /// Test sets and prediction files go here.
     #[arg(long, default_value = "runs/experiments")]
     pub work_dir: PathBuf,
+    /// Camera i's test sets have seeds SEED_BASE + 1000 i + 1 (exact) and + 2 (noisy). Other
+    /// bases give sequences no run has seen (with their own --work-dir).
+    #[arg(long, default_value_t = 1000)]
+    pub seed_base: u64,
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Leave out the speed section (quick checks of the accuracy rows).
@@ -112,7 +116,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
     for (ci, cam) in a.cameras.iter().enumerate() {
         let rig = CameraRig::from_camera_arg(cam)?;
         for noisy in [false, true] {
-            let seed = 1000 * (ci as u64 + 1) + 1 + noisy as u64;
+            let seed = a.seed_base + 1000 * ci as u64 + 1 + noisy as u64;
             let noise_px = if noisy { a.noise_px } else { 0.0 };
             let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise_px}") } else { "exact".into() }));
             if !dir.is_dir() {
@@ -226,9 +230,9 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
     let cmd = command_line();
     writeln!(md, "# Lifting results (CPU reference)\n")?;
     writeln!(md, "Measured by `{cmd}` (release build) on this machine ({} CPU threads); do not edit by hand.\n", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))?;
-    writeln!(md, "Test sets: `robokeygen synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`, seeds 1000*(camera index+1)+1 (exact) / +2 (noisy), never used in training. \
+    writeln!(md, "Test sets: `robokeygen synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`, seeds {} + 1000*(camera index)+1 (exact) / +2 (noisy), never used in training. \
         2D noise: Gaussian, {} px per 640 px of image width. K = {} (rows with the 7 DREAM keypoints only: K = {}; rows without refinement: K = {}), DDIM steps = {} (online: the previous estimate noised to t = {} and {} steps). ADD over the 7 DREAM keypoints; AUC@0.1 m as DREAM computes it (thresholds 0 .. 0.1 step 1e-5, so a perfect score is 99.99).\n",
-        a.frames, a.seq_len, a.noise_px, a.noise_px, a.k, a.k_metric, a.k_norefine, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
+        a.frames, a.seq_len, a.noise_px, a.seed_base, a.noise_px, a.k, a.k_metric, a.k_norefine, a.steps, LiftOptions::default().online_t, LiftOptions::default().online_steps)?;
     let tl = &models.lift_cfg.training;
     let ta = &models.angle_cfg.training;
     writeln!(md, "Weights: score network `{}` ({} steps, {:.0} s, final loss {:.4}); angle network `{}` ({} steps, {:.0} s, final L1 {:.4} rad).\n", tl.command, tl.steps, tl.wall_s, tl.final_loss, ta.command, ta.steps, ta.wall_s, ta.final_loss)?;
@@ -271,6 +275,7 @@ fn write_report(a: &TargetsArgs, models: &LiftModels, rows: &[Row], bench_shippe
         if let (Some(o), Some(sf), Some(on)) = (find(true, "all", "oracle"), find(true, "all", "single-frame +"), find(true, "all", "online +")) {
             check("noisy 2D: single-frame within 2 points of the oracle floor".into(), format!("{:.2} vs {:.2}", sf.auc, o.auc), sf.auc >= o.auc - 2.0)?;
             check("noisy 2D: online >= single-frame + 3".into(), format!("{:.2} vs {:.2}", on.auc, sf.auc), on.auc >= sf.auc + 3.0)?;
+            check("noisy 2D: online >= the oracle floor + 1".into(), format!("{:.2} vs {:.2}", on.auc, o.auc), on.auc >= o.auc + 1.0)?;
         }
         let misses: usize = rows.iter().filter(|r| &r.camera == cam && r.stats.is_some()).map(|r| r.s.misses).sum();
         check("no misses (all rows)".into(), misses.to_string(), misses == 0)?;

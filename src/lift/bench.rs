@@ -37,9 +37,10 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
             let views = (0..bsz).map(|_| sample_view(robot, &rig, &mut rng)).collect::<Result<Vec<_>>>()?;
             let frames: Vec<FrameInput> =
                 views.iter().enumerate().map(|(i, v)| FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }).collect();
-            // The online path itself: no re-lifting from noise (which untrained benchmark
-            // weights, such as `--arch paper`'s, would trigger on every frame).
-            let lifter = Lifter::new(robot, models, LiftOptions { mode, relock_px: 0.0, ..base.clone() })?;
+            // The online lifting path itself: no re-lifting from noise (which untrained
+            // benchmark weights, such as `--arch paper`'s, would trigger on every frame), and
+            // no tracking, which would keep every repeated frame's own answer without lifting.
+            let lifter = Lifter::new(robot, models, LiftOptions { mode, relock_px: 0.0, track_px: 0.0, ..base.clone() })?;
             // Online frames start from a previous estimate: take it from a first pass.
             let none: Vec<Option<TrackState>> = vec![None; bsz];
             let warm = lifter.lift(&frames, &none);

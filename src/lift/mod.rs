@@ -99,15 +99,17 @@ pub struct LiftOptions {
     /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
     pub sweep_rounds: usize,
     /// Sweeps run only on answers reprojecting worse than this (RMS pixels per 640 px of
-    /// width; 0 = on every answer): one that explains the keypoints to within their noise
-    /// has no wrong joint left for a sweep to find.
+    /// width; 0 = on every answer). Noisy frames within their noise gain nothing from a
+    /// sweep, but on exact 2D a wrong basin can reproject within a pixel or two, under any
+    /// such gate, so it is off by default (docs/design.md, "Online mode").
     pub sweep_px: f64,
     /// Online: each frame first refines the previous frame's answer against its own
     /// keypoints, without drawing candidates ([`select::track`]); the answer is kept when it
     /// reprojects within this (RMS pixels per 640 px of width), and the frame is lifted as
-    /// usual otherwise (0 = lift every frame). On the noisy and exact test sets of
-    /// docs/results-stages.md, 3 px keeps every frame after a sequence's first, at the
-    /// lifted answers' AUC within 0.2 and a tenth of their time.
+    /// usual otherwise (0 = lift every frame). Only with refinement, and only on frames that
+    /// observe at least `thorough_below` keypoints. On the noisy and exact test sets of
+    /// docs/results-stages.md, 3 px keeps the frames after a sequence's first (all 380 on
+    /// rs70), at the AUC of lifting every frame within 0.2 and 10-14 % of its time.
     pub track_px: f64,
     /// LM iterations of the 3D fit of each hypothesis (a start for the 2D refinement).
     pub fit3d_iters: usize,
@@ -243,7 +245,8 @@ pub struct Lifted {
     pub q: Vec<f64>,
     /// Metric keypoints in the camera frame from the pose and joints.
     pub metric_cam: Vec<DVec3>,
-    /// Mean distance of the candidates from their mean, metres.
+    /// Mean distance of the candidates from their mean, metres (0 when none were drawn: an
+    /// online frame kept from tracking).
     pub spread_m: f64,
     /// RMS reprojection error of the observed keypoints, pixels.
     pub residual_px: f64,
@@ -336,9 +339,15 @@ impl<'a> Lifter<'a> {
         let online = self.opts.mode == Mode::Online;
         // Milliseconds spent tracking frames whose tracked answer was not kept.
         let mut tried = vec![0.0; frames.len()];
-        if online && self.opts.track_px > 0.0 {
+        // Not without refinement (tracking is a refinement), nor on frames with few
+        // keypoints, where a wrong pose can explain them as well as the right one and a
+        // track that took it would keep it.
+        if online && self.opts.track_px > 0.0 && self.opts.refine {
             for (i, f) in frames.iter().enumerate() {
                 let (None, Some(p)) = (&out[i], &prev[i]) else { continue };
+                if f.uv.iter().flatten().count() < self.opts.thorough_below {
+                    continue;
+                }
                 match select::track(self, f, p) {
                     Ok(l) if l.residual_px <= f.intrinsics.noise_px(self.opts.track_px) => out[i] = Some(Ok(l)),
                     Ok(l) => tried[i] = l.ms.refine,
