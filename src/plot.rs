@@ -3,7 +3,7 @@
 //! Text is drawn with a bundled DejaVu Sans (assets/fonts, Bitstream Vera license) through
 //! plotters' `ab_glyph` backend, so charts render the same on machines without system fonts.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -78,10 +78,7 @@ pub fn line_chart_png(path: &Path, chart: &Chart, series: &[Series]) -> Result<(
     }
     let img = image::RgbImage::from_raw(WIDTH, HEIGHT, rgb)
         .ok_or_else(|| anyhow!("{p}: pixel buffer has the wrong size"))?;
-    let mut png = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut png, image::ImageFormat::Png)
-        .with_context(|| format!("{p}: PNG encoding failed"))?;
-    crate::util::write_atomic(path, png.get_ref())
+    crate::util::write_png_small(path, &img)
 }
 
 /// Registers the bundled font once per process; later calls return the first outcome.

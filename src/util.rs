@@ -39,6 +39,19 @@ pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     write_atomic(path, &bytes.into_inner())
 }
 
+/// The same, compressed as far as the encoder goes: for pictures that are kept in the
+/// repository (plots, contact sheets), whose tracked tree has a size limit
+/// (tests/tree_size.rs); slower than [`write_png`], so not for per-frame output.
+pub fn write_png_small(path: &Path, img: &image::RgbImage) -> Result<()> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let mut bytes = Vec::new();
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Best, FilterType::Adaptive)
+        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("{}: cannot encode the PNG", path.display()))?;
+    write_atomic(path, &bytes)
+}
+
 /// Largest image side accepted when decoding, pixels.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 /// Largest buffer one image decode may allocate, bytes (a corrupt header cannot ask for more).

@@ -301,7 +301,7 @@ fn finish_report(a: &TargetsArgs, md: &str, rows: &[Row]) -> Result<()> {
         .collect();
     let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "k_metric": a.k_metric, "k_norefine": a.k_norefine, "steps": a.steps, "noise_px": a.noise_px, "rows": js});
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string(&doc)? + "\n").as_bytes())?;
     eprintln!("wrote {} and its .json", a.out.display());
     Ok(())
 }

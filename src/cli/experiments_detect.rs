@@ -133,7 +133,7 @@ pub fn run(a: DetectExpArgs) -> Result<()> {
     writeln!(md, "\nTargets (issue 6): median <= 2.5 px and PCK@5 >= 90 online; online better than single-frame; at most 3 GFLOPs per frame.\n")?;
     writeln!(md, "## Per keypoint{per_kp}")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    let mut text = serde_json::to_string_pretty(&serde_json::json!({"command": command_line(), "rows": json}))?;
+    let mut text = serde_json::to_string(&serde_json::json!({"command": command_line(), "rows": json}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
     outln!("experiments detect -> {}", a.out.display());

@@ -138,7 +138,7 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     writeln!(md, "Target (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
-    let mut text = serde_json::to_string_pretty(&serde_json::json!({"command": command_line(), "rows": json}))?;
+    let mut text = serde_json::to_string(&serde_json::json!({"command": command_line(), "rows": json}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
     outln!("experiments estimate -> {}", a.out.display());

@@ -516,7 +516,7 @@ fn write_report(cx: &Ctx, shipped: &LiftModels, plots: &[PathBuf; 2]) -> Result<
     }
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     let doc = json!({"command": command_line(), "frames": a.frames, "k": a.k, "steps": a.steps, "noise_px": a.noise_px, "rows": cx.rows.iter().map(|r| { let mut r = r.clone(); r.adds.clear(); r }).collect::<Vec<_>>(), "stages": cx.stages.iter().map(|(c, s)| json!({"cond": c, "errors": s})).collect::<Vec<_>>()});
-    robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), (serde_json::to_string(&doc)? + "\n").as_bytes())?;
     eprintln!("wrote {}, its .json and {} plots", a.out.display(), plots.len());
     Ok(())
 }

@@ -192,7 +192,7 @@ fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
         }
     }
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    robokeygen::util::write_atomic(&a.out.with_extension("json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
+    robokeygen::util::write_atomic(&a.out.with_extension("json"), serde_json::to_string(rows)?.as_bytes())?;
     eprintln!("experiments stages: {} rows -> {}", rows.len(), a.out.display());
     Ok(())
 }

@@ -106,7 +106,7 @@ pub fn run(a: TrainingExpArgs) -> Result<()> {
     let md = markdown(&rows, &load_before, &load_after, &a)?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
     let all: Vec<Value> = rows.iter().map(|r| json!({"net": r.net, "trainer": r.trainer, "result": r.r})).collect();
-    let mut text = serde_json::to_string_pretty(&json!({"command": super::command_line(), "loadavg_before": load_before, "loadavg_after": load_after, "rows": all}))?;
+    let mut text = serde_json::to_string(&json!({"command": super::command_line(), "loadavg_before": load_before, "loadavg_after": load_after, "rows": all}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
     outln!("experiments training -> {}", a.out.display());

@@ -275,7 +275,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
 
 pub fn sheet(c: ContactSheetArgs) -> Result<()> {
     let img = contact_sheet(&c.dir, c.n, c.cols, c.tile_width)?;
-    robokeygen::util::write_png(&c.out, &img)?;
+    robokeygen::util::write_png_small(&c.out, &img)?;
     eprintln!("contact-sheet: {}x{} -> {}", img.width(), img.height(), c.out.display());
     Ok(())
 }
