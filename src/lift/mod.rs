@@ -337,24 +337,7 @@ impl<'a> Lifter<'a> {
         }
         let mut out: Vec<Option<Result<Lifted>>> = frames.iter().map(|f| self.check(f).err().map(Err)).collect();
         let online = self.opts.mode == Mode::Online;
-        // Milliseconds spent tracking frames whose tracked answer was not kept.
-        let mut tried = vec![0.0; frames.len()];
-        // Not without refinement (tracking is a refinement), nor on frames with few
-        // keypoints, where a wrong pose can explain them as well as the right one and a
-        // track that took it would keep it.
-        if online && self.opts.track_px > 0.0 && self.opts.refine {
-            for (i, f) in frames.iter().enumerate() {
-                let (None, Some(p)) = (&out[i], &prev[i]) else { continue };
-                if f.uv.iter().flatten().count() < self.opts.thorough_below {
-                    continue;
-                }
-                match select::track(self, f, p) {
-                    Ok(l) if l.residual_px <= f.intrinsics.noise_px(self.opts.track_px) => out[i] = Some(Ok(l)),
-                    Ok(l) => tried[i] = l.ms.refine,
-                    Err(_) => {}
-                }
-            }
-        }
+        let tried = self.track(frames, prev, &mut out);
         // Frames that start from noise and frames that start from their previous estimate
         // run as two batches (different time grids).
         let mut groups: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
@@ -395,6 +378,30 @@ impl<'a> Lifter<'a> {
         self.relock(frames, &groups[1], &mut out);
         self.rescue(frames, &mut out);
         out.into_iter().zip(frames).map(|(r, f)| self.refuse_unexplained(r.expect("every frame answered"), f)).collect()
+    }
+
+    /// Online frames that keep their tracked answer ([`LiftOptions::track_px`]) get it in
+    /// `out`; returns the milliseconds spent on each frame whose tracked answer was not kept.
+    /// Not without refinement (tracking is a refinement), nor on frames with few keypoints,
+    /// where a wrong pose can explain them as well as the right one and a track that took it
+    /// would keep it.
+    fn track(&self, frames: &[FrameInput], prev: &[Option<TrackState>], out: &mut [Option<Result<Lifted>>]) -> Vec<f64> {
+        let mut tried = vec![0.0; frames.len()];
+        if self.opts.mode != Mode::Online || self.opts.track_px <= 0.0 || !self.opts.refine {
+            return tried;
+        }
+        for (i, f) in frames.iter().enumerate() {
+            let (None, Some(p)) = (&out[i], &prev[i]) else { continue };
+            if f.uv.iter().flatten().count() < self.opts.thorough_below {
+                continue;
+            }
+            match select::track(self, f, p) {
+                Ok(l) if l.residual_px <= f.intrinsics.noise_px(self.opts.track_px) => out[i] = Some(Ok(l)),
+                Ok(l) => tried[i] = l.ms.refine,
+                Err(_) => {}
+            }
+        }
+        tried
     }
 
     /// An answer whose residual after refinement is far beyond any noise level is no answer.
