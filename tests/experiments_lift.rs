@@ -85,6 +85,9 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     for r in &rows {
         let auc = r["auc"].as_f64().unwrap();
         assert!((0.0..=100.0).contains(&auc), "{r}");
+        // every row carries the time of the baseline run beside it
+        let b = r["baseline_ms"].as_f64().unwrap_or(f64::NAN);
+        assert!(b.is_finite() && b > 0.0, "{r}");
     }
 }
 

@@ -1,7 +1,9 @@
 //! `experiments stages`: which of the lifter's stages still earn their time once the
 //! candidates are close. The same test sets as `experiments lift` (exact and noisy 2D),
 //! each lifter setting run side by side with the optimisation-only baseline of 20 random
-//! starts; written as docs/results-stages.md (+ JSON).
+//! starts; written as docs/results-stages.md (+ JSON). The baseline runs again right
+//! before every setting and each ratio is to that run: on this shared machine the same
+//! baseline took 4.6 to 9.0 ms per frame within one experiment (its `baseline_ms`).
 //!
 //! The stages: K candidates from S DDIM steps (sampler), the angle network and the 3D
 //! fit of each (fit: `fit3d_iters` LM iterations), the refinement of the best few by
@@ -99,12 +101,22 @@ struct Row {
     auc: f64,
     median_mm: f64,
     ms: Vec<(String, f64)>,
+    /// The baseline's total ms per frame, run right before this setting.
+    baseline_ms: f64,
 }
 
 impl Row {
     fn total(&self) -> f64 {
-        self.ms.iter().find(|(n, _)| n == "total").map_or(f64::NAN, |x| x.1)
+        total_of(&self.ms)
     }
+    /// Time per frame over that of the baseline run beside it.
+    fn ratio(&self) -> f64 {
+        self.total() / self.baseline_ms
+    }
+}
+
+fn total_of(ms: &[(String, f64)]) -> f64 {
+    ms.iter().find(|(n, _)| n == "total").map_or(f64::NAN, |x| x.1)
 }
 
 pub fn run(a: StagesExpArgs) -> Result<()> {
@@ -120,17 +132,25 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
             let cond = if noisy { format!("noise {} px", a.noise_px) } else { "exact".to_string() };
             let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise}") } else { "exact".into() }));
             ensure_test_set(&robot, &dir, cam, noisy, noise, a.frames, a.seq_len)?;
-            for (i, (name, opts)) in settings().into_iter().enumerate() {
+            let all_settings = settings();
+            let baseline_opts = all_settings[0].1.clone();
+            for (i, (name, opts)) in all_settings.into_iter().enumerate() {
                 if !(name == BASELINE || a.only.is_empty() || a.only.iter().any(|o| name.contains(o.as_str()))) {
                     continue;
                 }
-                let lifter = Lifter::new(&robot, &models, opts)?;
-                let out = a.work_dir.join(format!("stages-{cam}-{}-{i}.jsonl", if noisy { "noisy" } else { "exact" }));
-                let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
-                let stats = lift_dataset(&lifter, &run, || {})?;
+                let out_of = |i: usize| a.work_dir.join(format!("stages-{cam}-{}-{i}.jsonl", if noisy { "noisy" } else { "exact" }));
+                let lift = |opts: LiftOptions, out: &std::path::Path| -> Result<Vec<(String, f64)>> {
+                    let lifter = Lifter::new(&robot, &models, opts)?;
+                    let run = DatasetRun { dataset: &dir, out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
+                    Ok(lift_dataset(&lifter, &run, || {})?.mean_ms)
+                };
+                let baseline_ms = if name == BASELINE { f64::NAN } else { total_of(&lift(baseline_opts.clone(), &out_of(0))?) };
+                let out = out_of(i);
+                let ms = lift(opts, &out)?;
+                let baseline_ms = if name == BASELINE { total_of(&ms) } else { baseline_ms };
                 let (s, _) = robokeygen::eval::evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
-                let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms: stats.mean_ms };
-                eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame", row.setting, row.auc, row.total());
+                let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms, baseline_ms };
+                eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame ({:.2}x)", row.setting, row.auc, row.total(), row.ratio());
                 rows.push(row);
             }
         }
@@ -150,23 +170,21 @@ fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
         md,
         "Measured by `{}` (release build) on this machine; do not edit by hand. Weights: {}. Test sets: those of [results-lift.md](results-lift.md) \
          (`synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`). Single-frame rows lift batches of 64 frames; online rows one \
-         frame at a time, each warm-started from the one before. ms: CPU wall time per frame inside the lifter (`lift --timings`), every setting run in the \
-         same minutes as the baseline ({BASELINE}). AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
+         frame at a time, each warm-started from the one before. ms: CPU wall time per frame inside the lifter (`lift --timings`), the baseline ({BASELINE}) run again \
+         right before every setting; time / baseline is to that run. AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
         command_line(),
         weights,
         a.frames,
         a.seq_len,
         a.noise_px
     )?;
-    writeln!(md, "| camera | 2D | setting | AUC@0.1 | median mm | sampler ms | angles ms | fit ms | refine ms | total ms | time / baseline |")?;
-    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|")?;
-    let baseline = |r: &Row| rows.iter().find(|b| b.camera == r.camera && b.cond == r.cond && b.setting == BASELINE);
+    writeln!(md, "| camera | 2D | setting | AUC@0.1 | median mm | sampler ms | angles ms | fit ms | refine ms | total ms | baseline ms | time / baseline |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
     for r in rows {
-        let ratio = baseline(r).map_or("-".into(), |b| format!("{:.2}", r.total() / b.total()));
         writeln!(
             md,
-            "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {ratio} |",
-            r.camera, r.cond, r.setting, r.auc, r.median_mm, ms_of(r, "sampler"), ms_of(r, "angles"), ms_of(r, "fit"), ms_of(r, "refine"), r.total()
+            "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |",
+            r.camera, r.cond, r.setting, r.auc, r.median_mm, ms_of(r, "sampler"), ms_of(r, "angles"), ms_of(r, "fit"), ms_of(r, "refine"), r.total(), r.baseline_ms, r.ratio()
         )?;
     }
     writeln!(md, "\n## Targets\n")?;
@@ -178,16 +196,16 @@ fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
             let best = rows
                 .iter()
                 .filter(|r| r.camera == b.camera && r.cond == b.cond && r.setting != BASELINE && r.setting.starts_with("online") == online)
-                .filter(|r| r.total() <= limit * b.total() && r.auc >= b.auc - slack)
-                .min_by(|x, y| x.total().total_cmp(&y.total()));
+                .filter(|r| r.ratio() <= limit && r.auc >= b.auc - slack)
+                .min_by(|x, y| x.ratio().total_cmp(&y.ratio()));
             match best {
-                Some(r) => writeln!(md, "| {} | {} | {what} | {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, r.setting, r.auc, b.auc, r.total() / b.total())?,
+                Some(r) => writeln!(md, "| {} | {} | {what} | {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, r.setting, r.auc, b.auc, r.ratio())?,
                 None => writeln!(md, "| {} | {} | {what} | **none** | - (baseline {:.2}) | - |", b.camera, b.cond, b.auc)?,
             }
             let default = if online { DEFAULT_ONLINE } else { DEFAULT_SINGLE };
             if let Some(r) = rows.iter().find(|r| r.camera == b.camera && r.cond == b.cond && r.setting.starts_with(&format!("{default} ("))) {
-                let met = r.total() <= limit * b.total() && r.auc >= b.auc - slack;
-                writeln!(md, "| {} | {} | {what} | the default: {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, if met { "met" } else { "**not met**" }, r.auc, b.auc, r.total() / b.total())?;
+                let met = r.ratio() <= limit && r.auc >= b.auc - slack;
+                writeln!(md, "| {} | {} | {what} | the default: {} | {:.2} (baseline {:.2}) | {:.2} |", b.camera, b.cond, if met { "met" } else { "**not met**" }, r.auc, b.auc, r.ratio())?;
             }
         }
     }

@@ -1,5 +1,6 @@
-//! DDIM over K candidates per frame, in continuous VP time, with candle (the reference the
-//! WGSL sampler is checked against).
+//! DDIM over K candidates per frame, in continuous VP time: with candle (the reference the
+//! WGSL sampler and the flat CPU sampler are checked against), and on flat buffers with
+//! [`ScoreInfer`] (the CPU lifting path).
 //!
 //! Step t -> t' (ab = alpha_bar): x0 = (x - sqrt(1 - ab) eps) / sqrt(ab),
 //! c1 = eta sqrt((1 - ab/ab') (1 - ab') / (1 - ab)), c2 = sqrt(1 - ab' - c1^2),
@@ -7,6 +8,7 @@
 
 use super::{NoiseStream, VpSchedule};
 use crate::nn::score::ScoreNet;
+use crate::nn::score_infer::ScoreInfer;
 use candle_core::{Device, Result, Tensor};
 
 #[derive(Debug, Clone, Copy)]
@@ -40,12 +42,24 @@ pub fn stream_id(frame: u64, step: usize) -> u64 {
 
 /// Noise for all frames at one step: frame f's K x 3N block comes from its own stream, so
 /// a frame's samples do not depend on which other frames share its batch.
-fn noise(seed: u64, frames: &[u64], step: usize, per_frame: usize, dev: &Device) -> Result<Tensor> {
+fn noise_flat(seed: u64, frames: &[u64], step: usize, per_frame: usize) -> Vec<f32> {
     let mut v = Vec::with_capacity(frames.len() * per_frame);
     for &fr in frames {
         v.extend(NoiseStream::new(seed, stream_id(fr, step)).fill(per_frame));
     }
-    Tensor::from_vec(v, frames.len() * per_frame, dev)
+    v
+}
+
+fn noise(seed: u64, frames: &[u64], step: usize, per_frame: usize, dev: &Device) -> Result<Tensor> {
+    Tensor::from_vec(noise_flat(seed, frames, step, per_frame), frames.len() * per_frame, dev)
+}
+
+/// The coefficients of the step t -> t': (alpha_bar(t), alpha_bar(t'), c1, c2).
+fn step_coefs(sched: &VpSchedule, t: f64, tn: f64, eta: f64) -> (f64, f64, f64, f64) {
+    let (ab, abn) = (sched.alpha_bar(t), sched.alpha_bar(tn));
+    let c1 = eta * ((1.0 - ab / abn) * (1.0 - abn) / (1.0 - ab)).max(0.0).sqrt();
+    let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
+    (ab, abn, c1, c2)
 }
 
 /// Samples (F*K, 3N) normalised candidates for a condition of F rows (frame f's candidates
@@ -69,16 +83,81 @@ pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: Samp
     };
     for i in 0..cfg.steps {
         let (t, tn) = (ts[i], ts[i + 1]);
-        let (ab, abn) = (sched.alpha_bar(t), sched.alpha_bar(tn));
+        let (ab, abn, c1, c2) = step_coefs(sched, t, tn, cfg.eta);
         let tt = Tensor::full(t as f32, b, dev)?;
         let eps = net.forward_cached(&x, &tt, &cache, false)?;
         let x0 = ((&x - (&eps * (1.0 - ab).sqrt())?)? / ab.sqrt())?;
-        let c1 = cfg.eta * ((1.0 - ab / abn) * (1.0 - abn) / (1.0 - ab)).max(0.0).sqrt();
-        let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
         x = ((x0 * abn.sqrt())? + (eps * c2)?)?;
         if c1 > 0.0 {
             x = (x + (z(i + 1)? * c1)?)?;
         }
     }
     Ok(x)
+}
+
+/// [`ddim_sample`] on flat buffers: the same candidates (F K, 3N), row-major, from the same
+/// noise streams, for conditions (F, 3N) and, online, a start (F K, 3N).
+pub fn ddim_sample_flat(net: &ScoreInfer, sched: &VpSchedule, cond: &[f32], init: Option<&[f32]>, cfg: &DdimConfig, frames: &[u64]) -> Vec<f32> {
+    let n3 = 3 * net.cfg().points;
+    let f = frames.len();
+    assert_eq!(cond.len(), f * n3, "one condition row per frame");
+    let cproj = net.cond_proj(cond, f);
+    let ts = grid(cfg);
+    let per_frame = cfg.k * n3;
+    let mut x = noise_flat(cfg.seed, frames, 0, per_frame);
+    if let Some(prev) = init {
+        let ab = sched.alpha_bar(cfg.t_start);
+        let (a, z) = (ab.sqrt() as f32, (1.0 - ab).sqrt() as f32);
+        x.iter_mut().zip(prev).for_each(|(x, p)| *x = p * a + *x * z);
+    }
+    for i in 0..cfg.steps {
+        let (t, tn) = (ts[i], ts[i + 1]);
+        let (ab, abn, c1, c2) = step_coefs(sched, t, tn, cfg.eta);
+        let eps = net.eps(&x, cfg.k, &net.time_proj(t as f32), &cproj);
+        let (se, sa, sn) = ((1.0 - ab).sqrt() as f32, ab.sqrt() as f32, abn.sqrt() as f32);
+        let c2 = c2 as f32;
+        x.iter_mut().zip(&eps).for_each(|(x, e)| *x = (*x - e * se) / sa * sn + e * c2);
+        if c1 > 0.0 {
+            let c1 = c1 as f32;
+            x.iter_mut().zip(noise_flat(cfg.seed, frames, i + 1, per_frame)).for_each(|(x, z)| *x += z * c1);
+        }
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::score::ScoreNetConfig;
+    use candle_nn::VarMap;
+    use rand::{Rng, SeedableRng};
+
+    /// The flat sampler gives the candle sampler's candidates, from noise and from a
+    /// previous estimate, deterministic and stochastic.
+    #[test]
+    fn flat_sampler_equals_the_candle_one() {
+        let ncfg = ScoreNetConfig { points: 4, hidden: 32, time_dim: 16, blocks: 2, groups: 8, dropout: 0.0 };
+        let varmap = VarMap::new();
+        let dev = Device::Cpu;
+        let net = ScoreNet::new(&ncfg, crate::nn::init::seeded(&varmap, 5, &dev)).unwrap();
+        let flat = ScoreInfer::from_tensors(&ncfg, &crate::nn::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
+        let sched = VpSchedule::default();
+        let n3 = 3 * ncfg.points;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(6);
+        let frames = [11u64, 12];
+        let cond: Vec<f32> = (0..frames.len() * n3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let ct = Tensor::from_vec(cond.clone(), (frames.len(), n3), &dev).unwrap();
+        for (eta, t_start, warm) in [(1.0, 1.0, false), (0.0, 1.0, false), (1.0, 0.1, true)] {
+            let cfg = DdimConfig { steps: 4, eta, k: 3, t_start, seed: 9 };
+            let prev: Vec<f32> = (0..frames.len() * cfg.k * n3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let pt = Tensor::from_vec(prev.clone(), (frames.len() * cfg.k, n3), &dev).unwrap();
+            let init = if warm { SampleInit::From(&pt) } else { SampleInit::Noise };
+            let want: Vec<f32> = ddim_sample(&net, &sched, &ct, init, &cfg, &frames).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+            let got = ddim_sample_flat(&flat, &sched, &cond, warm.then_some(prev.as_slice()), &cfg, &frames);
+            let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
+            // f32 sums in another order, amplified by the steps' 1 / sqrt(alpha_bar)
+            let scale = want.iter().map(|w| w.abs()).fold(1f32, f32::max);
+            assert!(worst < 1e-5 * scale, "eta {eta} t_start {t_start}: worst {worst}, scale {scale}");
+        }
+    }
 }

@@ -22,6 +22,13 @@ const GRID: usize = 16;
 const RESTARTS: usize = 21;
 /// Reprojection RMS below which an answer counts as exact.
 const EXACT_PX: f64 = 1e-3;
+/// A round whose best restart lowers the score by less than this fraction found the basin
+/// it started in again (on noisy 2D a restart into the same basin ends a hair lower): its
+/// answer is kept, but no further round runs. Measured on the noisy rs70 set, single-frame:
+/// the sweeps' second round ran on nearly every frame for such hairs, and stopping it
+/// took the lifter from 10.3 to 6.0 ms per frame at the same AUC (73.55); exact sets are
+/// unchanged (their frames stop at `EXACT_PX` or move by far more).
+const MOVED: f64 = 0.01;
 
 /// `start` (already refined), improved by joint sweeps for up to `rounds` rounds; a sweep
 /// result replaces the answer when `score` (lower is better, e.g. the RMS reprojection
@@ -84,17 +91,16 @@ pub fn refine_with_sweeps(
             break;
         }
         cands.sort_by(|x, y| x.0.total_cmp(&y.0));
-        let mut improved = false;
+        let round_start = best_score;
         for (_, pose, q) in cands.into_iter().take(RESTARTS) {
             let r = refine(robot, obs, pose, &q, prior, cfg)?;
             let sc = score(&r);
             if sc < best_score {
                 best_score = sc;
                 best = r;
-                improved = true;
             }
         }
-        if !improved {
+        if best_score >= round_start * (1.0 - MOVED) {
             break;
         }
     }

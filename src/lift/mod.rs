@@ -15,7 +15,7 @@ pub use input::{frame_input, frame_joints, point_mask};
 pub use models::{builtin_weights_dir, Backend, LiftModels};
 
 use crate::camera::Intrinsics;
-use crate::diffusion::{ddim_sample, ode_sample, DdimConfig, OdeConfig, SampleInit};
+use crate::diffusion::{ddim_sample_flat, ode_sample, DdimConfig, OdeConfig, SampleInit};
 use crate::fit::{multistart, Observation, PoseFitMethod, RefineConfig, RobustLoss, SequentialIk, DEFAULT_POSE_FIT};
 use crate::nn::cond::condition_row_in;
 use crate::robot::RobotModel;
@@ -493,22 +493,17 @@ impl<'a> Lifter<'a> {
                 net.forward(&Tensor::from_vec(cond, (f, 3 * n), dev)?, false)?.flatten_all()?.to_vec1()?
             }
             (None, Sampler::Ddim, Some(gpu)) => gpu.sample(&cond, &ids, init.as_deref(), &cfg, &m.lift_cfg.schedule)?,
-            (None, sampler, _) => {
+            (None, Sampler::Ddim, None) => ddim_sample_flat(&m.score_flat, &m.lift_cfg.schedule, &cond, init.as_deref(), &cfg, &ids),
+            (None, Sampler::Ode { rtol, atol }, _) => {
                 let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
                 let init_t = init.map(|x| Tensor::from_vec(x, (f * k, 3 * n), dev)).transpose()?;
                 let start = match &init_t {
                     Some(t) => SampleInit::From(t),
                     None => SampleInit::Noise,
                 };
-                let x = match sampler {
-                    Sampler::Ddim => ddim_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &cfg, &ids)?,
-                    Sampler::Ode { rtol, atol } => {
-                        let oc = OdeConfig { rtol, atol, k, t_start, seed: self.opts.seed, ..Default::default() };
-                        let (x, st) = ode_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &oc, &ids)?;
-                        nfe = st.nfe_per_frame;
-                        x
-                    }
-                };
+                let oc = OdeConfig { rtol, atol, k, t_start, seed: self.opts.seed, ..Default::default() };
+                let (x, st) = ode_sample(&m.score, &m.lift_cfg.schedule, &cond, start, &oc, &ids)?;
+                nfe = st.nfe_per_frame;
                 x.flatten_all()?.to_vec1()?
             }
         };

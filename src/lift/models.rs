@@ -1,8 +1,10 @@
 //! The trained lifting models of one robot, loaded from a weights folder.
 
 use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
+use crate::nn::angles_infer::AngleInfer;
 use crate::nn::regress::RegressNet;
 use crate::nn::score::{ScoreNet, ScoreNetConfig};
+use crate::nn::score_infer::ScoreInfer;
 use crate::nn::weights::{inference_vb, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
 use crate::robot::RobotModel;
 use anyhow::{bail, Result};
@@ -13,7 +15,8 @@ use std::path::{Path, PathBuf};
 /// Where the score network and the sampler run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
-    /// candle on the CPU (the reference).
+    /// On the CPU: the DDIM sampler on flat buffers (`nn::score_infer`, checked against
+    /// candle, the reference), the ODE sampler and the angle network in candle.
     Cpu,
     /// The WGSL kernels through wgpu.
     Gpu,
@@ -23,13 +26,18 @@ pub enum Backend {
 }
 
 pub struct LiftModels {
+    /// The score network in candle: the reference, and the ODE sampler's.
     pub score: ScoreNet,
+    /// The same weights flat, for the CPU DDIM sampler (`diffusion::ddim_sample_flat`).
+    pub score_flat: ScoreInfer,
     /// The same score network on the GPU, when the GPU backend was chosen.
     pub gpu: Option<crate::gpu::GpuSampler>,
     /// The same angle network on the GPU, when the GPU backend was chosen.
     pub gpu_angles: Option<crate::gpu::GpuAngleNet>,
     pub lift_cfg: LiftConfig,
     pub angles: AngleNet,
+    /// The same angle network flat, for the CPU lifter.
+    pub angles_flat: AngleInfer,
     pub angle_cfg: AngleConfig,
     pub angle_frame: AngleFrame,
     pub device: Device,
@@ -56,6 +64,7 @@ impl LiftModels {
         let device = Device::Cpu;
         let points: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
         let (score, vm) = build_net(&device, None, |vb| ScoreNet::new(&arch, vb))?;
+        let score_flat = ScoreInfer::from_tensors(&arch, &crate::nn::weights::varmap_tensors(&vm), Path::new("random weights"))?;
         let (norm_mean, norm_std) = ([0.0, 0.0, 2.0], [0.2, 0.2, 0.6]);
         let ctx = gpu_context(backend)?;
         let gpu = match &ctx {
@@ -63,6 +72,7 @@ impl LiftModels {
             None => None,
         };
         let (angles, vm) = build_net(&device, None, |vb| AngleNet::new(&angle_arch, vb))?;
+        let angles_flat = AngleInfer::from_tensors(&angle_arch, &crate::nn::weights::varmap_tensors(&vm), Path::new("random weights"))?;
         let gpu_angles = ctx.map(|ctx| crate::gpu::GpuAngleNet::from_varmap(ctx, &angle_arch, &vm)).transpose()?;
         let lift_cfg = LiftConfig {
             kind: "lift".into(),
@@ -75,7 +85,7 @@ impl LiftModels {
             training: Default::default(),
         };
         let angle_cfg = AngleConfig { kind: "angles".into(), points, joints: robot.chain.dof_names(), arch: angle_arch, training: Default::default() };
-        Ok(LiftModels { score, gpu, gpu_angles, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+        Ok(LiftModels { score, score_flat, gpu, gpu_angles, lift_cfg, angles, angles_flat, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Loads `dir/lift.{json,safetensors}` and `dir/angles.{json,safetensors}` and checks
@@ -95,15 +105,17 @@ impl LiftModels {
         if lift_cfg.arch.hidden % lift_cfg.arch.groups != 0 || lift_cfg.arch.groups == 0 {
             bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
         }
-        let (score, _) = build_net(&device, Some(&ls), |vb| ScoreNet::new(&lift_cfg.arch, vb))?;
+        let (score, vm) = build_net(&device, Some(&ls), |vb| ScoreNet::new(&lift_cfg.arch, vb))?;
+        let score_flat = ScoreInfer::from_tensors(&lift_cfg.arch, &crate::nn::weights::varmap_tensors(&vm), &ls)?;
         let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
         check_points(&aj, &angle_cfg.points, angle_cfg.arch.points, robot)?;
         if angle_cfg.joints != robot.chain.dof_names() || angle_cfg.arch.dof != robot.dof() {
             bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
         }
-        let (angles, _) = build_net(&device, Some(&as_), |vb| AngleNet::new(&angle_cfg.arch, vb))?;
-        Ok(LiftModels { score, gpu: None, gpu_angles: None, lift_cfg, angles, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
+        let (angles, vm) = build_net(&device, Some(&as_), |vb| AngleNet::new(&angle_cfg.arch, vb))?;
+        let angles_flat = AngleInfer::from_tensors(&angle_cfg.arch, &crate::nn::weights::varmap_tensors(&vm), &as_)?;
+        Ok(LiftModels { score, score_flat, gpu: None, gpu_angles: None, lift_cfg, angles, angles_flat, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
     /// Puts the regression baseline of `dir/regress.{json,safetensors}` in the sampler's

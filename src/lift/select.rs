@@ -13,7 +13,6 @@ use crate::fit::{fit_pose, refine, refine_with_sweeps, reprojection_rms, Anchor3
 use crate::camera::Intrinsics;
 use crate::lift::LiftModels;
 use anyhow::{bail, Result};
-use candle_core::Tensor;
 use glam::{DAffine3, DVec3};
 use std::time::Instant;
 
@@ -48,7 +47,7 @@ pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>]) -> Result<Vec<Vec<Vec<f6
     let rows = x.len() / n3;
     let raw: Vec<f32> = match &m.gpu_angles {
         Some(g) => g.forward(&x, rows)?,
-        None => m.angles.forward(&Tensor::from_vec(x, (rows, n3), &m.device)?)?.flatten_all()?.to_vec1()?,
+        None => m.angles_flat.forward(&x, rows),
     };
     let dof = m.angles.cfg.dof;
     let mut it = raw.chunks(dof);

@@ -1,7 +1,8 @@
-//! Row-major f32 matrix products for the hand-written training passes, on the `gemm`
-//! crate (the kernels candle's CPU matmul runs, called here without a tensor per
-//! operand, so that a transposed operand or a column block of a wider matrix costs
-//! nothing: both are strides).
+//! Row-major f32 matrix products for the hand-written training passes and the flat CPU
+//! inference pass, on the `gemm` crate (the kernels candle's CPU matmul runs, called here
+//! without a tensor per operand, so that a transposed operand or a column block of a wider
+//! matrix costs nothing: both are strides), and a loop of its own for products of a few
+//! rows ([`linear_rows`]).
 
 /// A row-major matrix operand: `rows x cols` elements at `data[r * ld + c]`, or, when
 /// `t` is set, the transpose of the stored `cols x rows` matrix (`data[c * ld + r]`).
@@ -134,6 +135,94 @@ pub fn matmul_long_inner(c: &mut [f32], ldc: usize, m: usize, n: usize, k: usize
     }
 }
 
+/// Rows up to which [`linear_rows`] uses its own loop rather than gemm.
+pub const SMALL_ROWS: usize = 16;
+
+/// `out (m x n) = x (m x k) . w^T` for `w` stored (n x k), a Linear's weight as candle
+/// keeps it. For up to [`SMALL_ROWS`] rows, one dot product per (row, output) with the
+/// weight row read once for all rows: gemm packs both operands for every m > 1, and at the
+/// few rows of online lifting (K = 3 candidates of one frame) the packing costs more than
+/// the product. Above that, gemm.
+pub fn linear_rows(out: &mut [f32], x: &[f32], m: usize, w: &[f32], n: usize, k: usize) {
+    if m > SMALL_ROWS {
+        return matmul(out, n, m, n, k, Mat::n(x, k), Mat::t(w, k), false);
+    }
+    assert!(x.len() >= m * k && w.len() >= n * k && out.len() >= m * n, "linear_rows: operands too short for ({m} x {k}) . ({n} x {k})^T");
+    // One thread: at these sizes waking a second one costs more than it saves (measured: a
+    // noisy online first frame's sampler 6.4 ms with the outputs split across both cores,
+    // 4.7 ms on one).
+    let wr = |j: usize| &w[j * k..(j + 1) * k];
+    // four outputs at a time: each x chunk is loaded once for four weight rows
+    let mut j = 0;
+    while j + 4 <= n {
+        let ws = [wr(j), wr(j + 1), wr(j + 2), wr(j + 3)];
+        for r in 0..m {
+            let d = dot4(&x[r * k..(r + 1) * k], ws);
+            out[r * n + j..r * n + j + 4].copy_from_slice(&d);
+        }
+        j += 4;
+    }
+    for j in j..n {
+        for r in 0..m {
+            out[r * n + j] = dot(&x[r * k..(r + 1) * k], wr(j));
+        }
+    }
+}
+
+/// The dot product of two equal-length slices, on AVX2 where the CPU has it (the build
+/// targets plain x86-64, whose SSE2 is half as wide).
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let [d, ..] = dot4(a, [b, b, b, b]);
+    d
+}
+
+/// The dot products of `a` with four slices of its length: AVX2 and FMA where the CPU has
+/// them (the build targets plain x86-64, and the compiler does not vectorise a reduction
+/// it must keep in order), else a plain loop.
+pub fn dot4(a: &[f32], b: [&[f32]; 4]) -> [f32; 4] {
+    assert!(b.iter().all(|b| b.len() == a.len()), "dot4: lengths differ");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has both features (checked above); the lengths are equal.
+            return unsafe { dot4_avx2(a, b) };
+        }
+    }
+    b.map(|b| a.iter().zip(b).map(|(x, y)| x * y).sum())
+}
+
+/// Two 8-wide accumulators per product (eight independent chains of fused multiply-adds,
+/// so the loop is not bound by one chain's latency), each x chunk loaded once for all four.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA, and every slice of `b` the length of `a`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot4_avx2(a: &[f32], b: [&[f32]; 4]) -> [f32; 4] {
+    use std::arch::x86_64::*;
+    let n = a.len();
+    let mut acc = [_mm256_setzero_ps(); 8];
+    let mut i = 0;
+    while i + 16 <= n {
+        let x0 = _mm256_loadu_ps(a.as_ptr().add(i));
+        let x1 = _mm256_loadu_ps(a.as_ptr().add(i + 8));
+        for q in 0..4 {
+            let p = b[q].as_ptr().add(i);
+            acc[2 * q] = _mm256_fmadd_ps(x0, _mm256_loadu_ps(p), acc[2 * q]);
+            acc[2 * q + 1] = _mm256_fmadd_ps(x1, _mm256_loadu_ps(p.add(8)), acc[2 * q + 1]);
+        }
+        i += 16;
+    }
+    let mut out = [0f32; 4];
+    for q in 0..4 {
+        let mut lanes = [0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), _mm256_add_ps(acc[2 * q], acc[2 * q + 1]));
+        let tail: f32 = a[i..].iter().zip(&b[q][i..]).map(|(x, y)| x * y).sum();
+        out[q] = lanes.iter().sum::<f32>() + tail;
+    }
+    out
+}
+
 /// GFLOP/s of this machine's `gemm` on one product of the given shape (the best of
 /// `reps` after a warm-up): the yardstick a training pass's rate is read against.
 pub fn reference_gflops(m: usize, n: usize, k: usize, reps: usize) -> f64 {
@@ -191,6 +280,21 @@ mod tests {
         for i in 0..m {
             assert_eq!(&wide[i * (n + 4) + 2..i * (n + 4) + 2 + n], &want[i * n..(i + 1) * n]);
             assert_eq!(wide[i * (n + 4)], 0.0);
+        }
+    }
+
+    /// The small-row loop and gemm agree with the plain product, at row counts on both
+    /// sides of the switch and a width that leaves a remainder.
+    #[test]
+    fn linear_rows_equals_the_plain_product() {
+        let (n, k) = (37, 53);
+        let w: Vec<f32> = (0..n * k).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
+        for m in [1, 3, SMALL_ROWS, SMALL_ROWS + 1] {
+            let x: Vec<f32> = (0..m * k).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
+            let want = naive(m, n, k, &|i, p| x[i * k + p], &|p, j| w[j * k + p]);
+            let mut out = vec![f32::NAN; m * n];
+            linear_rows(&mut out, &x, m, &w, n, k);
+            assert_eq!(out, want, "m {m}");
         }
     }
 

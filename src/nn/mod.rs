@@ -3,6 +3,7 @@
 //! WGSL kernels are checked against.
 
 pub mod angles;
+pub mod angles_infer;
 pub mod cond;
 pub mod convnet;
 pub mod convnet_backprop;
@@ -17,5 +18,6 @@ pub mod norm;
 pub mod regress;
 pub mod score;
 pub mod score_backprop;
+pub mod score_infer;
 pub mod tfjs;
 pub mod weights;

@@ -18,15 +18,15 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 /// GroupNorm's epsilon (as [`super::layers::GroupNorm1d`]).
-const GN_EPS: f32 = 1e-5;
+pub(super) const GN_EPS: f32 = 1e-5;
 
 /// Where one sub-layer's own parameters lie.
 #[derive(Debug, Clone)]
-struct SubParams {
-    lin_h_w: Range<usize>,
-    lin_h_b: Range<usize>,
-    norm_w: Range<usize>,
-    norm_b: Range<usize>,
+pub(super) struct SubParams {
+    pub(super) lin_h_w: Range<usize>,
+    pub(super) lin_h_b: Range<usize>,
+    pub(super) norm_w: Range<usize>,
+    pub(super) norm_b: Range<usize>,
     /// Width of its input (3N for the input layer, H after).
     in_dim: usize,
 }
@@ -84,17 +84,17 @@ struct Workspace {
 pub struct ScoreBackprop {
     pub cfg: ScoreNetConfig,
     pub layout: ParamLayout,
-    time_w: Range<usize>,
-    time_b: Range<usize>,
-    cond_w: Range<usize>,
-    cond_b: Range<usize>,
+    pub(super) time_w: Range<usize>,
+    pub(super) time_b: Range<usize>,
+    pub(super) cond_w: Range<usize>,
+    pub(super) cond_b: Range<usize>,
     /// (S H, E) and (S H, H): all sub-layers' lin_t and lin_c weights
-    lin_t: Range<usize>,
-    lin_c: Range<usize>,
-    subs: Vec<SubParams>,
-    out_w: Range<usize>,
-    out_b: Range<usize>,
-    freqs: Vec<f32>,
+    pub(super) lin_t: Range<usize>,
+    pub(super) lin_c: Range<usize>,
+    pub(super) subs: Vec<SubParams>,
+    pub(super) out_w: Range<usize>,
+    pub(super) out_b: Range<usize>,
+    pub(super) freqs: Vec<f32>,
     ws: Workspace,
 }
 
@@ -109,8 +109,20 @@ fn sub_names(blocks: usize) -> Vec<String> {
     v
 }
 
-fn sigmoid(a: f32) -> f32 {
+pub(super) fn sigmoid(a: f32) -> f32 {
     1.0 / (1.0 + (-a).exp())
+}
+
+/// The time embedding's sinusoid of label 999 t into `row` (E wide): [sin, cos] of the
+/// label times each of the E / 2 `freqs`, as `layers::time_embedding`.
+pub(super) fn sinusoid(freqs: &[f32], t: f32, row: &mut [f32]) {
+    let label = t * 999.0;
+    let half = freqs.len();
+    for (k, f) in freqs.iter().enumerate() {
+        let a = label * f;
+        row[k] = a.sin();
+        row[half + k] = a.cos();
+    }
 }
 
 /// d silu(a) / da.
@@ -258,14 +270,8 @@ impl ScoreBackprop {
         let cdim = super::cond::COND_PER_POINT * self.cfg.points;
         let ws = &mut self.ws;
         // time: sinusoid(999 t) -> Linear -> SiLU
-        let half = e / 2;
         for (row, &tv) in ws.sinus.chunks_mut(e).zip(t) {
-            let label = tv * 999.0;
-            for (k, f) in self.freqs.iter().enumerate() {
-                let a = label * f;
-                row[k] = a.sin();
-                row[half + k] = a.cos();
-            }
+            sinusoid(&self.freqs, tv, row);
         }
         matmul(&mut ws.tpre, e, b, e, e, Mat::n(&ws.sinus, e), Mat::t(&p[self.time_w.clone()], e), false);
         add_bias(&mut ws.tpre, &p[self.time_b.clone()]);
