@@ -133,7 +133,8 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
             let dir = a.work_dir.join(format!("{cam}-{}", if noisy { format!("noise{noise}") } else { "exact".into() }));
             ensure_test_set(&robot, &dir, cam, noisy, noise, a.frames, a.seq_len)?;
             let all_settings = settings();
-            let baseline_opts = all_settings[0].1.clone();
+            let bi = all_settings.iter().position(|(n, _)| n == BASELINE).expect("the baseline is a setting");
+            let baseline_opts = all_settings[bi].1.clone();
             for (i, (name, opts)) in all_settings.into_iter().enumerate() {
                 if !(name == BASELINE || a.only.is_empty() || a.only.iter().any(|o| name.contains(o.as_str()))) {
                     continue;
@@ -144,10 +145,11 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
                     let run = DatasetRun { dataset: &dir, out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
                     Ok(lift_dataset(&lifter, &run, || {})?.mean_ms)
                 };
-                let baseline_ms = if name == BASELINE { f64::NAN } else { total_of(&lift(baseline_opts.clone(), &out_of(0))?) };
+                // the baseline right before this setting (the baseline's own row is its run)
+                let before = (name != BASELINE).then(|| lift(baseline_opts.clone(), &out_of(bi))).transpose()?;
                 let out = out_of(i);
                 let ms = lift(opts, &out)?;
-                let baseline_ms = if name == BASELINE { total_of(&ms) } else { baseline_ms };
+                let baseline_ms = total_of(before.as_deref().unwrap_or(&ms));
                 let (s, _) = robokeygen::eval::evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
                 let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms, baseline_ms };
                 eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame ({:.2}x)", row.setting, row.auc, row.total(), row.ratio());

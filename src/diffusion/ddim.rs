@@ -30,8 +30,8 @@ pub enum SampleInit<'a> {
     From(&'a Tensor),
 }
 
-/// Time grid t_start = t_0 > ... > t_steps = 0.
-fn grid(cfg: &DdimConfig) -> Vec<f64> {
+/// Time grid t_start = t_0 > ... > t_steps = 0 (also the GPU sampler's).
+pub fn time_grid(cfg: &DdimConfig) -> Vec<f64> {
     (0..=cfg.steps).map(|i| cfg.t_start * (1.0 - i as f64 / cfg.steps as f64)).collect()
 }
 
@@ -54,11 +54,18 @@ fn noise(seed: u64, frames: &[u64], step: usize, per_frame: usize, dev: &Device)
     Tensor::from_vec(noise_flat(seed, frames, step, per_frame), frames.len() * per_frame, dev)
 }
 
+/// (c1, c2) of the step from alpha_bar `ab` to `abn` (the module's formulas; also the GPU
+/// sampler's step table).
+pub fn noise_coefs(ab: f64, abn: f64, eta: f64) -> (f64, f64) {
+    let c1 = eta * ((1.0 - ab / abn) * (1.0 - abn) / (1.0 - ab)).max(0.0).sqrt();
+    let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
+    (c1, c2)
+}
+
 /// The coefficients of the step t -> t': (alpha_bar(t), alpha_bar(t'), c1, c2).
 fn step_coefs(sched: &VpSchedule, t: f64, tn: f64, eta: f64) -> (f64, f64, f64, f64) {
     let (ab, abn) = (sched.alpha_bar(t), sched.alpha_bar(tn));
-    let c1 = eta * ((1.0 - ab / abn) * (1.0 - abn) / (1.0 - ab)).max(0.0).sqrt();
-    let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
+    let (c1, c2) = noise_coefs(ab, abn, eta);
     (ab, abn, c1, c2)
 }
 
@@ -71,7 +78,7 @@ pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: Samp
     let b = f * cfg.k;
     let n3 = 3 * net.cfg.points;
     let cache = net.cond_cache(cond)?.repeat_rows(cfg.k)?;
-    let ts = grid(cfg);
+    let ts = time_grid(cfg);
     let z = |step: usize| noise(cfg.seed, frames, step, cfg.k * n3, dev)?.reshape((b, n3));
     let z0 = z(0)?;
     let mut x = match init {
@@ -102,7 +109,7 @@ pub fn ddim_sample_flat(net: &ScoreInfer, sched: &VpSchedule, cond: &[f32], init
     let f = frames.len();
     assert_eq!(cond.len(), f * n3, "one condition row per frame");
     let cproj = net.cond_proj(cond, f);
-    let ts = grid(cfg);
+    let ts = time_grid(cfg);
     let per_frame = cfg.k * n3;
     let mut x = noise_flat(cfg.seed, frames, 0, per_frame);
     if let Some(prev) = init {

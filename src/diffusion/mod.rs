@@ -6,7 +6,7 @@ mod ode;
 mod rng;
 mod schedule;
 
-pub use ddim::{ddim_sample, ddim_sample_flat, stream_id, DdimConfig, SampleInit};
+pub use ddim::{ddim_sample, ddim_sample_flat, noise_coefs, stream_id, time_grid, DdimConfig, SampleInit};
 pub use ode::{ode_sample, OdeConfig, OdeStats};
 pub use rng::{philox4x32, NoiseStream};
 pub use schedule::VpSchedule;

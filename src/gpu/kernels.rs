@@ -304,8 +304,7 @@ pub fn stream_bases(frames: &[u64]) -> Vec<[u32; 2]> {
 
 /// ddim.wgsl's coefficients of the step t -> t', made as `ddim_sample` makes them.
 pub fn step_entry(index: usize, ab: f64, abn: f64, eta: f64) -> StepEntry {
-    let c1 = eta * ((1.0 - ab / abn) * (1.0 - abn) / (1.0 - ab)).max(0.0).sqrt();
-    let c2 = (1.0 - abn - c1 * c1).max(0.0).sqrt();
+    let (c1, c2) = crate::diffusion::noise_coefs(ab, abn, eta);
     StepEntry {
         index: index as u32,
         noise_step: index as u32 + 1,

@@ -50,11 +50,6 @@ pub struct GpuSampler {
 /// Plans kept at once (a plan holds every buffer of its batch shape).
 const MAX_PLANS: usize = 8;
 
-/// Time grid t_start = t_0 > ... > t_steps = 0 (as diffusion::ddim_sample).
-fn grid(cfg: &DdimConfig) -> Vec<f64> {
-    (0..=cfg.steps).map(|i| cfg.t_start * (1.0 - i as f64 / cfg.steps as f64)).collect()
-}
-
 impl GpuSampler {
     pub fn new(net: GpuScoreNet, norm_mean: [f64; 3], norm_std: [f64; 3]) -> GpuSampler {
         GpuSampler { net, norm_mean, norm_std, plans: Mutex::new(HashMap::new()) }
@@ -110,7 +105,7 @@ impl GpuSampler {
         let plan = &plans[&key];
 
         // Per-run values: condition, times, frames, seed, start, step coefficients.
-        let ts = grid(cfg);
+        let ts = crate::diffusion::time_grid(cfg);
         ctx.write(&plan.net.cond, cond);
         let times: Vec<f32> = ts[..cfg.steps].iter().map(|&t| t as f32).collect();
         ctx.write(&plan.net.t, &times);

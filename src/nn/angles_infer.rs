@@ -7,21 +7,24 @@
 
 use super::angles::AngleNetConfig;
 use super::matmul::linear_rows;
-use anyhow::{Context, Result};
+use crate::train::flat::ParamLayout;
+use anyhow::Result;
 use candle_core::Tensor;
 use std::collections::HashMap;
+use std::ops::Range;
 use std::path::Path;
 
-/// One Linear: weight (out, in) as candle keeps it, and bias (out).
+/// One Linear: where its weight (out, in), as candle keeps it, and bias (out) lie.
 struct Layer {
-    w: Vec<f32>,
-    b: Vec<f32>,
+    w: Range<usize>,
+    b: Range<usize>,
     out: usize,
     inp: usize,
 }
 
 pub struct AngleInfer {
     layers: Vec<Layer>,
+    p: Vec<f32>,
 }
 
 impl AngleInfer {
@@ -31,19 +34,13 @@ impl AngleInfer {
         let mut dims = vec![3 * cfg.points];
         dims.extend(&cfg.hidden);
         dims.push(cfg.dof);
-        let flat = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
-            let t = tensors.get(name).with_context(|| format!("{}: no tensor {name:?}", what.display()))?;
-            if t.dims() != shape {
-                anyhow::bail!("{}: tensor {name:?} has shape {:?}, expected {shape:?}", what.display(), t.dims());
-            }
-            Ok(t.to_dtype(candle_core::DType::F32)?.flatten_all()?.to_vec1()?)
-        };
+        let mut layout = ParamLayout::default();
         let layers = dims
             .windows(2)
             .enumerate()
-            .map(|(i, d)| Ok(Layer { w: flat(&format!("fc{i}.weight"), &[d[1], d[0]])?, b: flat(&format!("fc{i}.bias"), &[d[1]])?, out: d[1], inp: d[0] }))
-            .collect::<Result<_>>()?;
-        Ok(AngleInfer { layers })
+            .map(|(i, d)| Layer { w: layout.push(&format!("fc{i}.weight"), &[d[1], d[0]]), b: layout.push(&format!("fc{i}.bias"), &[d[1]]), out: d[1], inp: d[0] })
+            .collect();
+        Ok(AngleInfer { layers, p: layout.buffer_from(tensors, what)? })
     }
 
     /// Raw outputs (rows, dof) for inputs (rows, 3N): Linear, GELU between layers.
@@ -51,10 +48,10 @@ impl AngleInfer {
         let mut h = x.to_vec();
         for (i, l) in self.layers.iter().enumerate() {
             let mut y = vec![0f32; rows * l.out];
-            linear_rows(&mut y, &h, rows, &l.w, l.out, l.inp);
+            linear_rows(&mut y, &h, rows, &self.p[l.w.clone()], l.out, l.inp);
             let act = i + 1 < self.layers.len();
             for row in y.chunks_mut(l.out) {
-                for (v, b) in row.iter_mut().zip(&l.b) {
+                for (v, b) in row.iter_mut().zip(&self.p[l.b.clone()]) {
                     *v += b;
                     if act {
                         *v = gelu(*v);

@@ -151,29 +151,17 @@ pub fn linear_rows(out: &mut [f32], x: &[f32], m: usize, w: &[f32], n: usize, k:
     // One thread: at these sizes waking a second one costs more than it saves (measured: a
     // noisy online first frame's sampler 6.4 ms with the outputs split across both cores,
     // 4.7 ms on one).
-    let wr = |j: usize| &w[j * k..(j + 1) * k];
-    // four outputs at a time: each x chunk is loaded once for four weight rows
-    let mut j = 0;
-    while j + 4 <= n {
+    // four outputs at a time: each x chunk is loaded once for four weight rows; the last
+    // group repeats the last row where fewer than four are left
+    let wr = |j: usize| &w[j.min(n - 1) * k..(j.min(n - 1) + 1) * k];
+    for j in (0..n).step_by(4) {
         let ws = [wr(j), wr(j + 1), wr(j + 2), wr(j + 3)];
+        let left = (n - j).min(4);
         for r in 0..m {
             let d = dot4(&x[r * k..(r + 1) * k], ws);
-            out[r * n + j..r * n + j + 4].copy_from_slice(&d);
-        }
-        j += 4;
-    }
-    for j in j..n {
-        for r in 0..m {
-            out[r * n + j] = dot(&x[r * k..(r + 1) * k], wr(j));
+            out[r * n + j..r * n + j + left].copy_from_slice(&d[..left]);
         }
     }
-}
-
-/// The dot product of two equal-length slices, on AVX2 where the CPU has it (the build
-/// targets plain x86-64, whose SSE2 is half as wide).
-pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let [d, ..] = dot4(a, [b, b, b, b]);
-    d
 }
 
 /// The dot products of `a` with four slices of its length: AVX2 and FMA where the CPU has
