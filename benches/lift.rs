@@ -54,7 +54,7 @@ fn stages(c: &mut Criterion) {
     c.bench_function("IRLS pose fit 17 points", |b| b.iter(|| fit_pose(DEFAULT_POSE_FIT, &src, &v.points_cam, &valid).unwrap()));
     // 2D off by a fixed sub-pixel pattern, so the answer is not exact and sweeps run.
     let noisy: Vec<_> = v.uv.iter().enumerate().map(|(i, p)| Some(*p + glam::DVec2::new(if i % 2 == 0 { 0.6 } else { -0.6 }, 0.4))).collect();
-    let obs = Observation { alt: &[], intrinsics: &v.intrinsics, uv: &noisy, anchor: None };
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &v.intrinsics, uv: &noisy, anchor: None };
     let q0: Vec<f64> = v.q.iter().map(|q| q + 0.05).collect();
     let rc = RefineConfig::default();
     c.bench_function("refine from 0.05 rad off", |b| b.iter(|| refine(&robot, &obs, v.t_cam_base, &q0, None, &rc).unwrap()));

@@ -42,13 +42,13 @@ fn main() {
             let (pose_ik, q_ik) = ik.solve(&robot, &x, &q_net).unwrap();
             e_net.push(q_net.iter().zip(&v.q).map(|(a, b)| (a - b).abs()).sum::<f64>() / 7.0);
             e_ik.push(q_ik.iter().zip(&v.q).map(|(a, b)| (a - b).abs()).sum::<f64>() / 7.0);
-            let obs3 = Observation { alt: &[], intrinsics: &v.intrinsics, uv: &none, anchor: Some(Anchor3d { points: &x, w_px_per_m: 1000.0 }) };
+            let obs3 = Observation { alt: &[], weight: &[], intrinsics: &v.intrinsics, uv: &none, anchor: Some(Anchor3d { points: &x, w_px_per_m: 1000.0 }) };
             let fit3 = |p, q: &[f64]| refine(&robot, &obs3, p, q, None, &cfg).unwrap();
             let (ra, rb) = (fit3(pose_net, &q_net), fit3(pose_ik, &q_ik));
             let c3 = |r: &Refined| robot.model_points_cam(&r.pose, &r.q).iter().zip(&x).map(|(a, b)| (*a - *b).length_squared()).sum::<f64>();
             let both = if c3(&ra) < c3(&rb) { ra.clone() } else { rb.clone() };
             let uv: Vec<_> = v.uv.iter().map(|p| Some(*p)).collect();
-            let obs = Observation { alt: &[], intrinsics: &v.intrinsics, uv: &uv, anchor: None };
+            let obs = Observation { alt: &[], weight: &[], intrinsics: &v.intrinsics, uv: &uv, anchor: None };
             let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
             for (i, start) in [ra, rb, both].iter().enumerate() {
                 let r = refine(&robot, &obs, start.pose, &start.q, None, &cfg).unwrap();

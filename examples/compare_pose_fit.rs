@@ -149,7 +149,7 @@ fn refine_section(robot: &RobotModel, rng: &mut StdRng, trials: usize) -> anyhow
             .collect();
         let Some(init) = fit_pose(DEFAULT_POSE_FIT, &t.src, &t.dst, &valid) else { continue };
         before.push(add(robot, &init, &t.q_pred, &t.pose, &t.q_true));
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
         let start = Instant::now();
         let out = refine(robot, &obs, init, &t.q_pred, None, &cfg)?;
         secs += start.elapsed().as_secs_f64();

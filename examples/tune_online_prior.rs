@@ -29,7 +29,7 @@ fn main() {
         for (s, seq) in seqs.iter().enumerate() {
             let mut state = (seq[0].t_cam_base, seq[0].q.clone());
             for (f, v) in seq.iter().enumerate() {
-                let obs = Observation { alt: &[], intrinsics: &v.intrinsics, uv: &noisy[s][f], anchor: None };
+                let obs = Observation { alt: &[], weight: &[], intrinsics: &v.intrinsics, uv: &noisy[s][f], anchor: None };
                 let r0 = refine(&robot, &obs, state.0, &state.1, None, &cfg).unwrap();
                 let m = 2 * v.uv.len();
                 let sigma = r0.rms_px * (m as f64 / (m - np) as f64).sqrt() / std::f64::consts::SQRT_2;

@@ -13,7 +13,7 @@ use robokeygen::robot::{PackageMap, RobotModel};
 fn view(robot: &RobotModel, seed: u64) -> FrameInput {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let v = sample_view(robot, &CameraRig::default(), &mut rng).unwrap();
-    FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: seed, joints: None }
+    FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: seed, joints: None }
 }
 
 #[test]

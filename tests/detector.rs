@@ -105,6 +105,11 @@ fn eval_2d_scores_perfect_lines_and_counts_misses() {
     assert!(skipped > 0 && e.all.misses > 0 && e.all.misses <= skipped);
     let total = (e.all.n + e.all.misses) as f64;
     assert!((e.all.pck[0] - 100.0 * e.all.n as f64 / total).abs() < 1e-9);
+    // every answer said confidence 1: all in the top band, and the skeletons exact
+    let top = e.by_confidence.last().unwrap();
+    assert_eq!((top.n, top.median_px), (e.all.n, 0.0));
+    assert!(e.by_confidence[..e.by_confidence.len() - 1].iter().all(|r| r.n == 0));
+    assert!((e.inlier_scale[1] - 1.0).abs() < 1e-9 && (e.skeleton_scale[1] - 1.0).abs() < 1e-9, "{:?} {:?}", e.inlier_scale, e.skeleton_scale);
 }
 
 #[test]

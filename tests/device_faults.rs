@@ -80,7 +80,7 @@ fn a_batch_too_large_for_the_device_names_the_batch_size() {
     let q: Vec<f64> = robot.chain.limits().iter().map(|(lo, hi)| 0.5 * (lo + hi)).collect();
     let pose = glam::DAffine3::from_translation(glam::DVec3::new(0.0, 0.0, 1.5));
     let uv: Vec<Option<glam::DVec2>> = robot.model_points_cam(&pose, &q).iter().map(|p| Some(intrinsics.project(*p))).collect();
-    let inputs: Vec<FrameInput> = (0..frames).map(|i| FrameInput { alt: Vec::new(), intrinsics, uv: uv.clone(), id: i as u64, joints: None }).collect();
+    let inputs: Vec<FrameInput> = (0..frames).map(|i| FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics, uv: uv.clone(), id: i as u64, joints: None }).collect();
     let prev = vec![None; frames];
     let out = lifter.lift(&inputs, &prev);
     assert_eq!(out.len(), frames);

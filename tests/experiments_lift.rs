@@ -89,6 +89,21 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
         let b = r["baseline_ms"].as_f64().unwrap_or(f64::NAN);
         assert!(b.is_finite() && b > 0.0, "{r}");
     }
+
+    // --repeats: every run's ratio is kept, and the row is the median run
+    let rep_md = dir.join("docs/results-stages-repeats.md");
+    robokeygen(&["experiments", "stages", "--out", s(&rep_md), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--cameras", "rs70", "--only", "tracked within 3 px", "--repeats", "3"]);
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(rep_md.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(rows.len(), 2 * 2, "the baseline and the online default on each set");
+    for r in &rows {
+        let mut ratios: Vec<f64> = r["ratios"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        assert_eq!(ratios.len(), 3, "{r}");
+        ratios.sort_by(f64::total_cmp);
+        let total = r["ms"].as_array().unwrap().iter().find(|x| x[0] == "total").unwrap()[1].as_f64().unwrap();
+        let ratio = total / r["baseline_ms"].as_f64().unwrap();
+        assert!((ratio - ratios[1]).abs() < 1e-12, "the row is the median run: {ratio} against {ratios:?}");
+    }
+    assert!(std::fs::read_to_string(&rep_md).unwrap().contains("(runs: "));
 }
 
 /// `experiments targets` (the command behind docs/results.md and docs/results-unseen.md) on

@@ -151,7 +151,7 @@ fn analytic_jacobian_matches_central_differences() {
         // Every third trial also carries 3D anchors (off the truth by a shift).
         let anchors: Vec<DVec3> = robot.model_points_cam(&pose_true, &q_true).iter().map(|p| *p + DVec3::new(0.01, -0.02, 0.03)).collect();
         let anchor = (trial % 3 == 2).then_some(Anchor3d { points: &anchors, w_px_per_m: 400.0 });
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor };
         // Evaluate away from the truth so residuals are not zero.
         let q: Vec<f64> = q_true.iter().map(|v| v + 0.05).collect();
         let pose = DAffine3::from_quat(DQuat::from_scaled_axis(0.03 * unit(&mut rng))) * pose_true;
@@ -217,7 +217,7 @@ fn refine_converges_to_the_truth_from_all_17_points() {
     for trial in 0..30 {
         let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
         let uv = project_all(&robot, &k, &pose_true, &q_true);
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
         let out = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
         let e = add(&robot, &out.pose, &out.q, &pose_true, &q_true);
         assert!(e < 1e-6, "trial {trial}: ADD {e}, rms {} px, {} iters", out.rms_px, out.iters);
@@ -241,7 +241,7 @@ fn refine_from_the_7_metric_points_reaches_zero_reprojection() {
         for &i in &robot.keypoints.metric {
             uv[i] = full[i];
         }
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
         let out = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
         assert!(out.rms_px < 1e-6, "trial {trial}: rms {} px, {} iters", out.rms_px, out.iters);
         assert!(within_limits(&robot, &out.q));
@@ -262,7 +262,7 @@ fn refine_keeps_joints_within_limits() {
             .collect();
         let pose = camera_pose(&mut rng);
         let uv = project_all(&robot, &k, &pose, &q_out);
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
         // Start outside the limits too: it is clamped first.
         let out = refine(&robot, &obs, pose, &q_out, None, &RefineConfig::default()).unwrap();
         assert!(within_limits(&robot, &out.q), "{:?}", out.q);
@@ -280,7 +280,7 @@ fn refine_with_a_prior_needs_few_points_and_stays_put() {
     let mut uv = vec![None; robot.keypoints.len()];
     uv[3] = full[3];
     uv[12] = full[12];
-    let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
     let prior = Prior { pose: pose_true, q: q_true.clone(), w_rot: 500.0, w_trans: 500.0, w_q: 100.0 };
     assert!(refine(&robot, &obs, pose0, &q0, None, &RefineConfig::default()).is_err());
     let out = refine(&robot, &obs, pose0, &q0, Some(&prior), &RefineConfig::default()).unwrap();
@@ -297,18 +297,18 @@ fn bad_input_is_an_error_not_a_panic() {
     let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
     let cfg = RefineConfig::default();
     let none = vec![None; robot.keypoints.len()];
-    let obs = Observation { alt: &[], intrinsics: &k, uv: &none, anchor: None };
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &none, anchor: None };
     let err = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap_err();
     assert!(format!("{err:#}").contains("0 points observed"), "{err:#}");
     assert!(reprojection_rms(&robot, &obs, pose0, &q0).is_infinite());
     let mut uv = project_all(&robot, &k, &pose_true, &q_true);
     uv[5] = Some(DVec2::new(f64::NAN, 3.0));
-    let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
     let err = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap_err();
     assert!(format!("{err:#}").contains("uv[5]"), "{err:#}");
     let uv = project_all(&robot, &k, &pose_true, &q_true);
-    let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
-    assert!(refine(&robot, &Observation { alt: &[], intrinsics: &k, uv: &uv[..10], anchor: None }, pose0, &q0, None, &cfg).is_err());
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
+    assert!(refine(&robot, &Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv[..10], anchor: None }, pose0, &q0, None, &cfg).is_err());
     let mut q_nan = q0.clone();
     q_nan[2] = f64::NAN;
     assert!(refine(&robot, &obs, pose0, &q_nan, None, &cfg).is_err());
@@ -318,7 +318,7 @@ fn bad_input_is_an_error_not_a_panic() {
     bad_pose.translation.x = f64::INFINITY;
     assert!(refine(&robot, &obs, bad_pose, &q0, None, &cfg).is_err());
     let bad_k = Intrinsics { fx: 0.0, ..k };
-    assert!(refine(&robot, &Observation { alt: &[], intrinsics: &bad_k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).is_err());
+    assert!(refine(&robot, &Observation { alt: &[], weight: &[], intrinsics: &bad_k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).is_err());
     assert!(refine(&robot, &obs, pose0, &q0, None, &RefineConfig { huber_px: 0.0, ..cfg }).is_err());
 }
 
@@ -329,7 +329,7 @@ fn points_behind_the_camera_give_no_nan() {
     let mut rng = StdRng::seed_from_u64(10);
     let (pose_true, q_true, _, q0) = perturbed(&robot, &mut rng);
     let uv = project_all(&robot, &k, &pose_true, &q_true);
-    let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+    let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
     // The arm straddling the camera plane, and wholly behind it.
     for z in [0.0, -2.0] {
         let mut start = pose_true;
@@ -358,7 +358,7 @@ fn anchors_alone_fit_the_kinematic_model_to_3d_points() {
     for trial in 0..20 {
         let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
         let target = robot.model_points_cam(&pose_true, &q_true);
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &none, anchor: Some(Anchor3d { points: &target, w_px_per_m: 1000.0 }) };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &none, anchor: Some(Anchor3d { points: &target, w_px_per_m: 1000.0 }) };
         let r = refine(&robot, &obs, pose0, &q0, None, &cfg).unwrap();
         let got = robot.model_points_cam(&r.pose, &r.q);
         let err = got.iter().zip(&target).map(|(a, b)| (*a - *b).length()).fold(0.0, f64::max);
@@ -379,14 +379,14 @@ fn cauchy_refinement_lets_far_off_keypoints_go() {
     for trial in 0..20 {
         let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
         let mut uv = project_all(&robot, &k, &pose_true, &q_true);
-        let exact = Observation { alt: &[], intrinsics: &k, uv: &uv.clone(), anchor: None };
+        let exact = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv.clone(), anchor: None };
         let r = refine(&robot, &exact, pose0, &q0, None, &RefineConfig { loss: RobustLoss::Cauchy, huber_px: 3.0, ..Default::default() }).unwrap();
         assert!((r.robust_px - r.rms_px).abs() < 1e-6, "trial {trial}: exact points, robust {} rms {}", r.robust_px, r.rms_px);
         for i in [2, 7, 12] {
             let a = rng.random_range(0.0..std::f64::consts::TAU);
             uv[i] = uv[i].map(|p| p + rng.random_range(60.0..100.0) * DVec2::new(a.cos(), a.sin()));
         }
-        let obs = Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None };
         let fit = |loss| refine(&robot, &obs, pose0, &q0, None, &RefineConfig { loss, huber_px: 3.0, ..Default::default() }).unwrap();
         let (h, c) = (fit(RobustLoss::Huber), fit(RobustLoss::Cauchy));
         assert!(h.robust_px < h.rms_px && c.robust_px < c.rms_px, "trial {trial}");
@@ -424,8 +424,8 @@ fn second_guesses_count_where_they_are_the_nearer() {
                 alt[i] = truth[i].map(|p| p + off);
             }
         }
-        let with = refine(&robot, &Observation { alt: &alt, intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).unwrap();
-        let without = refine(&robot, &Observation { alt: &[], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).unwrap();
+        let with = refine(&robot, &Observation { alt: &alt, weight: &[], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).unwrap();
+        let without = refine(&robot, &Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).unwrap();
         exact += (with.rms_px < 1e-3) as usize;
         assert!(without.rms_px > 10.0, "trial {trial}: the wrong first guesses count without the second, rms {}", without.rms_px);
         with_sum += add(&robot, &with.pose, &with.q, &pose_true, &q_true);
@@ -437,5 +437,77 @@ fn second_guesses_count_where_they_are_the_nearer() {
     let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
     let uv = project_all(&robot, &k, &pose_true, &q_true);
     let short = vec![None; uv.len() - 1];
-    assert!(refine(&robot, &Observation { alt: &short, intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).is_err());
+    assert!(refine(&robot, &Observation { alt: &short, weight: &[], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).is_err());
+}
+
+/// Point weights (a detector's confidences): a point the fit is told to doubt pulls less.
+/// Noisy keypoints with four points moved 15-25 px: down-weighting those four gives a pose
+/// nearer the truth than weighing every point alike. Weights of all 1 are no weights at
+/// all, the same weight on every point under a quadratic loss leaves the least-squares
+/// answer where it was, and the reported RMS stays unweighted. A weight list of the wrong
+/// length or a weight outside (0, 1] is an error.
+#[test]
+fn point_weights_let_doubted_points_pull_less() {
+    let robot = panda();
+    let k = Intrinsics::preset("rs70").unwrap();
+    let mut rng = StdRng::seed_from_u64(31);
+    let noise = Normal::new(0.0, 1.0).unwrap();
+    let cfg = RefineConfig { loss: RobustLoss::Huber, huber_px: 3.0, ..Default::default() };
+    let n = robot.keypoints.len();
+    let (mut weighted_sum, mut plain_sum) = (0.0, 0.0);
+    for trial in 0..10 {
+        let (pose_true, q_true, _, _) = perturbed(&robot, &mut rng);
+        let mut uv = project_all(&robot, &k, &pose_true, &q_true);
+        for p in uv.iter_mut().flatten() {
+            *p += DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+        }
+        let mut weight = vec![1.0; n];
+        for i in [2, 7, 10, 13] {
+            let a = rng.random_range(0.0..std::f64::consts::TAU);
+            uv[i] = uv[i].map(|p| p + rng.random_range(15.0..25.0) * DVec2::new(a.cos(), a.sin()));
+            weight[i] = 0.05;
+        }
+        // from the truth, as the oracle floor starts: the weights move the optimum, not the basin
+        let weighted = refine(&robot, &Observation { alt: &[], weight: &weight, intrinsics: &k, uv: &uv, anchor: None }, pose_true, &q_true, None, &cfg).unwrap();
+        let plain = refine(&robot, &Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None }, pose_true, &q_true, None, &cfg).unwrap();
+        let ones = refine(&robot, &Observation { alt: &[], weight: &vec![1.0; n], intrinsics: &k, uv: &uv, anchor: None }, pose_true, &q_true, None, &cfg).unwrap();
+        assert_eq!((ones.pose, ones.q.clone(), ones.rms_px), (plain.pose, plain.q.clone(), plain.rms_px), "trial {trial}: weights of 1 are no weights");
+        assert!(weighted.rms_px > plain.rms_px, "trial {trial}: the unweighted RMS of the weighted fit ({}) is the larger", weighted.rms_px);
+        weighted_sum += add(&robot, &weighted.pose, &weighted.q, &pose_true, &q_true);
+        plain_sum += add(&robot, &plain.pose, &plain.q, &pose_true, &q_true);
+    }
+    eprintln!("point weights: mean ADD {:.5} m weighted, {:.5} m plain", weighted_sum / 10.0, plain_sum / 10.0);
+    assert!(weighted_sum < 0.7 * plain_sum, "mean ADD {} m weighted, {} m plain", weighted_sum / 10.0, plain_sum / 10.0);
+
+    // one weight on every point, every error inside the quadratic zone: the same optimum
+    let (pose_true, q_true, pose0, q0) = perturbed(&robot, &mut rng);
+    let mut uv = project_all(&robot, &k, &pose_true, &q_true);
+    for p in uv.iter_mut().flatten() {
+        *p += DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+    }
+    let wide = RefineConfig { huber_px: 1e3, ..cfg };
+    let a = refine(&robot, &Observation { alt: &[], weight: &[], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &wide).unwrap();
+    let b = refine(&robot, &Observation { alt: &[], weight: &vec![0.5; n], intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &wide).unwrap();
+    assert!(add(&robot, &a.pose, &a.q, &b.pose, &b.q) < 1e-6, "a common weight moved the least-squares answer");
+    assert!((a.rms_px - b.rms_px).abs() < 1e-6 && (b.robust_px - 0.5 * b.rms_px).abs() < 1e-6, "RMS unweighted, robust error weighted: {} {} {}", a.rms_px, b.rms_px, b.robust_px);
+
+    for bad in [vec![1.0; n - 1], vec![0.0; n], vec![1.5; n], vec![f64::NAN; n]] {
+        let e = refine(&robot, &Observation { alt: &[], weight: &bad, intrinsics: &k, uv: &uv, anchor: None }, pose0, &q0, None, &cfg).unwrap_err();
+        assert!(format!("{e:#}").contains("weight"), "{e:#}");
+    }
+}
+
+/// Confidences to weights: 1 at and above `full`, falling as the power below it, never
+/// under the floor; no power or no confidences: no weights.
+#[test]
+fn confidence_weights_follow_the_power() {
+    use robokeygen::fit::refine::{confidence_weights, MIN_WEIGHT};
+    let w = confidence_weights(&[0.9, 0.7, 0.35, 0.0], 3.0, 0.7);
+    assert_eq!(w.len(), 4);
+    assert_eq!(w[0], 1.0);
+    assert!((w[1] - 1.0).abs() < 1e-6, "{w:?}");
+    assert!((w[2] - 0.125).abs() < 1e-6, "{w:?}");
+    assert_eq!(w[3], MIN_WEIGHT);
+    assert!(confidence_weights(&[0.5], 0.0, 0.7).is_empty());
+    assert!(confidence_weights(&[], 3.0, 0.7).is_empty());
 }

@@ -63,7 +63,7 @@ fn frames(robot: &RobotModel, n: usize, seed: u64) -> Vec<FrameInput> {
     (0..n)
         .map(|i| {
             let v = sample_view(robot, &rig, &mut rng).unwrap();
-            FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }
+            FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }
         })
         .collect()
 }
@@ -137,7 +137,7 @@ fn exact_rs70_sequences(robot: &RobotModel, seqs: usize, seed: u64) -> (Vec<Fram
     let (mut frames, mut truth) = (Vec::new(), Vec::new());
     for _ in 0..seqs {
         for v in sample_sequence(robot, &rig, &Motion::default(), 6, &mut rng).unwrap() {
-            frames.push(FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: frames.len() as u64, joints: None });
+            frames.push(FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: frames.len() as u64, joints: None });
             truth.push(robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect());
         }
     }
@@ -247,7 +247,7 @@ fn the_cauchy_polish_lets_misplaced_keypoints_go() {
         for (j, d) in [(7, DVec2::new(40.0, 0.0)), (13, DVec2::new(0.0, -40.0))] {
             uv[j] = uv[j].map(|p| p + d * s);
         }
-        let f = FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv, id: i, joints: None };
+        let f = FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv, id: i, joints: None };
         let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
         for (polish, sum) in [(LiftOptions::default().polish, &mut with), (None, &mut without)] {
             let lifter = Lifter::new(&robot, &models, LiftOptions { polish, ..Default::default() }).unwrap();

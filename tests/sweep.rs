@@ -24,7 +24,7 @@ fn sweeps_recover_from_far_off_joints() {
             q0[d] = rng.random_range(lim[d].0..lim[d].1);
         }
         let uv: Vec<_> = v.uv.iter().map(|p| Some(*p)).collect();
-        let obs = Observation { alt: &[], intrinsics: &v.intrinsics, uv: &uv, anchor: None };
+        let obs = Observation { alt: &[], weight: &[], intrinsics: &v.intrinsics, uv: &uv, anchor: None };
         let plain = refine(&robot, &obs, v.t_cam_base, &q0, None, &cfg).unwrap();
         let swept = refine_with_sweeps(&robot, &obs, plain.clone(), None, &cfg, 2, &|r| r.rms_px, &ik).unwrap();
         let err = |r: &robokeygen::fit::Refined| {

@@ -574,7 +574,7 @@ fn lift(
         }
         uv.push(seen[i].then_some(p));
     }
-    let input = FrameInput { alt: Vec::new(), intrinsics: k, uv, id: frame_id, joints: None };
+    let input = FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: k, uv, id: frame_id, joints: None };
     Ok(py.detach(|| {
         let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::default())
             .and_then(|l| l.lift(std::slice::from_ref(&input), &[None]).pop().expect("one result per frame"));

@@ -65,6 +65,13 @@ pub struct EstimateArgs {
     /// and let the pose fits take it where it is the nearer of the two (0: off).
     #[arg(long, default_value_t = robokeygen::detect::detector::SECOND_PEAK_RATIO)]
     pub second_peak: f32,
+    /// The pose fits weigh each keypoint by min(1, confidence / 0.7)^P, the detector's
+    /// confidence (0: every keypoint weighs 1).
+    #[arg(long, default_value_t = robokeygen::lift::LiftOptions::default().confidence_power)]
+    pub confidence_power: f64,
+    /// The confidence at and above which a keypoint weighs 1 (with --confidence-power).
+    #[arg(long, default_value_t = robokeygen::lift::LiftOptions::default().confidence_full)]
+    pub confidence_full: f64,
     #[command(flatten)]
     pub output: OutputArgs,
     #[command(flatten)]
@@ -90,6 +97,14 @@ pub fn estimate(a: EstimateArgs) -> Result<()> {
     let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
     let mut est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
     est.opts.max_residual_px = a.max_residual_px;
+    if !(a.confidence_power.is_finite() && a.confidence_power >= 0.0) {
+        anyhow::bail!("--confidence-power {}: expected a finite power >= 0", a.confidence_power);
+    }
+    if !(a.confidence_full.is_finite() && a.confidence_full > 0.0) {
+        anyhow::bail!("--confidence-full {}: expected a finite confidence > 0", a.confidence_full);
+    }
+    est.opts.confidence_power = a.confidence_power;
+    est.opts.confidence_full = a.confidence_full;
     est.track.residual_px = a.lost_residual_px;
     est.track.spread_m = a.lost_spread_m;
     est.detector.second_peak = (a.second_peak > 0.0).then_some(a.second_peak);

@@ -38,10 +38,18 @@ pub struct StagesExpArgs {
     /// Test sets and predictions; the same folder as `experiments lift` shares its sets.
     #[arg(long, default_value = "runs/experiments-lift")]
     pub work_dir: PathBuf,
-    /// Run only the settings whose name contains one of these (the baseline always runs);
-    /// default: all of them.
-    #[arg(long, value_delimiter = ',')]
+    /// Run only the settings whose name contains this (repeat the option for several; the
+    /// baseline always runs); default: all of them. Not split at commas: the settings'
+    /// names have commas of their own.
+    #[arg(long)]
     pub only: Vec<String>,
+    /// Runs of each setting, each right after a run of the baseline; a row reports the
+    /// run whose time / baseline is the median (the sets' answers are the same in every
+    /// run: the sampler's noise is seeded). On this shared machine one ratio moves by up
+    /// to half its value from run to run; the median of several settles which side of a
+    /// target a setting is on.
+    #[arg(long, default_value_t = 1)]
+    pub repeats: usize,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -103,6 +111,8 @@ struct Row {
     ms: Vec<(String, f64)>,
     /// The baseline's total ms per frame, run right before this setting.
     baseline_ms: f64,
+    /// time / baseline of every repeat (`--repeats`), in run order.
+    ratios: Vec<f64>,
 }
 
 impl Row {
@@ -145,14 +155,23 @@ pub fn run(a: StagesExpArgs) -> Result<()> {
                     let run = DatasetRun { dataset: &dir, out, units: LengthUnit::M, mask: &all, batch: 64, known_joints: false, output: Default::default() };
                     Ok(lift_dataset(&lifter, &run, || {})?.mean_ms)
                 };
-                // the baseline right before this setting (the baseline's own row is its run)
-                let before = (name != BASELINE).then(|| lift(baseline_opts.clone(), &out_of(bi))).transpose()?;
+                // each run of the setting right after a run of the baseline (the
+                // baseline's own row is its runs)
                 let out = out_of(i);
-                let ms = lift(opts, &out)?;
-                let baseline_ms = total_of(before.as_deref().unwrap_or(&ms));
+                let mut runs = Vec::new();
+                for _ in 0..a.repeats.max(1) {
+                    let before = (name != BASELINE).then(|| lift(baseline_opts.clone(), &out_of(bi))).transpose()?;
+                    let ms = lift(opts.clone(), &out)?;
+                    let baseline_ms = total_of(before.as_deref().unwrap_or(&ms));
+                    runs.push((ms, baseline_ms));
+                }
+                let ratios: Vec<f64> = runs.iter().map(|(ms, b)| total_of(ms) / b).collect();
+                let mut order: Vec<usize> = (0..runs.len()).collect();
+                order.sort_by(|&x, &y| ratios[x].total_cmp(&ratios[y]));
+                let (ms, baseline_ms) = runs.swap_remove(order[order.len() / 2]);
                 let (s, _) = robokeygen::eval::evaluate(&dir, &out, LengthUnit::M, &robot.keypoints.metric_names)?;
-                let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms, baseline_ms };
-                eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame ({:.2}x)", row.setting, row.auc, row.total(), row.ratio());
+                let row = Row { camera: cam.clone(), cond: cond.clone(), setting: name, auc: s.auc, median_mm: s.median * 1e3, ms, baseline_ms, ratios };
+                eprintln!("experiments stages: {cam} {cond} {}: AUC {:.2}, {:.2} ms/frame ({:.2}x; runs {:.2?})", row.setting, row.auc, row.total(), row.ratio(), row.ratios);
                 rows.push(row);
             }
         }
@@ -173,20 +192,37 @@ fn write_report(a: &StagesExpArgs, weights: &str, rows: &[Row]) -> Result<()> {
         "Measured by `{}` (release build) on this machine; do not edit by hand. Weights: {}. Test sets: those of [results-lift.md](results-lift.md) \
          (`synth-keypoints --camera CAM --frames {} --seq-len {} --seed SEED [--noise-px {}]`). Single-frame rows lift batches of 64 frames; online rows one \
          frame at a time, each warm-started from the one before. ms: CPU wall time per frame inside the lifter (`lift --timings`), the baseline ({BASELINE}) run again \
-         right before every setting; time / baseline is to that run. AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
+         right before every setting; time / baseline is to that run. {} AUC@0.1 m of ADD over the 7 DREAM keypoints.\n",
         command_line(),
         weights,
         a.frames,
         a.seq_len,
-        a.noise_px
+        a.noise_px,
+        if a.repeats > 1 {
+            format!("Each setting ran {} times, each after a run of the baseline: a row is the run with the median time / baseline, and the last column lists every run's.", a.repeats)
+        } else {
+            String::new()
+        }
     )?;
     writeln!(md, "| camera | 2D | setting | AUC@0.1 | median mm | sampler ms | angles ms | fit ms | refine ms | total ms | baseline ms | time / baseline |")?;
     writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
     for r in rows {
         writeln!(
             md,
-            "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |",
-            r.camera, r.cond, r.setting, r.auc, r.median_mm, ms_of(r, "sampler"), ms_of(r, "angles"), ms_of(r, "fit"), ms_of(r, "refine"), r.total(), r.baseline_ms, r.ratio()
+            "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {:.2} | {:.2} | {:.2}{} |",
+            r.camera,
+            r.cond,
+            r.setting,
+            r.auc,
+            r.median_mm,
+            ms_of(r, "sampler"),
+            ms_of(r, "angles"),
+            ms_of(r, "fit"),
+            ms_of(r, "refine"),
+            r.total(),
+            r.baseline_ms,
+            r.ratio(),
+            if r.ratios.len() > 1 { format!(" (runs: {})", r.ratios.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(", ")) } else { String::new() }
         )?;
     }
     writeln!(md, "\n## Targets\n")?;

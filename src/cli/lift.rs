@@ -82,6 +82,10 @@ pub struct LiftArgs {
     /// No last refinement: the answer of the selection (and, online, the pull) under --loss.
     #[arg(long)]
     pub no_polish: bool,
+    /// Weigh each keypoint in the pose fits by min(1, confidence / 0.7)^P, where the frames
+    /// carry the detector's confidences (`detect --write-dream`; 0: every keypoint weighs 1).
+    #[arg(long, default_value_t = LiftOptions::default().confidence_power)]
+    pub confidence_power: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -174,6 +178,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         unrefined: a.unrefined,
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
+        confidence_power: a.confidence_power,
         sweep_rounds: a.sweep_rounds,
         sweep_px: a.sweep_px,
         track_px: a.track_px,

@@ -29,7 +29,7 @@ pub fn view_frame(robot: &RobotModel, v: &View, mut label: impl FnMut(usize) -> 
     for (i, p) in robot.keypoints.points.iter().enumerate() {
         let (uv, visible) = label(i);
         for name in &p.names {
-            keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(uv), second_projected_location: None, visible });
+            keypoints.push(FrameKeypoint { name: name.clone(), location: Some(v.points_cam[i]), projected_location: Some(uv), second_projected_location: None, confidence: None, visible });
         }
     }
     DreamFrame {

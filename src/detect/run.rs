@@ -70,17 +70,20 @@ pub fn keypoint_line(robot: &RobotModel, name: &str, d: &Result<Detection>, timi
 pub fn with_detections(robot: &RobotModel, mut frame: DreamFrame, d: &Detection) -> DreamFrame {
     for (j, (p, uv)) in robot.keypoints.points.iter().zip(&d.uv).enumerate() {
         let second = d.second.get(j).copied().flatten();
+        let confidence = d.confidence.get(j).map(|&c| c.clamp(0.0, 1.0) as f64);
         for name in &p.names {
             match frame.keypoints.iter_mut().find(|k| &k.name == name) {
                 Some(k) => {
                     k.projected_location = Some(*uv);
                     k.second_projected_location = second;
+                    k.confidence = confidence;
                 }
                 None if name == &p.names[0] => frame.keypoints.push(crate::data::dream::FrameKeypoint {
                     name: name.clone(),
                     location: None,
                     projected_location: Some(*uv),
                     second_projected_location: second,
+                    confidence,
                     visible: None,
                 }),
                 None => {}

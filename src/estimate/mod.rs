@@ -155,7 +155,7 @@ impl Estimator {
         let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mode = if prev.is_some() { Mode::Online } else { Mode::Single };
         let lifter = Lifter::new(&self.robot, &self.models, LiftOptions { mode, ..self.opts.clone() })?;
-        let input = FrameInput { alt: det.second.clone(), intrinsics: frame.intrinsics, uv: det.uv.iter().map(|p| Some(*p)).collect(), id: frame.id, joints: None };
+        let input = FrameInput { alt: det.second.clone(), confidence: det.confidence.clone(), intrinsics: frame.intrinsics, uv: det.uv.iter().map(|p| Some(*p)).collect(), id: frame.id, joints: None };
         let lifted = lifter.lift(std::slice::from_ref(&input), &[prev.cloned()]).pop().context("lifter: no result")??;
         let mut ms = vec![("detect".to_string(), detect_ms)];
         ms.extend(lifted.ms.named().into_iter().filter(|(n, _)| n != "total"));

@@ -53,7 +53,21 @@ pub struct Eval2d {
     /// frames with at least 3 answers. Below 1, the skeleton is seen too small, and a pose
     /// fitted to it is placed too far.
     pub skeleton_scale: [f64; 3],
+    /// The same over each frame's keypoints within [`INLIER_PX`] of the truth: a scale
+    /// off 1 here is a bias of the whole skeleton, where `skeleton_scale` alone cannot tell
+    /// it from a few far-off points.
+    pub inlier_scale: [f64; 3],
+    /// The answered keypoints split by the detector's confidence ([`CONFIDENCE_BANDS`]):
+    /// how far the error grows as the confidence falls (what the fits' confidence weights
+    /// rest on). Misses are not in these rows.
+    pub by_confidence: Vec<Eval2dRow>,
 }
+
+/// Lower edges of the confidence bands of [`Eval2d::by_confidence`]; the last runs to 1.
+pub const CONFIDENCE_BANDS: [f64; 5] = [0.0, 0.2, 0.3, 0.5, 0.7];
+
+/// Error limit of the keypoints [`Eval2d::inlier_scale`] counts, pixels per 640 px of width.
+pub const INLIER_PX: f64 = 10.0;
 
 /// The s that best maps the true points about their centroid onto the detected ones about
 /// theirs, `sum (d - d̄) . (g - ḡ) / sum |g - ḡ|²`; None under 3 points or for a degenerate
@@ -81,7 +95,8 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let (mut all_vis, mut miss_vis) = (Vec::new(), 0usize);
     let mut failed = 0;
     let mut matched = 0;
-    let mut scales = Vec::new();
+    let (mut scales, mut inlier_scales) = (Vec::new(), Vec::new());
+    let mut banded = vec![Vec::new(); CONFIDENCE_BANDS.len()];
     for (seq, fr) in ds.frames() {
         let scale = 640.0 / seq.intrinsics.width as f64;
         let frame = read_frame(&fr.path, unit)?;
@@ -91,7 +106,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
         if ok_line.is_none() {
             failed += 1;
         }
-        let mut pairs = Vec::new();
+        let (mut pairs, mut inliers) = (Vec::new(), Vec::new());
         for (j, p) in robot.keypoints.points.iter().enumerate() {
             let gt = p.names.iter().find_map(|n| frame.keypoint(n));
             let Some(gt_kp) = gt else { continue };
@@ -102,7 +117,11 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
                 Some(kp) => {
                     let e = ((kp.uv[0] - gt_uv.x).powi(2) + (kp.uv[1] - gt_uv.y).powi(2)).sqrt() * scale;
                     per[j].push(e);
+                    banded[CONFIDENCE_BANDS.iter().rposition(|&lo| kp.confidence >= lo).unwrap_or(0)].push(e);
                     pairs.push((glam::DVec2::new(kp.uv[0], kp.uv[1]), gt_uv));
+                    if e <= INLIER_PX {
+                        inliers.push(*pairs.last().unwrap());
+                    }
                     if visible {
                         all_vis.push(e);
                     }
@@ -114,6 +133,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
             }
         }
         scales.extend(skeleton_scale(&pairs));
+        inlier_scales.extend(skeleton_scale(&inliers));
     }
     if ds.is_empty() {
         bail!("{}: no frames", dataset.display());
@@ -126,18 +146,29 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let visible = Eval2dRow::from_errors("visible", &mut all_vis, miss_vis);
     let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).map(|(p, (e, m))| Eval2dRow::from_errors(&p.names[0], e, *m)).collect();
     let skeleton_scale = super::quantiles(scales, [0.25, 0.5, 0.75]);
-    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale })
+    let inlier_scale = super::quantiles(inlier_scales, [0.25, 0.5, 0.75]);
+    let by_confidence = banded
+        .iter_mut()
+        .enumerate()
+        .map(|(b, e)| {
+            let hi = CONFIDENCE_BANDS.get(b + 1).map_or("1".to_string(), |h| format!("{h}"));
+            Eval2dRow::from_errors(&format!("confidence {} - {hi}", CONFIDENCE_BANDS[b]), e, 0)
+        })
+        .collect();
+    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale, inlier_scale, by_confidence })
 }
 
 impl Eval2d {
-    /// A Markdown table: one row per keypoint, then visible and all.
+    /// A Markdown table: one row per keypoint, then visible and all, then one per confidence band.
     pub fn markdown(&self) -> String {
         let mut s = String::from("| keypoint | n | median px | mean px | PCK@2 | PCK@5 | PCK@10 | misses |\n|---|---|---|---|---|---|---|---|\n");
-        for r in self.per_keypoint.iter().chain([&self.visible, &self.all]) {
+        for r in self.per_keypoint.iter().chain([&self.visible, &self.all]).chain(&self.by_confidence) {
             s += &format!("| {} | {} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {} |\n", r.name, r.n, r.median_px, r.mean_px, r.pck[0], r.pck[1], r.pck[2], r.misses);
         }
         let q = self.skeleton_scale;
         s += &format!("\nskeleton scale, detected / true: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
+        let q = self.inlier_scale;
+        s += &format!("the same over keypoints within {INLIER_PX} px: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
         s
     }
 }

@@ -28,7 +28,9 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
             .collect::<Result<Vec<_>>>()?;
         let add = (|| -> Result<f64> {
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
-            let obs = Observation { alt: &input.alt, intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
+            // weighted as the lifter's default weighs (the detector's confidences, where the frame has them)
+            let weight = LiftOptions::default().point_weights(&input);
+            let obs = Observation { alt: &input.alt, weight: &weight, intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
             let r = refine(robot, &obs, pose, &q, None, cfg)?;
             Ok(super::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();

@@ -22,6 +22,11 @@ pub struct Observation<'a> {
     /// the nearer of its two positions (a max-mixture), so a detector's second peak counts
     /// where the fit puts the point, and the wrong peak does not pull.
     pub alt: &'a [Option<DVec2>],
+    /// A weight per model point in (0, 1], or empty for all 1: a point's pixel error counts
+    /// as `weight x error` in the loss (e.g. a detector's confidence, [`confidence_weights`]),
+    /// so a keypoint the detector is unsure of pulls less. RMS and maximum errors stay
+    /// unweighted.
+    pub weight: &'a [f64],
     /// Optional pull toward 3D points (e.g. the lifted keypoints), or, with no 2D points,
     /// a plain 3D fit of the kinematic model to them.
     pub anchor: Option<Anchor3d<'a>>,
@@ -124,6 +129,8 @@ struct Problem<'a> {
     obs: Vec<(usize, DVec2)>,
     /// Each observation's second guess ([`Observation::alt`]), in `obs` order.
     alt: Vec<Option<DVec2>>,
+    /// Each observation's weight ([`Observation::weight`]), in `obs` order.
+    wt: Vec<f64>,
     /// (model point index, 3D anchor) and the anchor weight (pixels per metre).
     anchors: Vec<(usize, DVec3)>,
     w3: f64,
@@ -158,7 +165,10 @@ impl<'a> Problem<'a> {
         if !(obs.alt.is_empty() || obs.alt.len() == n) {
             bail!("refine: observation alt has {} entries; expected none or one per model point ({n})", obs.alt.len());
         }
-        let (mut list, mut alt) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        if !(obs.weight.is_empty() || obs.weight.len() == n) {
+            bail!("refine: observation weight has {} entries; expected none or one per model point ({n})", obs.weight.len());
+        }
+        let (mut list, mut alt, mut wt) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
         for (i, uv) in obs.uv.iter().enumerate() {
             if let Some(uv) = uv {
                 if !uv.is_finite() {
@@ -168,8 +178,13 @@ impl<'a> Problem<'a> {
                 if second.is_some_and(|a| !a.is_finite()) {
                     bail!("refine: observation alt[{i}]: expected finite pixel coordinates or None");
                 }
+                let w = obs.weight.get(i).copied().unwrap_or(1.0);
+                if !(w.is_finite() && w > 0.0 && w <= 1.0) {
+                    bail!("refine: observation weight[{i}] = {w}: expected a weight in (0, 1]");
+                }
                 list.push((i, *uv));
                 alt.push(second);
+                wt.push(w);
             }
         }
         let dof = robot.dof();
@@ -229,6 +244,7 @@ impl<'a> Problem<'a> {
             k: *obs.intrinsics,
             obs: list,
             alt,
+            wt,
             anchors,
             w3,
             limits: robot.chain.limits(),
@@ -296,7 +312,7 @@ impl<'a> Problem<'a> {
         for (k, &(i, uv)) in self.obs.iter().enumerate() {
             let (_, pc) = self.point_cam(pose, links, i);
             c += if pc.z > self.min_depth {
-                self.pixel_cost(self.nearer(k, self.k.project(pc) - uv).length())
+                self.pixel_cost(self.wt[k] * self.nearer(k, self.k.project(pc) - uv).length())
             } else {
                 // a Huber cost whatever the loss: Cauchy's would hardly grow with distance
                 self.huber_cost(BEHIND_PX)
@@ -523,8 +539,9 @@ impl Problem<'_> {
             let Some(r) = self.point_rows(pose, links, frames, i, uv, &mut w.cols, &mut w.ju, &mut w.jv) else {
                 continue;
             };
-            let r = self.nearer(k, r);
-            let wt = self.pixel_weight(r.length());
+            // the weighted residual w r, with rows w J: w^2 in the normal equations
+            let (r, pw) = (self.nearer(k, r), self.wt[k]);
+            let wt = pw * pw * self.pixel_weight(pw * r.length());
             for a in 0..np {
                 let (ua, va) = (wt * w.ju[a], wt * w.jv[a]);
                 w.g[a] += ua * r.x + va * r.y;
@@ -693,11 +710,26 @@ fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64,
         let e = p.nearer(k, p.k.project(pc) - uv).length();
         ss += e * e;
         mx = mx.max(e);
-        cost += p.pixel_cost(e);
+        cost += p.pixel_cost(p.wt[k] * e);
     }
     let n = p.obs.len() as f64;
     ((ss / n).sqrt(), mx, (2.0 * cost / n).sqrt())
 }
+
+/// Fit weights from detector confidences in [0, 1]: `min(1, c / full)^power`, at least
+/// [`MIN_WEIGHT`]; empty (all 1) when `power` is 0 or there are no confidences. The
+/// detector's error grows fast as its confidence falls (docs/design-detect.md, "Confidence
+/// weights"), so a power near 2 makes a point's weight follow one over its typical error.
+pub fn confidence_weights(confidence: &[f32], power: f64, full: f64) -> Vec<f64> {
+    if power == 0.0 || confidence.is_empty() {
+        return Vec::new();
+    }
+    confidence.iter().map(|&c| (c as f64 / full).clamp(0.0, 1.0).powf(power).max(MIN_WEIGHT)).collect()
+}
+
+/// The smallest weight [`confidence_weights`] gives: a keypoint the detector barely sees
+/// still counts a little, so that no frame is left with too few points to fit.
+pub const MIN_WEIGHT: f64 = 0.02;
 
 /// Unweighted RMS reprojection error (pixels) of the observed points for `pose` and `q`.
 /// Infinite when the input is unusable (no observed points, a non-finite uv, a wrong

@@ -36,7 +36,7 @@ pub fn bench_lift(robot: &RobotModel, models: &LiftModels, base: &LiftOptions, b
             let mut rng = rand::rngs::StdRng::seed_from_u64(99);
             let views = (0..bsz).map(|_| sample_view(robot, &rig, &mut rng)).collect::<Result<Vec<_>>>()?;
             let frames: Vec<FrameInput> =
-                views.iter().enumerate().map(|(i, v)| FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }).collect();
+                views.iter().enumerate().map(|(i, v)| FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i as u64, joints: None }).collect();
             // The online lifting path itself: no re-lifting from noise (which untrained
             // benchmark weights, such as `--arch paper`'s, would trigger on every frame), and
             // no tracking, which would keep every repeated frame's own answer without lifting.

@@ -65,12 +65,23 @@ pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFra
     if alt.iter().all(Option::is_none) {
         alt.clear();
     }
+    // the detector's confidences, where the frame has any (`detect --write-dream`); a point
+    // without one counts as sure
+    let mut confidence: Vec<f32> = robot
+        .keypoints
+        .points
+        .iter()
+        .map(|p| p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.confidence)).map_or(1.0, |c| c as f32))
+        .collect();
+    if robot.keypoints.points.iter().all(|p| p.names.iter().all(|name| frame.keypoint(name).is_none_or(|k| k.confidence.is_none()))) {
+        confidence.clear();
+    }
     check_in_reach(intrinsics, frame, robot, use_point)?;
     if uv.iter().flatten().count() == 0 {
         let names: Vec<&str> = robot.keypoints.points.iter().map(|p| p.names[0].as_str()).collect();
         bail!("objects[0].keypoints: none of the model's keypoints {names:?} has a projected_location");
     }
-    Ok(FrameInput { alt, intrinsics: *intrinsics, uv, id, joints: None })
+    Ok(FrameInput { alt, confidence, intrinsics: *intrinsics, uv, id, joints: None })
 }
 
 /// Whether pixel `p` lies more than [`MAX_OUTSIDE_IMAGE_SIZES`] image sizes outside the image.

@@ -96,6 +96,13 @@ pub struct LiftOptions {
     /// Tie-break between refined answers: pixels of reprojection error one metre of mean
     /// distance to the lifted points is worth.
     pub select_px_per_m: f64,
+    /// Weights of the fits from the detector's confidences, where a frame has them
+    /// ([`FrameInput::confidence`]): `min(1, c / confidence_full)^confidence_power`
+    /// ([`crate::fit::refine::confidence_weights`]; 0 = every point weighs 1). Chosen on
+    /// the detector's check sets (docs/design-detect.md, "Confidence weights"): power 3 at
+    /// full 0.7 raised the online AUC@0.1 by 2.6-8.7 points on every camera.
+    pub confidence_power: f64,
+    pub confidence_full: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
     pub sweep_rounds: usize,
     /// Sweeps run only on answers reprojecting worse than this (RMS pixels per 640 px of
@@ -157,6 +164,12 @@ impl LiftOptions {
     pub fn refine_config(&self) -> RefineConfig {
         RefineConfig { huber_px: self.huber_px, loss: self.loss, ..Default::default() }
     }
+
+    /// The fits' weight per model point for `frame` ([`LiftOptions::confidence_power`]);
+    /// empty for all 1.
+    pub fn point_weights(&self, frame: &FrameInput) -> Vec<f64> {
+        crate::fit::refine::confidence_weights(&frame.confidence, self.confidence_power, self.confidence_full)
+    }
 }
 
 impl Default for LiftOptions {
@@ -183,6 +196,8 @@ impl Default for LiftOptions {
             prior_q: 10.0,
             anchor_px_per_m: 0.0,
             fit3d_iters: 5,
+            confidence_power: 3.0,
+            confidence_full: 0.7,
             sweep_rounds: 2,
             sweep_px: 0.0,
             track_px: 3.0,
@@ -205,6 +220,9 @@ pub struct FrameInput {
     /// A second guess per model point for the fits (e.g. the detector's second peak), or
     /// empty for none ([`crate::fit::Observation::alt`]); the network sees `uv` only.
     pub alt: Vec<Option<DVec2>>,
+    /// The detector's confidence per model point in [0, 1], or empty for none: the fits
+    /// weigh points by it ([`LiftOptions::confidence_power`]); the network sees `uv` only.
+    pub confidence: Vec<f32>,
     /// Identity of the frame for its noise stream (e.g. its index in the dataset).
     pub id: u64,
     /// Known joint angles (robot DOF order): only the base pose is estimated.
@@ -287,6 +305,9 @@ impl<'a> Lifter<'a> {
     pub fn new(robot: &'a RobotModel, models: &'a LiftModels, opts: LiftOptions) -> Result<Self> {
         if opts.k == 0 || opts.steps == 0 || opts.online_steps == 0 {
             bail!("k, steps and online steps must be at least 1");
+        }
+        if !(opts.confidence_power.is_finite() && opts.confidence_power >= 0.0 && opts.confidence_full.is_finite() && opts.confidence_full > 0.0) {
+            bail!("confidence power = {}, full = {}: expected a finite power >= 0 and full > 0", opts.confidence_power, opts.confidence_full);
         }
         if !(opts.online_t > 0.0 && opts.online_t <= 1.0) {
             bail!("online t = {}: expected 0 < t <= 1", opts.online_t);
@@ -556,7 +577,8 @@ impl Lifter<'_> {
     fn optimise_only(&self, f: &FrameInput, starts: usize) -> Result<Lifted> {
         use rand::SeedableRng;
         let t0 = Instant::now();
-        let obs = Observation { alt: &f.alt, intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
+        let weight = self.opts.point_weights(f);
+        let obs = Observation { alt: &f.alt, weight: &weight, intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
         let cfg = self.opts.refine_config();
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;

@@ -93,7 +93,7 @@ fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], val
         return net;
     }
     let none = vec![None; robot.keypoints.len()];
-    let obs3 = Observation { alt: &[], intrinsics: intr, uv: &none, anchor: Some(Anchor3d { points: x, w_px_per_m: 1000.0 }) };
+    let obs3 = Observation { alt: &[], weight: &[], intrinsics: intr, uv: &none, anchor: Some(Anchor3d { points: x, w_px_per_m: 1000.0 }) };
     // Only a start for the 2D refinement: a few iterations reach its basin.
     let cfg = RefineConfig { max_iters: l.opts.fit3d_iters, rel_tol: 1e-4, fix_joints: known, ..Default::default() };
     let ik = if known { None } else { l.ik.solve(robot, x, q_net) };
@@ -109,7 +109,8 @@ fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], val
 
 pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Lifted> {
     let robot = l.robot;
-    let obs = Observation { alt: &frame.alt, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+    let weight = l.opts.point_weights(frame);
+    let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
     let t0 = Instant::now();
     let valid = vec![true; robot.keypoints.len()];
     let known = frame.joints.as_ref();
@@ -230,7 +231,8 @@ fn pull_toward(l: &Lifter, frame: &FrameInput, obs: &Observation, best: (DAffine
 /// reprojects within `LiftOptions::track_px`, and lifts the frame otherwise.
 pub fn track(l: &Lifter, frame: &FrameInput, prev: &TrackState) -> Result<Lifted> {
     let robot = l.robot;
-    let obs = Observation { alt: &frame.alt, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+    let weight = l.opts.point_weights(frame);
+    let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
     let t0 = Instant::now();
     let known = frame.joints.as_ref();
     let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };

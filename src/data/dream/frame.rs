@@ -25,6 +25,10 @@ pub struct FrameKeypoint {
     /// project's own field: `detect --write-dream` writes the detector's second peak there,
     /// and the lifter's fits may take it instead).
     pub second_projected_location: Option<DVec2>,
+    /// The detector's confidence in `projected_location`, in [0, 1] (`confidence`, this
+    /// project's own field, written by `detect --write-dream`; the lifter's fits weigh
+    /// points by it).
+    pub confidence: Option<f64>,
     /// From a `visible` (bool) or `visibility` (number, non-zero = visible) field; written
     /// back as `visible`.
     pub visible: Option<bool>,
@@ -131,12 +135,19 @@ fn frame_from_json(root: Value, path: &Path, unit: LengthUnit) -> Result<DreamFr
                 Some(v) => Some(DVec2::from_array(c.numbers::<2>(v, &join(&at, "second_projected_location"))?)),
                 None => None,
             };
+            let confidence = match kp.get("confidence") {
+                Some(v) => match c.number(v, &join(&at, "confidence")) {
+                    Ok(x) if (0.0..=1.0).contains(&x) => Some(x),
+                    _ => return Err(c.err(&join(&at, "confidence"), "a number in [0, 1]", Some(v))),
+                },
+                None => None,
+            };
             let visible = match kp.get("visible").map(|v| ("visible", v)).or(kp.get("visibility").map(|v| ("visibility", v))) {
                 None => None,
                 Some((_, Value::Bool(b))) => Some(*b),
                 Some((key, v)) => Some(c.number(v, &join(&at, key)).map_err(|_| c.err(&join(&at, key), "a boolean or a number", Some(v)))? != 0.0),
             };
-            keypoints.push(FrameKeypoint { name, location, projected_location, second_projected_location, visible });
+            keypoints.push(FrameKeypoint { name, location, projected_location, second_projected_location, confidence, visible });
         }
     }
 
@@ -169,6 +180,8 @@ struct KeypointOut<'a> {
     projected_location: Option<[f64; 2]>,
     #[serde(skip_serializing_if = "Option::is_none")]
     second_projected_location: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    confidence: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     visible: Option<bool>,
 }
@@ -256,7 +269,10 @@ pub fn write_frame(path: &Path, frame: &DreamFrame) -> Result<()> {
         if let Some(p) = &second_projected_location {
             finite(path, &format!("keypoint {:?} second_projected_location", k.name), p)?;
         }
-        keypoints.push(KeypointOut { name: &k.name, location, projected_location, second_projected_location, visible: k.visible });
+        if let Some(c) = k.confidence.filter(|c| !(0.0..=1.0).contains(c)) {
+            bail!("cannot write {}: keypoint {:?} confidence {c}: expected a number in [0, 1]", path.display(), k.name);
+        }
+        keypoints.push(KeypointOut { name: &k.name, location, projected_location, second_projected_location, confidence: k.confidence, visible: k.visible });
     }
     let mut joints = Vec::with_capacity(frame.joints.len());
     for (name, position) in &frame.joints {

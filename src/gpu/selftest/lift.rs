@@ -29,7 +29,7 @@ pub fn backends_agree(size: Size) -> Result<Check> {
     let frames: Vec<FrameInput> = (0..n)
         .map(|i| {
             let v = sample_view(&robot, &rig, &mut rng)?;
-            Ok(FrameInput { alt: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i, joints: None })
+            Ok(FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv: v.uv.iter().map(|p| Some(*p)).collect(), id: i, joints: None })
         })
         .collect::<Result<_>>()?;
     for mode in [Mode::Single, Mode::Online] {
