@@ -180,7 +180,9 @@ fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() 
         }
     }
     // (summed ADD, frames after a sequence's first answered without candidates)
-    let run = |track_px: f64| -> (f64, usize) {
+    // `keep_residual` false: the states carry no residual (as from a line without one), so
+    // tracking refines before it pulls, rather than pulling by the previous frame's noise
+    let run_with = |track_px: f64, keep_residual: bool| -> (f64, usize) {
         let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, track_px, max_residual_px: 0.0, ..Default::default() }).unwrap();
         let (mut sum, mut kept, mut state) = (0.0, 0, None);
         for (i, (f, gt)) in frames.iter().zip(&truth).enumerate() {
@@ -188,14 +190,22 @@ fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() 
             let l = lifter.lift(std::slice::from_ref(f), &[prev]).remove(0).unwrap();
             sum += robokeygen::eval::add(&l.metric_cam, gt);
             kept += (i % 6 != 0 && l.nfe == 0) as usize;
-            state = Some(l.state());
+            let mut s = l.state();
+            assert!(s.residual_px.is_some_and(|r| r > 0.0), "frame {i}: the state carries the noisy answer's residual");
+            if !keep_residual {
+                s.residual_px = None;
+            }
+            state = Some(s);
         }
         (sum, kept)
     };
+    let run = |track_px: f64| run_with(track_px, true);
     let ((tracked, kept), (lifted, none)) = (run(3.0), run(0.0));
     assert_eq!(none, 0, "track_px 0 lifts every frame");
     assert!(kept >= 16, "{kept} of 20 frames after a first kept the tracked answer");
     assert!(tracked <= 1.15 * lifted + 0.005, "summed ADD over 24 noisy frames: tracked {tracked:.4} m, every frame lifted {lifted:.4} m");
+    let (two_step, kept2) = run_with(3.0, false);
+    assert!(kept2 >= 16 && two_step <= 1.15 * lifted + 0.005, "without residuals: {kept2} kept, summed ADD {two_step:.4} m against {lifted:.4} m");
     // Without refinement (the paper's pipeline) nothing is tracked: tracking refines.
     let paper = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, refine: false, ..Default::default() }).unwrap();
     let prev = paper.lift(&frames[0..1], &[None]).remove(0).unwrap().state();

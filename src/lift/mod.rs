@@ -278,6 +278,9 @@ pub struct Lifted {
 pub struct TrackState {
     pub pose: DAffine3,
     pub q: Vec<f64>,
+    /// The answer's RMS reprojection error, pixels (None where a line does not say): the
+    /// next frame's tracking takes its noise level from it ([`select::track`]).
+    pub residual_px: Option<f64>,
 }
 
 impl TrackState {
@@ -290,7 +293,7 @@ impl TrackState {
             return None;
         }
         let q = robot.chain.dof_names().iter().map(|n| p.joint(n)).collect::<Option<Vec<f64>>>()?;
-        Some(TrackState { pose: p.pose()?, q })
+        Some(TrackState { pose: p.pose()?, q, residual_px: p.residual_px.filter(|r| r.is_finite() && *r >= 0.0) })
     }
 }
 
@@ -596,6 +599,6 @@ impl Lifter<'_> {
 
 impl Lifted {
     pub fn state(&self) -> TrackState {
-        TrackState { pose: self.pose, q: self.q.clone() }
+        TrackState { pose: self.pose, q: self.q.clone(), residual_px: Some(self.residual_px).filter(|r| r.is_finite()) }
     }
 }

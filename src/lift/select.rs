@@ -217,13 +217,29 @@ fn pull_toward(l: &Lifter, frame: &FrameInput, obs: &Observation, best: (DAffine
     if !(best.2.is_finite() && best.2 > 0.0) {
         return best;
     }
-    let sigma = noise_estimate(best.2, frame.uv.iter().flatten().count(), 6 + l.robot.dof());
-    let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
-    match refine(l.robot, obs, best.0, &best.1, Some(&prior), last) {
+    match pulled(l, frame, obs, &best.0, &best.1, best.2, p, last) {
         Ok(r) => (r.pose, r.q, r.rms_px),
         Err(_) => best,
     }
 }
+
+/// The refinement from (`pose`, `q`) under a pull toward the previous answer `p` whose
+/// weight follows the noise a residual of `rms_px` shows.
+#[allow(clippy::too_many_arguments)]
+fn pulled(l: &Lifter, frame: &FrameInput, obs: &Observation, pose: &DAffine3, q: &[f64], rms_px: f64, p: &TrackState, last: &RefineConfig) -> Result<Refined> {
+    let sigma = noise_estimate(rms_px, frame.uv.iter().flatten().count(), 6 + l.robot.dof());
+    let prior = Prior { pose: p.pose, q: p.q.clone(), w_rot: l.opts.prior_rot * sigma, w_trans: l.opts.prior_trans * sigma, w_q: l.opts.prior_q * sigma };
+    refine(l.robot, obs, *pose, q, Some(&prior), last)
+}
+
+/// A previous answer reprojecting within this (RMS pixels) counts as exact: tracking then
+/// refines before it pulls, since an exact residual gives the pull no weight to go by.
+const TRACK_EXACT_PX: f64 = 1e-2;
+/// The previous answer's residual is that of a pulled answer, which reprojects worse than
+/// the plain refinement the pull's weight was tuned on: measured online on the noisy rs70
+/// and azure93 sets of docs/results-stages.md, the previous frame's residual was a median
+/// 1.13 and 1.19 times this frame's refined one. The residual is scaled back by this.
+const TRACK_RES_SCALE: f64 = 1.0 / 1.16;
 
 /// Online, before any candidate is drawn: the previous frame's answer refined against this
 /// frame's keypoints and pulled toward itself, as a lifted answer's last steps are. No
@@ -236,9 +252,22 @@ pub fn track(l: &Lifter, frame: &FrameInput, prev: &TrackState) -> Result<Lifted
     let t0 = Instant::now();
     let known = frame.joints.as_ref();
     let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
-    let r = refine(robot, &obs, prev.pose, known.unwrap_or(&prev.q), None, &cfg)?;
-
-    let (pose, q, residual) = pull_toward(l, frame, &obs, (r.pose, r.q, r.rms_px), prev, &polish_config(l, cfg));
+    let q0 = known.unwrap_or(&prev.q);
+    let (pose, q, residual) = match prev.residual_px {
+        // Noisy keypoints: one refinement, the pull itself, from the previous answer, its
+        // weight from the previous frame's noise (the frames of a video share their noise
+        // level; refining first only to measure it took half the time).
+        Some(res) if res > TRACK_EXACT_PX => {
+            let r = pulled(l, frame, &obs, &prev.pose, q0, res * TRACK_RES_SCALE, prev, &polish_config(l, cfg))?;
+            (r.pose, r.q, r.rms_px)
+        }
+        // Exact keypoints (no pull) or no residual to go by: refine, then pull by this
+        // frame's own residual.
+        _ => {
+            let r = refine(robot, &obs, prev.pose, q0, None, &cfg)?;
+            pull_toward(l, frame, &obs, (r.pose, r.q, r.rms_px), prev, &polish_config(l, cfg))
+        }
+    };
     if !residual.is_finite() {
         bail!("the previous answer puts an observed keypoint behind the camera");
     }
