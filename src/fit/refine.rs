@@ -718,8 +718,9 @@ fn reprojection_stats(p: &Problem, pose: &DAffine3, links: &[DAffine3]) -> (f64,
 
 /// Fit weights from detector confidences in [0, 1]: `min(1, c / full)^power`, at least
 /// [`MIN_WEIGHT`]; empty (all 1) when `power` is 0 or there are no confidences. The
-/// detector's error grows fast as its confidence falls (docs/design-detect.md, "Confidence
-/// weights"), so a power near 2 makes a point's weight follow one over its typical error.
+/// detector's typical error grows about as 1 / c^2 below 0.7 (docs/design-detect.md,
+/// "Confidence weights"), so power 2 makes a point's weight follow one over its typical
+/// error; the lifter's default, 3, was the better on the check sets.
 pub fn confidence_weights(confidence: &[f32], power: f64, full: f64) -> Vec<f64> {
     if power == 0.0 || confidence.is_empty() {
         return Vec::new();

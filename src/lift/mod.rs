@@ -100,7 +100,7 @@ pub struct LiftOptions {
     /// ([`FrameInput::confidence`]): `min(1, c / confidence_full)^confidence_power`
     /// ([`crate::fit::refine::confidence_weights`]; 0 = every point weighs 1). Chosen on
     /// the detector's check sets (docs/design-detect.md, "Confidence weights"): power 3 at
-    /// full 0.7 raised the online AUC@0.1 by 2.6-8.7 points on every camera.
+    /// full 0.7 raised the online AUC@0.1 by 3.1-8.7 points on every camera.
     pub confidence_power: f64,
     pub confidence_full: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off), see `fit::sweep`.
