@@ -518,9 +518,11 @@ fn lift_engine(py: Python<'_>, robot: Option<PathBuf>, weights: Option<PathBuf>,
 /// bools, False for a keypoint not seen (its row is ignored); `intrinsics`: fx, fy, cx, cy or
 /// a 3x3 matrix, with `image_size=(width, height)`, or six numbers fx, fy, cx, cy, width,
 /// height; `frame_id`: the frame's identity for the sampler's noise (`robokeygen lift`
-/// numbers a folder's frames from 1).
+/// numbers a folder's frames from 1); `confidence`: (K,) numbers in [0, 1], a detector's
+/// confidence per keypoint, which the pose fits weigh each keypoint by, as `estimate` weighs
+/// its own detector's (None: every keypoint weighs 1).
 #[pyfunction]
-#[pyo3(signature = (keypoints_2d, intrinsics, mask = None, *, image_size = None, frame_id = 0, robot = None, weights = None, backend = "auto"))]
+#[pyo3(signature = (keypoints_2d, intrinsics, mask = None, *, image_size = None, frame_id = 0, confidence = None, robot = None, weights = None, backend = "auto"))]
 #[allow(clippy::too_many_arguments)]
 fn lift(
     py: Python<'_>,
@@ -529,6 +531,7 @@ fn lift(
     mask: Option<&Bound<'_, PyAny>>,
     image_size: Option<(u32, u32)>,
     frame_id: u64,
+    confidence: Option<&Bound<'_, PyAny>>,
     robot: Option<PathBuf>,
     weights: Option<PathBuf>,
     backend: &str,
@@ -574,7 +577,21 @@ fn lift(
         }
         uv.push(seen[i].then_some(p));
     }
-    let input = FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: k, uv, id: frame_id, joints: None };
+    let confidence: Vec<f32> = match confidence {
+        None => Vec::new(),
+        Some(c) => {
+            let arr = float_array(py, c, "confidence", "a (K,) array of confidences in [0, 1]")?;
+            if arr.shape() != [n] {
+                return Err(PyValueError::new_err(format!("confidence: shape {:?}; expected ({n},): one per model point, in the order of Estimator.keypoint_names", arr.shape())));
+            }
+            let v = float_values(&arr)?;
+            if let Some(i) = v.iter().position(|c| !(0.0..=1.0).contains(c)) {
+                return Err(PyValueError::new_err(format!("confidence[{i}] ({}) = {}: expected a number in [0, 1]", names(i), v[i])));
+            }
+            v.iter().map(|&c| c as f32).collect()
+        }
+    };
+    let input = FrameInput { alt: Vec::new(), confidence, intrinsics: k, uv, id: frame_id, joints: None };
     Ok(py.detach(|| {
         let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::default())
             .and_then(|l| l.lift(std::slice::from_ref(&input), &[None]).pop().expect("one result per frame"));

@@ -81,6 +81,12 @@ def test_bad_lift_input(estimator):
         robokeygen.lift(kps, (*K, 0.5, 240))
     with pytest.raises(ValueError, match=r'backend "tpu": expected "auto", "cpu" or "gpu"'):
         robokeygen.lift(kps, (*K, 320, 240), backend="tpu")
+    with pytest.raises(ValueError, match=rf"confidence: shape \[{n - 1}\]; expected \({n},\)"):
+        robokeygen.lift(kps, (*K, 320, 240), confidence=np.ones(n - 1))
+    conf = np.ones(n)
+    conf[3] = 1.5
+    with pytest.raises(ValueError, match=r"confidence\[3\] \(.*\) = 1.5: expected a number in \[0, 1\]"):
+        robokeygen.lift(kps, (*K, 320, 240), confidence=conf)
 
 
 def test_bad_joints():

@@ -114,6 +114,27 @@ def test_lift_equals_the_cli_lines(clip, cli_lines, estimator):
         assert robokeygen.lift(kps, clip.k, image_size=clip.size, frame_id=i + 1, backend="cpu").to_json() == r.to_json()
 
 
+def test_lift_weighs_keypoints_by_their_confidence(clip, estimator):
+    """Confidences of 1 change nothing; doubting four keypoints moved far off brings the
+    answer nearer the one their true positions give."""
+    names = estimator.keypoint_names
+    name = clip.frames[0]
+    kps = own_detections(clip, name, names)
+    size = (*clip.k, *clip.size)
+    plain = robokeygen.lift(kps, size, frame_id=1, backend="cpu")
+    assert robokeygen.lift(kps, size, frame_id=1, confidence=np.ones(len(names)), backend="cpu").to_json() == plain.to_json()
+    off = kps.copy()
+    bad = [2, 7, 10, 13]
+    off[bad] += 25.0
+    conf = np.ones(len(names))
+    conf[bad] = 0.2
+    trusting = robokeygen.lift(off, size, frame_id=1, backend="cpu")
+    doubting = robokeygen.lift(off, size, frame_id=1, confidence=conf, backend="cpu")
+    assert trusting.ok and doubting.ok
+    err = lambda r: np.abs(r.keypoints_3d - plain.keypoints_3d).max()
+    assert err(doubting) < err(trusting), (err(doubting), err(trusting))
+
+
 def test_lift_with_a_mask(clip, estimator):
     names = estimator.keypoint_names
     kps = own_detections(clip, clip.frames[0], names)
