@@ -97,14 +97,10 @@ pub fn estimate(a: EstimateArgs) -> Result<()> {
     let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
     let mut est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
     est.opts.max_residual_px = a.max_residual_px;
-    if !(a.confidence_power.is_finite() && a.confidence_power >= 0.0) {
-        anyhow::bail!("--confidence-power {}: expected a finite power >= 0", a.confidence_power);
-    }
-    if !(a.confidence_full.is_finite() && a.confidence_full > 0.0) {
-        anyhow::bail!("--confidence-full {}: expected a finite confidence > 0", a.confidence_full);
-    }
     est.opts.confidence_power = a.confidence_power;
     est.opts.confidence_full = a.confidence_full;
+    // the lifter checks its options; once here, rather than as every frame's error
+    robokeygen::lift::Lifter::new(&est.robot, &est.models, est.opts.clone()).context("--confidence-power / --confidence-full")?;
     est.track.residual_px = a.lost_residual_px;
     est.track.spread_m = a.lost_spread_m;
     est.detector.second_peak = (a.second_peak > 0.0).then_some(a.second_peak);

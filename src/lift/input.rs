@@ -67,15 +67,8 @@ pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFra
     }
     // the detector's confidences, where the frame has any (`detect --write-dream`); a point
     // without one counts as sure
-    let mut confidence: Vec<f32> = robot
-        .keypoints
-        .points
-        .iter()
-        .map(|p| p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.confidence)).map_or(1.0, |c| c as f32))
-        .collect();
-    if robot.keypoints.points.iter().all(|p| p.names.iter().all(|name| frame.keypoint(name).is_none_or(|k| k.confidence.is_none()))) {
-        confidence.clear();
-    }
+    let given: Vec<Option<f64>> = robot.keypoints.points.iter().map(|p| p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.confidence))).collect();
+    let confidence: Vec<f32> = if given.iter().all(Option::is_none) { Vec::new() } else { given.iter().map(|c| c.map_or(1.0, |c| c as f32)).collect() };
     check_in_reach(intrinsics, frame, robot, use_point)?;
     if uv.iter().flatten().count() == 0 {
         let names: Vec<&str> = robot.keypoints.points.iter().map(|p| p.names[0].as_str()).collect();
