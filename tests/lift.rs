@@ -294,3 +294,35 @@ fn dataset_run_writes_one_line_per_frame() {
     assert_eq!(names, ["seq0000/000000", "seq0000/000001", "seq0000/000002", "seq0001/000000", "seq0001/000001"]);
     assert!(!lines[3].ok && lines[3].error.as_deref().unwrap().contains("000000.json"));
 }
+
+/// The sweeps' batch gate (`LiftOptions::sweep_noise`) is the given multiple of the best
+/// tenth's residual, and off for small batches.
+#[test]
+fn the_batch_sweep_gate_follows_the_best_tenth() {
+    use robokeygen::lift::{sweep_gate_px, SWEEP_GATE_MIN_FRAMES};
+    // residuals 1..=20 px: the best tenth's is the third smallest
+    let r: Vec<f64> = (1..=20).rev().map(|i| i as f64).collect();
+    assert_eq!(sweep_gate_px(2.0, r.iter().copied()), 6.0);
+    assert_eq!(sweep_gate_px(0.0, r.iter().copied()), 0.0);
+    // frames with no finite residual do not count
+    let few: Vec<f64> = (0..SWEEP_GATE_MIN_FRAMES - 1).map(|i| 1.0 + i as f64).chain([f64::INFINITY, f64::NAN]).collect();
+    assert_eq!(sweep_gate_px(2.0, few), 0.0);
+}
+
+/// Exact keypoints leave the best tenth's residual near zero, so the gate sweeps every
+/// answer that is off: a batch of exact frames gets the same answers with it as without.
+#[test]
+fn the_batch_sweep_gate_leaves_exact_frames_as_they_were() {
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let (frames, truth) = exact_rs70_sequences(&robot, 2, 5151);
+    assert!(frames.len() >= robokeygen::lift::SWEEP_GATE_MIN_FRAMES);
+    let none = vec![None; frames.len()];
+    let lift = |sweep_noise: f64| Lifter::new(&robot, &models, LiftOptions { sweep_noise, k: 2, steps: 3, ..Default::default() }).unwrap().lift(&frames, &none);
+    let (plain, gated) = (lift(0.0), lift(2.0));
+    for (i, ((a, b), gt)) in plain.iter().zip(&gated).zip(&truth).enumerate() {
+        let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+        let (da, db) = (robokeygen::eval::add(&a.metric_cam, gt), robokeygen::eval::add(&b.metric_cam, gt));
+        assert!((da - db).abs() < 1e-4, "frame {i}: ADD {da} m without the gate, {db} m with it");
+    }
+}

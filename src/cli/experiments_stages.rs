@@ -83,6 +83,12 @@ fn settings() -> Vec<(String, LiftOptions)> {
             v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {px} px"), LiftOptions { k, steps: s, sweep_px: px, ..d.clone() }));
         }
     }
+    // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise).
+    for (k, s) in [(3, 10), (3, 5), (2, 3)] {
+        for g in [1.5, 2.0] {
+            v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {g} x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: g, ..d.clone() }));
+        }
+    }
     let online = LiftOptions { mode: Mode::Online, ..d.clone() };
     // Every frame lifted, none kept from tracking alone (the online default before).
     let lifted = LiftOptions { track_px: 0.0, ..online.clone() };

@@ -93,6 +93,11 @@ pub struct LiftArgs {
     /// (0 = every answer).
     #[arg(long, default_value_t = LiftOptions::default().sweep_px)]
     pub sweep_px: f64,
+    /// Sweep only answers reprojecting worse than this many times the residual of the best
+    /// tenth of their batch's answers (batches of at least 8 frames that share their
+    /// noise; 0 = off).
+    #[arg(long, default_value_t = LiftOptions::default().sweep_noise)]
+    pub sweep_noise: f64,
     /// Online: keep the previous frame's answer, refined on this frame, when it reprojects
     /// within this (RMS pixels per 640 px of width), and lift only the other frames (0 =
     /// lift every frame).
@@ -181,6 +186,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         confidence_power: a.confidence_power,
         sweep_rounds: a.sweep_rounds,
         sweep_px: a.sweep_px,
+        sweep_noise: a.sweep_noise,
         track_px: a.track_px,
         relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,

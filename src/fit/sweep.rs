@@ -22,6 +22,10 @@ const GRID: usize = 16;
 const RESTARTS: usize = 21;
 /// Reprojection RMS below which an answer counts as exact.
 const EXACT_PX: f64 = 1e-3;
+/// Observed keypoints from which on an exact answer ends the sweeps at once. The lifter
+/// treats fewer than 12 as few (`LiftOptions::thorough_below`), where the 7 DREAM keypoints
+/// can leave several answers that reproject exactly.
+const UNIQUE_EXACT_POINTS: usize = 12;
 /// A round whose best restart lowers the score by less than this fraction found the basin
 /// it started in again (on noisy 2D a restart into the same basin ends a hair lower): its
 /// answer is kept, but no further round runs. Measured on the noisy rs70 set, single-frame:
@@ -92,12 +96,19 @@ pub fn refine_with_sweeps(
         }
         cands.sort_by(|x, y| x.0.total_cmp(&y.0));
         let round_start = best_score;
+        // With enough keypoints an exact answer is the only one: the round's other
+        // restarts cannot find a better basin (with fewer, several exact answers may
+        // remain for `score` to choose between).
+        let unique_exact = obs.uv.iter().flatten().count() >= UNIQUE_EXACT_POINTS;
         for (_, pose, q) in cands.into_iter().take(RESTARTS) {
             let r = refine(robot, obs, pose, &q, prior, cfg)?;
             let sc = score(&r);
             if sc < best_score {
                 best_score = sc;
                 best = r;
+                if unique_exact && best.rms_px < EXACT_PX {
+                    return Ok(best);
+                }
             }
         }
         if best_score >= round_start * (1.0 - MOVED) {

@@ -13,6 +13,7 @@ pub(crate) mod select;
 
 pub use input::{frame_input, frame_joints, point_mask};
 pub use models::{builtin_weights_dir, Backend, LiftModels};
+pub use select::{sweep_gate_px, SWEEP_GATE_MIN_FRAMES};
 
 use crate::camera::Intrinsics;
 use crate::diffusion::{ddim_sample_flat, ode_sample, DdimConfig, OdeConfig, SampleInit};
@@ -110,6 +111,9 @@ pub struct LiftOptions {
     /// sweep, but on exact 2D a wrong basin can reproject within a pixel or two, under any
     /// such gate, so it is off by default (docs/design.md, "Online mode").
     pub sweep_px: f64,
+    /// Sweeps run only on answers reprojecting worse than this many times the residual of
+    /// the best tenth of their batch's answers ([`select::sweep_gate_px`]; 0 = off).
+    pub sweep_noise: f64,
     /// Online: each frame first refines the previous frame's answer against its own
     /// keypoints, without drawing candidates ([`select::track`]); the answer is kept when it
     /// reprojects within this (RMS pixels per 640 px of width), and the frame is lifted as
@@ -200,6 +204,7 @@ impl Default for LiftOptions {
             confidence_full: 0.7,
             sweep_rounds: 2,
             sweep_px: 0.0,
+            sweep_noise: 0.0,
             track_px: 3.0,
             select_px_per_m: 5.0,
             relock_px: 3.0,
@@ -539,17 +544,22 @@ impl<'a> Lifter<'a> {
         let t1 = Instant::now();
         let qs = select::angles(m, &hyps)?;
         let angles_ms = t1.elapsed().as_secs_f64() * 1e3 / f as f64;
-        let mut results = Vec::with_capacity(f);
-        for (fi, &i) in idx.iter().enumerate() {
-            let prev_state = if warm { prev[i].as_ref() } else { None };
-            let r = select::finish(self, &frames[i], &cands[fi], &hyps[fi], &qs[fi], prev_state).map(|mut l| {
-                l.ms.sampler = sampler_ms;
-                l.ms.angles = angles_ms;
-                l.nfe = nfe[fi] * k;
-                l
-            });
-            results.push(r);
-        }
+        let prev_of = |i: usize| if warm { prev[i].as_ref() } else { None };
+        let chosen: Vec<Result<select::Chosen>> = idx.iter().enumerate().map(|(fi, &i)| select::choose(self, &frames[i], &cands[fi], &hyps[fi], &qs[fi], prev_of(i))).collect();
+        let gate_px = select::sweep_gate_px(self.opts.sweep_noise, chosen.iter().flatten().map(|c| c.rms_px()));
+        let results = chosen
+            .into_iter()
+            .zip(idx)
+            .enumerate()
+            .map(|(fi, (c, &i))| {
+                c.and_then(|c| select::conclude(self, &frames[i], &hyps[fi], c, prev_of(i), gate_px)).map(|mut l| {
+                    l.ms.sampler = sampler_ms;
+                    l.ms.angles = angles_ms;
+                    l.nfe = nfe[fi] * k;
+                    l
+                })
+            })
+            .collect();
         Ok(results)
     }
 }

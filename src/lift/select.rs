@@ -107,7 +107,43 @@ fn fit_hypothesis(l: &Lifter, intr: &Intrinsics, x: &[DVec3], q_net: &[f64], val
         .min_by(|a, b| cost3d(l, &a.0, &a.1, x).total_cmp(&cost3d(l, &b.0, &b.1, x)))
 }
 
-pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Lifted> {
+/// A frame's answer before the sweeps ([`choose`]): the best refined hypothesis, with the
+/// times spent so far. The batch's sweep gate ([`sweep_gate_px`]) sees every frame's
+/// before any is swept.
+pub struct Chosen {
+    /// The best refined hypothesis (None without refinement, or where every refinement
+    /// failed: then `fallback` is the answer).
+    best: Option<Refined>,
+    fallback: (DAffine3, Vec<f64>, f64),
+    spread_m: f64,
+    fit_ms: f64,
+    refine_ms: f64,
+}
+
+impl Chosen {
+    /// The chosen answer's reprojection RMS (pixels), before sweeps.
+    pub fn rms_px(&self) -> f64 {
+        self.best.as_ref().map(|b| b.rms_px).unwrap_or(self.fallback.2)
+    }
+}
+
+/// The observation and the score that pick between refined answers: reprojection error
+/// first; among answers that explain the 2D equally well (few keypoints can leave
+/// several), the one nearer the lifted points `lifted`.
+fn scorer<'a>(l: &'a Lifter, lifted: &'a [DVec3]) -> impl Fn(&Refined) -> f64 + 'a {
+    // The loss's own error (robust_px), not the RMS: one keypoint put on the wrong part of
+    // the arm would otherwise decide which answer wins.
+    move |r: &Refined| r.robust_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted)
+}
+
+fn anchored<'a>(l: &Lifter, obs: Observation<'a>, lifted: &'a [DVec3]) -> Observation<'a> {
+    let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: lifted, w_px_per_m: l.opts.anchor_px_per_m });
+    Observation { anchor, ..obs }
+}
+
+/// Fits every hypothesis and refines the best few ([`LiftOptions::refine_top`]); the
+/// sweeps and the last refinement follow in [`conclude`].
+pub fn choose(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Chosen> {
     let robot = l.robot;
     let weight = l.opts.point_weights(frame);
     let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
@@ -134,49 +170,86 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
     if fitted.is_empty() {
         bail!("pose fitting failed for every hypothesis (degenerate lifted points)");
     }
-    let sp = spread(cands, &hyps[0]);
+    let spread_m = spread(cands, &hyps[0]);
     let t1 = Instant::now();
-    let (pose, q, residual) = if !l.opts.refine {
-        match l.opts.unrefined {
+    if !l.opts.refine {
+        let fallback = match l.opts.unrefined {
             Unrefined::Mean => fitted.swap_remove(0),
             Unrefined::Chosen => {
                 let best = (0..fitted.len()).min_by(|&a, &b| fitted[a].2.total_cmp(&fitted[b].2)).expect("not empty");
                 fitted.swap_remove(best)
             }
+        };
+        return Ok(Chosen { best: None, fallback, spread_m, fit_ms, refine_ms: t1.elapsed().as_secs_f64() * 1e3 });
+    }
+    if let Some(p) = prev {
+        let q = known.unwrap_or(&p.q).clone();
+        let rms = reprojection_rms(robot, &obs, p.pose, &q);
+        fitted.push((p.pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
+    }
+    fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
+    let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
+    let obs = anchored(l, obs, &hyps[0]);
+    let score = scorer(l, &hyps[0]);
+    let mut best: Option<(f64, Refined)> = None;
+    for (pose, q, _) in fitted.iter().take(if l.opts.refine_top == 0 { usize::MAX } else { l.opts.refine_top }) {
+        let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
+        let sc = score(&r);
+        if best.as_ref().map(|b| sc < b.0).unwrap_or(true) {
+            best = Some((sc, r));
         }
+    }
+    Ok(Chosen { best: best.map(|b| b.1), fallback: fitted.swap_remove(0), spread_m, fit_ms, refine_ms: t1.elapsed().as_secs_f64() * 1e3 })
+}
+
+/// The batch's sweep gate (RMS pixels). A batch of single frames shares its 2D noise, as
+/// the frames of a video do, and most of its frames sit in the right basin, where the
+/// residual is what the noise leaves; so the residual of the batch's best tenth of chosen
+/// answers measures that noise, and an answer within `LiftOptions::sweep_noise` times it
+/// has no better basin for a sweep to find. Not the median: a dataset's batches are often
+/// whole sequences, and a sequence of similar poses can sit in a wrong basin for half its
+/// frames (on the exact rs70 set, a median gate lost 1 AUC point; docs/design.md, "Sweeps
+/// gated by the batch's noise"). Exact keypoints leave a best tenth near zero and every
+/// answer off by more is swept, so a wrong basin that reprojects within a pixel, which no
+/// fixed gate separates from noise, is still swept. 0 (sweep every answer) for batches
+/// under `SWEEP_GATE_MIN_FRAMES`, and when the option is off.
+pub fn sweep_gate_px(factor: f64, rms_px: impl IntoIterator<Item = f64>) -> f64 {
+    let mut r: Vec<f64> = rms_px.into_iter().filter(|r| r.is_finite()).collect();
+    if factor <= 0.0 || r.len() < SWEEP_GATE_MIN_FRAMES {
+        return 0.0;
+    }
+    r.sort_by(f64::total_cmp);
+    factor * r[r.len() / 10]
+}
+
+/// Frames a batch needs before its residuals gate the sweeps ([`sweep_gate_px`]).
+pub const SWEEP_GATE_MIN_FRAMES: usize = 8;
+
+/// The sweeps (on an answer reprojecting worse than `gate_px` and `LiftOptions::sweep_px`)
+/// and the last refinement of a frame's chosen answer: online the pull toward the previous
+/// frame, single-frame a pass under the polish loss.
+pub fn conclude(l: &Lifter, frame: &FrameInput, hyps: &[Vec<DVec3>], c: Chosen, prev: Option<&TrackState>, gate_px: f64) -> Result<Lifted> {
+    let robot = l.robot;
+    let t1 = Instant::now();
+    let (pose, q, residual) = if !l.opts.refine {
+        c.fallback
     } else {
-        if let Some(p) = prev {
-            let q = known.unwrap_or(&p.q).clone();
-            let rms = reprojection_rms(robot, &obs, p.pose, &q);
-            fitted.push((p.pose, q, if rms.is_finite() { rms } else { f64::INFINITY }));
-        }
-        fitted.sort_by(|a, b| a.2.total_cmp(&b.2));
+        let weight = l.opts.point_weights(frame);
+        let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+        let obs = anchored(l, obs, &hyps[0]);
+        let score = scorer(l, &hyps[0]);
+        let known = frame.joints.as_ref();
         let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
-        let anchor = (l.opts.anchor_px_per_m > 0.0).then_some(Anchor3d { points: &hyps[0], w_px_per_m: l.opts.anchor_px_per_m });
-        let obs = Observation { anchor, ..obs };
-        // Reprojection error first; among answers that explain the 2D equally well (few
-        // keypoints can leave several), the one nearer the lifted points.
-        let lifted = &hyps[0];
-        // The loss's own error (robust_px), not the RMS: one keypoint put on the wrong
-        // part of the arm would otherwise decide which answer wins.
-        let score = |r: &Refined| r.robust_px + l.opts.select_px_per_m * mean_dist(l, &r.pose, &r.q, lifted);
-        let mut best: Option<(f64, Refined)> = None;
-        for (pose, q, _) in fitted.iter().take(if l.opts.refine_top == 0 { usize::MAX } else { l.opts.refine_top }) {
-            let Ok(r) = refine(robot, &obs, *pose, q, None, &cfg) else { continue };
-            let sc = score(&r);
-            if best.as_ref().map(|b| sc < b.0).unwrap_or(true) {
-                best = Some((sc, r));
-            }
-        }
-        let best = match best.map(|b| b.1) {
+        let gate = frame.intrinsics.noise_px(l.opts.sweep_px).max(gate_px);
+        let best = match c.best {
             // Sweeps move joints: not with known joints. An answer that already explains
-            // the keypoints to within `sweep_px` is not swept (LiftOptions::sweep_px).
-            Some(b) if l.opts.sweep_rounds > 0 && known.is_none() && b.rms_px > frame.intrinsics.noise_px(l.opts.sweep_px) => {
+            // the keypoints to within the gate is not swept.
+            Some(b) if l.opts.sweep_rounds > 0 && known.is_none() && b.rms_px > gate => {
                 let b = refine_with_sweeps(robot, &obs, b, None, &cfg, l.opts.sweep_rounds, &score, &l.ik)?;
                 (b.pose, b.q, b.rms_px)
             }
             Some(b) => (b.pose, b.q, b.rms_px),
-            None => fitted.swap_remove(0),
+            None => c.fallback,
         };
         let last = polish_config(l, cfg);
         match prev {
@@ -186,7 +259,7 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             None => best,
         }
     };
-    let refine_ms = t1.elapsed().as_secs_f64() * 1e3;
+    let refine_ms = c.refine_ms + t1.elapsed().as_secs_f64() * 1e3;
     if !residual.is_finite() {
         bail!("no hypothesis puts every observed keypoint in front of the camera");
     }
@@ -195,10 +268,10 @@ pub fn finish(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
         pose,
         q,
         metric_cam,
-        spread_m: sp,
+        spread_m: c.spread_m,
         residual_px: residual,
         nfe: 0,
-        ms: StageTimes { sampler: 0.0, angles: 0.0, fit: fit_ms, refine: refine_ms },
+        ms: StageTimes { sampler: 0.0, angles: 0.0, fit: c.fit_ms, refine: refine_ms },
     })
 }
 
