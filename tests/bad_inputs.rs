@@ -331,6 +331,7 @@ const ROBOTS: &[(&str, &str, &[&str])] = &[
     ("missing_urdf", "robot.urdf", &["cannot read URDF"]),
     ("urdf_not_xml", "robot.urdf", &["not a valid URDF"]),
     ("offset_overflow", "robot.json", &["number out of range"]),
+    ("twin_on_alias", "robot.json", &["metric keypoint \"m_l2\"", "a twin belongs to the keypoint it is the same as (\"k2\")"]),
 ];
 
 /// `keypoints/*`: keypoint lines for `eval-2d` against `dream/images`; (file, fragments).

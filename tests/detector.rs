@@ -322,3 +322,40 @@ fn pretrained_backbone_trains_loads_and_resumes() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("compact detector"), "{err}");
 }
+
+/// `eval-2d` counts the far-off answers that sit on a keypoint's look-alike (robot.json's
+/// `twin`): lines that put kp07 at the other end of joint 4's axis are all counted there,
+/// and the keypoints without a twin get no count.
+#[test]
+fn eval_2d_counts_answers_at_the_twin() {
+    use robokeygen::data::synth_dream::{write_keypoint_dataset, KeypointSetSpec};
+    let robot = panda();
+    let dir = common::scratch("detector", "eval2d-twin");
+    let rig = CameraRig::from_camera_arg("rs70").unwrap();
+    let spec = KeypointSetSpec { rig: &rig, camera_name: "rs70", frames: 6, seq_len: 3, seed: 3, noise_px: 0.0 };
+    write_keypoint_dataset(&robot, &spec, &dir.join("ds"), || {}).unwrap();
+    let ds = scan_dataset(&dir.join("ds")).unwrap();
+    let kp07 = robot.keypoints.find("kp07").unwrap();
+    let twin = robot.keypoints.points[kp07].twin.expect("kp07 has a twin in the built-in robot.json");
+    let path = dir.join("kps.jsonl");
+    let mut w = PredictionWriter::create(&path).unwrap();
+    for (seq, fr) in ds.frames() {
+        let f = read_frame(&fr.path, LengthUnit::M).unwrap();
+        let q = robokeygen::lift::frame_joints(&robot, &f, &fr.path).unwrap();
+        let links = robot.chain.fk(&q);
+        let at = seq.intrinsics.project(f.pose().unwrap().transform_point3(links[robot.keypoints.points[kp07].link].transform_point3(twin)));
+        let kps = f
+            .keypoints
+            .iter()
+            .filter_map(|k| Some((k.name.clone(), Keypoint2d { uv: if k.name == "kp07" { at.to_array() } else { k.projected_location?.to_array() }, confidence: 1.0, second: None })))
+            .collect();
+        w.write_line(&KeypointLine { frame: fr.name.clone(), ok: true, keypoints: Some(kps), ms: None, error: None }).unwrap();
+    }
+    drop(w);
+    let e = evaluate_2d(&robot, &dir.join("ds"), &path, LengthUnit::M).unwrap();
+    let t = e.at_twin.iter().find(|t| t.name == "kp07").unwrap();
+    // the twin is 22 cm from kp07: beyond 10 px at rs70 on these views
+    assert!(t.far > 0 && t.at_twin == t.far, "{t:?}");
+    assert!(e.at_twin.iter().filter(|t| t.name != "kp07").all(|t| t.far == 0 && t.at_twin == 0), "{:?}", e.at_twin);
+    assert!(e.at_twin.iter().all(|t| robot.keypoints.points[robot.keypoints.find(&t.name).unwrap()].twin.is_some()));
+}

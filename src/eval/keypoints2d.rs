@@ -61,6 +61,18 @@ pub struct Eval2d {
     /// how far the error grows as the confidence falls (what the fits' confidence weights
     /// rest on). Misses are not in these rows.
     pub by_confidence: Vec<Eval2dRow>,
+    /// Per keypoint with a look-alike (`robot.json`'s `twin`): how many of its answers are
+    /// far off (beyond [`INLIER_PX`]), and how many of those lie within [`INLIER_PX`] of
+    /// the look-alike's true projection instead (frames with a ground-truth pose and
+    /// joints). A detector that confuses the two puts its far-off answers there.
+    pub at_twin: Vec<TwinCount>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TwinCount {
+    pub name: String,
+    pub far: usize,
+    pub at_twin: usize,
 }
 
 /// Lower edges of the confidence bands of [`Eval2d::by_confidence`]; the last runs to 1.
@@ -97,6 +109,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let mut matched = 0;
     let (mut scales, mut inlier_scales) = (Vec::new(), Vec::new());
     let mut banded = vec![Vec::new(); CONFIDENCE_BANDS.len()];
+    let mut twins: Vec<TwinCount> = robot.keypoints.points.iter().map(|p| TwinCount { name: p.names[0].clone(), far: 0, at_twin: 0 }).collect();
     for (seq, fr) in ds.frames() {
         let scale = 640.0 / seq.intrinsics.width as f64;
         let frame = read_frame(&fr.path, unit)?;
@@ -107,6 +120,8 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
             failed += 1;
         }
         let (mut pairs, mut inliers) = (Vec::new(), Vec::new());
+        // the true robot, where the frame has it: where each look-alike projects
+        let truth = frame.pose().zip(crate::lift::frame_joints(robot, &frame, &fr.path).ok()).map(|(pose, q)| (pose, robot.chain.fk(&q)));
         for (j, p) in robot.keypoints.points.iter().enumerate() {
             let gt = p.names.iter().find_map(|n| frame.keypoint(n));
             let Some(gt_kp) = gt else { continue };
@@ -121,6 +136,11 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
                     pairs.push((glam::DVec2::new(kp.uv[0], kp.uv[1]), gt_uv));
                     if e <= INLIER_PX {
                         inliers.push(*pairs.last().unwrap());
+                    } else if let (Some(t), Some((pose, links))) = (p.twin, &truth) {
+                        let pc = pose.transform_point3(links[p.link].transform_point3(t));
+                        let tw = seq.intrinsics.project(pc);
+                        twins[j].far += 1;
+                        twins[j].at_twin += (pc.z > 0.0 && ((kp.uv[0] - tw.x).powi(2) + (kp.uv[1] - tw.y).powi(2)).sqrt() * scale <= INLIER_PX) as usize;
                     }
                     if visible {
                         all_vis.push(e);
@@ -155,7 +175,8 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
             Eval2dRow::from_errors(&format!("confidence {} - {hi}", CONFIDENCE_BANDS[b]), e, 0)
         })
         .collect();
-    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale, inlier_scale, by_confidence })
+    let at_twin = twins.into_iter().zip(&robot.keypoints.points).filter(|(_, p)| p.twin.is_some()).map(|(t, _)| t).collect();
+    Ok(Eval2d { frames: ds.len(), failed_frames: failed, all, visible, per_keypoint, skeleton_scale, inlier_scale, by_confidence, at_twin })
 }
 
 impl Eval2d {
@@ -169,6 +190,9 @@ impl Eval2d {
         s += &format!("\nskeleton scale, detected / true: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
         let q = self.inlier_scale;
         s += &format!("the same over keypoints within {INLIER_PX} px: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
+        for t in &self.at_twin {
+            s += &format!("{}: {} answers beyond {INLIER_PX} px, {} of them within {INLIER_PX} px of its look-alike (robot.json's twin)\n", t.name, t.far, t.at_twin);
+        }
         s
     }
 }

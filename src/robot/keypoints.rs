@@ -28,6 +28,11 @@ pub struct KeypointDef {
     /// Name of an earlier keypoint that is the same point in space; it counts once.
     #[serde(default)]
     pub same_as: Option<String>,
+    /// Offset on the same link of the point's look-alike, one an image cannot tell from it
+    /// (the two ends of a joint's axis, a flange's opposite corners): where fits are told
+    /// so (`fit::Observation::twins`), a detection of the point may be either.
+    #[serde(default)]
+    pub twin: Option<[f64; 3]>,
 }
 
 /// One distinct point the lifting model predicts; `names[0]` is its own name, the others
@@ -37,6 +42,8 @@ pub struct ModelPoint {
     pub names: Vec<String>,
     pub link: usize,
     pub offset: DVec3,
+    /// The look-alike's offset on `link` ([`KeypointDef::twin`]).
+    pub twin: Option<DVec3>,
 }
 
 #[derive(Debug, Clone)]
@@ -64,14 +71,20 @@ impl KeypointSet {
             if def.offset.iter().any(|v| !v.is_finite()) {
                 bail!("{f}: {field} keypoint {:?} offset: expected finite numbers", def.name);
             }
+            if def.twin.is_some_and(|t| t.iter().any(|v| !v.is_finite())) {
+                bail!("{f}: {field} keypoint {:?} twin: expected finite numbers", def.name);
+            }
             if let Some(other) = &def.same_as {
+                if def.twin.is_some() {
+                    bail!("{f}: {field} keypoint {:?}: a twin belongs to the keypoint it is the same as ({other:?}), not to its alias", def.name);
+                }
                 let i = points.iter().position(|p| p.names.contains(other)).with_context(|| {
                     format!("{f}: {field} keypoint {:?} same_as: {other:?} is not an earlier keypoint", def.name)
                 })?;
                 points[i].names.push(def.name.clone());
                 return Ok(i);
             }
-            points.push(ModelPoint { names: vec![def.name.clone()], link, offset: DVec3::from_array(def.offset) });
+            points.push(ModelPoint { names: vec![def.name.clone()], link, offset: DVec3::from_array(def.offset), twin: def.twin.map(DVec3::from_array) });
             Ok(points.len() - 1)
         };
         let mut lifting = Vec::new();
