@@ -84,7 +84,7 @@ fn settings() -> Vec<(String, LiftOptions)> {
         }
     }
     // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise).
-    for (k, s) in [(3, 10), (3, 5), (2, 3)] {
+    for (k, s) in [(3, 10), (3, 5), (2, 5), (2, 3)] {
         for g in [1.5, 2.0] {
             v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {g} x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: g, ..d.clone() }));
         }
