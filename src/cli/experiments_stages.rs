@@ -84,10 +84,9 @@ fn settings() -> Vec<(String, LiftOptions)> {
         }
     }
     // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise).
+    // (a gate of 1.5 instead of 2 swept about twice the noisy frames, for at most 0.3 AUC)
     for (k, s) in [(3, 10), (3, 5), (2, 5), (2, 3)] {
-        for g in [1.5, 2.0] {
-            v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {g} x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: g, ..d.clone() }));
-        }
+        v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above 2 x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: 2.0, ..d.clone() }));
     }
     let online = LiftOptions { mode: Mode::Online, ..d.clone() };
     // Every frame lifted, none kept from tracking alone (the online default before).
