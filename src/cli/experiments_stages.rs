@@ -84,7 +84,7 @@ fn settings() -> Vec<(String, LiftOptions)> {
         }
     }
     // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise).
-    // (a gate of 1.5 instead of 2 swept about twice the noisy frames, for at most 0.3 AUC)
+    // (a gate of 1.5 instead of 2 took about twice the noisy sets' refinement time, for at most 0.3 AUC)
     for (k, s) in [(3, 10), (3, 5), (2, 5), (2, 3)] {
         v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above 2 x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: 2.0, ..d.clone() }));
     }
