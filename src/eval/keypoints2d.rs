@@ -109,6 +109,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let mut matched = 0;
     let (mut scales, mut inlier_scales) = (Vec::new(), Vec::new());
     let mut banded = vec![Vec::new(); CONFIDENCE_BANDS.len()];
+    let any_twin = robot.keypoints.points.iter().any(|p| p.twin.is_some());
     let mut twins: Vec<TwinCount> = robot.keypoints.points.iter().map(|p| TwinCount { name: p.names[0].clone(), far: 0, at_twin: 0 }).collect();
     for (seq, fr) in ds.frames() {
         let scale = 640.0 / seq.intrinsics.width as f64;
@@ -121,7 +122,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
         }
         let (mut pairs, mut inliers) = (Vec::new(), Vec::new());
         // the true robot, where the frame has it: where each look-alike projects
-        let truth = frame.pose().zip(crate::lift::frame_joints(robot, &frame, &fr.path).ok()).map(|(pose, q)| (pose, robot.chain.fk(&q)));
+        let truth = any_twin.then(|| frame.pose().zip(crate::lift::frame_joints(robot, &frame, &fr.path).ok()).map(|(pose, q)| (pose, robot.chain.fk(&q)))).flatten();
         for (j, p) in robot.keypoints.points.iter().enumerate() {
             let gt = p.names.iter().find_map(|n| frame.keypoint(n));
             let Some(gt_kp) = gt else { continue };

@@ -4,7 +4,7 @@
 
 use crate::lift::{frame_input, frame_joints, LiftOptions};
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
-use crate::fit::{refine, Observation, RefineConfig};
+use crate::fit::{refine, RefineConfig};
 use crate::robot::RobotModel;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -30,7 +30,7 @@ pub fn oracle_floor(robot: &RobotModel, dataset: &Path, units: LengthUnit, mask:
             let input = frame_input(robot, &seq.intrinsics, &frame, mask, 0)?;
             // weighted as the lifter's default weighs (the detector's confidences, where the frame has them)
             let weight = LiftOptions::default().point_weights(&input);
-            let obs = Observation { alt: &input.alt, weight: &weight, intrinsics: &input.intrinsics, uv: &input.uv, anchor: None };
+            let obs = input.observation(&weight);
             let r = refine(robot, &obs, pose, &q, None, cfg)?;
             Ok(super::add(&robot.metric_points_cam(&r.pose, &r.q), &gt))
         })();

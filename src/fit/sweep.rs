@@ -50,6 +50,9 @@ pub fn refine_with_sweeps(
     let mut best = start;
     let mut best_score = score(&best);
     let lim = robot.chain.limits();
+    // With enough keypoints an exact answer is the only one: no restart can find a better
+    // basin (with fewer, several exact answers may remain for `score` to choose between).
+    let unique_exact = obs.uv.iter().flatten().count() >= UNIQUE_EXACT_POINTS;
     for _ in 0..rounds {
         // Already explains the keypoints exactly: no better basin exists.
         if best.rms_px < EXACT_PX {
@@ -96,10 +99,6 @@ pub fn refine_with_sweeps(
         }
         cands.sort_by(|x, y| x.0.total_cmp(&y.0));
         let round_start = best_score;
-        // With enough keypoints an exact answer is the only one: the round's other
-        // restarts cannot find a better basin (with fewer, several exact answers may
-        // remain for `score` to choose between).
-        let unique_exact = obs.uv.iter().flatten().count() >= UNIQUE_EXACT_POINTS;
         for (_, pose, q) in cands.into_iter().take(RESTARTS) {
             let r = refine(robot, obs, pose, &q, prior, cfg)?;
             let sc = score(&r);

@@ -234,6 +234,14 @@ pub struct FrameInput {
     pub joints: Option<Vec<f64>>,
 }
 
+impl FrameInput {
+    /// The fits' view of this frame: its keypoints (and second guesses) weighed by
+    /// `weight` ([`LiftOptions::point_weights`]), with no 3D anchor.
+    pub fn observation<'a>(&'a self, weight: &'a [f64]) -> Observation<'a> {
+        Observation { alt: &self.alt, weight, intrinsics: &self.intrinsics, uv: &self.uv, anchor: None }
+    }
+}
+
 /// Milliseconds per stage for one frame (batch time shared evenly over its frames).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StageTimes {
@@ -591,7 +599,7 @@ impl Lifter<'_> {
         use rand::SeedableRng;
         let t0 = Instant::now();
         let weight = self.opts.point_weights(f);
-        let obs = Observation { alt: &f.alt, weight: &weight, intrinsics: &f.intrinsics, uv: &f.uv, anchor: None };
+        let obs = f.observation(&weight);
         let cfg = self.opts.refine_config();
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;

@@ -115,6 +115,9 @@ pub struct Chosen {
     /// failed: then `fallback` is the answer).
     best: Option<Refined>,
     fallback: (DAffine3, Vec<f64>, f64),
+    /// The frame's fit weights ([`LiftOptions::point_weights`]), for the sweeps and the last
+    /// refinement.
+    weight: Vec<f64>,
     spread_m: f64,
     fit_ms: f64,
     refine_ms: f64,
@@ -127,8 +130,7 @@ impl Chosen {
     }
 }
 
-/// The observation and the score that pick between refined answers: reprojection error
-/// first; among answers that explain the 2D equally well (few keypoints can leave
+/// The score that picks between refined answers: reprojection error first; among answers that explain the 2D equally well (few keypoints can leave
 /// several), the one nearer the lifted points `lifted`.
 fn scorer<'a>(l: &'a Lifter, lifted: &'a [DVec3]) -> impl Fn(&Refined) -> f64 + 'a {
     // The loss's own error (robust_px), not the RMS: one keypoint put on the wrong part of
@@ -146,7 +148,7 @@ fn anchored<'a>(l: &Lifter, obs: Observation<'a>, lifted: &'a [DVec3]) -> Observ
 pub fn choose(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<DVec3>], qs: &[Vec<f64>], prev: Option<&TrackState>) -> Result<Chosen> {
     let robot = l.robot;
     let weight = l.opts.point_weights(frame);
-    let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+    let obs = frame.observation(&weight);
     let t0 = Instant::now();
     let valid = vec![true; robot.keypoints.len()];
     let known = frame.joints.as_ref();
@@ -180,7 +182,7 @@ pub fn choose(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
                 fitted.swap_remove(best)
             }
         };
-        return Ok(Chosen { best: None, fallback, spread_m, fit_ms, refine_ms: t1.elapsed().as_secs_f64() * 1e3 });
+        return Ok(Chosen { best: None, fallback, weight, spread_m, fit_ms, refine_ms: t1.elapsed().as_secs_f64() * 1e3 });
     }
     if let Some(p) = prev {
         let q = known.unwrap_or(&p.q).clone();
@@ -199,7 +201,8 @@ pub fn choose(l: &Lifter, frame: &FrameInput, cands: &[Vec<DVec3>], hyps: &[Vec<
             best = Some((sc, r));
         }
     }
-    Ok(Chosen { best: best.map(|b| b.1), fallback: fitted.swap_remove(0), spread_m, fit_ms, refine_ms: t1.elapsed().as_secs_f64() * 1e3 })
+    let refine_ms = t1.elapsed().as_secs_f64() * 1e3;
+    Ok(Chosen { best: best.map(|b| b.1), fallback: fitted.swap_remove(0), weight, spread_m, fit_ms, refine_ms })
 }
 
 /// The batch's sweep gate (RMS pixels). A batch of single frames shares its 2D noise, as
@@ -234,9 +237,7 @@ pub fn conclude(l: &Lifter, frame: &FrameInput, hyps: &[Vec<DVec3>], c: Chosen, 
     let (pose, q, residual) = if !l.opts.refine {
         c.fallback
     } else {
-        let weight = l.opts.point_weights(frame);
-        let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
-        let obs = anchored(l, obs, &hyps[0]);
+        let obs = anchored(l, frame.observation(&c.weight), &hyps[0]);
         let score = scorer(l, &hyps[0]);
         let known = frame.joints.as_ref();
         let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };
@@ -321,7 +322,7 @@ const TRACK_RES_SCALE: f64 = 1.0 / 1.16;
 pub fn track(l: &Lifter, frame: &FrameInput, prev: &TrackState) -> Result<Lifted> {
     let robot = l.robot;
     let weight = l.opts.point_weights(frame);
-    let obs = Observation { alt: &frame.alt, weight: &weight, intrinsics: &frame.intrinsics, uv: &frame.uv, anchor: None };
+    let obs = frame.observation(&weight);
     let t0 = Instant::now();
     let known = frame.joints.as_ref();
     let cfg = RefineConfig { fix_joints: known.is_some(), ..l.opts.refine_config() };

@@ -29,8 +29,9 @@ pub struct KeypointDef {
     #[serde(default)]
     pub same_as: Option<String>,
     /// Offset on the same link of the point's look-alike, one an image cannot tell from it
-    /// (the two ends of a joint's axis, a flange's opposite corners): where fits are told
-    /// so (`fit::Observation::twins`), a detection of the point may be either.
+    /// (the two ends of a joint's axis, a flange's opposite corners): `eval-2d` counts the
+    /// far-off detections of the point that sit there (the fits do not use it;
+    /// docs/design-detect.md, "Twins").
     #[serde(default)]
     pub twin: Option<[f64; 3]>,
 }
