@@ -151,7 +151,7 @@ fn shipped_weights_lift_exact_keypoints_to_millimetres() {
     let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
     let (frames, truth) = exact_rs70_sequences(&robot, 1, 424242);
     for mode in [Mode::Single, Mode::Online] {
-        let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..Default::default() }).unwrap();
+        let lifter = Lifter::new(&robot, &models, LiftOptions { mode, ..LiftOptions::per_frame() }).unwrap();
         let mut state: Option<TrackState> = None;
         for (i, (f, gt)) in frames.iter().zip(&truth).enumerate() {
             let l = lifter.lift(std::slice::from_ref(f), &[state.clone()]).remove(0).unwrap();
@@ -183,7 +183,7 @@ fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() 
     // `keep_residual` false: the states carry no residual (as from a line without one), so
     // tracking refines before it pulls, rather than pulling by the previous frame's noise
     let run_with = |track_px: f64, keep_residual: bool| -> (f64, usize) {
-        let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, track_px, max_residual_px: 0.0, ..Default::default() }).unwrap();
+        let lifter = Lifter::new(&robot, &models, LiftOptions { track_px, max_residual_px: 0.0, ..LiftOptions::online() }).unwrap();
         let (mut sum, mut kept, mut state) = (0.0, 0, None);
         for (i, (f, gt)) in frames.iter().zip(&truth).enumerate() {
             let prev = if i % 6 == 0 { None } else { state.clone() };
@@ -207,12 +207,12 @@ fn online_tracking_keeps_the_previous_answer_only_where_it_explains_the_frame() 
     let (two_step, kept2) = run_with(3.0, false);
     assert!(kept2 >= 16 && two_step <= 1.15 * lifted + 0.005, "without residuals: {kept2} kept, summed ADD {two_step:.4} m against {lifted:.4} m");
     // Without refinement (the paper's pipeline) nothing is tracked: tracking refines.
-    let paper = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, refine: false, ..Default::default() }).unwrap();
+    let paper = Lifter::new(&robot, &models, LiftOptions { refine: false, ..LiftOptions::online() }).unwrap();
     let prev = paper.lift(&frames[0..1], &[None]).remove(0).unwrap().state();
     assert!(paper.lift(&frames[1..2], &[Some(prev)]).remove(0).unwrap().nfe > 0, "a frame without refinement was tracked");
     // A previous answer that no refinement can use (the arm moved behind the camera): the
     // frame is lifted, and right.
-    let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, ..Default::default() }).unwrap();
+    let lifter = Lifter::new(&robot, &models, LiftOptions::online()).unwrap();
     let mut lost = lifter.lift(&frames[0..1], &[None]).remove(0).unwrap().state();
     lost.pose.translation.z -= 10.0;
     let l = lifter.lift(&frames[1..2], &[Some(lost)]).remove(0).unwrap();
@@ -259,8 +259,8 @@ fn the_cauchy_polish_lets_misplaced_keypoints_go() {
         }
         let f = FrameInput { alt: Vec::new(), confidence: Vec::new(), intrinsics: v.intrinsics, uv, id: i, joints: None };
         let gt: Vec<DVec3> = robot.keypoints.metric.iter().map(|&m| v.points_cam[m]).collect();
-        for (polish, sum) in [(LiftOptions::default().polish, &mut with), (None, &mut without)] {
-            let lifter = Lifter::new(&robot, &models, LiftOptions { polish, ..Default::default() }).unwrap();
+        for (polish, sum) in [(LiftOptions::per_frame().polish, &mut with), (None, &mut without)] {
+            let lifter = Lifter::new(&robot, &models, LiftOptions { polish, ..LiftOptions::per_frame() }).unwrap();
             let l = lifter.lift(&[f.clone()], &[None]).remove(0).unwrap();
             *sum += robokeygen::eval::add(&l.metric_cam, &gt);
         }
@@ -281,7 +281,7 @@ fn dataset_run_writes_one_line_per_frame() {
     // One broken frame: the run records it and goes on.
     std::fs::write(dir.join("ds/seq0001/000000.json"), "{\"objects\": 3}").unwrap();
     let mask = point_mask(&robot, "metric").unwrap();
-    let lifter = Lifter::new(&robot, &models, LiftOptions { mode: Mode::Online, k: 2, steps: 2, ..Default::default() }).unwrap();
+    let lifter = Lifter::new(&robot, &models, LiftOptions { k: 2, steps: 2, ..LiftOptions::online() }).unwrap();
     let out = dir.join("preds.jsonl");
     let run = DatasetRun { dataset: &dir.join("ds"), out: &out, units: LengthUnit::M, mask: &mask, batch: 4, known_joints: false, output: Default::default() };
     let stats = lift_dataset(&lifter, &run, || {}).unwrap();
@@ -309,8 +309,9 @@ fn the_batch_sweep_gate_follows_the_best_tenth() {
     assert_eq!(sweep_gate_px(2.0, few), 0.0);
 }
 
-/// Exact keypoints leave the best tenth's residual near zero, so the gate sweeps every
-/// answer that is off: a batch of exact frames gets the same answers with it as without.
+/// Exact keypoints leave the best tenth's residual near zero, so the gate (on by default)
+/// sweeps every answer that is off: a batch of exact frames gets the same answers with it
+/// as without.
 #[test]
 fn the_batch_sweep_gate_leaves_exact_frames_as_they_were() {
     let robot = panda();
@@ -318,11 +319,16 @@ fn the_batch_sweep_gate_leaves_exact_frames_as_they_were() {
     let (frames, truth) = exact_rs70_sequences(&robot, 2, 5151);
     assert!(frames.len() >= robokeygen::lift::SWEEP_GATE_MIN_FRAMES);
     let none = vec![None; frames.len()];
-    let lift = |sweep_noise: f64| Lifter::new(&robot, &models, LiftOptions { sweep_noise, k: 2, steps: 3, ..Default::default() }).unwrap().lift(&frames, &none);
-    let (plain, gated) = (lift(0.0), lift(2.0));
+    let lift = |sweep_noise: f64| Lifter::new(&robot, &models, LiftOptions { sweep_noise, ..Default::default() }).unwrap().lift(&frames, &none);
+    let (plain, gated) = (lift(0.0), lift(LiftOptions::default().sweep_noise));
+    let mut exact = 0;
     for (i, ((a, b), gt)) in plain.iter().zip(&gated).zip(&truth).enumerate() {
         let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
         let (da, db) = (robokeygen::eval::add(&a.metric_cam, gt), robokeygen::eval::add(&b.metric_cam, gt));
         assert!((da - db).abs() < 1e-4, "frame {i}: ADD {da} m without the gate, {db} m with it");
+        exact += (db < 0.003) as usize;
     }
+    // The default's 2 candidates from 3 steps, with the sweeps, answer nearly every exact
+    // frame to the millimetre (AUC 98.9 on the whole exact rs70 set).
+    assert!(exact * 10 >= 9 * frames.len(), "{exact} of {} frames within 3 mm", frames.len());
 }

@@ -593,7 +593,7 @@ fn lift(
     };
     let input = FrameInput { alt: Vec::new(), confidence, intrinsics: k, uv, id: frame_id, joints: None };
     Ok(py.detach(|| {
-        let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::default())
+        let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::per_frame())
             .and_then(|l| l.lift(std::slice::from_ref(&input), &[None]).pop().expect("one result per frame"));
         Estimate::from_lift(&eng.robot, &r)
     }))

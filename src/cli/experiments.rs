@@ -146,8 +146,8 @@ fn targets(a: TargetsArgs) -> Result<()> {
                         };
                         // Without refinement, every frame at that K: the thorough settings for
                         // sparse frames (LiftOptions::thorough_below) would lift them at 30.
-                        let thorough_below = if refine { LiftOptions::default().thorough_below } else { 0 };
-                        let opts = LiftOptions { mode, k, steps: a.steps, refine, unrefined, max_residual_px: 0.0, thorough_below, ..Default::default() };
+                        let thorough_below = if refine { LiftOptions::per_frame().thorough_below } else { 0 };
+                        let opts = LiftOptions { mode, k, steps: a.steps, refine, unrefined, max_residual_px: 0.0, thorough_below, ..LiftOptions::per_frame() };
                         let lifter = Lifter::new(&robot, if v == Variant::Regression { &regress } else { &models }, opts)?;
                         let name = format!("{}-{kp}-{}{}", dir.file_name().unwrap().to_string_lossy(), if mode == Mode::Single { "single" } else { "online" }, v.file_suffix());
                         let out = a.work_dir.join(format!("{name}.jsonl"));
@@ -168,7 +168,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
     }
     let mut bench_shipped = Vec::new();
     for k in [10, a.k] {
-        let shipped = LiftOptions { k, steps: a.steps, max_residual_px: 0.0, ..Default::default() };
+        let shipped = LiftOptions { k, steps: a.steps, max_residual_px: 0.0, ..LiftOptions::per_frame() };
         bench_shipped.extend(bench_lift(&robot, &models, &shipped, &[1, 64], 2)?);
     }
     let paper_models = LiftModels::random(
@@ -176,7 +176,7 @@ fn targets(a: TargetsArgs) -> Result<()> {
         ScoreNetConfig::paper(robot.keypoints.len()),
         AngleNetConfig { points: robot.keypoints.len(), dof: robot.dof(), hidden: vec![1024, 512, 128] },
     )?;
-    let paper = LiftOptions { k: 10, steps: 50, max_residual_px: 0.0, ..Default::default() };
+    let paper = LiftOptions { k: 10, steps: 50, max_residual_px: 0.0, ..LiftOptions::per_frame() };
     let bench_paper = bench_lift(&robot, &paper_models, &paper, &[1, 64], 1)?;
     write_report(&a, &models, &rows, &bench_shipped, &bench_paper)
 }

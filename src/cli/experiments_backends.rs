@@ -60,7 +60,7 @@ pub fn run(a: BackendsArgs) -> Result<()> {
             for mode in [Mode::Single, Mode::Online] {
                 let mut res = Vec::new();
                 for (name, models) in [("cpu", &cpu), ("gpu", &gpu)] {
-                    let lifter = Lifter::new(&robot, models, LiftOptions { mode, k: a.k, steps: a.steps, max_residual_px: 0.0, ..Default::default() })?;
+                    let lifter = Lifter::new(&robot, models, LiftOptions { mode, k: a.k, steps: a.steps, max_residual_px: 0.0, ..LiftOptions::per_frame() })?;
                     let out = a.work_dir.join(format!("{}-{:?}-{name}.jsonl", dir.file_name().context("dir name")?.to_string_lossy(), mode));
                     let run = DatasetRun { dataset: &dir, out: &out, units: LengthUnit::M, mask: &mask, batch: 64, known_joints: false, output: Default::default() };
                     let stats = lift_dataset(&lifter, &run, || {})?;

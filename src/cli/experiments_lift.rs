@@ -253,7 +253,7 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
     let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
     let mut cx = Ctx { a: &a, robot: &robot, all: point_mask(&robot, "all")?, rows: Vec::new(), stages: Vec::new() };
     // the paper's tables answer every frame (a failure is a miss): no residual gate
-    let base = LiftOptions { k: a.k, steps: a.steps, max_residual_px: 0.0, ..Default::default() };
+    let base = LiftOptions { k: a.k, steps: a.steps, max_residual_px: 0.0, ..LiftOptions::per_frame() };
     let no_refine = LiftOptions { refine: false, ..base.clone() };
 
     // --- Table A: generation vs regression vs optimisation only

@@ -63,32 +63,38 @@ const DEFAULT_ONLINE: &str = "online, default";
 
 /// A lifter setting: its name and options.
 fn settings() -> Vec<(String, LiftOptions)> {
+    // The rows that vary one stage start from the defaults of frames lifted one at a time
+    // (every answer swept), as they did before the batch gate became the default.
+    let p = LiftOptions { max_residual_px: 0.0, ..LiftOptions::per_frame() };
     let d = LiftOptions { max_residual_px: 0.0, ..Default::default() };
-    let lean = |k: usize, steps: usize, fit3d_iters: usize| LiftOptions { k, steps, fit3d_iters, refine_top: 1, sweep_rounds: 0, ..d.clone() };
-    let t = d.thorough();
+    let lean = |k: usize, steps: usize, fit3d_iters: usize| LiftOptions { k, steps, fit3d_iters, refine_top: 1, sweep_rounds: 0, ..p.clone() };
+    let t = p.thorough();
+    let gated = |k: usize, s: usize, f: usize| format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, sweeps above {} x the batch's best-tenth residual", d.sweep_noise);
     let mut v = vec![
-        (BASELINE.to_string(), LiftOptions { opt_starts: 20, ..d.clone() }),
-        (format!("thorough (K = {}, {} steps, fit {} iters, all refined, {} sweep rounds; the default before, and now below {} keypoints)", t.k, t.steps, t.fit3d_iters, t.sweep_rounds, d.thorough_below), t.clone()),
+        (BASELINE.to_string(), LiftOptions { opt_starts: 20, ..p.clone() }),
+        (format!("thorough (K = {}, {} steps, fit {} iters, all refined, {} sweep rounds; the default before, and now below {} keypoints)", t.k, t.steps, t.fit3d_iters, t.sweep_rounds, p.thorough_below), t.clone()),
         ("thorough, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..t.clone() }),
         ("thorough, best 1 refined".into(), LiftOptions { refine_top: 1, ..t.clone() }),
-        ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, steps: 20, fit3d_iters: 15, refine_top: 3, sweep_rounds: 0, ..d.clone() }),
-        (format!("{DEFAULT_SINGLE} (K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds)", d.k, d.steps, d.fit3d_iters, d.refine_top, d.sweep_rounds), d.clone()),
-        ("K = 5, 10 steps, fit 15 iters, best 1 refined, 2 sweep rounds".into(), LiftOptions { k: 5, fit3d_iters: 15, ..d.clone() }),
+        ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, steps: 20, fit3d_iters: 15, refine_top: 3, sweep_rounds: 0, ..p.clone() }),
+        (format!("{DEFAULT_SINGLE} ({}, {} sweep rounds)", gated(d.k, d.steps, d.fit3d_iters), d.sweep_rounds), d.clone()),
+        (format!("K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds on every answer (the default before; the default one frame at a time)", p.k, p.steps, p.fit3d_iters, p.refine_top, p.sweep_rounds), p.clone()),
+        ("K = 5, 10 steps, fit 15 iters, best 1 refined, 2 sweep rounds".into(), LiftOptions { k: 5, fit3d_iters: 15, ..p.clone() }),
     ];
     for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 3, 5), (1, 5, 5), (1, 3, 0)] {
         v.push((format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, no sweeps"), lean(k, s, f)));
     }
     for (k, s) in [(3, 10), (3, 5), (2, 3), (1, 5)] {
         for px in [1.0, 3.0] {
-            v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {px} px"), LiftOptions { k, steps: s, sweep_px: px, ..d.clone() }));
+            v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above {px} px"), LiftOptions { k, steps: s, sweep_px: px, ..p.clone() }));
         }
     }
-    // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise).
+    // Sweeps gated by the batch's own noise level (LiftOptions::sweep_noise) at other K and
+    // steps than the default's.
     // (a gate of 1.5 instead of 2 took about twice the noisy sets' refinement time, for at most 0.3 AUC)
-    for (k, s) in [(3, 10), (3, 5), (2, 5), (2, 3)] {
-        v.push((format!("K = {k}, {s} steps, fit 5 iters, best 1 refined, sweeps above 2 x the batch's best-tenth residual"), LiftOptions { k, steps: s, sweep_noise: 2.0, ..d.clone() }));
+    for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 5, 5), (2, 3, 3), (2, 3, 2)] {
+        v.push((gated(k, s, f), LiftOptions { k, steps: s, fit3d_iters: f, ..d.clone() }));
     }
-    let online = LiftOptions { mode: Mode::Online, ..d.clone() };
+    let online = LiftOptions { max_residual_px: 0.0, ..LiftOptions::online() };
     // Every frame lifted, none kept from tracking alone (the online default before).
     let lifted = LiftOptions { track_px: 0.0, ..online.clone() };
     v.push((format!("online, thorough ({} steps from t = {}), every frame lifted", online.online_steps, online.online_t), LiftOptions { mode: Mode::Online, track_px: 0.0, ..t }));

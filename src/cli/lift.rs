@@ -20,12 +20,14 @@ pub struct LiftArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "single")]
     pub mode: Mode,
-    /// Candidates per frame (measured: K = 30 finds the right answer where K = 10 misses
-    /// some, see docs/results.md).
-    #[arg(long, default_value_t = LiftOptions::default().k)]
-    pub k: usize,
-    #[arg(long, default_value_t = LiftOptions::default().steps)]
-    pub steps: usize,
+    /// Candidates per frame (default: 2 single-frame, where the batch gates the sweeps, and
+    /// 3 online; measured in docs/results-stages-gate.md).
+    #[arg(long)]
+    pub k: Option<usize>,
+    /// DDIM steps from noise (default: 3 single-frame, 10 online, for a sequence's first
+    /// frames).
+    #[arg(long)]
+    pub steps: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// The paper's pipeline: no reprojection refinement.
@@ -95,9 +97,9 @@ pub struct LiftArgs {
     pub sweep_px: f64,
     /// Sweep only answers reprojecting worse than this many times the residual of the best
     /// tenth of their batch's answers (batches of at least 8 frames that share their
-    /// noise; 0 = off).
-    #[arg(long, default_value_t = LiftOptions::default().sweep_noise)]
-    pub sweep_noise: f64,
+    /// noise; 0 = off; default: 2 single-frame, off online, where frames come one at a time).
+    #[arg(long)]
+    pub sweep_noise: Option<f64>,
     /// Online: keep the previous frame's answer, refined on this frame, when it reprojects
     /// within this (RMS pixels per 640 px of width), and lift only the other frames (0 =
     /// lift every frame).
@@ -170,11 +172,18 @@ pub fn lift(a: LiftArgs) -> Result<()> {
     if let Some(dir) = &a.regressor {
         models = models.with_regressor(dir, &robot)?;
     }
+    // Single-frame batches and online frames have defaults of their own; without refinement
+    // there are no sweeps to gate, and the few candidates of the batch default would not do.
+    let mode_default = match (a.mode, a.no_refine) {
+        (Mode::Online, _) => LiftOptions::online(),
+        (Mode::Single, true) => LiftOptions::per_frame(),
+        (Mode::Single, false) => LiftOptions::default(),
+    };
     let opts = LiftOptions {
         mode: a.mode,
         sampler,
-        k: a.k,
-        steps: a.steps,
+        k: a.k.unwrap_or(mode_default.k),
+        steps: a.steps.unwrap_or(mode_default.steps),
         eta: a.eta,
         seed: a.seed,
         online_t: a.online_t,
@@ -186,7 +195,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         confidence_power: a.confidence_power,
         sweep_rounds: a.sweep_rounds,
         sweep_px: a.sweep_px,
-        sweep_noise: a.sweep_noise,
+        sweep_noise: a.sweep_noise.unwrap_or(mode_default.sweep_noise),
         track_px: a.track_px,
         relock_px: a.relock_px,
         select_px_per_m: a.select_px_per_m,
@@ -199,7 +208,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         polish_px: a.polish_px,
         huber_px: a.loss_px,
         thorough_below: a.thorough_below,
-        ..Default::default()
+        ..mode_default
     };
     let lifter = Lifter::new(&robot, &models, opts)?;
     let mask = point_mask(&robot, &a.keypoints)?;

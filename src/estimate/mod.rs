@@ -122,7 +122,7 @@ impl Estimator {
         // tracked frame, lifting it a second time from noise, and bought nothing (online
         // xbox62 / rs70: AUC 3.14 / 2.47 with it, 3.20 / 2.86 without, at 6.1 / 5.7 against
         // 12.5 / 11.8 frames/s). A lost track is dropped by the tracker's own limits.
-        let opts = LiftOptions { relock_px: 0.0, ..LiftOptions::default() };
+        let opts = LiftOptions { relock_px: 0.0, ..LiftOptions::per_frame() };
         Ok(Estimator { robot, detector, models, opts, track: TrackLimits::default(), gpu: ctx })
     }
 

@@ -176,8 +176,25 @@ impl LiftOptions {
     }
 }
 
+/// The defaults lift single frames in batches: 2 candidates from 3 DDIM steps, with the
+/// sweeps gated by the batch's own noise (2 x its best tenth's residual). Against the
+/// default of frames lifted one at a time ([`LiftOptions::per_frame`]) on the test sets of
+/// docs/results-stages-gate.md, it gave up at most 1.1 AUC points on exact 2D and 1.0 on
+/// noisy 2D for about a third of the time, and beat the optimisation-only baseline on all
+/// four by 5.4 to 8.0. Without a batch of at least [`SWEEP_GATE_MIN_FRAMES`] frames there
+/// is no gate and every answer is swept.
 impl Default for LiftOptions {
     fn default() -> Self {
+        LiftOptions { k: 2, steps: 3, sweep_noise: 2.0, ..LiftOptions::per_frame() }
+    }
+}
+
+impl LiftOptions {
+    /// The defaults for frames lifted one at a time: online, and a single image. No batch
+    /// measures the noise, so every answer that is not exact is swept, and the candidates
+    /// have to be better: 3 from 10 steps (online, 2 from 3 on the first frames lost 2.5
+    /// AUC points on the exact rs70 sequences; docs/results-stages.md).
+    pub fn per_frame() -> Self {
         LiftOptions {
             mode: Mode::Single,
             sampler: Sampler::Ddim,
@@ -214,6 +231,11 @@ impl Default for LiftOptions {
             max_residual_px: 50.0,
             thorough_below: 12,
         }
+    }
+
+    /// Online mode with the defaults of [`LiftOptions::per_frame`].
+    pub fn online() -> Self {
+        LiftOptions { mode: Mode::Online, ..LiftOptions::per_frame() }
     }
 }
 
