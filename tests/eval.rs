@@ -185,3 +185,29 @@ fn evaluate_on_the_fixture() {
     assert!(msg.contains("panda_hand") && msg.contains(&p.frame), "{msg}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The AUC's bootstrap resamples whole sequences: sequences that all score alike leave no
+/// spread however many frames they have, and one sequence's frames count as one draw.
+#[test]
+fn the_auc_interval_resamples_whole_sequences() {
+    use robokeygen::eval::spread::auc_spread;
+    let frames = |seqs: usize, per: usize, add: &dyn Fn(usize) -> f64| -> Vec<(String, f64)> {
+        (0..seqs).flat_map(|s| (0..per).map(move |f| (format!("seq{s:04}/{f:06}"), add(s)))).collect::<Vec<_>>()
+    };
+    // every sequence at 1 cm: no spread, the interval is the AUC itself
+    let same = auc_spread(&frames(20, 5, &|_| 0.01)).unwrap();
+    assert_eq!(same.sequences, 20);
+    assert!(same.sd < 1e-9 && (same.lo - same.hi).abs() < 1e-9 && (same.lo - 90.0).abs() < 0.01, "{same:?}");
+    // half the sequences right (1 cm), half wholly wrong (missed): the AUC is 45, and with
+    // 20 sequences its interval is wide (binomial: sd 100 * 0.9 * sqrt(0.25 / 20) = 10).
+    let half = frames(20, 5, &|s| if s % 2 == 0 { 0.01 } else { f64::INFINITY });
+    let h = auc_spread(&half).unwrap();
+    assert!((h.sd - 10.0).abs() < 2.0 && h.lo < 35.0 && h.hi > 55.0, "{h:?}");
+    // the same frames, each its own sequence: 100 draws, so the interval narrows by sqrt(5)
+    let single: Vec<(String, f64)> = half.iter().enumerate().map(|(i, (_, a))| (format!("{i:06}"), *a)).collect();
+    let s = auc_spread(&single).unwrap();
+    assert_eq!(s.sequences, 100);
+    assert!(s.sd < 0.6 * h.sd, "{s:?} against {h:?}");
+    // one sequence: nothing to resample
+    assert!(auc_spread(&frames(1, 5, &|_| 0.01)).is_none());
+}

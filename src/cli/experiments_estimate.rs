@@ -12,6 +12,7 @@ use robokeygen::estimate::Estimator;
 use robokeygen::eval::evaluate;
 use robokeygen::eval::Summary;
 use robokeygen::eval::oracle::oracle_adds;
+use robokeygen::eval::spread::{auc_spread, AucSpread};
 use robokeygen::lift::{builtin_weights_dir, Backend};
 use robokeygen::robot::RobotModel;
 use std::fmt::Write as _;
@@ -55,6 +56,8 @@ struct Row {
     backend: String,
     frames: usize,
     auc: f64,
+    /// The AUC's bootstrap over sequences (None for the floor rows).
+    spread: Option<AucSpread>,
     median_mm: f64,
     mean_mm: f64,
     fps: f64,
@@ -74,16 +77,16 @@ fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Re
     let adds: Vec<f64> = oracle_adds(&est.robot, &copy, LengthUnit::M, &all)?;
     let s = Summary::from_adds(&adds);
     eprintln!("experiments estimate: {camera} floor of the online detections: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, auc: s.auc, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
+    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, auc: s.auc, spread: None, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
 }
 
 fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str) -> Result<Row> {
     let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M, output: Default::default() };
     let st = estimate_dataset(est, &run, || {})?;
-    let (s, _) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
+    let (s, per_frame) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
     let mode = if mode == EstimateMode::Online { "online" } else { "single-frame" };
     eprintln!("experiments estimate: {camera} {mode} {backend}: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, auc: s.auc, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
+    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, auc: s.auc, spread: auc_spread(&per_frame), median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
 }
 
 pub fn run(a: EstimateExpArgs) -> Result<()> {
@@ -120,14 +123,21 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
         cpu.opts.k
     )?;
     let stages: Vec<String> = rows.first().map(|r| r.ms.iter().map(|(n, _)| n.clone()).collect()).unwrap_or_default();
-    writeln!(md, "| camera | mode | backend | frames | AUC@0.1 | median mm | mean mm | FPS | {} |", stages.iter().map(|s| format!("{s} ms")).collect::<Vec<_>>().join(" | "))?;
-    writeln!(md, "|{}", "---|".repeat(8 + stages.len()))?;
+    writeln!(md, "| camera | mode | backend | frames | AUC@0.1 | AUC 90% interval | median mm | mean mm | FPS | {} |", stages.iter().map(|s| format!("{s} ms")).collect::<Vec<_>>().join(" | "))?;
+    writeln!(md, "|{}", "---|".repeat(9 + stages.len()))?;
     for r in &rows {
         let ms: Vec<String> = stages.iter().map(|s| r.ms.iter().find(|(n, _)| n == s).map_or("-".into(), |(_, v)| format!("{v:.1}"))).collect();
         let fps = if r.fps.is_finite() { format!("{:.1}", r.fps) } else { "-".into() };
-        writeln!(md, "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {fps} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, ms.join(" | "))?;
+        let interval = r.spread.map_or("-".into(), |s| format!("{:.1} - {:.1}", s.lo, s.hi));
+        writeln!(md, "| {} | {} | {} | {} | {:.2} | {interval} | {:.1} | {:.1} | {fps} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, ms.join(" | "))?;
     }
-    writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | *18 (12 single-frame)* | |")?;
+    writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | | *18 (12 single-frame)* | |")?;
+    writeln!(
+        md,
+        "\nThe interval is a bootstrap over whole sequences ({} resamples of the set's sequences, `robokeygen::eval::spread`): online, a sequence's frames stand or fall together, \
+         so two pipelines whose AUCs differ by less than about the interval's half-width were not told apart by these sets.",
+        robokeygen::eval::spread::RESAMPLES
+    )?;
     writeln!(
         md,
         "\nThe *floor* rows refine the online detections (with their second peaks, as every fit of the pipeline) from the ground-truth pose and joints, each frame on its own: a single-frame fit of those keypoints \
@@ -137,7 +147,7 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     )?;
     writeln!(md, "Target (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
+    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "auc_interval_90": r.spread.map(|s| [s.lo, s.hi]), "auc_sd": r.spread.map(|s| s.sd), "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
     let mut text = serde_json::to_string(&serde_json::json!({"command": command_line(), "rows": json}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;

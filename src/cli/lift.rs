@@ -7,6 +7,7 @@ use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::sight::{split, SightSummary};
 use robokeygen::eval::{frame_adds, matched_points, Summary};
 use robokeygen::eval::oracle::oracle_adds_with;
+use robokeygen::eval::spread::auc_spread;
 use robokeygen::fit::RobustLoss;
 use robokeygen::lift::run::{lift_dataset, DatasetRun};
 use robokeygen::lift::{builtin_weights_dir, point_mask, Backend, LiftModels, LiftOptions, Lifter, Mode, Sampler, Unrefined};
@@ -250,26 +251,33 @@ pub struct EvalArgs {
 
 pub fn eval(a: EvalArgs) -> Result<()> {
     let robot = a.robot.load()?;
-    let (summary, sight) = if a.oracle_floor {
+    let (summary, sight, spread) = if a.oracle_floor {
         let mask = point_mask(&robot, &a.keypoints)?;
         let cfg = LiftOptions { loss: a.loss, huber_px: a.loss_px, ..Default::default() }.refine_config();
         let adds: Vec<f64> = oracle_adds_with(&robot, &a.dataset, a.units, &mask, &cfg)?;
-        (Summary::from_adds(&adds), None)
+        (Summary::from_adds(&adds), None, None)
     } else {
         let preds = a.preds.as_ref().context("PREDS: expected a predictions file (or --oracle-floor)")?;
         let frames = matched_points(&a.dataset, preds, a.units, &robot.keypoints.metric_names)?;
         let adds = frame_adds(&frames);
         let splits: Vec<_> = frames.iter().filter_map(|(_, m)| m.as_ref().and_then(|(p, g)| split(p, g))).collect();
-        (Summary::from_adds(&adds), Some(SightSummary::from_frames(&splits)))
+        let per_frame: Vec<(String, f64)> = frames.iter().map(|(name, _)| name.clone()).zip(adds.iter().copied()).collect();
+        (Summary::from_adds(&adds), Some(SightSummary::from_frames(&splits)), auc_spread(&per_frame))
     };
     if a.json {
         let mut j = summary.to_json();
         if let Some(s) = &sight {
             j["sight"] = serde_json::to_value(s)?;
         }
+        if let Some(s) = &spread {
+            j["auc_spread"] = serde_json::json!({"sequences": s.sequences, "sd": s.sd, "lo_5": s.lo, "hi_95": s.hi});
+        }
         outln!("{j}");
     } else {
         outln!("{summary}");
+        if let Some(s) = &spread {
+            outln!("{s}");
+        }
         if let Some(s) = &sight {
             outln!("{s}");
         }

@@ -5,6 +5,7 @@ pub mod keypoints2d;
 pub mod lift_stages;
 pub mod oracle;
 pub mod sight;
+pub mod spread;
 
 use crate::data::dream::{read_frame, scan_dataset, LengthUnit};
 use crate::data::preds::read_predictions;
