@@ -2,8 +2,8 @@
 //! whole sequences. Online, a sequence's frames stand or fall together (a first frame
 //! lifted into a wrong pose stays there), so the frames of one sequence are not independent
 //! draws and a per-frame interval would be far too narrow. On the 30-sequence rendered test
-//! sets the online AUC's interval is about 5 points either way, wider than most of the
-//! differences between detectors that were compared on them.
+//! sets the online AUC's 90 % interval was 8-10 points either way, wider than most of the
+//! differences between detectors that were compared on them; on 100 sequences, about 5.
 
 use super::{auc, AUC_MAX};
 use rand::{Rng, SeedableRng};
@@ -45,7 +45,7 @@ pub fn auc_spread(per_frame: &[(String, f64)]) -> Option<AucSpread> {
         return None;
     }
     let mut rng = rand::rngs::StdRng::seed_from_u64(SEED);
-    let mut aucs: Vec<f64> = (0..RESAMPLES)
+    let aucs: Vec<f64> = (0..RESAMPLES)
         .map(|_| {
             let adds: Vec<f64> = (0..groups.len()).flat_map(|_| groups[rng.random_range(0..groups.len())].iter().copied()).collect();
             auc(&adds, AUC_MAX)
@@ -53,7 +53,7 @@ pub fn auc_spread(per_frame: &[(String, f64)]) -> Option<AucSpread> {
         .collect();
     let mean = aucs.iter().sum::<f64>() / aucs.len() as f64;
     let sd = (aucs.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (aucs.len() - 1) as f64).sqrt();
-    let [lo, hi] = super::quantiles(std::mem::take(&mut aucs), [0.05, 0.95]);
+    let [lo, hi] = super::quantiles(aucs, [0.05, 0.95]);
     Some(AucSpread { sequences: groups.len(), sd, lo, hi })
 }
 

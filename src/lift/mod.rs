@@ -178,11 +178,11 @@ impl LiftOptions {
 
 /// The defaults lift single frames in batches: 2 candidates from 3 DDIM steps, with the
 /// sweeps gated by the batch's own noise (2 x its best tenth's residual). Against the
-/// default of frames lifted one at a time ([`LiftOptions::per_frame`]) on the test sets of
-/// docs/results-stages-gate.md, it gave up at most 1.1 AUC points on exact 2D and 1.0 on
-/// noisy 2D for about a third of the time, and beat the optimisation-only baseline on all
-/// four by 5.4 to 8.0. Without a batch of at least [`SWEEP_GATE_MIN_FRAMES`] frames there
-/// is no gate and every answer is swept.
+/// default of frames lifted one at a time ([`LiftOptions::per_frame`]) on the six test sets
+/// of docs/results-stages-gate.md, it gave up at most 1.1 AUC points on exact 2D and 1.0 on
+/// noisy 2D, and beat the optimisation-only baseline on all six by 2.2 to 8.0 at 0.24-0.41
+/// of its time. Without a batch of at least [`SWEEP_GATE_MIN_FRAMES`] frames there is no
+/// gate and every answer is swept.
 impl Default for LiftOptions {
     fn default() -> Self {
         LiftOptions { k: 2, steps: 3, sweep_noise: 2.0, ..LiftOptions::per_frame() }

@@ -130,8 +130,9 @@ impl Chosen {
     }
 }
 
-/// The score that picks between refined answers: reprojection error first; among answers that explain the 2D equally well (few keypoints can leave
-/// several), the one nearer the lifted points `lifted`.
+/// The score that picks between refined answers: reprojection error first; among answers
+/// that explain the 2D equally well (few keypoints can leave several), the one nearer the
+/// lifted points `lifted`.
 fn scorer<'a>(l: &'a Lifter, lifted: &'a [DVec3]) -> impl Fn(&Refined) -> f64 + 'a {
     // The loss's own error (robust_px), not the RMS: one keypoint put on the wrong part of
     // the arm would otherwise decide which answer wins.
