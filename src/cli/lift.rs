@@ -89,6 +89,9 @@ pub struct LiftArgs {
     /// carry the detector's confidences (`detect --write-dream`; 0: every keypoint weighs 1).
     #[arg(long, default_value_t = LiftOptions::default().confidence_power)]
     pub confidence_power: f64,
+    /// The confidence at and above which a keypoint weighs 1 (with --confidence-power).
+    #[arg(long, default_value_t = LiftOptions::default().confidence_full)]
+    pub confidence_full: f64,
     /// Rounds of one-joint global sweeps after refinement (0 = off).
     #[arg(long, default_value_t = LiftOptions::default().sweep_rounds)]
     pub sweep_rounds: usize,
@@ -194,6 +197,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         refine_top: a.refine_top,
         fit3d_iters: a.fit3d_iters,
         confidence_power: a.confidence_power,
+        confidence_full: a.confidence_full,
         sweep_rounds: a.sweep_rounds,
         sweep_px: a.sweep_px,
         sweep_noise: a.sweep_noise.unwrap_or(mode_default.sweep_noise),
@@ -211,7 +215,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         thorough_below: a.thorough_below,
         ..mode_default
     };
-    let lifter = Lifter::new(&robot, &models, opts)?;
+    let lifter = Lifter::new(&robot, &models, opts).context("--confidence-power / --confidence-full")?;
     let mask = point_mask(&robot, &a.keypoints)?;
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("lift [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
