@@ -607,7 +607,7 @@ fn every_command_over_the_broken_input_corpus() {
             r.check(case);
         }
     }
-    r.check(fail("lift --regressor a folder without regress.*", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--regressor", c("weights/detector_mistyped")], 1, &["detector_mistyped/regress.json", "cannot read weights config"]).out(&out));
+    r.check(fail("lift --regressor a folder without regress.*", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--regressor", c("weights/detector_mistyped")], 1, &["detector_mistyped/regress.safetensors: missing", "detector_mistyped/regress.json records how to make it"]).out(&out));
 
     // --- bad option values (1: the value is read and refused) and usage errors (2: clap)
     r.check(fail("lift --keypoints an unknown name", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--keypoints", "kp00,elbow"], 1, &["--keypoints", "\"elbow\" is not a keypoint of the robot"]).out(&out));

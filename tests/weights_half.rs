@@ -70,13 +70,14 @@ fn what_f16_cannot_hold_is_refused_naming_the_tensor() {
 /// Which shipped files are F16 is measured, not assumed (docs/device-check.md): the score and
 /// angle networks stay F32, since F16 moved AUCs of docs/results.md by up to 2.4 (the rows
 /// with the 7 DREAM keypoints); the detector on MoveNet features is F16 (validation median
-/// within 0.1 px, docs/design-detect.md), and so are the regression baseline (AUC within
-/// 0.03) and the compact detector, kept for comparison since it was replaced (F16 moved its
-/// online median by up to 0.43 px, docs/device-check.md).
+/// within 0.1 px, docs/design-detect.md), and so is the compact detector, kept for
+/// comparison since it was replaced (F16 moved its online median by up to 0.43 px,
+/// docs/device-check.md). The regression baseline (F16 in its tables, AUC within 0.03) is
+/// no longer tracked: the experiments retrain it when missing.
 #[test]
 fn shipped_weights_have_their_measured_precision() {
     let w = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
-    for (file, dtype) in [("panda/lift.safetensors", DType::F32), ("panda/angles.safetensors", DType::F32), ("panda/detector.safetensors", DType::F16), ("panda-compact/detector.safetensors", DType::F16), ("panda-regress/regress.safetensors", DType::F16)] {
+    for (file, dtype) in [("panda/lift.safetensors", DType::F32), ("panda/angles.safetensors", DType::F32), ("panda/detector.safetensors", DType::F16), ("panda-compact/detector.safetensors", DType::F16)] {
         let got = raw_dtypes(&w.join(file));
         assert!(!got.is_empty() && got.iter().all(|d| *d == dtype), "weights/{file}: dtypes {got:?}, expected all {dtype:?}");
     }

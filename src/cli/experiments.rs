@@ -111,6 +111,8 @@ fn targets(a: TargetsArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let models = LiftModels::load(&weights, &robot)?;
+    // kept out of the tracked tree like the train65 networks: trained from its recorded command when missing
+    super::regenerate::ensure_weights(&a.regressor, "regress")?;
     let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
     let mut rows: Vec<Row> = Vec::new();
     for (ci, cam) in a.cameras.iter().enumerate() {

@@ -250,6 +250,8 @@ pub fn run(a: LiftExpArgs) -> Result<()> {
     std::fs::create_dir_all(&a.work_dir).with_context(|| format!("{}: cannot create", a.work_dir.display()))?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let shipped = LiftModels::load(&weights, &robot)?;
+    // kept out of the tracked tree like the train65 networks: trained from its recorded command when missing
+    super::regenerate::ensure_weights(&a.regressor, "regress")?;
     let regress = LiftModels::load(&weights, &robot)?.with_regressor(&a.regressor, &robot)?;
     let mut cx = Ctx { a: &a, robot: &robot, all: point_mask(&robot, "all")?, rows: Vec::new(), stages: Vec::new() };
     // the paper's tables answer every frame (a failure is a miss): no residual gate

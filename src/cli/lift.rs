@@ -174,6 +174,7 @@ pub fn lift(a: LiftArgs) -> Result<()> {
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let mut models = LiftModels::load_on(&weights, &robot, a.backend)?;
     if let Some(dir) = &a.regressor {
+        super::regenerate::require_weights(dir, "regress")?;
         models = models.with_regressor(dir, &robot)?;
     }
     // Single-frame batches and online frames have defaults of their own; without refinement
