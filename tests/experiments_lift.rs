@@ -107,13 +107,17 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
 }
 
 /// `experiments targets` (the command behind docs/results.md and docs/results-unseen.md) on
-/// a few frames of the camera no test set uses, with the shipped weights: the seeds follow
+/// a few frames of the camera no test set uses, with the shipped weights (and a two-step
+/// regression baseline): the seeds follow
 /// --seed-base, and every target row is there for the camera.
 #[test]
 fn experiments_targets_tiny_checks_every_target_on_a_new_camera() {
     let dir = common::scratch("experiments-lift", "targets");
+    // the regression baseline is not tracked (an absent one would be retrained for an hour)
+    let reg = dir.join("regress");
+    robokeygen(&["train-regress", "--out", s(&reg), "--work-dir", s(&dir.join("w-reg")), "--steps", "2", "--batch", "16", "--hidden", "32", "--ckpt-every", "1"]);
     let out = dir.join("results-unseen.md");
-    robokeygen(&["experiments", "targets", "--out", s(&out), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--cameras", "fhd81", "--seed-base", "9000", "--skip-bench"]);
+    robokeygen(&["experiments", "targets", "--out", s(&out), "--work-dir", s(&dir.join("work")), "--frames", "4", "--seq-len", "2", "--cameras", "fhd81", "--seed-base", "9000", "--skip-bench", "--regressor", s(&reg)]);
     let md = std::fs::read_to_string(&out).unwrap();
     assert!(md.contains("seeds 9000 + 1000*(camera index)+1"), "{md}");
     let rows = md.lines().filter(|l| l.starts_with("| fhd81 | ") && (l.ends_with("| yes |") || l.ends_with("| **no** |"))).count();
