@@ -50,14 +50,18 @@ def width_of(truth, rel):
 
 
 def load_pairs(copy, truth):
-    """Per frame: the copy's JSON, and each keypoint's true projection, keyed by name."""
+    """Per frame: the copy's JSON, each keypoint's true projection keyed by name, and the
+    frame's pixels per 640 px of width (read once per folder)."""
     out = []
+    px_of = {}
     for rel, f in frames(copy):
         with open(os.path.join(copy, rel, f)) as fh:
             det = json.load(fh)
         with open(os.path.join(truth, rel, f)) as fh:
             gt = {k["name"]: k["projected_location"] for k in json.load(fh)["objects"][0]["keypoints"]}
-        out.append((rel, f, det, gt, width_of(truth, rel) / 640.0))
+        if rel not in px_of:
+            px_of[rel] = width_of(truth, rel) / 640.0
+        out.append((rel, f, det, gt, px_of[rel]))
     return out
 
 
@@ -67,12 +71,22 @@ def error(k, gt, px):
     return [(d[0] - g[0]) / px, (d[1] - g[1]) / px]
 
 
-def write_variant(pairs, copy, out, near, far, subset, rng):
+def near_pool(pairs):
+    """The error vectors (per 640 px) and confidences of a camera's near keypoints, from
+    which a fixed far keypoint draws its own."""
+    pool = []
+    for _, _, det, gt, px in pairs:
+        for k in det["objects"][0]["keypoints"]:
+            if k["name"].startswith("kp"):
+                e = error(k, gt, px)
+                if math.hypot(*e) < FAR_PX:
+                    pool.append((e, k.get("confidence", 1.0)))
+    return pool
+
+
+def write_variant(pairs, pool, copy, out, near, far, subset, rng):
     """A copy of the floor folder with its keypoints edited; names that alias a keypoint
     (panda_link0 beside kp00, ...) get the same edit, since they share its projection."""
-    pool = [(error(k, gt, px), k.get("confidence", 1.0))
-            for _, _, det, gt, px in pairs for k in det["objects"][0]["keypoints"]
-            if k["name"].startswith("kp") and math.hypot(*error(k, gt, px)) < FAR_PX]
     for d, _, files in os.walk(copy):
         rel = os.path.relpath(d, copy)
         os.makedirs(os.path.join(out, rel), exist_ok=True)
@@ -140,9 +154,10 @@ def main():
             sys.exit(f"floor-whatif: {copy} or {truth} is missing: run `robokeygen experiments estimate --work-dir {a.work_dir}` (with the set options of docs/results-estimate.md) first")
         pairs = load_pairs(copy, truth)
         rates[cam] = far_rates(pairs)
+        pool = near_pool(pairs)
         for label, near, far, subset in VARIANTS:
             with tempfile.TemporaryDirectory() as tmp:
-                write_variant(pairs, copy, tmp, near, far, subset, random.Random(5))
+                write_variant(pairs, pool, copy, tmp, near, far, subset, random.Random(5))
                 table.setdefault(label, {})[cam] = floor_auc(a.bin, tmp)
             print(f"floor-whatif: {cam} {label}: {table[label][cam]:.2f}", file=sys.stderr)
     lines = [
