@@ -309,7 +309,7 @@ fn the_batch_sweep_gate_follows_the_best_tenth() {
     assert_eq!(sweep_gate_px(2.0, few), 0.0);
 }
 
-/// Exact keypoints leave the best tenth's residual near zero, so the gate (on by default)
+/// Exact keypoints leave the best tenth's residual near zero, so the gate (an option)
 /// sweeps every answer that is off: a batch of exact frames gets the same answers with it
 /// as without.
 #[test]
@@ -320,15 +320,49 @@ fn the_batch_sweep_gate_leaves_exact_frames_as_they_were() {
     assert!(frames.len() >= robokeygen::lift::SWEEP_GATE_MIN_FRAMES);
     let none = vec![None; frames.len()];
     let lift = |sweep_noise: f64| Lifter::new(&robot, &models, LiftOptions { sweep_noise, ..Default::default() }).unwrap().lift(&frames, &none);
-    let (plain, gated) = (lift(0.0), lift(LiftOptions::default().sweep_noise));
+    let (plain, gated) = (lift(LiftOptions::default().sweep_noise), lift(2.0));
     let mut exact = 0;
     for (i, ((a, b), gt)) in plain.iter().zip(&gated).zip(&truth).enumerate() {
         let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
         let (da, db) = (robokeygen::eval::add(&a.metric_cam, gt), robokeygen::eval::add(&b.metric_cam, gt));
         assert!((da - db).abs() < 1e-4, "frame {i}: ADD {da} m without the gate, {db} m with it");
-        exact += (db < 0.003) as usize;
+        exact += (da < 0.003) as usize;
     }
     // The default's 2 candidates from 3 steps, with the sweeps, answer nearly every exact
     // frame to the millimetre (AUC 98.9 on the whole exact rs70 set).
     assert!(exact * 10 >= 9 * frames.len(), "{exact} of {} frames within 3 mm", frames.len());
+}
+
+/// Single-frame, a frame's answer is its own: lifted alone, in a batch of others, in
+/// another order, or under another id, it gets the same pose and joints, to the bit, on
+/// exact and on noisy keypoints (where the batch gate that was the default before gave 20
+/// noisy frames of ours other answers in a folder of 120, one joint 4.95 rad apart).
+#[test]
+fn a_single_frame_answer_does_not_depend_on_its_batch() {
+    let robot = panda();
+    let models = LiftModels::load(&builtin_weights_dir(), &robot).unwrap();
+    let (exact, _) = exact_rs70_sequences(&robot, 2, 7373);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    let noisy: Vec<FrameInput> = exact
+        .iter()
+        .map(|f| {
+            use rand::Rng;
+            let w = f.intrinsics.width as f64 / 640.0;
+            let uv = f.uv.iter().map(|p| p.map(|p| p + DVec2::new(rng.random_range(-2.5..2.5), rng.random_range(-2.5..2.5)) * w)).collect();
+            FrameInput { uv, ..f.clone() }
+        })
+        .collect();
+    let all: Vec<FrameInput> = exact.iter().chain(&noisy).cloned().collect();
+    let lifter = Lifter::new(&robot, &models, LiftOptions::default()).unwrap();
+    let answer = |r: &anyhow::Result<robokeygen::lift::Lifted>| r.as_ref().map(|l| (l.pose.to_cols_array(), l.q.clone(), l.residual_px)).map_err(|e| format!("{e:#}"));
+    let batch: Vec<_> = lifter.lift(&all, &vec![None; all.len()]).iter().map(answer).collect();
+    // reversed, with other ids
+    let mut rev: Vec<FrameInput> = all.iter().rev().cloned().collect();
+    rev.iter_mut().enumerate().for_each(|(i, f)| f.id = 1000 + i as u64);
+    let back: Vec<_> = lifter.lift(&rev, &vec![None; rev.len()]).iter().rev().map(answer).collect();
+    for (i, f) in all.iter().enumerate() {
+        let alone = answer(&lifter.lift(std::slice::from_ref(f), &[None])[0]);
+        assert_eq!(alone, batch[i], "frame {i}: alone and in the batch");
+        assert_eq!(back[i], batch[i], "frame {i}: in the batch reversed, with other ids");
+    }
 }

@@ -359,8 +359,8 @@ impl Estimator {
     }
 
     /// Estimates one frame on its own. `image`: (H, W, 3) uint8 RGB; `intrinsics`: fx, fy,
-    /// cx, cy or a 3x3 camera matrix, pixels; `frame_id`: the frame's identity for the
-    /// sampler's noise (`robokeygen estimate` numbers a folder's frames from 1). A frame the
+    /// cx, cy or a 3x3 camera matrix, pixels; `frame_id`: kept for compatibility, no
+    /// effect (a frame on its own draws the sampler's noise from its content). A frame the
     /// engine cannot answer gives `ok=False` with the reason, as the CLI's line does.
     #[pyo3(signature = (image, intrinsics, frame_id = 0))]
     fn estimate(&self, py: Python<'_>, image: &Bound<'_, PyAny>, intrinsics: &Bound<'_, PyAny>, frame_id: u64) -> PyResult<Estimate> {
@@ -517,8 +517,9 @@ fn lift_engine(py: Python<'_>, robot: Option<PathBuf>, weights: Option<PathBuf>,
 /// `keypoints_2d`: (K, 2) pixels in the order of `Estimator.keypoint_names`; `mask`: (K,)
 /// bools, False for a keypoint not seen (its row is ignored); `intrinsics`: fx, fy, cx, cy or
 /// a 3x3 matrix, with `image_size=(width, height)`, or six numbers fx, fy, cx, cy, width,
-/// height; `frame_id`: the frame's identity for the sampler's noise (`robokeygen lift`
-/// numbers a folder's frames from 1); `confidence`: (K,) numbers in [0, 1], a detector's
+/// height; `frame_id`: kept for compatibility, no effect (a frame lifted on its own draws the
+/// sampler's noise from its content, so it gets the line `robokeygen lift` writes for it
+/// in any folder); `confidence`: (K,) numbers in [0, 1], a detector's
 /// confidence per keypoint, which the pose fits weigh each keypoint by, as `estimate` weighs
 /// its own detector's (None: every keypoint weighs 1).
 #[pyfunction]
@@ -593,7 +594,7 @@ fn lift(
     };
     let input = FrameInput { alt: Vec::new(), confidence, intrinsics: k, uv, id: frame_id, joints: None };
     Ok(py.detach(|| {
-        let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::per_frame())
+        let r = Lifter::new(&eng.robot, &eng.models, LiftOptions::default())
             .and_then(|l| l.lift(std::slice::from_ref(&input), &[None]).pop().expect("one result per frame"));
         Estimate::from_lift(&eng.robot, &r)
     }))

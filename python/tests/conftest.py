@@ -75,10 +75,9 @@ def cli_lines(clip, tmp_path_factory) -> dict:
     for mode in ["single", "online"]:
         run("estimate", clip.root, "--mode", mode, "--backend", "cpu", "--out", d / f"{mode}.jsonl")
         out[mode] = read_lines(d / f"{mode}.jsonl")
-    # --batch 1 and the lifter's per-frame settings (LiftOptions::per_frame: K = 3 from 10
-    # steps, every answer swept): each frame lifted on its own, as robokeygen.lift does;
-    # the CLI's single-frame default is for batches.
-    run("lift", clip.root, "--batch", "1", "--k", "3", "--steps", "10", "--sweep-noise", "0", "--backend", "cpu", "--out", d / "lift.jsonl")
+    # The CLI's single-frame default, in its batches of 64: each frame's answer is its own,
+    # so robokeygen.lift, one frame at a time, gives the same lines.
+    run("lift", clip.root, "--backend", "cpu", "--out", d / "lift.jsonl")
     out["lift"] = read_lines(d / "lift.jsonl")
     return out
 

@@ -105,13 +105,14 @@ def test_lift_equals_the_cli_lines(clip, cli_lines, estimator):
     names = estimator.keypoint_names
     for i, name in enumerate(clip.frames):
         kps = own_detections(clip, name, names)
-        r = robokeygen.lift(kps, (*clip.k, *clip.size), frame_id=i + 1, backend="cpu")
+        # the CLI's lines come from batches of the whole folder; a frame's answer is its own
+        r = robokeygen.lift(kps, (*clip.k, *clip.size), backend="cpu")
         want = cli_lines["lift"][f"seq0000/{name}"]
         assert r.to_json(f"seq0000/{name}") == want
         check_arrays(r, json.loads(want))
         assert r.keypoints_2d is None and r.confidence is None
-        # the same with the size apart
-        assert robokeygen.lift(kps, clip.k, image_size=clip.size, frame_id=i + 1, backend="cpu").to_json() == r.to_json()
+        # the same with the size apart, and whatever frame_id says
+        assert robokeygen.lift(kps, clip.k, image_size=clip.size, frame_id=i + 1000, backend="cpu").to_json() == r.to_json()
 
 
 def test_lift_weighs_keypoints_by_their_confidence(clip, estimator):

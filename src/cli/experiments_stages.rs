@@ -57,6 +57,10 @@ pub struct StagesExpArgs {
 /// The baseline every setting is timed against: refinement alone from 20 random starts.
 const BASELINE: &str = "optimisation only, R = 20";
 
+/// The batch gate of the rows that have one (`LiftOptions::sweep_noise`): sweeps above
+/// this many times the residual of the batch's best tenth.
+const BATCH_GATE: f64 = 2.0;
+
 /// The names the defaults' rows start with (the targets name them).
 const DEFAULT_SINGLE: &str = "default";
 const DEFAULT_ONLINE: &str = "online, default";
@@ -69,15 +73,16 @@ fn settings() -> Vec<(String, LiftOptions)> {
     let d = LiftOptions { max_residual_px: 0.0, ..Default::default() };
     let lean = |k: usize, steps: usize, fit3d_iters: usize| LiftOptions { k, steps, fit3d_iters, refine_top: 1, sweep_rounds: 0, ..p.clone() };
     let t = p.thorough();
-    let gated = |k: usize, s: usize, f: usize| format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, sweeps above {} x the batch's best-tenth residual", d.sweep_noise);
+    let gated = |k: usize, s: usize, f: usize| format!("K = {k}, {s} steps, fit {f} iters, best 1 refined, sweeps above {BATCH_GATE} x the batch's best-tenth residual");
     let mut v = vec![
         (BASELINE.to_string(), LiftOptions { opt_starts: 20, ..p.clone() }),
         (format!("thorough (K = {}, {} steps, fit {} iters, all refined, {} sweep rounds; the default before, and now below {} keypoints)", t.k, t.steps, t.fit3d_iters, t.sweep_rounds, p.thorough_below), t.clone()),
         ("thorough, no sweeps".into(), LiftOptions { sweep_rounds: 0, ..t.clone() }),
         ("thorough, best 1 refined".into(), LiftOptions { refine_top: 1, ..t.clone() }),
         ("K = 10, 20 steps, best 3 refined, no sweeps".into(), LiftOptions { k: 10, steps: 20, fit3d_iters: 15, refine_top: 3, sweep_rounds: 0, ..p.clone() }),
-        (format!("{DEFAULT_SINGLE} ({}, {} sweep rounds)", gated(d.k, d.steps, d.fit3d_iters), d.sweep_rounds), d.clone()),
-        (format!("K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds on every answer (the default before; the default one frame at a time)", p.k, p.steps, p.fit3d_iters, p.refine_top, p.sweep_rounds), p.clone()),
+        (format!("{DEFAULT_SINGLE} (K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds on every answer; each frame alone)", d.k, d.steps, d.fit3d_iters, d.refine_top, d.sweep_rounds), d.clone()),
+        (format!("{}, {} sweep rounds (the default before: a frame's answer depended on its batch)", gated(d.k, d.steps, d.fit3d_iters), d.sweep_rounds), LiftOptions { sweep_noise: BATCH_GATE, ..d.clone() }),
+        (format!("K = {}, {} steps, fit {} iters, best {} refined, {} sweep rounds on every answer (estimate's default, and online the first frames')", p.k, p.steps, p.fit3d_iters, p.refine_top, p.sweep_rounds), p.clone()),
         ("K = 5, 10 steps, fit 15 iters, best 1 refined, 2 sweep rounds".into(), LiftOptions { k: 5, fit3d_iters: 15, ..p.clone() }),
     ];
     for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 3, 5), (1, 5, 5), (1, 3, 0)] {
@@ -92,7 +97,7 @@ fn settings() -> Vec<(String, LiftOptions)> {
     // steps than the default's.
     // (a gate of 1.5 instead of 2 took about twice the noisy sets' refinement time, for at most 0.3 AUC)
     for (k, s, f) in [(3, 10, 5), (3, 5, 5), (2, 5, 5), (2, 3, 3), (2, 3, 2)] {
-        v.push((gated(k, s, f), LiftOptions { k, steps: s, fit3d_iters: f, ..d.clone() }));
+        v.push((gated(k, s, f), LiftOptions { k, steps: s, fit3d_iters: f, sweep_noise: BATCH_GATE, ..d.clone() }));
     }
     let online = LiftOptions { max_residual_px: 0.0, ..LiftOptions::online() };
     // Every frame lifted, none kept from tracking alone (the online default before).

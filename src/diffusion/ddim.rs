@@ -8,6 +8,7 @@
 
 use super::{NoiseStream, VpSchedule};
 use crate::nn::score::ScoreNet;
+use crate::nn::matmul::Kernel;
 use crate::nn::score_infer::ScoreInfer;
 use candle_core::{Device, Result, Tensor};
 
@@ -103,12 +104,14 @@ pub fn ddim_sample(net: &ScoreNet, sched: &VpSchedule, cond: &Tensor, init: Samp
 }
 
 /// [`ddim_sample`] on flat buffers: the same candidates (F K, 3N), row-major, from the same
-/// noise streams, for conditions (F, 3N) and, online, a start (F K, 3N).
-pub fn ddim_sample_flat(net: &ScoreInfer, sched: &VpSchedule, cond: &[f32], init: Option<&[f32]>, cfg: &DdimConfig, frames: &[u64]) -> Vec<f32> {
+/// noise streams, for conditions (F, 3N) and, online, a start (F K, 3N); the network's
+/// products on `kernel` ([`Kernel::Rows`]: each frame's candidates do not depend on the
+/// frames sampled with it).
+pub fn ddim_sample_flat(net: &ScoreInfer, sched: &VpSchedule, cond: &[f32], init: Option<&[f32]>, cfg: &DdimConfig, frames: &[u64], kernel: Kernel) -> Vec<f32> {
     let n3 = 3 * net.cfg().points;
     let f = frames.len();
     assert_eq!(cond.len(), f * n3, "one condition row per frame");
-    let cproj = net.cond_proj(cond, f);
+    let cproj = net.cond_proj(cond, f, kernel);
     let ts = time_grid(cfg);
     let per_frame = cfg.k * n3;
     let mut x = noise_flat(cfg.seed, frames, 0, per_frame);
@@ -120,7 +123,7 @@ pub fn ddim_sample_flat(net: &ScoreInfer, sched: &VpSchedule, cond: &[f32], init
     for i in 0..cfg.steps {
         let (t, tn) = (ts[i], ts[i + 1]);
         let (ab, abn, c1, c2) = step_coefs(sched, t, tn, cfg.eta);
-        let eps = net.eps(&x, cfg.k, &net.time_proj(t as f32), &cproj);
+        let eps = net.eps(&x, cfg.k, &net.time_proj(t as f32), &cproj, kernel);
         let (se, sa, sn) = ((1.0 - ab).sqrt() as f32, ab.sqrt() as f32, abn.sqrt() as f32);
         let c2 = c2 as f32;
         x.iter_mut().zip(&eps).for_each(|(x, e)| *x = (*x - e * se) / sa * sn + e * c2);
@@ -160,7 +163,7 @@ mod tests {
             let pt = Tensor::from_vec(prev.clone(), (frames.len() * cfg.k, n3), &dev).unwrap();
             let init = if warm { SampleInit::From(&pt) } else { SampleInit::Noise };
             let want: Vec<f32> = ddim_sample(&net, &sched, &ct, init, &cfg, &frames).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-            let got = ddim_sample_flat(&flat, &sched, &cond, warm.then_some(prev.as_slice()), &cfg, &frames);
+            let got = ddim_sample_flat(&flat, &sched, &cond, warm.then_some(prev.as_slice()), &cfg, &frames, Kernel::BySize);
             let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
             // f32 sums in another order, amplified by the steps' 1 / sqrt(alpha_bar)
             let scale = want.iter().map(|w| w.abs()).fold(1f32, f32::max);

@@ -112,7 +112,9 @@ pub struct LiftOptions {
     /// such gate, so it is off by default (docs/design.md, "Online mode").
     pub sweep_px: f64,
     /// Sweeps run only on answers reprojecting worse than this many times the residual of
-    /// the best tenth of their batch's answers ([`select::sweep_gate_px`]; 0 = off).
+    /// the best tenth of their batch's answers ([`select::sweep_gate_px`]; 0 = off, the
+    /// default). Faster on noisy batches, but a frame's answer then depends on the frames
+    /// lifted beside it.
     pub sweep_noise: f64,
     /// Online: each frame first refines the previous frame's answer against its own
     /// keypoints, without drawing candidates ([`select::track`]); the answer is kept when it
@@ -176,24 +178,23 @@ impl LiftOptions {
     }
 }
 
-/// The defaults lift single frames in batches: 2 candidates from 3 DDIM steps, with the
-/// sweeps gated by the batch's own noise (2 x its best tenth's residual). Against the
-/// default of frames lifted one at a time ([`LiftOptions::per_frame`]) on the six test sets
-/// of docs/results-stages-gate.md, it gave up at most 1.1 AUC points on exact 2D and 1.0 on
-/// noisy 2D, and beat the optimisation-only baseline on all six by 2.2 to 8.0 at 0.24-0.41
-/// of its time. Without a batch of at least [`SWEEP_GATE_MIN_FRAMES`] frames there is no
-/// gate and every answer is swept.
+/// The single-frame defaults: 2 candidates from 3 DDIM steps, and the sweeps on every
+/// answer that is not exact. Each frame's answer is its own: its noise stream is its
+/// content ([`FrameInput::content_id`]) and nothing of its batch-mates gates anything, so
+/// a batch only makes it faster (docs/design.md, "One answer per frame"). The batch gate
+/// that was the default before ([`LiftOptions::sweep_noise`]) is still an option, and
+/// makes a frame's answer depend on the frames lifted with it.
 impl Default for LiftOptions {
     fn default() -> Self {
-        LiftOptions { k: 2, steps: 3, sweep_noise: 2.0, ..LiftOptions::per_frame() }
+        LiftOptions { k: 2, steps: 3, ..LiftOptions::per_frame() }
     }
 }
 
 impl LiftOptions {
-    /// The defaults for frames lifted one at a time: online, and a single image. No batch
-    /// measures the noise, so every answer that is not exact is swept, and the candidates
-    /// have to be better: 3 from 10 steps (online, 2 from 3 on the first frames lost 2.5
-    /// AUC points on the exact rs70 sequences; docs/results-stages.md).
+    /// The defaults of an image's own lift (`estimate`, whose detection costs far more) and
+    /// of a video's first frames (online): the single-frame defaults with better candidates,
+    /// 3 from 10 steps (online, 2 from 3 on the first frames lost 2.5 AUC points on the
+    /// exact rs70 sequences; docs/results-stages.md).
     pub fn per_frame() -> Self {
         LiftOptions {
             mode: Mode::Single,
@@ -250,13 +251,48 @@ pub struct FrameInput {
     /// The detector's confidence per model point in [0, 1], or empty for none: the fits
     /// weigh points by it ([`LiftOptions::confidence_power`]); the network sees `uv` only.
     pub confidence: Vec<f32>,
-    /// Identity of the frame for its noise stream (e.g. its index in the dataset).
+    /// Identity of the frame for its noise stream in online mode (e.g. its index in the
+    /// video). Single-frame, the stream is the frame's own ([`FrameInput::content_id`]).
     pub id: u64,
     /// Known joint angles (robot DOF order): only the base pose is estimated.
     pub joints: Option<Vec<f64>>,
 }
 
 impl FrameInput {
+    /// A hash of everything the lifter reads of this frame (intrinsics, keypoints, second
+    /// guesses, confidences, known joints): single-frame, its noise stream, so that the
+    /// same frame gets the same candidates, and so the same answer, wherever it sits (alone,
+    /// in a batch of others, in another folder, from Python or the command line).
+    pub fn content_id(&self) -> u64 {
+        // FNV-1a over the bit patterns: stable across runs and platforms, unlike std's hasher.
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |x: u64| {
+            for b in x.to_le_bytes() {
+                h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        let k = &self.intrinsics;
+        for v in [k.fx, k.fy, k.cx, k.cy, k.width as f64, k.height as f64] {
+            eat(v.to_bits());
+        }
+        for pts in [&self.uv, &self.alt] {
+            eat(pts.len() as u64);
+            for p in pts.iter() {
+                match p {
+                    Some(p) => [1, p.x.to_bits(), p.y.to_bits()].into_iter().for_each(&mut eat),
+                    None => eat(0),
+                }
+            }
+        }
+        eat(self.confidence.len() as u64);
+        self.confidence.iter().for_each(|c| eat(c.to_bits() as u64));
+        match &self.joints {
+            Some(q) => std::iter::once(1).chain(q.iter().map(|v| v.to_bits())).for_each(&mut eat),
+            None => eat(0),
+        }
+        h
+    }
+
     /// The fits' view of this frame: its keypoints (and second guesses) weighed by
     /// `weight` ([`LiftOptions::point_weights`]), with no 3D anchor.
     pub fn observation<'a>(&'a self, weight: &'a [f64]) -> Observation<'a> {
@@ -528,7 +564,7 @@ impl<'a> Lifter<'a> {
         for &i in idx {
             condition_row_in(space, &frames[i].intrinsics, &frames[i].uv, &mut cond);
         }
-        let ids: Vec<u64> = idx.iter().map(|&i| frames[i].id).collect();
+        let ids: Vec<u64> = idx.iter().map(|&i| self.noise_id(&frames[i])).collect();
         let (steps, t_start) = if warm { (self.opts.online_steps, self.opts.online_t) } else { (self.opts.steps, 1.0) };
         let cfg = DdimConfig { steps, eta: self.opts.eta, k, t_start, seed: self.opts.seed };
         // Online frames start from their previous answer, repeated for each candidate.
@@ -552,7 +588,7 @@ impl<'a> Lifter<'a> {
                 net.forward(&Tensor::from_vec(cond, (f, 3 * n), dev)?, false)?.flatten_all()?.to_vec1()?
             }
             (None, Sampler::Ddim, Some(gpu)) => gpu.sample(&cond, &ids, init.as_deref(), &cfg, &m.lift_cfg.schedule)?,
-            (None, Sampler::Ddim, None) => ddim_sample_flat(&m.score_flat, &m.lift_cfg.schedule, &cond, init.as_deref(), &cfg, &ids),
+            (None, Sampler::Ddim, None) => ddim_sample_flat(&m.score_flat, &m.lift_cfg.schedule, &cond, init.as_deref(), &cfg, &ids, self.kernel()),
             (None, Sampler::Ode { rtol, atol }, _) => {
                 let cond = Tensor::from_vec(cond, (f, 3 * n), dev)?;
                 let init_t = init.map(|x| Tensor::from_vec(x, (f * k, 3 * n), dev)).transpose()?;
@@ -572,7 +608,7 @@ impl<'a> Lifter<'a> {
         let hyps = select::hypotheses(&cands, self.opts.fits_every_candidate());
         // --- angles (all hypotheses of all frames in one batch)
         let t1 = Instant::now();
-        let qs = select::angles(m, &hyps)?;
+        let qs = select::angles(m, &hyps, self.kernel())?;
         let angles_ms = t1.elapsed().as_secs_f64() * 1e3 / f as f64;
         let prev_of = |i: usize| if warm { prev[i].as_ref() } else { None };
         let chosen: Vec<Result<select::Chosen>> = idx.iter().enumerate().map(|(fi, &i)| select::choose(self, &frames[i], &cands[fi], &hyps[fi], &qs[fi], prev_of(i))).collect();
@@ -615,15 +651,35 @@ impl Lifter<'_> {
         }
     }
 
-    /// The optimisation-only search from `starts` random starts on one frame (seeded by the
-    /// frame id).
+    /// The CPU networks' products: single-frame with each row's sums in one order that no
+    /// batch changes, so that a frame's candidates have the same bits alone and in a batch;
+    /// online (a frame or a few at a time, each following its own past) the fastest kernel
+    /// for the size.
+    fn kernel(&self) -> crate::nn::matmul::Kernel {
+        match self.opts.mode {
+            Mode::Online => crate::nn::matmul::Kernel::BySize,
+            Mode::Single => crate::nn::matmul::Kernel::Rows,
+        }
+    }
+
+    /// A frame's noise stream: online its place in the video ([`FrameInput::id`]), whose
+    /// answer follows the frames before it anyway; single-frame its content alone.
+    fn noise_id(&self, f: &FrameInput) -> u64 {
+        match self.opts.mode {
+            Mode::Online => f.id,
+            Mode::Single => f.content_id(),
+        }
+    }
+
+    /// The optimisation-only search from `starts` random starts on one frame (seeded by
+    /// [`Lifter::noise_id`]).
     fn optimise_only(&self, f: &FrameInput, starts: usize) -> Result<Lifted> {
         use rand::SeedableRng;
         let t0 = Instant::now();
         let weight = self.opts.point_weights(f);
         let obs = f.observation(&weight);
         let cfg = self.opts.refine_config();
-        let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ f.id.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = rand::rngs::StdRng::seed_from_u64(self.opts.seed ^ self.noise_id(f).wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let r = multistart(self.robot, &obs, starts, &cfg, &mut rng)?;
         Ok(Lifted {
             pose: r.pose,

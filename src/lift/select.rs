@@ -37,8 +37,8 @@ pub fn hypotheses(cands: &[Vec<Vec<DVec3>>], all: bool) -> Vec<Vec<Vec<DVec3>>> 
         .collect()
 }
 
-/// Joint angles of every hypothesis, one network batch.
-pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>]) -> Result<Vec<Vec<Vec<f64>>>> {
+/// Joint angles of every hypothesis, one network batch (the CPU's products on `kernel`).
+pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>], kernel: crate::nn::matmul::Kernel) -> Result<Vec<Vec<Vec<f64>>>> {
     let n3 = 3 * m.angles.cfg.points;
     let mut x = Vec::new();
     for h in hyps.iter().flatten() {
@@ -47,7 +47,7 @@ pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>]) -> Result<Vec<Vec<Vec<f6
     let rows = x.len() / n3;
     let raw: Vec<f32> = match &m.gpu_angles {
         Some(g) => g.forward(&x, rows)?,
-        None => m.angles_flat.forward(&x, rows),
+        None => m.angles_flat.forward(&x, rows, kernel),
     };
     let dof = m.angles.cfg.dof;
     let mut it = raw.chunks(dof);

@@ -6,7 +6,7 @@
 //! against it.
 
 use super::angles::AngleNetConfig;
-use super::matmul::linear_rows;
+use super::matmul::{linear_rows_with, Kernel};
 use crate::train::flat::ParamLayout;
 use anyhow::Result;
 use candle_core::Tensor;
@@ -43,12 +43,13 @@ impl AngleInfer {
         Ok(AngleInfer { layers, p: layout.buffer_from(tensors, what)? })
     }
 
-    /// Raw outputs (rows, dof) for inputs (rows, 3N): Linear, GELU between layers.
-    pub fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
+    /// Raw outputs (rows, dof) for inputs (rows, 3N): Linear, GELU between layers, the
+    /// products on `kernel`.
+    pub fn forward(&self, x: &[f32], rows: usize, kernel: Kernel) -> Vec<f32> {
         let mut h = x.to_vec();
         for (i, l) in self.layers.iter().enumerate() {
             let mut y = vec![0f32; rows * l.out];
-            linear_rows(&mut y, &h, rows, &self.p[l.w.clone()], l.out, l.inp);
+            linear_rows_with(&mut y, &h, rows, &self.p[l.w.clone()], l.out, l.inp, kernel);
             let act = i + 1 < self.layers.len();
             for row in y.chunks_mut(l.out) {
                 for (v, b) in row.iter_mut().zip(&self.p[l.b.clone()]) {
@@ -79,7 +80,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     /// The flat pass equals candle's forward on the same seeded weights, at row counts on
-    /// both sides of `linear_rows`' switch to gemm.
+    /// both sides of `linear_rows`' switch to gemm, on both kernels.
     #[test]
     fn equals_the_candle_reference() {
         let cfg = AngleNetConfig { points: 5, dof: 4, hidden: vec![32, 16] };
@@ -90,9 +91,11 @@ mod tests {
         for rows in [1, 4, 40] {
             let x: Vec<f32> = (0..rows * 15).map(|_| rng.random_range(-1.5f32..1.5)).collect();
             let want: Vec<f32> = net.forward(&Tensor::from_vec(x.clone(), (rows, 15), &Device::Cpu).unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-            let got = flat.forward(&x, rows);
-            let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
-            assert!(worst < 1e-5, "rows {rows}: worst {worst}");
+            for kernel in [Kernel::BySize, Kernel::Rows] {
+                let got = flat.forward(&x, rows, kernel);
+                let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
+                assert!(worst < 1e-5, "rows {rows} {kernel:?}: worst {worst}");
+            }
         }
     }
 }

@@ -144,15 +144,47 @@ pub const SMALL_ROWS: usize = 16;
 /// few rows of online lifting (K = 3 candidates of one frame) the packing costs more than
 /// the product. Above that, gemm.
 pub fn linear_rows(out: &mut [f32], x: &[f32], m: usize, w: &[f32], n: usize, k: usize) {
-    if m > SMALL_ROWS {
-        return matmul(out, n, m, n, k, Mat::n(x, k), Mat::t(w, k), false);
+    linear_rows_with(out, x, m, w, n, k, Kernel::BySize)
+}
+
+/// Which kernel [`linear_rows_with`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// The fastest at every size: the own loop up to [`SMALL_ROWS`] rows, gemm above. A
+    /// row's last bits then depend on how many rows share its call (gemm's order of sums
+    /// changes with the shape, and differs from the loop's).
+    BySize,
+    /// The own loop at every size, its rows split across the threads above
+    /// [`SMALL_ROWS`]: each row's sums run in one order whatever rows come with it, so a
+    /// row gets the same bits in any batch (single-frame lifting, where a frame lifted
+    /// alone and in a batch gets one answer). Up to [`SMALL_ROWS`] rows the same bits as
+    /// `BySize`.
+    Rows,
+}
+
+/// [`linear_rows`] with the kernel chosen by the caller.
+pub fn linear_rows_with(out: &mut [f32], x: &[f32], m: usize, w: &[f32], n: usize, k: usize, kernel: Kernel) {
+    if m <= SMALL_ROWS {
+        // One thread: at these sizes waking a second one costs more than it saves
+        // (measured: a noisy online first frame's sampler 6.4 ms with the outputs split
+        // across both cores, 4.7 ms on one).
+        return dot_rows(out, x, m, w, n, k);
     }
+    match kernel {
+        Kernel::BySize => matmul(out, n, m, n, k, Mat::n(x, k), Mat::t(w, k), false),
+        Kernel::Rows => {
+            use rayon::prelude::*;
+            let rows = m.div_ceil(crate::cpu::threads().max(1)).max(SMALL_ROWS);
+            out[..m * n].par_chunks_mut(rows * n).zip(x[..m * k].par_chunks(rows * k)).for_each(|(o, xb)| dot_rows(o, xb, xb.len() / k, w, n, k));
+        }
+    }
+}
+
+/// `out (m x n) = x (m x k) . w^T` by [`dot4`], four outputs at a time: each x chunk is
+/// loaded once for four weight rows; the last group repeats the last row where fewer than
+/// four are left.
+fn dot_rows(out: &mut [f32], x: &[f32], m: usize, w: &[f32], n: usize, k: usize) {
     assert!(x.len() >= m * k && w.len() >= n * k && out.len() >= m * n, "linear_rows: operands too short for ({m} x {k}) . ({n} x {k})^T");
-    // One thread: at these sizes waking a second one costs more than it saves (measured: a
-    // noisy online first frame's sampler 6.4 ms with the outputs split across both cores,
-    // 4.7 ms on one).
-    // four outputs at a time: each x chunk is loaded once for four weight rows; the last
-    // group repeats the last row where fewer than four are left
     let wr = |j: usize| &w[j.min(n - 1) * k..(j.min(n - 1) + 1) * k];
     for j in (0..n).step_by(4) {
         let ws = [wr(j), wr(j + 1), wr(j + 2), wr(j + 3)];
@@ -272,17 +304,47 @@ mod tests {
     }
 
     /// The small-row loop and gemm agree with the plain product, at row counts on both
-    /// sides of the switch and a width that leaves a remainder.
+    /// sides of the switch and a width that leaves a remainder, on both kernels.
     #[test]
     fn linear_rows_equals_the_plain_product() {
         let (n, k) = (37, 53);
         let w: Vec<f32> = (0..n * k).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
-        for m in [1, 3, SMALL_ROWS, SMALL_ROWS + 1] {
+        for m in [1, 3, SMALL_ROWS, SMALL_ROWS + 1, 5 * SMALL_ROWS + 3] {
             let x: Vec<f32> = (0..m * k).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
             let want = naive(m, n, k, &|i, p| x[i * k + p], &|p, j| w[j * k + p]);
-            let mut out = vec![f32::NAN; m * n];
-            linear_rows(&mut out, &x, m, &w, n, k);
-            assert_eq!(out, want, "m {m}");
+            for kernel in [Kernel::BySize, Kernel::Rows] {
+                let mut out = vec![f32::NAN; m * n];
+                linear_rows_with(&mut out, &x, m, &w, n, k, kernel);
+                assert_eq!(out, want, "m {m} {kernel:?}");
+            }
+        }
+    }
+
+    /// Under `Kernel::Rows` a row's bits do not depend on the rows computed with it (random
+    /// operands, where the order of the sums shows in the last bits), at the score
+    /// network's widths and from one row up: what makes a single frame's lift the same alone
+    /// and in a batch.
+    #[test]
+    fn gemm_gives_a_row_the_same_bits_in_any_batch() {
+        let mut s = 1u64;
+        let mut r = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        for (n, k) in [(512, 512), (1536, 512), (42, 512), (512, 42), (512, 70)] {
+            let x: Vec<f32> = (0..200 * k).map(|_| r()).collect();
+            let w: Vec<f32> = (0..n * k).map(|_| r()).collect();
+            let rows = |m: usize, from: usize| {
+                let mut out = vec![0f32; m * n];
+                linear_rows_with(&mut out, &x[from * k..], m, &w, n, k, Kernel::Rows);
+                out
+            };
+            let all = rows(200, 0);
+            for (m, from) in [(1, 0), (2, 0), (3, 7), (16, 100), (17, 33), (64, 0), (199, 1)] {
+                let part = rows(m, from);
+                let same = part.iter().zip(&all[from * n..]).all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "({n} x {k}): rows {from}..{} alone differ from the same rows among 200", from + m);
+            }
         }
     }
 

@@ -13,7 +13,7 @@
 //!
 //! `ScoreNet` stays the reference: the tests check this pass against it.
 
-use super::matmul::linear_rows;
+use super::matmul::{linear_rows, linear_rows_with, Kernel};
 use super::score::ScoreNetConfig;
 use super::score_backprop::{sigmoid, sinusoid, ScoreBackprop, GN_EPS};
 use anyhow::Result;
@@ -55,16 +55,16 @@ impl ScoreInfer {
     }
 
     /// Every sub-layer's projection of the condition: (F, S H) from conditions (F, 3N),
-    /// lin_c(SiLU(Linear(cond))).
-    pub fn cond_proj(&self, cond: &[f32], frames: usize) -> Vec<f32> {
+    /// lin_c(SiLU(Linear(cond))), with the products on `kernel`.
+    pub fn cond_proj(&self, cond: &[f32], frames: usize, kernel: Kernel) -> Vec<f32> {
         let l = &self.layout;
         let (h, s) = (l.cfg.hidden, self.subs());
         let cdim = super::cond::COND_PER_POINT * l.cfg.points;
         let mut cemb = vec![0f32; frames * h];
-        linear_rows(&mut cemb, cond, frames, &self.p[l.cond_w.clone()], h, cdim);
+        linear_rows_with(&mut cemb, cond, frames, &self.p[l.cond_w.clone()], h, cdim, kernel);
         bias_silu(&mut cemb, &self.p[l.cond_b.clone()]);
         let mut out = vec![0f32; frames * s * h];
-        linear_rows(&mut out, &cemb, frames, &self.p[l.lin_c.clone()], s * h, h);
+        linear_rows_with(&mut out, &cemb, frames, &self.p[l.lin_c.clone()], s * h, h, kernel);
         out
     }
 
@@ -99,15 +99,15 @@ impl ScoreInfer {
 
     /// Predicted epsilon (B, 3N) for x (B, 3N): row r is frame r / k's, at the time whose
     /// projection is `tproj` (S H), with the frames' condition projections `cproj`
-    /// (F, S H).
-    pub fn eps(&self, x: &[f32], k: usize, tproj: &[f32], cproj: &[f32]) -> Vec<f32> {
+    /// (F, S H); the products on `kernel`.
+    pub fn eps(&self, x: &[f32], k: usize, tproj: &[f32], cproj: &[f32], kernel: Kernel) -> Vec<f32> {
         let l = &self.layout;
         let (n3, h, s) = (3 * l.cfg.points, l.cfg.hidden, self.subs());
         let b = x.len() / n3;
         let run = |input: &[f32], j: usize, in_dim: usize| -> Vec<f32> {
             let sp = &l.subs[j];
             let mut y = vec![0f32; b * h];
-            linear_rows(&mut y, input, b, &self.p[sp.lin_h_w.clone()], h, in_dim);
+            linear_rows_with(&mut y, input, b, &self.p[sp.lin_h_w.clone()], h, in_dim, kernel);
             let (bias, gamma, beta) = (&self.p[sp.lin_h_b.clone()], &self.p[sp.norm_w.clone()], &self.p[sp.norm_b.clone()]);
             for (r, yr) in y.chunks_mut(h).enumerate() {
                 let f = r / k;
@@ -127,7 +127,7 @@ impl ScoreInfer {
             hb.iter_mut().zip(&y).for_each(|(a, v)| *a += v);
         }
         let mut eps = vec![0f32; b * n3];
-        linear_rows(&mut eps, &hb, b, &self.p[l.out_w.clone()], n3, h);
+        linear_rows_with(&mut eps, &hb, b, &self.p[l.out_w.clone()], n3, h, kernel);
         let ob = &self.p[l.out_b.clone()];
         for row in eps.chunks_mut(n3) {
             row.iter_mut().zip(ob).for_each(|(v, b)| *v += b);
@@ -171,7 +171,8 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     /// The flat pass equals candle's `forward_cached` on the same seeded weights, at row
-    /// counts on both sides of `linear_rows`' switch to gemm and K = 1 and 3.
+    /// counts on both sides of `linear_rows`' switch to gemm and K = 1 and 3, on both
+    /// kernels.
     #[test]
     fn equals_the_candle_reference() {
         let cfg = ScoreNetConfig { points: 5, hidden: 64, time_dim: 32, blocks: 2, groups: 8, dropout: 0.0 };
@@ -194,10 +195,12 @@ mod tests {
                 .unwrap()
                 .to_vec1()
                 .unwrap();
-            let got = flat.eps(&x, k, &flat.time_proj(t), &flat.cond_proj(&cond, frames));
-            let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
-            let scale = want.iter().map(|w| w.abs()).fold(0f32, f32::max);
-            assert!(worst <= 1e-5 * scale.max(1.0), "frames {frames} k {k}: worst {worst}, scale {scale}");
+            for kernel in [Kernel::BySize, Kernel::Rows] {
+                let got = flat.eps(&x, k, &flat.time_proj(t), &flat.cond_proj(&cond, frames, kernel), kernel);
+                let worst = got.iter().zip(&want).map(|(g, w)| (g - w).abs()).fold(0f32, f32::max);
+                let scale = want.iter().map(|w| w.abs()).fold(0f32, f32::max);
+                assert!(worst <= 1e-5 * scale.max(1.0), "frames {frames} k {k} {kernel:?}: worst {worst}, scale {scale}");
+            }
         }
     }
 }
