@@ -607,6 +607,8 @@ fn every_command_over_the_broken_input_corpus() {
             r.check(case);
         }
     }
+    r.check(fail("experiments real without its set", args!["experiments", "real", "--sets", c("dream/no-such-set"), "--out", &out], 1, &["no-such-set: not found", "scripts/fetch-real-panda.sh"]).out(&out));
+    r.check(fail("label over dream/frames", args!["label", c("dream/no-such-set")], 1, &["no-such-set", "not a folder"]));
     r.check(fail("lift --regressor a folder without regress.*", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--regressor", c("weights/detector_mistyped")], 1, &["detector_mistyped/regress.safetensors: missing", "detector_mistyped/regress.json records how to make it"]).out(&out));
 
     // --- bad option values (1: the value is read and refused) and usage errors (2: clap)

@@ -366,3 +366,40 @@ fn image_path_prefers_rgb_jpg() {
     assert_eq!(image_path(&fr), Some(dir.join("000001.rgb.jpg")));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `label` gives frames that hold only a pose and joints (a real video's encoders and
+/// calibration) the keypoints the fixture has; a frame without a pose is recorded by name,
+/// left as it was, and the others are labelled.
+#[test]
+fn label_fills_keypoints_from_pose_and_joints() {
+    let robot = RobotModel::load(&RobotModel::builtin_panda_dir(), &PackageMap::default()).unwrap();
+    let dir = scratch("dream", "label");
+    let seq = dir.join("seq00");
+    std::fs::create_dir_all(&seq).unwrap();
+    let src = dream_fixture().join("seq00");
+    std::fs::copy(src.join("_camera_settings.json"), seq.join("_camera_settings.json")).unwrap();
+    for i in 0..3 {
+        let mut f = read_frame(&src.join(format!("{i:06}.json")), LengthUnit::M).unwrap();
+        f.keypoints.clear();
+        if i == 2 {
+            f.rotation = None;
+        }
+        write_frame(&seq.join(format!("{i:06}.json")), &f).unwrap();
+    }
+    let st = robokeygen::data::label::label_dataset(&robot, &dir, LengthUnit::M).unwrap();
+    assert_eq!((st.frames, st.cut), (3, 0));
+    assert_eq!(st.failed.len(), 1);
+    assert_eq!(st.failed[0].0, "seq00/000002");
+    assert!(st.failed[0].1.contains("000002.json") && st.failed[0].1.contains("quaternion_xyzw"), "{}", st.failed[0].1);
+    for i in 0..2 {
+        let want = read_frame(&src.join(format!("{i:06}.json")), LengthUnit::M).unwrap();
+        let got = read_frame(&seq.join(format!("{i:06}.json")), LengthUnit::M).unwrap();
+        for kp in &want.keypoints {
+            let g = got.keypoint(&kp.name).unwrap_or_else(|| panic!("frame {i}: no {}", kp.name));
+            assert!((g.location.unwrap() - kp.location.unwrap()).length() < 1e-9, "frame {i} {}", kp.name);
+            assert!((g.projected_location.unwrap() - kp.projected_location.unwrap()).length() < 1e-6, "frame {i} {}", kp.name);
+        }
+        assert_eq!(got.joints, want.joints);
+    }
+    assert!(read_frame(&seq.join("000002.json"), LengthUnit::M).unwrap().keypoints.is_empty());
+}

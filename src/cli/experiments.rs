@@ -33,6 +33,8 @@ pub enum Experiments {
     Detect(super::experiments_detect::DetectExpArgs),
     /// Images to pose and joints on rendered test sets, single-frame and online, CPU and GPU: docs/results-estimate.md.
     Estimate(super::experiments_estimate::EstimateExpArgs),
+    /// The detector and the whole pipeline on real photographs with ground truth: docs/results-real.md.
+    Real(super::experiments_real::RealExpArgs),
     /// Both trainers timed before and after, beside PyTorch on the same networks: docs/training.md.
     Training(super::experiments_training::TrainingExpArgs),
     /// The renderer at triangle budgets: images/s, and mask and label changes against the full meshes: docs/render.md.
@@ -92,6 +94,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Backends(a) => super::experiments_backends::run(a),
         Experiments::Detect(a) => super::experiments_detect::run(a),
         Experiments::Estimate(a) => super::experiments_estimate::run(a),
+        Experiments::Real(a) => super::experiments_real::run(a),
         Experiments::Training(a) => super::experiments_training::run(a),
         Experiments::Render(a) => super::experiments_render::run(a),
     }

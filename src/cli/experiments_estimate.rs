@@ -50,25 +50,28 @@ fn first_sequences(src: &Path, dst: &Path, n: usize) -> Result<()> {
     Ok(())
 }
 
-struct Row {
-    camera: String,
-    mode: &'static str,
-    backend: String,
-    frames: usize,
-    auc: f64,
+/// One measured row: a set, a mode, a backend.
+pub struct Row {
+    pub camera: String,
+    pub mode: &'static str,
+    pub backend: String,
+    pub frames: usize,
+    /// Frames the pipeline gave no answer (each counts as an infinite ADD).
+    pub failed: usize,
+    pub auc: f64,
     /// The AUC's bootstrap over sequences (None for the floor rows).
-    spread: Option<AucSpread>,
-    median_mm: f64,
-    mean_mm: f64,
-    fps: f64,
-    ms: Vec<(String, f64)>,
+    pub spread: Option<AucSpread>,
+    pub median_mm: f64,
+    pub mean_mm: f64,
+    pub fps: f64,
+    pub ms: Vec<(String, f64)>,
 }
 
 /// The floor the detector leaves: its online keypoints (written into a copy of the set),
 /// refined from the ground-truth pose and joints, each frame on its own. A single-frame
 /// fit of those keypoints does no better on average; the online pipeline can, a little,
 /// because its pull toward the previous frame averages the detector's noise.
-fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Result<Row> {
+pub fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Result<Row> {
     let copy = work.join(format!("floor-{camera}-online"));
     let lines = work.join(format!("floor-{camera}-online.jsonl"));
     let run = DetectRun { dataset: data, out: &lines, mode: DetectMode::Online, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
@@ -77,16 +80,17 @@ fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -> Re
     let adds: Vec<f64> = oracle_adds(&est.robot, &copy, LengthUnit::M, &all)?;
     let s = Summary::from_adds(&adds);
     eprintln!("experiments estimate: {camera} floor of the online detections: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, auc: s.auc, spread: None, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
+    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, failed: s.misses, auc: s.auc, spread: None, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
 }
 
-fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str) -> Result<Row> {
-    let run = EstimateRun { input: data, camera: None, out, mode, overlay: None, units: LengthUnit::M, output: Default::default() };
+/// The whole pipeline over `data` into `out` (overlays into `overlay` when given), scored.
+pub fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, camera: &str, backend: &str, overlay: Option<&Path>) -> Result<Row> {
+    let run = EstimateRun { input: data, camera: None, out, mode, overlay, units: LengthUnit::M, output: Default::default() };
     let st = estimate_dataset(est, &run, || {})?;
     let (s, per_frame) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
     let mode = if mode == EstimateMode::Online { "online" } else { "single-frame" };
     eprintln!("experiments estimate: {camera} {mode} {backend}: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, auc: s.auc, spread: auc_spread(&per_frame), median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
+    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, failed: st.failed, auc: s.auc, spread: auc_spread(&per_frame), median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
 }
 
 pub fn run(a: EstimateExpArgs) -> Result<()> {
@@ -99,13 +103,13 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
         let cam = cam.as_str();
         for mode in [EstimateMode::Single, EstimateMode::Online] {
             let tag = if mode == EstimateMode::Online { "online" } else { "single" };
-            rows.push(measure(&cpu, &data, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-cpu.jsonl")), mode, cam, "cpu")?);
+            rows.push(measure(&cpu, &data, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-cpu.jsonl")), mode, cam, "cpu", None)?);
             if let Some(g) = &gpu {
                 let sub = a.sets.work_dir.join(format!("test-{cam}-first{}", a.gpu_seqs));
                 if !sub.is_dir() {
                     first_sequences(&data, &sub, a.gpu_seqs)?;
                 }
-                rows.push(measure(g, &sub, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs))?);
+                rows.push(measure(g, &sub, &a.sets.work_dir.join(format!("estimate-{cam}-{tag}-gpu.jsonl")), mode, cam, &format!("gpu, first {} sequences", a.gpu_seqs), None)?);
             }
         }
         rows.push(detector_floor(&cpu, &data, &a.sets.work_dir, cam)?);

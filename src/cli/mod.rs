@@ -24,10 +24,12 @@ mod detect;
 mod experiments_backends;
 mod experiments_detect;
 mod experiments_estimate;
+mod experiments_real;
 mod experiments_lift;
 mod experiments_training;
 mod experiments_render;
 mod experiments_stages;
+mod label;
 mod lift;
 mod merge;
 mod plot_curve;
@@ -138,6 +140,9 @@ pub enum Cmd {
     Eval(lift::EvalArgs),
     /// Join the per-sequence files of a run (`--per-sequence`, all shards) into one file.
     Merge(merge::MergeArgs),
+    /// Ground-truth keypoints, by forward kinematics, for a DREAM folder whose frames hold
+    /// joints and a base pose (a real video with encoder readings and a calibration).
+    Label(label::LabelArgs),
     /// Validation figures of training runs (NAME.val.jsonl) against CPU hours, as a PNG.
     PlotCurve(plot_curve::PlotCurveArgs),
     /// Speed figures (frames per second per stage).
@@ -170,6 +175,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Lift(a) => lift::lift(a),
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Merge(a) => merge::merge(a),
+        Cmd::Label(a) => label::label(a),
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),

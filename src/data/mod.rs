@@ -4,6 +4,7 @@ pub mod batch_output;
 pub mod dream;
 pub mod fields;
 pub mod keypoints2d;
+pub mod label;
 pub mod preds;
 pub mod resume;
 pub mod shard;

@@ -1,0 +1,58 @@
+//! Ground truth from joint readings: a DREAM folder whose frames hold the base pose
+//! (`objects[0]` `location` + `quaternion_xyzw`) and the joints (`sim_state`) but no
+//! keypoints, as a real video with encoder readings and one camera calibration comes, gets
+//! every model point's `location` and `projected_location` by forward kinematics, as a
+//! render's frames have them, so that `eval` and `eval-2d` score against it. The answer
+//! carries the calibration's own error.
+
+use super::dream::{read_frame, scan_dataset, write_frame, LengthUnit};
+use super::synth::View;
+use super::synth_dream::view_frame;
+use crate::robot::RobotModel;
+use anyhow::{Context, Result};
+use std::path::Path;
+
+/// What a labelling run did.
+#[derive(Debug, Default)]
+pub struct LabelStats {
+    pub frames: usize,
+    /// Frames left as they were, with the reason (frame name, error).
+    pub failed: Vec<(String, String)>,
+    /// Labelled frames with at least one model point outside the image or behind the camera.
+    pub cut: usize,
+}
+
+/// Labels every frame of the DREAM folder `root` in place (each file written atomically);
+/// a frame that cannot be labelled is recorded and the run goes on.
+pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit) -> Result<LabelStats> {
+    let ds = scan_dataset(root)?;
+    let mut st = LabelStats::default();
+    for (seq, fr) in ds.frames() {
+        st.frames += 1;
+        match label_frame(robot, seq.intrinsics, &fr.path, unit) {
+            Ok(cut) => st.cut += cut as usize,
+            Err(e) => st.failed.push((fr.name.clone(), format!("{e:#}"))),
+        }
+    }
+    Ok(st)
+}
+
+/// One frame; true when some model point falls outside the image.
+fn label_frame(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<bool> {
+    let frame = read_frame(path, unit)?;
+    let pose = frame.pose().with_context(|| format!("{}: objects[0]: expected both location and quaternion_xyzw (the base pose in the camera frame)", path.display()))?;
+    let q = robot
+        .chain
+        .dof_names()
+        .iter()
+        .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", path.display())))
+        .collect::<Result<Vec<f64>>>()?;
+    let points_cam = robot.model_points_cam(&pose, &q);
+    let uv: Vec<_> = points_cam.iter().map(|&p| intrinsics.project(p)).collect();
+    let inside = |i: usize| points_cam[i].z > 0.0 && (0.0..intrinsics.width as f64).contains(&uv[i].x) && (0.0..intrinsics.height as f64).contains(&uv[i].y);
+    let cut = (0..uv.len()).any(|i| !inside(i));
+    let view = View { q, t_cam_base: pose, intrinsics, points_cam, uv: uv.clone() };
+    let labelled = view_frame(robot, &view, |i| (uv[i], None));
+    write_frame(path, &super::dream::DreamFrame { class: frame.class, extra: frame.extra, ..labelled })?;
+    Ok(cut)
+}
