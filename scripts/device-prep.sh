@@ -1,6 +1,6 @@
 #!/bin/sh
 # Prepares, here (where cargo and the network are), what the device check needs on a lent
-# GPU machine, which has neither: the release binary, stripped, at target/release/robokeygen
+# GPU machine, which has neither: the device-profile binary, stripped, at target/release/robokeygen
 # (copied there when CARGO_TARGET_DIR points elsewhere), and the Vulkan loader's .deb in
 # .gl/ (amd64, fetched with apt-get download; .gl/ is git-ignored). Then prints what would
 # travel (scripts/travel-size.sh). See docs/device-check.md for the call that follows.
@@ -8,8 +8,10 @@
 #   scripts/device-prep.sh
 set -eu
 cd "$(dirname "$0")/.."
-cargo build --release --bin robokeygen
-built=${CARGO_TARGET_DIR:-target}/release/robokeygen
+# the `device` profile (Cargo.toml): the release build with whole-program LTO in one
+# codegen unit, stripped; it goes where the check expects the release binary
+cargo build --profile device --bin robokeygen
+built=${CARGO_TARGET_DIR:-target}/device/robokeygen
 mkdir -p target/release
 strip -o target/release/robokeygen.stripped "$built"
 mv target/release/robokeygen.stripped target/release/robokeygen

@@ -32,6 +32,32 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
         .count()
 }
 
+/// `path` with `.gz` appended: where a file may be stored compressed.
+fn gz_twin(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_os_string();
+    name.push(".gz");
+    PathBuf::from(name)
+}
+
+/// Whether `path` is a file, or `path.gz` is (a file stored gzip-compressed, as the built-in
+/// Panda's meshes are: [`read_maybe_gz`] reads either).
+pub fn is_file_or_gz(path: &Path) -> bool {
+    path.is_file() || gz_twin(path).is_file()
+}
+
+/// The bytes of `path`; where it is missing and `path.gz` exists, that file's, decompressed.
+pub fn read_maybe_gz(path: &Path) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let gz = gz_twin(path);
+    if path.is_file() || !gz.is_file() {
+        return std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()));
+    }
+    let file = std::fs::File::open(&gz).with_context(|| format!("{}: cannot read", gz.display()))?;
+    let mut bytes = Vec::new();
+    flate2::read::GzDecoder::new(file).read_to_end(&mut bytes).with_context(|| format!("{}: cannot decompress (expected gzip)", gz.display()))?;
+    Ok(bytes)
+}
+
 /// An RGB image as PNG, written atomically (folders created).
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut bytes = std::io::Cursor::new(Vec::new());

@@ -137,7 +137,8 @@ struct MeshPart {
 }
 
 fn load_file(path: &Path) -> Result<Vec<MeshPart>> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the mesh", path.display()))?;
+    // a mesh may be stored gzip-compressed beside where the URDF names it (NAME.dae.gz)
+    let bytes = crate::util::read_maybe_gz(path).with_context(|| format!("{}: cannot read the mesh", path.display()))?;
     parse_mesh(&bytes, path)
 }
 

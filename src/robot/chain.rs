@@ -194,8 +194,8 @@ impl Chain {
                 let geometry = match &v.geometry {
                     urdf_rs::Geometry::Mesh { filename, scale } => {
                         let path = packages.resolve(filename, dir).with_context(|| format!("{f}: link {:?} visual", l.name))?;
-                        if !path.is_file() {
-                            bail!("{f}: link {:?} visual mesh {filename:?}: file {} does not exist", l.name, path.display());
+                        if !crate::util::is_file_or_gz(&path) {
+                            bail!("{f}: link {:?} visual mesh {filename:?}: file {} does not exist (nor its .gz)", l.name, path.display());
                         }
                         let s = scale.as_ref().map(|s| DVec3::from_array(s.0)).unwrap_or(DVec3::ONE);
                         VisualGeometry::Mesh { path, scale: s }
