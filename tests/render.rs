@@ -206,7 +206,7 @@ fn randomisation_is_seeded_and_covers_every_pattern() {
     let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(3)).unwrap();
     let draw = |seed: u64| {
         let mut s = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
-        let sensor = rz.randomise(&mut s, robot.chain.links.len(), &v.points_cam, &mut rand::rngs::StdRng::seed_from_u64(seed)).unwrap();
+        let sensor = rz.randomise(&mut s, robot.chain.links.len(), &v.points_cam, None, &mut rand::rngs::StdRng::seed_from_u64(seed)).unwrap();
         (s, sensor)
     };
     let (a, sa) = draw(1);
@@ -239,6 +239,56 @@ fn randomisation_is_seeded_and_covers_every_pattern() {
     assert!(crop.pixels().all(|p| p.0[2] >= 5 && p.0[2] <= 9), "the crop does not come from the folder's image");
     std::fs::remove_dir_all(&dir).unwrap();
     assert!(Randomiser::new(RandomConfig::default(), Some(std::path::Path::new("/nonexistent/rk"))).is_err());
+}
+
+/// The world options (`synth --floor --held-objects --low-res --motion-blur`): off, they
+/// draw nothing, so a set renders as it did before them; on, the floor lies under the base,
+/// the held object past the last joint and follows it, and the sensor effects change the
+/// image without moving it.
+#[test]
+fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
+    use robokeygen::render::randomise::{apply_sensor, RandomConfig, Randomiser, Sensor};
+    let robot = panda();
+    let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(5)).unwrap();
+    let joint = *robot.chain.dofs.last().unwrap();
+    let flange = v.t_cam_base * robot.chain.fk(&v.q)[robot.chain.joints[joint].child];
+    let dressed = |cfg: RandomConfig, flange: DAffine3| {
+        let rz = Randomiser::new(cfg, None).unwrap();
+        let mut s = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+        let sensor = rz.randomise(&mut s, robot.chain.links.len(), &v.points_cam, Some(flange), &mut rand::rngs::StdRng::seed_from_u64(9)).unwrap();
+        (s, sensor)
+    };
+    let plain = RandomConfig { props: (0, 0), ..RandomConfig::default() };
+    let (before, sensor_before) = dressed(plain.clone(), flange);
+    assert!(before.props.is_empty() && sensor_before.low_res == 1.0 && sensor_before.motion_blur.0 == 0.0);
+    let world = RandomConfig { floor_prob: 1.0, flange_prob: 1.0, low_res_prob: 1.0, motion_blur_prob: 1.0, ..plain };
+    let (a, sensor) = dressed(world.clone(), flange);
+    // the same lights, looks and background as without the options: their draws come after
+    assert!(a.lights == before.lights && a.looks == before.looks && a.background == before.background);
+    assert!(sensor.low_res >= 1.5 && sensor.motion_blur.0 >= 2.0);
+    let base_cam = v.t_cam_base.inverse().translation;
+    let above = base_cam.z > 0.05;
+    let held: Vec<_> = a.props.iter().filter(|p| p.shape != robokeygen::render::PropShape::Box { size: glam::DVec3::new(4.0, 4.0, 0.02) }).collect();
+    assert_eq!(a.props.len() - held.len(), above as usize, "one floor slab when the camera is above the base's plane");
+    assert!(!held.is_empty());
+    for p in &held {
+        let d = (p.pose.translation - flange.translation).length();
+        assert!(d < 0.45, "a held object {d} m from the last link");
+    }
+    // it follows the link: the same draws with the link moved move the object by as much
+    let moved = DAffine3::from_translation(glam::DVec3::new(0.1, 0.0, 0.0)) * flange;
+    let (b, _) = dressed(world, moved);
+    let shift = b.props.last().unwrap().pose.translation - a.props.last().unwrap().pose.translation;
+    assert!((shift - glam::DVec3::new(0.1, 0.0, 0.0)).length() < 1e-9, "{shift:?}");
+    // the sensor effects: an edge is softened, a flat image stays flat, sizes are kept
+    let img = image::RgbImage::from_fn(64, 48, |x, _| image::Rgb(if x < 32 { [0; 3] } else { [200; 3] }));
+    for s in [Sensor { low_res: 3.0, ..Sensor::clean(90) }, Sensor { motion_blur: (6.0, 0.0), ..Sensor::clean(90) }] {
+        let out = apply_sensor(&img, &s);
+        assert_eq!(out.dimensions(), img.dimensions());
+        assert!(out.get_pixel(31, 10).0[0] > 0 || out.get_pixel(32, 10).0[0] < 200, "{s:?}: the edge is as sharp as before");
+        let flat = image::RgbImage::from_pixel(64, 48, image::Rgb([90, 90, 90]));
+        assert_eq!(apply_sensor(&flat, &s), flat, "{s:?}");
+    }
 }
 
 #[test]

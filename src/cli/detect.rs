@@ -71,9 +71,11 @@ pub struct TrainDetectorArgs {
     pub engine: super::train::EngineArg,
     /// A DREAM folder of whole frames never trained on (`robokeygen synth`): the EMA
     /// weights' single-frame median px and PCK go to WORK_DIR/detector.val.jsonl every
-    /// --val-every steps, with the run's wall and CPU seconds.
+    /// --val-every steps, with the run's wall and CPU seconds. Repeatable: each further
+    /// set's figures are prefixed with its folder name (e.g. the real development set's,
+    /// `panda_1_unique.median_px` for `plot-curve --y`).
     #[arg(long)]
-    pub val_data: Option<PathBuf>,
+    pub val_data: Vec<PathBuf>,
     #[arg(long, default_value_t = 250)]
     pub val_every: usize,
 }
@@ -145,7 +147,7 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let pretrained = pretrained_start(&a, &mut arch)?;
     let init = if pretrained.is_some() { None } else { a.init.clone() };
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "detector")?;
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: a.val_data.clone().map(|data| robokeygen::train::detector::DetectorValidation { data, every: a.val_every }), pretrained };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: (!a.val_data.is_empty()).then(|| robokeygen::train::detector::DetectorValidation { data: a.val_data.clone(), every: a.val_every }), pretrained };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

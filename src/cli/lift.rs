@@ -101,7 +101,8 @@ pub struct LiftArgs {
     pub sweep_px: f64,
     /// Sweep only answers reprojecting worse than this many times the residual of the best
     /// tenth of their batch's answers (batches of at least 8 frames that share their
-    /// noise; 0 = off; default: 2 single-frame, off online, where frames come one at a time).
+    /// noise; 0 = off, the default). Faster on noisy batches, but a frame's answer then
+    /// depends on the frames lifted beside it.
     #[arg(long)]
     pub sweep_noise: Option<f64>,
     /// Online: keep the previous frame's answer, refined on this frame, when it reprojects

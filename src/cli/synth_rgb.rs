@@ -43,6 +43,23 @@ pub struct SynthArgs {
     /// Most distractor shapes per frame.
     #[arg(long, default_value_t = 3)]
     pub props: usize,
+    /// Camera distance to the arm, metres, MIN,MAX (default 0.8,3.0: the envelope the
+    /// lifting networks were trained on).
+    #[arg(long, value_delimiter = ',', value_name = "MIN,MAX")]
+    pub distance: Option<Vec<f64>>,
+    /// Chance of a floor or table under the base (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub floor: f64,
+    /// Chance of an object held past the last joint: a board (half of them checkered), a
+    /// block or a rod (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub held_objects: f64,
+    /// Chance of a low-resolution take: the image scaled down 1.5-3x and back up (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub low_res: f64,
+    /// Chance of a linear motion blur of 2-8 px (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub motion_blur: f64,
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
@@ -120,6 +137,11 @@ impl SynthArgs {
             resume: false,
             backgrounds: None,
             props: 3,
+            distance: None,
+            floor: 0.0,
+            held_objects: 0.0,
+            low_res: 0.0,
+            motion_blur: 0.0,
             plain: false,
             no_msaa: false,
             cull_back_faces: false,
@@ -167,6 +189,14 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     }
     if let Some(n) = a.triangles {
         v["triangles"] = serde_json::json!(n);
+    }
+    if let Some(d) = &a.distance {
+        v["distance"] = serde_json::json!(d);
+    }
+    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur)] {
+        if p > 0.0 {
+            v[k] = serde_json::json!(p);
+        }
     }
     // Sets rendered before `--scene` existed drew every frame anew: no key means `frame`.
     if a.scene == SceneMode::Sequence && !a.plain {
@@ -231,11 +261,17 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     }
     let Some(out) = a.out.clone() else { bail!("synth: --out DIR is required") };
     let robot = a.robot.load()?;
-    let rig = rig_for(&a.camera)?;
+    let mut rig = rig_for(&a.camera)?;
+    if let Some(d) = &a.distance {
+        match d[..] {
+            [lo, hi] if lo > 0.0 && lo <= hi && hi.is_finite() => rig.distance = (lo, hi),
+            _ => bail!("synth --distance {d:?}: expected MIN,MAX metres with 0 < MIN <= MAX"),
+        }
+    }
     let randomiser = if a.plain {
         None
     } else {
-        let cfg = RandomConfig { props: (0, a.props), ..RandomConfig::default() };
+        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, ..RandomConfig::default() };
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());

@@ -124,22 +124,30 @@ pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, views: &[View], s: usi
     let v = &views[f];
     let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
     let n_links = robot.chain.links.len();
+    let flange = flange_pose(robot, v);
     let sensor = match spec.randomiser {
         Some(r) => {
             let mut rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed, s, f));
             match spec.scene {
-                SceneMode::Frame => r.randomise(&mut scene, n_links, &v.points_cam, &mut rng)?,
+                SceneMode::Frame => r.randomise(&mut scene, n_links, &v.points_cam, flange, &mut rng)?,
                 SceneMode::Sequence => {
                     let mut seq_rng = rand::rngs::StdRng::seed_from_u64(frame_seed(spec.seed ^ SEQUENCE_SALT, s, 0));
-                    r.dress(&mut scene, n_links, &views[0].points_cam, &mut seq_rng)?;
+                    r.dress(&mut scene, n_links, &views[0].points_cam, flange, &mut seq_rng)?;
                     r.drift(&mut scene, &mut rng);
                     r.sensor(&mut rng)
                 }
             }
         }
-        None => Sensor { noise_std: 0.0, blur_sigma: 0.0, jpeg_quality: 95, noise_seed: 0 },
+        None => Sensor::clean(95),
     };
     Ok((scene, sensor))
+}
+
+/// The camera-frame pose of the link the robot's last joint moves (where a held object
+/// goes), None for a robot without joints.
+fn flange_pose(robot: &RobotModel, v: &View) -> Option<glam::DAffine3> {
+    let joint = *robot.chain.dofs.last()?;
+    Some(v.t_cam_base * robot.chain.fk(&v.q)[robot.chain.joints[joint].child])
 }
 
 /// The DREAM frame of a rendered view: every keypoint name (lifting and metric) with

@@ -1,7 +1,8 @@
 //! Domain randomisation, every draw from one seeded RNG: backgrounds (procedural noise,
 //! gradients, stripes, checkers, polygons, or random crops from a folder of images),
-//! lights, material tint and gloss, distractor shapes that may occlude the arm, and the
-//! sensor: noise, blur and JPEG quality.
+//! lights, material tint and gloss, distractor shapes that may occlude the arm, a floor
+//! under the base and an object held past the last joint, and the sensor: motion blur,
+//! blur, a lower resolution, noise and JPEG quality.
 
 use super::{Background, Light, Look, Prop, PropShape, Scene};
 use anyhow::{bail, Context, Result};
@@ -48,6 +49,21 @@ pub struct RandomConfig {
     pub jpeg_quality: (u8, u8),
     /// Chance of a background crop from `backgrounds` (when given) instead of a procedural one.
     pub folder_prob: f64,
+    // The draws below run only when their chance is above 0, so that sets rendered before
+    // they existed render the same.
+    /// Chance of a floor or table under the base (a slab whose top is the base's z = 0),
+    /// when the camera is above that plane.
+    pub floor_prob: f64,
+    /// Chance of an object fixed past the last joint, as a real arm holds a tool: a board
+    /// (half of them checkered), a block or a rod.
+    pub flange_prob: f64,
+    /// Chance that the image is taken at a lower resolution: scaled down by a factor in
+    /// `low_res_factor` and back up, as a 320 x 240 camera gives.
+    pub low_res_prob: f64,
+    pub low_res_factor: (f64, f64),
+    /// Chance of a linear motion blur, its length in pixels.
+    pub motion_blur_prob: f64,
+    pub motion_blur_px: (f64, f64),
 }
 
 impl Default for RandomConfig {
@@ -66,6 +82,12 @@ impl Default for RandomConfig {
             blur_sigma: (0.3, 1.2),
             jpeg_quality: (70, 98),
             folder_prob: 0.7,
+            floor_prob: 0.0,
+            flange_prob: 0.0,
+            low_res_prob: 0.0,
+            low_res_factor: (1.5, 3.0),
+            motion_blur_prob: 0.0,
+            motion_blur_px: (2.0, 8.0),
         }
     }
 }
@@ -79,6 +101,17 @@ pub struct Sensor {
     pub jpeg_quality: u8,
     /// Seeds the noise, so that applying it twice gives the same bytes.
     pub noise_seed: u64,
+    /// Downscale factor of a low-resolution take (1: none).
+    pub low_res: f64,
+    /// Linear motion blur: length in pixels (0: none) and direction in radians.
+    pub motion_blur: (f64, f64),
+}
+
+impl Sensor {
+    /// No effect at all, at `jpeg_quality`.
+    pub fn clean(jpeg_quality: u8) -> Sensor {
+        Sensor { noise_std: 0.0, blur_sigma: 0.0, jpeg_quality, noise_seed: 0, low_res: 1.0, motion_blur: (0.0, 0.0) }
+    }
 }
 
 /// A randomiser over an optional folder of background images.
@@ -121,6 +154,17 @@ impl Randomiser {
                 bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
             }
         }
+        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob)] {
+            if !(0.0..=1.0).contains(&p) {
+                bail!("randomiser {what} chance {p}: expected a number in [0, 1]");
+            }
+        }
+        if !(cfg.low_res_factor.0 >= 1.0 && cfg.low_res_factor.0 <= cfg.low_res_factor.1 && cfg.low_res_factor.1.is_finite()) {
+            bail!("randomiser low-resolution factor {:?}: expected 1 <= min <= max", cfg.low_res_factor);
+        }
+        if !(cfg.motion_blur_px.0 >= 0.0 && cfg.motion_blur_px.0 <= cfg.motion_blur_px.1 && cfg.motion_blur_px.1.is_finite()) {
+            bail!("randomiser motion blur {:?} px: expected 0 <= min <= max", cfg.motion_blur_px);
+        }
         if cfg.lights.0 < 1 || cfg.lights.1 > super::MAX_LIGHTS || cfg.lights.0 > cfg.lights.1 {
             bail!("randomiser lights {:?}: expected 1 <= min <= max <= {}", cfg.lights, super::MAX_LIGHTS);
         }
@@ -134,15 +178,18 @@ impl Randomiser {
     }
 
     /// Randomises `scene` in place (lights, looks, props, background); `points_cam` are the
-    /// keypoints distractors aim at. Returns the sensor settings for this frame.
-    pub fn randomise<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], rng: &mut R) -> Result<Sensor> {
-        self.dress(scene, n_links, points_cam, rng)?;
+    /// keypoints distractors aim at, `flange` the camera-frame pose of the link the last
+    /// joint moves (where a held object goes). Returns the sensor settings for this frame.
+    pub fn randomise<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], flange: Option<DAffine3>, rng: &mut R) -> Result<Sensor> {
+        self.dress(scene, n_links, points_cam, flange, rng)?;
         Ok(self.sensor(rng))
     }
 
-    /// The scene's look: lights, ambient, per-link materials, distractors and background.
-    /// A sequence draws it once (`SceneMode::Sequence`), a frame of a per-frame set each time.
-    pub fn dress<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], rng: &mut R) -> Result<()> {
+    /// The scene's look: lights, ambient, per-link materials, distractors, the floor and a
+    /// held object, and the background. A sequence draws it once (`SceneMode::Sequence`:
+    /// the same draws each frame, so a held object follows `flange`), a frame of a
+    /// per-frame set each time.
+    pub fn dress<R: Rng>(&self, scene: &mut Scene, n_links: usize, points_cam: &[DVec3], flange: Option<DAffine3>, rng: &mut R) -> Result<()> {
         let c = &self.cfg;
         let (w, h) = (scene.intrinsics.width, scene.intrinsics.height);
         let n_lights = rng.random_range(c.lights.0..=c.lights.1);
@@ -171,6 +218,17 @@ impl Randomiser {
         let n_props = rng.random_range(c.props.0..=c.props.1);
         scene.props = (0..n_props).map(|_| random_prop(rng, points_cam, c.occluder_prob)).collect();
         scene.background = Background::Image(self.background(w, h, rng)?);
+        // camera above the base's horizontal plane: a slab below it cannot hide the arm
+        if c.floor_prob > 0.0 && rng.random_bool(c.floor_prob) && scene.t_cam_base.inverse().translation.z > 0.05 {
+            scene.props.push(floor_slab(scene.t_cam_base, rng));
+        }
+        if c.flange_prob > 0.0 && rng.random_bool(c.flange_prob) {
+            if let Some(f) = flange {
+                let held = held_object(f, rng);
+                let room = super::MAX_PROPS.saturating_sub(scene.props.len());
+                scene.props.extend(held.into_iter().take(room));
+            }
+        }
         Ok(())
     }
 
@@ -183,6 +241,12 @@ impl Randomiser {
             blur_sigma,
             jpeg_quality: rng.random_range(c.jpeg_quality.0..=c.jpeg_quality.1),
             noise_seed: rng.random(),
+            low_res: if c.low_res_prob > 0.0 && rng.random_bool(c.low_res_prob) { range(rng, c.low_res_factor) } else { 1.0 },
+            motion_blur: if c.motion_blur_prob > 0.0 && rng.random_bool(c.motion_blur_prob) {
+                (range(rng, c.motion_blur_px), rng.random_range(0.0..std::f64::consts::PI))
+            } else {
+                (0.0, 0.0)
+            },
         }
     }
 
@@ -240,6 +304,54 @@ fn random_prop<R: Rng>(rng: &mut R, points_cam: &[DVec3], occluder_prob: f64) ->
     // keep it in front of the near plane
     let centre = DVec3::new(centre.x, centre.y, centre.z.max(0.15));
     Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color: random_color(rng), look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) } }
+}
+
+/// Colours of floors and tables: dark grey, black, wood, light grey, white laminate.
+const FLOOR_COLOURS: [[f64; 3]; 5] = [[0.25, 0.25, 0.27], [0.06, 0.06, 0.07], [0.55, 0.38, 0.22], [0.62, 0.62, 0.6], [0.85, 0.85, 0.82]];
+
+/// A 4 x 4 m slab whose top is the base's z = 0, shifted a little, in a floor's colour.
+fn floor_slab<R: Rng>(t_cam_base: DAffine3, rng: &mut R) -> Prop {
+    let c = FLOOR_COLOURS[rng.random_range(0..FLOOR_COLOURS.len())];
+    let k = rng.random_range(0.8..=1.2);
+    let centre = DVec3::new(rng.random_range(-0.5..=0.5), rng.random_range(-0.5..=0.5), -0.011);
+    let yaw = DQuat::from_rotation_z(rng.random_range(0.0..std::f64::consts::TAU));
+    Prop {
+        shape: PropShape::Box { size: DVec3::new(4.0, 4.0, 0.02) },
+        pose: t_cam_base * DAffine3::from_rotation_translation(yaw, centre),
+        color: c.map(|v| (v * k).min(1.0)),
+        look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.5), shininess: rng.random_range(4.0..=48.0) },
+    }
+}
+
+/// An object held past the last joint (`flange`: that link's camera-frame pose, its z axis
+/// pointing out of the arm): a board, half of them with a 4 x 3 checker of dark squares on
+/// one face; a block; or a rod; 0.12-0.3 m out along z, where a hand's fingers hold it.
+fn held_object<R: Rng>(flange: DAffine3, rng: &mut R) -> Vec<Prop> {
+    let at = DVec3::new(rng.random_range(-0.04..=0.04), rng.random_range(-0.04..=0.04), rng.random_range(0.12..=0.3));
+    let rot = DQuat::from_axis_angle(random_unit(rng), rng.random_range(0.0..std::f64::consts::TAU));
+    let pose = flange * DAffine3::from_rotation_translation(rot, at);
+    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.6), shininess: rng.random_range(8.0..=64.0) };
+    match rng.random_range(0..3) {
+        0 => {
+            let (w, h, t) = (rng.random_range(0.12..=0.3), rng.random_range(0.1..=0.25), rng.random_range(0.004..=0.02));
+            let light = rng.random_range(0.8..=1.0);
+            let mut out = vec![Prop { shape: PropShape::Box { size: DVec3::new(w, h, t) }, pose, color: [light; 3], look }];
+            if rng.random_bool(0.5) {
+                // dark squares on alternate cells, a hair proud of the face
+                let (cw, ch) = (w / 4.0, h / 3.0);
+                for (i, j) in (0..4).flat_map(|i| (0..3).map(move |j| (i, j))).filter(|(i, j)| (i + j) % 2 == 0) {
+                    let c = DVec3::new((i as f64 + 0.5) * cw - w / 2.0, (j as f64 + 0.5) * ch - h / 2.0, t / 2.0 + 0.001);
+                    out.push(Prop { shape: PropShape::Box { size: DVec3::new(cw, ch, 0.002) }, pose: pose * DAffine3::from_translation(c), color: [0.05; 3], look });
+                }
+            }
+            out
+        }
+        1 => {
+            let s = |rng: &mut R| rng.random_range(0.04..=0.12);
+            vec![Prop { shape: PropShape::Box { size: DVec3::new(s(rng), s(rng), s(rng)) }, pose, color: random_color(rng), look }]
+        }
+        _ => vec![Prop { shape: PropShape::Cylinder { radius: rng.random_range(0.01..=0.03), length: rng.random_range(0.1..=0.3) }, pose, color: random_color(rng), look }],
+    }
 }
 
 fn to_rgb(c: [f64; 3]) -> Rgb<u8> {
@@ -381,7 +493,9 @@ fn fill_polygon(img: &mut RgbImage, poly: &[DVec2], c: Rgb<u8>) {
 
 /// Blur, then noise (as a sensor sees a blurred scene with its own noise).
 pub fn apply_sensor(img: &RgbImage, s: &Sensor) -> RgbImage {
-    let mut out = if s.blur_sigma > 0.0 { image::imageops::blur(img, s.blur_sigma as f32) } else { img.clone() };
+    let moved = if s.motion_blur.0 > 0.0 { motion_blur(img, s.motion_blur.0, s.motion_blur.1) } else { img.clone() };
+    let blurred = if s.blur_sigma > 0.0 { image::imageops::blur(&moved, s.blur_sigma as f32) } else { moved };
+    let mut out = if s.low_res > 1.0 { low_resolution(&blurred, s.low_res) } else { blurred };
     if s.noise_std > 0.0 {
         use rand::SeedableRng;
         let mut rng = rand::rngs::StdRng::seed_from_u64(s.noise_seed);
@@ -391,6 +505,32 @@ pub fn apply_sensor(img: &RgbImage, s: &Sensor) -> RgbImage {
         }
     }
     out
+}
+
+/// `img` as a camera with `factor` times fewer pixels across would take it, at its own size.
+fn low_resolution(img: &RgbImage, factor: f64) -> RgbImage {
+    use image::imageops::{resize, FilterType};
+    let (w, h) = img.dimensions();
+    let (sw, sh) = (((w as f64 / factor).round() as u32).max(1), ((h as f64 / factor).round() as u32).max(1));
+    resize(&resize(img, sw, sh, FilterType::Triangle), w, h, FilterType::Triangle)
+}
+
+/// The mean of `img` over a line `len` pixels long at angle `angle` through each pixel (one
+/// tap per pixel of length, nearest pixel, clamped at the borders).
+fn motion_blur(img: &RgbImage, len: f64, angle: f64) -> RgbImage {
+    let (w, h) = img.dimensions();
+    let taps = (len.round() as i64).max(1) + 1;
+    let (dx, dy) = (angle.cos() * len / (taps - 1).max(1) as f64, angle.sin() * len / (taps - 1).max(1) as f64);
+    let offsets: Vec<(i64, i64)> = (0..taps).map(|t| t as f64 - (taps - 1) as f64 / 2.0).map(|t| ((t * dx).round() as i64, (t * dy).round() as i64)).collect();
+    RgbImage::from_fn(w, h, |x, y| {
+        let mut acc = [0u32; 3];
+        for (ox, oy) in &offsets {
+            let p = img.get_pixel((x as i64 + ox).clamp(0, w as i64 - 1) as u32, (y as i64 + oy).clamp(0, h as i64 - 1) as u32);
+            (0..3).for_each(|c| acc[c] += p[c] as u32);
+        }
+        let n = offsets.len() as u32;
+        Rgb(acc.map(|a| ((a + n / 2) / n) as u8))
+    })
 }
 
 /// JPEG bytes of `img` at `quality` (1..=100).

@@ -38,14 +38,30 @@ pub struct DetectorTraining {
 /// A fixed validation set for learning curves.
 #[derive(Clone, Debug)]
 pub struct DetectorValidation {
-    /// A DREAM folder of whole frames (`robokeygen synth`), never trained on.
-    pub data: PathBuf,
+    /// DREAM folders of whole frames never trained on (`robokeygen synth`, or real frames:
+    /// `robokeygen experiments real`'s set). The first set's figures are the line's own
+    /// fields; each further set's are prefixed with its folder name (`panda_1_unique.median_px`).
+    pub data: Vec<PathBuf>,
     pub every: usize,
+}
+
+/// [`validate_detector_on`] over every set of `data`, in one line's figures: the first set's
+/// as they are, the others' prefixed with their folder's name and a dot.
+pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &[PathBuf], scratch: &Path) -> Result<serde_json::Value> {
+    let mut all = serde_json::Map::new();
+    for (i, d) in data.iter().enumerate() {
+        let figures = validate_detector_on(robot, cfg, weights, d, scratch)?;
+        let prefix = if i == 0 { String::new() } else { format!("{}.", d.file_name().map_or_else(|| format!("set{i}"), |n| n.to_string_lossy().into_owned())) };
+        for (k, v) in figures.as_object().into_iter().flatten() {
+            all.insert(format!("{prefix}{k}"), v.clone());
+        }
+    }
+    Ok(serde_json::Value::Object(all))
 }
 
 /// Single-frame detection on `data` with the given weights: median px (per 640 px of
 /// width), PCK@2/5/10 and misses over all keypoints, as `eval-2d` reports them.
-pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
+pub fn validate_detector_on(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
     let det = match &cfg.convnet {
         Some(c) => crate::detect::Detector::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?, None)?,
         None => {
