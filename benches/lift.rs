@@ -38,9 +38,9 @@ fn stages(c: &mut Criterion) {
     let tproj = tproj.as_slice();
     for frames in [1, 64] {
         let conds: Vec<f32> = cond.iter().cycle().take(frames * n3).copied().collect();
-        let cproj = net.cond_proj(&conds, frames, robokeygen::nn::matmul::Kernel::BySize);
+        let cproj = net.cond_proj(&conds, frames, robokeygen::infer::matmul::Kernel::BySize);
         let x = vec![0.1f32; frames * 3 * n3];
-        c.bench_function(&format!("score step flat {} rows", 3 * frames), |b| b.iter(|| net.eps(&x, 3, tproj, &cproj, robokeygen::nn::matmul::Kernel::BySize)));
+        c.bench_function(&format!("score step flat {} rows", 3 * frames), |b| b.iter(|| net.eps(&x, 3, tproj, &cproj, robokeygen::infer::matmul::Kernel::BySize)));
     }
     let mut x = Vec::new();
     for _ in 0..11 {
@@ -48,7 +48,7 @@ fn stages(c: &mut Criterion) {
     }
     let xt = Tensor::from_vec(x.clone(), (11, n3), &models.device).unwrap();
     c.bench_function("angle net 11 hypotheses", |b| b.iter(|| models.angles.forward(&xt).unwrap()));
-    c.bench_function("angle net flat 11 hypotheses", |b| b.iter(|| models.angles_flat.forward(&x, 11, robokeygen::nn::matmul::Kernel::BySize)));
+    c.bench_function("angle net flat 11 hypotheses", |b| b.iter(|| models.angles_flat.forward(&x, 11, robokeygen::infer::matmul::Kernel::BySize)));
     let src = robot.model_points_base(&v.q);
     let valid = vec![true; src.len()];
     c.bench_function("IRLS pose fit 17 points", |b| b.iter(|| fit_pose(DEFAULT_POSE_FIT, &src, &v.points_cam, &valid).unwrap()));

@@ -206,9 +206,9 @@ fn backprop_and_candle_engines_train_alike() {
     // rounding step by step; an unseeded start was such a one in about half the runs, which
     // failed CI. Of seeds 1-12 only seed 5 is; seed 1 ends 1e-4 of the movement apart,
     // 1/1000 of the bound below.
-    robokeygen::nn::detector::DetectorNet::new(&tiny_arch(), robokeygen::nn::init::seeded(&varmap, 1, &candle_core::Device::Cpu)).unwrap();
+    robokeygen::nn::detector::DetectorNet::new(&tiny_arch(), robokeygen::train::init::seeded(&varmap, 1, &candle_core::Device::Cpu)).unwrap();
     let init = dir.join("init.safetensors");
-    robokeygen::nn::weights::save_tensors(&robokeygen::nn::weights::varmap_tensors(&varmap), &init).unwrap();
+    robokeygen::weights::save_tensors(&robokeygen::weights::varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: robokeygen::train::Engine, name: &str| {
         let opts = robokeygen::train::TrainOptions { command: "test".into(), ..robokeygen::train::TrainOptions::with_defaults(12, 4, 2e-3, 2, dir.join(name).join("work"), 100) };
         let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
@@ -230,7 +230,7 @@ fn backprop_and_candle_engines_train_alike() {
         // and over 12 steps one such element exceeded any per-element bound in about one
         // run in four. A wrong gradient moves every element of its tensor and shows here as
         // 1e-3 of the tensor's RMS or more; the floor covers tensors of tiny values (biases).
-        // The per-element agreement of one step is nn::detector_backprop's gradient test.
+        // The per-element agreement of one step is train::backprop::detector's gradient test.
         // The largest eighth of the differences (at least one) is left out of the RMS: in a
         // tensor of 8 values (a batch norm's bias) one such element alone is 1/sqrt(8) of
         // its step in the RMS, which failed a fresh-clone CI run (1.27e-4 against 1.07e-4).

@@ -2,7 +2,7 @@
 //! its target), plus a check that the committed seeds reach the success path, so that the
 //! fuzzers start from valid files.
 
-use robokeygen::nn::weights::check_weights;
+use robokeygen::nn::check::check_weights;
 use std::path::{Path, PathBuf};
 
 fn fuzz_dir() -> PathBuf {
@@ -30,7 +30,11 @@ fn split_weights(data: &[u8]) -> (&str, &[u8]) {
 fn write_weight_seeds() {
     use candle_core::{DType, Device};
     use candle_nn::{VarBuilder, VarMap};
-    use robokeygen::nn::weights::*;
+    use robokeygen::nn::angles::AngleConfig;
+    use robokeygen::nn::detector::DetectorConfig;
+    use robokeygen::nn::regress::RegressConfig;
+    use robokeygen::nn::score::LiftConfig;
+    use robokeygen::weights::*;
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let out = fuzz_dir().join("seeds/weights");
     std::fs::create_dir_all(&out).unwrap();

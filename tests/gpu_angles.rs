@@ -8,7 +8,7 @@ use robokeygen::gpu::selftest::angles::{self, candle_net, rand_input, reference}
 use robokeygen::gpu::selftest::rel_to_scale;
 use robokeygen::gpu::{GpuAngleNet, GpuContext};
 use robokeygen::lift::builtin_weights_dir;
-use robokeygen::nn::weights::paths;
+use robokeygen::weights::paths;
 use std::sync::{Arc, OnceLock};
 
 fn ctx() -> Option<Arc<GpuContext>> {

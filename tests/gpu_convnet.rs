@@ -29,14 +29,14 @@ fn pretrained_detector_detects_alike_on_gpu_and_cpu() {
     let Some(ctx) = ctx() else { return };
     use robokeygen::detect::Detector;
     use robokeygen::nn::convnet::ConvNet;
-    use robokeygen::nn::weights::DetectorConfig;
+    use robokeygen::nn::detector::DetectorConfig;
     let movenet = ConvNet::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/movenet"), "movenet-lightning-features").unwrap();
     let coarse = movenet.with_head(18, 64, 1).unwrap();
     let mut fine = coarse.with_fine_head(8, 2).unwrap();
     for (i, w) in fine.weights.get_mut("fine_out.w").unwrap().iter_mut().enumerate() {
         *w = ((i * 7) % 11) as f32 / 50.0 - 0.1;
     }
-    let shipped: DetectorConfig = robokeygen::nn::weights::read_config(&robokeygen::lift::builtin_weights_dir().join("detector.json")).unwrap();
+    let shipped: DetectorConfig = robokeygen::weights::read_config(&robokeygen::lift::builtin_weights_dir().join("detector.json")).unwrap();
     for (net, stride) in [(coarse, 4), (fine, 2)] {
         let cfg = DetectorConfig { arch: robokeygen::nn::detector::DetectorNetConfig { input: 64, heat_stride: stride, ..shipped.arch.clone() }, convnet: Some(net.cfg.clone()), ..shipped.clone() };
         let cpu = Detector::from_convnet(cfg.clone(), net.clone(), None).unwrap();

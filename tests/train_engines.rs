@@ -8,7 +8,7 @@ use candle_core::Device;
 use candle_nn::VarMap;
 use robokeygen::data::synth::CameraRig;
 use robokeygen::nn::score::{ScoreNet, ScoreNetConfig};
-use robokeygen::nn::weights::{save_tensors, varmap_tensors};
+use robokeygen::weights::{save_tensors, varmap_tensors};
 use robokeygen::robot::{PackageMap, RobotModel};
 use robokeygen::train::lift::{train_lift, LiftTraining};
 use robokeygen::train::{Engine, TrainOptions};
@@ -20,7 +20,7 @@ fn backprop_and_candle_engines_reach_the_same_loss() {
     let arch = ScoreNetConfig { points: robot.keypoints.len(), hidden: 64, time_dim: 32, blocks: 2, groups: 8, dropout: 0.0 };
     let varmap = VarMap::new();
     // a seeded start, so the test is the same run on every machine
-    ScoreNet::new(&arch, robokeygen::nn::init::seeded(&varmap, 1, &Device::Cpu)).unwrap();
+    ScoreNet::new(&arch, robokeygen::train::init::seeded(&varmap, 1, &Device::Cpu)).unwrap();
     let init = dir.join("init.safetensors");
     save_tensors(&varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: Engine, name: &str| {

@@ -1,10 +1,11 @@
-//! Half-precision weight files (nn::half, `robokeygen weights half`): F32 tensors stored as
-//! F16 load back as F32 equal to the F16-rounded values; what F16 cannot hold is refused
-//! naming the file and the tensor; the shipped files have the precision measured for them.
+//! Half-precision weight files (weights::half, `robokeygen weights half`): F32 tensors
+//! stored as F16 load back as F32 equal to the F16-rounded values; what F16 cannot hold is
+//! refused naming the file and the tensor; the shipped files have the precision measured
+//! for them.
 
 use candle_core::{DType, Device, Tensor};
-use robokeygen::nn::half::write_half;
-use robokeygen::nn::weights::read_safetensors;
+use robokeygen::weights::half::write_half;
+use robokeygen::weights::read_safetensors;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

@@ -8,7 +8,7 @@ use robokeygen::data::synth::CameraRig;
 use robokeygen::diffusion::VpSchedule;
 use robokeygen::nn::detector::DetectorNetConfig;
 use robokeygen::nn::score::ScoreNetConfig;
-use robokeygen::nn::score_backprop::ScoreBackprop;
+use robokeygen::train::backprop::score::ScoreBackprop;
 use robokeygen::train::bench::TrainBench;
 use robokeygen::train::detector::{train_detector, DetectorLoss, DetectorTraining};
 use robokeygen::train::detector_data::DetectorAugment;

@@ -126,8 +126,8 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
 /// it; `None` when that config is a compact detector's.
 pub fn convnet_detector(file: &std::path::Path) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
     let json = file.with_file_name("detector.json");
-    let cfg: robokeygen::nn::weights::DetectorConfig = robokeygen::nn::weights::read_config(&json)?;
-    cfg.convnet.map(|c| robokeygen::nn::convnet::ConvNet::from_tensors(c, robokeygen::nn::weights::read_safetensors(file)?, &file.display().to_string())).transpose()
+    let cfg: robokeygen::nn::detector::DetectorConfig = robokeygen::weights::read_config(&json)?;
+    cfg.convnet.map(|c| robokeygen::nn::convnet::ConvNet::from_tensors(c, robokeygen::weights::read_safetensors(file)?, &file.display().to_string())).transpose()
 }
 
 /// The stride of `net`'s maps at input side `input`, checked to be K + 1 maps at an

@@ -86,7 +86,7 @@ pub fn run(a: TrainingExpArgs) -> Result<()> {
         rows.extend(compact_rows(&exe, net, &crops, &threads, &steps, a.python.as_deref())?);
     }
     let convnet_json = a.convnet_detector.with_file_name("detector.json");
-    let is_convnet = robokeygen::nn::weights::read_config::<robokeygen::nn::weights::DetectorConfig>(&convnet_json).is_ok_and(|c| c.convnet.is_some());
+    let is_convnet = robokeygen::weights::read_config::<robokeygen::nn::detector::DetectorConfig>(&convnet_json).is_ok_and(|c| c.convnet.is_some());
     if is_convnet {
         let mut c = Command::new(&exe);
         c.args(["bench", "train", "--net", "detector", "--steps", &steps, "--json", "--init"]).arg(&a.convnet_detector).arg("--data").arg(&crops);

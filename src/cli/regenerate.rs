@@ -5,7 +5,7 @@
 //! (docs/device-check.md).
 
 use anyhow::{bail, Context, Result};
-use robokeygen::nn::weights::paths;
+use robokeygen::weights::paths;
 use std::path::Path;
 
 /// Makes `dir/NAME.safetensors` by rerunning the command recorded in `dir/NAME.json`

@@ -84,7 +84,7 @@ impl CommonTrain {
 pub fn options_continuing(c: &CommonTrain, init: Option<&std::path::Path>, name: &str) -> Result<TrainOptions> {
     let mut opts = c.options();
     if let Some(json) = init.map(|i| i.with_file_name(format!("{name}.json"))).filter(|j| j.is_file()) {
-        opts.started_from = robokeygen::nn::weights::TrainRecord::chain_of(&json)?;
+        opts.started_from = robokeygen::weights::TrainRecord::chain_of(&json)?;
     }
     Ok(opts)
 }

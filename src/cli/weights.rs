@@ -41,7 +41,7 @@ pub fn run(w: Weights) -> Result<()> {
     match w {
         Weights::FromTfjs(a) => from_tfjs(a),
         Weights::Half(a) => {
-            let r = robokeygen::nn::half::write_half(&a.input, &a.output)?;
+            let r = robokeygen::weights::half::write_half(&a.input, &a.output)?;
             outln!(
                 "{} -> {}: {} tensors, {} -> {} bytes, max abs rounding error {:.2e}, max rel {:.2e} (weights >= 1e-3)",
                 a.input.display(),
@@ -58,19 +58,20 @@ pub fn run(w: Weights) -> Result<()> {
 }
 
 fn from_tfjs(a: FromTfjsArgs) -> Result<()> {
-    use robokeygen::nn::{convnet, tfjs};
+    use robokeygen::import::tfjs;
+    use robokeygen::nn::convnet;
     let g = tfjs::read_graph_model(&a.model)?;
     let source = serde_json::json!({"package": a.source, "file": a.model.file_name().map(|f| f.to_string_lossy().into_owned()), "cut": a.cut, "command": super::command_line()});
     let net = tfjs::convert(&g, &a.cut, source)?;
-    let (json, st) = robokeygen::nn::weights::paths(&a.out, &a.name);
+    let (json, st) = robokeygen::weights::paths(&a.out, &a.name);
     let f16_exact = net.weights.values().flatten().all(|&v| half::f16::from_f32(v).to_f32() == v);
     let dtype = if f16_exact { candle_core::DType::F16 } else { candle_core::DType::F32 };
     let mut tensors = std::collections::HashMap::new();
     for (k, v) in &net.weights {
         tensors.insert(k.clone(), candle_core::Tensor::from_slice(v, v.len(), &candle_core::Device::Cpu)?.to_dtype(dtype)?);
     }
-    robokeygen::nn::weights::save_tensors(&tensors, &st)?;
-    robokeygen::nn::weights::write_config(&json, &net.cfg)?;
+    robokeygen::weights::save_tensors(&tensors, &st)?;
+    robokeygen::weights::write_config(&json, &net.cfg)?;
     let params: usize = net.weights.values().map(Vec::len).sum();
     let convnet::InputSpec { height, width, .. } = net.cfg.input;
     outln!("{} -> {}: {} layers, {params} parameters ({dtype:?}), input {height}x{width}, output {} channels", a.model.display(), st.display(), net.cfg.layers.len(), net.out_channels());

@@ -10,9 +10,9 @@ use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use super::heatmap::{decode, decode_second, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::convnet::ConvNet;
-use crate::nn::detector::{DetectorNet, DetectorNetConfig, Program};
-use crate::nn::weights::{paths, read_config, DetectorConfig};
+use crate::nn::detector::{DetectorConfig, DetectorNet, DetectorNetConfig, Program};
 use crate::robot::RobotModel;
+use crate::weights::{paths, read_config};
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
 use glam::DVec2;
@@ -111,7 +111,7 @@ impl Detector {
             bail!("{}: prior_sigma {}: expected a finite number > 0", pj.display(), cfg.prior_sigma);
         }
         if let Some(c) = &cfg.convnet {
-            let net = ConvNet::from_tensors(c.clone(), crate::nn::weights::read_safetensors(&ps)?, &ps.display().to_string())?;
+            let net = ConvNet::from_tensors(c.clone(), crate::weights::read_safetensors(&ps)?, &ps.display().to_string())?;
             return Self::from_convnet(cfg, net, ctx).with_context(|| pj.display().to_string());
         }
         if cfg.arch.heat_stride != 2 {
@@ -119,7 +119,7 @@ impl Detector {
         }
         // built straight from the file's tensors: a config asking for a huge network fails
         // at its first tensor instead of allocating it
-        let (net, _) = crate::nn::weights::build_from_file(&ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
+        let (net, _) = crate::weights::build_from_file(&ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
         let program = net.fold()?;
         Self::from_program(cfg, program, ctx)
     }

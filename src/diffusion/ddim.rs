@@ -7,9 +7,9 @@
 //! x' = sqrt(ab') x0 + c1 z + c2 eps. The last step lands on t' = 0, where x' = x0.
 
 use super::{NoiseStream, VpSchedule};
+use crate::infer::matmul::Kernel;
+use crate::infer::score::ScoreInfer;
 use crate::nn::score::ScoreNet;
-use crate::nn::matmul::Kernel;
-use crate::nn::score_infer::ScoreInfer;
 use candle_core::{Device, Result, Tensor};
 
 #[derive(Debug, Clone, Copy)]
@@ -149,8 +149,8 @@ mod tests {
         let ncfg = ScoreNetConfig { points: 4, hidden: 32, time_dim: 16, blocks: 2, groups: 8, dropout: 0.0 };
         let varmap = VarMap::new();
         let dev = Device::Cpu;
-        let net = ScoreNet::new(&ncfg, crate::nn::init::seeded(&varmap, 5, &dev)).unwrap();
-        let flat = ScoreInfer::from_tensors(&ncfg, &crate::nn::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
+        let net = ScoreNet::new(&ncfg, crate::train::init::seeded(&varmap, 5, &dev)).unwrap();
+        let flat = ScoreInfer::from_tensors(&ncfg, &crate::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
         let sched = VpSchedule::default();
         let n3 = 3 * ncfg.points;
         let mut rng = rand::rngs::StdRng::seed_from_u64(6);

@@ -78,7 +78,7 @@ pub fn lift_stage_errors(robot: &RobotModel, m: &LiftModels, dataset: &Path, fra
     let norm = m.lift_cfg.norm();
     let ik = SequentialIk::new(robot);
     // the lifter's own angle-network call, one point set at a time
-    let q_net = |x: &[DVec3]| -> Result<Vec<f64>> { Ok(angles(m, &[vec![x.to_vec()]], crate::nn::matmul::Kernel::Rows)?.swap_remove(0).swap_remove(0)) };
+    let q_net = |x: &[DVec3]| -> Result<Vec<f64>> { Ok(angles(m, &[vec![x.to_vec()]], crate::infer::matmul::Kernel::Rows)?.swap_remove(0).swap_remove(0)) };
     // ADD of the rigid fit of the model at joints q onto the points x.
     let add_fit = |x: &[DVec3], q: &[f64], gt: &[DVec3]| match fit_pose(DEFAULT_POSE_FIT, &robot.model_points_base(q), x, &all) {
         Some(p) => add(&robot.metric_points_cam(&p, q), gt),

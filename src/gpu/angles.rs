@@ -9,8 +9,8 @@
 
 use super::device::{GpuContext, Readback};
 use super::kernels::{linear_op, Act, LinearArgs, Op, StepTable};
-use crate::nn::angles::AngleNetConfig;
-use crate::nn::weights::{paths, read_config, AngleConfig};
+use crate::nn::angles::{AngleConfig, AngleNetConfig};
+use crate::weights::{paths, read_config};
 use anyhow::{bail, Context, Result};
 use candle_core::Tensor;
 use std::collections::HashMap;
@@ -82,7 +82,7 @@ impl GpuAngleNet {
             bail!("{}: arch.dof is {}, but joints lists {} joints", aj.display(), cfg.arch.dof, cfg.joints.len());
         }
         let f = as_.display().to_string();
-        let tensors = crate::nn::weights::read_safetensors(&as_)?;
+        let tensors = crate::weights::read_safetensors(&as_)?;
         Self::from_tensors(ctx, &cfg.arch, &tensors, &f).with_context(|| format!("loading the angle network of {}", aj.display()))
     }
 
@@ -105,7 +105,7 @@ impl GpuAngleNet {
 
     /// The variables of a candle VarMap the AngleNet was built from.
     pub fn from_varmap(ctx: Arc<GpuContext>, cfg: &AngleNetConfig, vm: &candle_nn::VarMap) -> Result<GpuAngleNet> {
-        Self::from_tensors(ctx, cfg, &crate::nn::weights::varmap_tensors(vm), "varmap")
+        Self::from_tensors(ctx, cfg, &crate::weights::varmap_tensors(vm), "varmap")
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {

@@ -8,7 +8,8 @@ use super::kernels::{ddim_ops, reduce_ops, step_entry, stream_bases, DdimOps, Dd
 use super::score::{GpuScoreNet, NetPlan};
 use crate::diffusion::{DdimConfig, VpSchedule};
 use crate::nn::cond::COND_PER_POINT;
-use crate::nn::weights::{paths, read_config, LiftConfig};
+use crate::nn::score::LiftConfig;
+use crate::weights::{paths, read_config};
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::Path;

@@ -143,13 +143,13 @@ impl GpuScoreNet {
     /// Reads a safetensors file (e.g. weights/ROBOT/lift.safetensors).
     pub fn from_safetensors(ctx: Arc<GpuContext>, cfg: &ScoreNetConfig, path: &Path) -> Result<GpuScoreNet> {
         let f = path.display().to_string();
-        let tensors = crate::nn::weights::read_safetensors(path)?;
+        let tensors = crate::weights::read_safetensors(path)?;
         Self::from_tensors(ctx, cfg, &tensors, &f)
     }
 
     /// The variables of a candle VarMap the ScoreNet was built from.
     pub fn from_varmap(ctx: Arc<GpuContext>, cfg: &ScoreNetConfig, vm: &candle_nn::VarMap) -> Result<GpuScoreNet> {
-        Self::from_tensors(ctx, cfg, &crate::nn::weights::varmap_tensors(vm), "varmap")
+        Self::from_tensors(ctx, cfg, &crate::weights::varmap_tensors(vm), "varmap")
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {

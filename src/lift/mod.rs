@@ -655,10 +655,10 @@ impl Lifter<'_> {
     /// batch changes, so that a frame's candidates have the same bits alone and in a batch;
     /// online (a frame or a few at a time, each following its own past) the fastest kernel
     /// for the size.
-    fn kernel(&self) -> crate::nn::matmul::Kernel {
+    fn kernel(&self) -> crate::infer::matmul::Kernel {
         match self.opts.mode {
-            Mode::Online => crate::nn::matmul::Kernel::BySize,
-            Mode::Single => crate::nn::matmul::Kernel::Rows,
+            Mode::Online => crate::infer::matmul::Kernel::BySize,
+            Mode::Single => crate::infer::matmul::Kernel::Rows,
         }
     }
 

@@ -1,12 +1,12 @@
 //! The trained lifting models of one robot, loaded from a weights folder.
 
-use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
-use crate::nn::angles_infer::AngleInfer;
-use crate::nn::regress::RegressNet;
-use crate::nn::score::{ScoreNet, ScoreNetConfig};
-use crate::nn::score_infer::ScoreInfer;
-use crate::nn::weights::{inference_vb, paths, read_config, AngleConfig, LiftConfig, RegressConfig};
+use crate::infer::angles::AngleInfer;
+use crate::infer::score::ScoreInfer;
+use crate::nn::angles::{AngleConfig, AngleFrame, AngleNet, AngleNetConfig};
+use crate::nn::regress::{RegressConfig, RegressNet};
+use crate::nn::score::{LiftConfig, ScoreNet, ScoreNetConfig};
 use crate::robot::RobotModel;
+use crate::weights::{inference_vb, paths, read_config};
 use anyhow::{bail, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};
@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 /// Where the score network and the sampler run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
-    /// On the CPU: the DDIM sampler on flat buffers (`nn::score_infer`, checked against
+    /// On the CPU: the DDIM sampler on flat buffers (`infer::score`, checked against
     /// candle, the reference), the ODE sampler and the angle network in candle.
     Cpu,
     /// The WGSL kernels through wgpu.
@@ -64,7 +64,7 @@ impl LiftModels {
         let device = Device::Cpu;
         let points: Vec<Vec<String>> = robot.keypoints.points.iter().map(|p| p.names.clone()).collect();
         let (score, vm) = build_net(&device, None, |vb| ScoreNet::new(&arch, vb))?;
-        let score_flat = ScoreInfer::from_tensors(&arch, &crate::nn::weights::varmap_tensors(&vm), Path::new("random weights"))?;
+        let score_flat = ScoreInfer::from_tensors(&arch, &crate::weights::varmap_tensors(&vm), Path::new("random weights"))?;
         let (norm_mean, norm_std) = ([0.0, 0.0, 2.0], [0.2, 0.2, 0.6]);
         let ctx = gpu_context(backend)?;
         let gpu = match &ctx {
@@ -72,7 +72,7 @@ impl LiftModels {
             None => None,
         };
         let (angles, vm) = build_net(&device, None, |vb| AngleNet::new(&angle_arch, vb))?;
-        let angles_flat = AngleInfer::from_tensors(&angle_arch, &crate::nn::weights::varmap_tensors(&vm), Path::new("random weights"))?;
+        let angles_flat = AngleInfer::from_tensors(&angle_arch, &crate::weights::varmap_tensors(&vm), Path::new("random weights"))?;
         let gpu_angles = ctx.map(|ctx| crate::gpu::GpuAngleNet::from_varmap(ctx, &angle_arch, &vm)).transpose()?;
         let lift_cfg = LiftConfig {
             kind: "lift".into(),
@@ -106,7 +106,7 @@ impl LiftModels {
             bail!("{}: arch.groups: expected a divisor of arch.hidden", lj.display());
         }
         let (score, vm) = build_net(&device, Some(&ls), |vb| ScoreNet::new(&lift_cfg.arch, vb))?;
-        let score_flat = ScoreInfer::from_tensors(&lift_cfg.arch, &crate::nn::weights::varmap_tensors(&vm), &ls)?;
+        let score_flat = ScoreInfer::from_tensors(&lift_cfg.arch, &crate::weights::varmap_tensors(&vm), &ls)?;
         let (aj, as_) = paths(angles_dir, "angles");
         let angle_cfg: AngleConfig = read_config(&aj)?;
         check_points(&aj, &angle_cfg.points, angle_cfg.arch.points, robot)?;
@@ -114,7 +114,7 @@ impl LiftModels {
             bail!("{}: joints: the model predicts {:?}, the robot estimates {:?}", aj.display(), angle_cfg.joints, robot.chain.dof_names());
         }
         let (angles, vm) = build_net(&device, Some(&as_), |vb| AngleNet::new(&angle_cfg.arch, vb))?;
-        let angles_flat = AngleInfer::from_tensors(&angle_cfg.arch, &crate::nn::weights::varmap_tensors(&vm), &as_)?;
+        let angles_flat = AngleInfer::from_tensors(&angle_cfg.arch, &crate::weights::varmap_tensors(&vm), &as_)?;
         Ok(LiftModels { score, score_flat, gpu: None, gpu_angles: None, lift_cfg, angles, angles_flat, angle_cfg, angle_frame: AngleFrame::new(robot), device, regress: None })
     }
 
@@ -154,7 +154,7 @@ impl LiftModels {
 /// inference). The VarMap comes back for uploads to the GPU.
 fn build_net<T>(device: &Device, weights: Option<&Path>, make: impl Fn(VarBuilder) -> candle_core::Result<T>) -> Result<(T, VarMap)> {
     match weights {
-        Some(path) => crate::nn::weights::build_from_file(path, device, make),
+        Some(path) => crate::weights::build_from_file(path, device, make),
         None => {
             let vm = VarMap::new();
             make(VarBuilder::from_varmap(&vm, DType::F32, device))?;

@@ -38,7 +38,7 @@ pub fn hypotheses(cands: &[Vec<Vec<DVec3>>], all: bool) -> Vec<Vec<Vec<DVec3>>> 
 }
 
 /// Joint angles of every hypothesis, one network batch (the CPU's products on `kernel`).
-pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>], kernel: crate::nn::matmul::Kernel) -> Result<Vec<Vec<Vec<f64>>>> {
+pub fn angles(m: &LiftModels, hyps: &[Vec<Vec<DVec3>>], kernel: crate::infer::matmul::Kernel) -> Result<Vec<Vec<Vec<f64>>>> {
     let n3 = 3 * m.angles.cfg.points;
     let mut x = Vec::new();
     for h in hyps.iter().flatten() {

@@ -7,6 +7,7 @@
 //! Output: one value per joint, mapped into the joint's limits by tanh.
 
 use crate::robot::RobotModel;
+use crate::weights::TrainRecord;
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{linear, Linear, VarBuilder};
 use glam::{DAffine3, DVec3};
@@ -17,6 +18,17 @@ pub struct AngleNetConfig {
     pub points: usize,
     pub dof: usize,
     pub hidden: Vec<usize>,
+}
+
+/// The joint-angle network's file (`angles.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AngleConfig {
+    pub kind: String,
+    pub points: Vec<Vec<String>>,
+    pub joints: Vec<String>,
+    pub arch: AngleNetConfig,
+    pub training: TrainRecord,
 }
 
 #[derive(Debug, Clone)]

@@ -1,9 +1,9 @@
 //! A small graph of NHWC convolution ops, the form pretrained image networks arrive in
-//! (MoveNet's MobileNetV2 + FPN from TF.js, converted by [`super::tfjs`]): convolutions,
-//! depthwise convolutions, adds and 2x bilinear up-sampling, each with its activation
-//! fused. This file is the plain CPU reference (direct loops, gemm for the 1x1 and im2col
-//! products); fast passes and WGSL kernels are checked against it. The loops run one
-//! image per task on rayon's pool: each output is the same sum in the same order as on
+//! (MoveNet's MobileNetV2 + FPN from TF.js, converted by [`crate::import::tfjs`]):
+//! convolutions, depthwise convolutions, adds and 2x bilinear up-sampling, each with its
+//! activation fused. This file is the plain CPU reference (direct loops, gemm for the 1x1
+//! and im2col products); fast passes and WGSL kernels are checked against it. The loops run
+//! one image per task on rayon's pool: each output is the same sum in the same order as on
 //! one thread, so the results do not depend on the thread count.
 //!
 //! Values are numbered: value 0 is the normalised input, layer i writes value i + 1.
@@ -259,12 +259,12 @@ impl ConvNet {
 
     /// Reads `DIR/NAME.json` and `DIR/NAME.safetensors`.
     pub fn load(dir: &Path, name: &str) -> Result<ConvNet> {
-        let (json, st) = super::weights::paths(dir, name);
-        let cfg: ConvNetConfig = super::weights::read_config(&json)?;
+        let (json, st) = crate::weights::paths(dir, name);
+        let cfg: ConvNetConfig = crate::weights::read_config(&json)?;
         if cfg.kind != "convnet" {
             bail!("{}: kind {:?}, expected \"convnet\"", json.display(), cfg.kind);
         }
-        Self::from_tensors(cfg, super::weights::read_safetensors(&st)?, &st.display().to_string())
+        Self::from_tensors(cfg, crate::weights::read_safetensors(&st)?, &st.display().to_string())
     }
 
     /// This network with a 1x1 convolution of `cout` channels appended to its output (a
@@ -403,7 +403,7 @@ impl ConvNet {
 /// transpose (a 1x1 stride-1 convolution is the product itself).
 #[allow(clippy::too_many_arguments)]
 pub fn conv(x: &Nhwc, w: &[f32], b: &[f32], k: usize, stride: usize, pad: Pad, act: Act, cout: usize) -> Nhwc {
-    use super::matmul::{matmul, Mat};
+    use crate::infer::matmul::{matmul, Mat};
     let (oh, _) = out_size(x.h, k, stride, pad);
     let (ow, _) = out_size(x.w, k, stride, pad);
     let kk = k * k * x.c;

@@ -12,6 +12,7 @@
 //! becomes a [`Program`]: a list of conv and upsample steps over numbered buffers, which
 //! both the candle reference ([`Program::forward`]) and the WGSL kernels execute.
 
+use crate::weights::TrainRecord;
 use candle_core::{ModuleT, Result, Tensor};
 use candle_nn::{batch_norm, conv2d_no_bias, BatchNorm, Conv2d, Conv2dConfig, VarBuilder};
 use serde::{Deserialize, Serialize};
@@ -113,6 +114,27 @@ impl DetectorNetConfig {
     }
 }
 
+/// The keypoint detector's file (`detector.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    pub kind: String,
+    /// Names of each heatmap's model point (own name first, then aliases).
+    pub points: Vec<Vec<String>>,
+    pub arch: DetectorNetConfig,
+    /// Prior channel Gaussian sigma, input pixels.
+    pub prior_sigma: f64,
+    /// Training target sigma, heatmap pixels.
+    pub heat_sigma: f64,
+    pub training: TrainRecord,
+    /// Set for a detector on pretrained features: the whole network (backbone and head,
+    /// RGB input only, maps at 1 / arch.heat_stride), whose weights the safetensors file
+    /// holds under its layer names; `arch` then gives only the input size, heatmap stride
+    /// and keypoint count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convnet: Option<super::convnet::ConvNetConfig>,
+}
+
 /// One folded conv: out = act(conv(in) + bias [+ residual]); pad = k / 2.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConvStep {
@@ -189,7 +211,7 @@ impl Program {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         run_steps(&self.steps, x, |i, c, input| {
             let (w, b) = self.weights[i].as_ref().ok_or_else(|| candle_core::Error::Msg(format!("detector program: step {i} ({}) has no weights", c.name)))?;
-            super::im2col::conv2d_im2col(input, w, c.stride)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)
+            crate::infer::im2col::conv2d_im2col(input, w, c.stride)?.broadcast_add(&b.reshape((1, c.cout, 1, 1))?)
         })
     }
 }
@@ -274,7 +296,7 @@ impl DetectorNet {
         run_steps(&self.shape, x, |i, c, input| {
             let l = self.layers[i].as_ref().ok_or_else(|| candle_core::Error::Msg(format!("detector: step {i} ({}) has no layer", c.name)))?;
             // im2col: candle's own conv2d backward is the slow part of training
-            let mut y = super::im2col::conv2d_im2col(input, l.conv.weight(), c.stride)?;
+            let mut y = crate::infer::im2col::conv2d_im2col(input, l.conv.weight(), c.stride)?;
             if let Some(bn) = &l.bn {
                 y = bn.forward_t(&y, train)?;
             }

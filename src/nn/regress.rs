@@ -5,6 +5,7 @@
 //! blocks:  h = h + sub(sub(h)), each sub of the same form
 //! output:  Linear(h) -> normalised camera-frame 3D model points
 
+use crate::weights::TrainRecord;
 use candle_core::{ModuleT, Result, Tensor};
 use candle_nn::{batch_norm, linear, BatchNorm, Linear, Module, VarBuilder};
 use serde::{Deserialize, Serialize};
@@ -21,6 +22,26 @@ impl RegressNetConfig {
     /// Martinez et al.: two residual blocks of 1024 units, dropout 0.5.
     pub fn martinez(points: usize) -> Self {
         RegressNetConfig { points, hidden: 1024, blocks: 2, dropout: 0.5 }
+    }
+}
+
+/// The regression baseline's file (`regress.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegressConfig {
+    pub kind: String,
+    pub points: Vec<Vec<String>>,
+    pub arch: RegressNetConfig,
+    pub norm_mean: [f64; 3],
+    pub norm_std: [f64; 3],
+    #[serde(default)]
+    pub cond: super::cond::CondSpace,
+    pub training: TrainRecord,
+}
+
+impl RegressConfig {
+    pub fn norm(&self) -> super::norm::PointNorm {
+        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
     }
 }
 

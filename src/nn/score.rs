@@ -7,6 +7,8 @@
 //! temb = SiLU(Linear(sinusoid(999 t))), cemb = SiLU(Linear(cond)).
 
 use super::layers::{time_embedding, GroupNorm1d};
+use crate::diffusion::VpSchedule;
+use crate::weights::TrainRecord;
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{linear, linear_no_bias, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
@@ -32,6 +34,30 @@ impl ScoreNetConfig {
         let (n3, h, e) = (3 * self.points, self.hidden, self.time_dim);
         let subs = 1 + 2 * self.blocks;
         e * e + n3 * h + n3 * h + (subs - 1) * h * h + subs * (e * h + h * h) + h * n3
+    }
+}
+
+/// The score network's file (`lift.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiftConfig {
+    pub kind: String,
+    /// Names of each model point (own name first, then aliases).
+    pub points: Vec<Vec<String>>,
+    pub arch: ScoreNetConfig,
+    /// Per-axis normalisation of camera-frame metres: x_n = (x - mean) / std.
+    pub norm_mean: [f64; 3],
+    pub norm_std: [f64; 3],
+    pub schedule: VpSchedule,
+    /// The 2D space of the condition (absent in older files: NCCS).
+    #[serde(default)]
+    pub cond: super::cond::CondSpace,
+    pub training: TrainRecord,
+}
+
+impl LiftConfig {
+    pub fn norm(&self) -> super::norm::PointNorm {
+        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
     }
 }
 

@@ -3,9 +3,9 @@
 
 use super::loop_::{timed, train, TrainOptions};
 use crate::data::synth::{sample_view, CameraRig};
-use crate::nn::angles::{AngleFrame, AngleNet, AngleNetConfig};
-use crate::nn::weights::{paths, save_tensors, write_config, AngleConfig};
+use crate::nn::angles::{AngleConfig, AngleFrame, AngleNet, AngleNetConfig};
 use crate::robot::RobotModel;
+use crate::weights::{paths, save_tensors, write_config};
 use anyhow::Result;
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
@@ -25,7 +25,7 @@ pub struct AngleTraining {
 pub fn train_angles(robot: &RobotModel, t: &AngleTraining, out_dir: &Path) -> Result<AngleConfig> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
-    let vb = crate::nn::init::seeded(&varmap, t.opts.seed, &dev);
+    let vb = crate::train::init::seeded(&varmap, t.opts.seed, &dev);
     let net = AngleNet::new(&t.arch, vb)?;
     let frame = AngleFrame::new(robot);
     let (b, n3, dof) = (t.opts.batch, 3 * t.arch.points, t.arch.dof);

@@ -48,7 +48,7 @@ impl TrainBench {
                 l
             },
             threads: crate::cpu::threads(),
-            gemm_gflops: crate::nn::matmul::reference_gflops(1024, 512, 512, 10),
+            gemm_gflops: crate::infer::matmul::reference_gflops(1024, 512, 512, 10),
         }
     }
 

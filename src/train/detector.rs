@@ -6,11 +6,11 @@ use super::detector_data::{detector_batch, load_crops, prior_sigma, DetectorAugm
 use super::loop_::{timed, train, train_flat, Engine, StepProfile, Trained, TrainOptions, Validation};
 use std::collections::HashMap;
 use crate::nn::convnet::{ConvNet, Nhwc};
-use crate::nn::convnet_backprop::ConvNetBackprop;
-use crate::nn::detector_backprop::{nchw_to_nhwc, DetectorBackprop};
-use crate::nn::detector::{DetectorNet, DetectorNetConfig};
-use crate::nn::weights::{paths, save_tensors, write_config, DetectorConfig, TrainRecord};
+use crate::nn::detector::{DetectorConfig, DetectorNet, DetectorNetConfig};
 use crate::robot::RobotModel;
+use crate::train::backprop::convnet::ConvNetBackprop;
+use crate::train::backprop::detector::{nchw_to_nhwc, DetectorBackprop};
+use crate::weights::{paths, save_tensors, write_config, TrainRecord};
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
@@ -221,9 +221,9 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
     let flops = t.pretrained.as_ref().map_or(t.arch.flops(), |n| n.flops());
     eprintln!("train-detector: {} crops from {} folder(s), {:.3} GFLOP per crop", data.len(), t.data.len(), flops as f64 / 1e9);
     let varmap = VarMap::new();
-    let net = DetectorNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
+    let net = DetectorNet::new(&t.arch, crate::train::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
-        crate::nn::weights::load_into(&varmap, init)?;
+        crate::weights::load_into(&varmap, init)?;
         eprintln!("train-detector: starting from {}", init.display());
     }
     let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
@@ -236,7 +236,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
         })?,
         Engine::Backprop => {
             let mut pass = DetectorBackprop::new(&t.arch);
-            let init = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
+            let init = pass.layout.buffer_from(&crate::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
             let cfg = detector_config(robot, t, TrainRecord::default());
             let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir)) });

@@ -2,7 +2,7 @@
 //! prediction, on 2D-3D pairs drawn fresh from the synthetic sampler over many cameras.
 //!
 //! Two engines compute the same step: [`Engine::Backprop`] (the default) runs the
-//! hand-written pass of [`crate::nn::score_backprop`] over flat buffers;
+//! hand-written pass of [`crate::train::backprop::score`] over flat buffers;
 //! [`Engine::Candle`] runs candle's autograd on [`ScoreNet`], the reference, which
 //! the tests hold the other to.
 
@@ -12,10 +12,10 @@ use crate::data::synth::CameraRig;
 use crate::diffusion::VpSchedule;
 use crate::nn::cond::CondSpace;
 use crate::nn::norm::PointNorm;
-use crate::nn::score::{ScoreNet, ScoreNetConfig};
-use crate::nn::score_backprop::{ScoreBackprop, ScoreBatch};
-use crate::nn::weights::{paths, save_tensors, varmap_tensors, write_config, LiftConfig, TrainRecord};
+use crate::nn::score::{LiftConfig, ScoreNet, ScoreNetConfig};
 use crate::robot::RobotModel;
+use crate::train::backprop::score::{ScoreBackprop, ScoreBatch};
+use crate::weights::{paths, save_tensors, varmap_tensors, write_config, TrainRecord};
 use anyhow::Result;
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
@@ -154,7 +154,7 @@ fn lift_config(robot: &RobotModel, t: &LiftTraining, norm: &PointNorm, training:
 /// run's own sampling envelope.
 fn start_norm(robot: &RobotModel, t: &LiftTraining) -> Result<PointNorm> {
     if let Some(json) = t.init.as_ref().map(|i| i.with_file_name("lift.json")).filter(|j| j.is_file()) {
-        let cfg: LiftConfig = crate::nn::weights::read_config(&json)?;
+        let cfg: LiftConfig = crate::weights::read_config(&json)?;
         return Ok(PointNorm { mean: cfg.norm_mean, std: cfg.norm_std });
     }
     let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
@@ -167,9 +167,9 @@ pub fn train_lift(robot: &RobotModel, t: &LiftTraining, out_dir: &Path) -> Resul
     let norm = start_norm(robot, t)?;
     // the reference network gives both engines their initial weights (drawn from the seed)
     let varmap = VarMap::new();
-    let net = ScoreNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
+    let net = ScoreNet::new(&t.arch, crate::train::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
-        crate::nn::weights::load_into(&varmap, init)?;
+        crate::weights::load_into(&varmap, init)?;
         eprintln!("train-lift: starting from {}", init.display());
     }
     let (b, n3) = (t.opts.batch, 3 * t.arch.points);

@@ -9,7 +9,7 @@
 //! restarts them (a short warm-up follows).
 
 use super::flat::{self, ParamLayout};
-use crate::nn::weights::{save_tensors, TrainRecord};
+use crate::weights::{save_tensors, TrainRecord};
 use anyhow::{Context, Result};
 use candle_core::{Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
@@ -43,7 +43,7 @@ pub struct TrainOptions {
     /// The command line, recorded in the weights config.
     pub command: String,
     /// The runs whose weights this one starts from (`--init`), recorded beside it.
-    pub started_from: Vec<crate::nn::weights::TrainRecord>,
+    pub started_from: Vec<crate::weights::TrainRecord>,
 }
 
 impl TrainOptions {
@@ -87,7 +87,7 @@ pub struct StepProfile {
     /// Progress, the loss log and checkpoints.
     pub log: Duration,
     /// Within forward and backward, per layer kind, where a trainer books it.
-    pub layers: crate::nn::convnet_backprop::LayerTimes,
+    pub layers: crate::train::backprop::convnet::LayerTimes,
 }
 
 impl StepProfile {
@@ -326,7 +326,7 @@ where
     let (mut start, mut wall0, mut cpu_before, mut recent) = (0usize, 0.0, 0.0, Vec::new());
     if let Some((st, e)) = ckpt.load(opts)? {
         // names, shapes and dtype checked against the VarMap
-        crate::nn::weights::load_into(varmap, &ckpt.params)?;
+        crate::weights::load_into(varmap, &ckpt.params)?;
         for (i, (k, _)) in vars.iter().enumerate() {
             ema[i] = e.get(k).with_context(|| format!("{}: missing {k}", ckpt.ema.display()))?.clone();
         }
@@ -372,7 +372,7 @@ where
         let t = Instant::now();
         if run.step(opts, step, lv, norm)? {
             let m: HashMap<String, Tensor> = vars.iter().zip(&ema).map(|((k, _), t)| (k.clone(), t.clone())).collect();
-            ckpt.save(&crate::nn::weights::varmap_tensors(varmap), &m, &run.state(step + 1, cpu0))?;
+            ckpt.save(&crate::weights::varmap_tensors(varmap), &m, &run.state(step + 1, cpu0))?;
         }
         prof.log += t.elapsed();
         prof.step_done(step == start);

@@ -5,9 +5,9 @@ use super::batch::{lift_batch, point_stats, CondAugment};
 use super::loop_::{timed, train, TrainOptions};
 use crate::data::synth::CameraRig;
 use crate::nn::cond::CondSpace;
-use crate::nn::regress::{RegressNet, RegressNetConfig};
-use crate::nn::weights::{paths, save_tensors, write_config, RegressConfig};
+use crate::nn::regress::{RegressConfig, RegressNet, RegressNetConfig};
 use crate::robot::RobotModel;
+use crate::weights::{paths, save_tensors, write_config};
 use anyhow::Result;
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
@@ -29,7 +29,7 @@ pub fn train_regress(robot: &RobotModel, t: &RegressTraining, out_dir: &Path) ->
     let mut stat_rng = rand::rngs::StdRng::seed_from_u64(t.opts.seed.wrapping_add(17));
     let norm = point_stats(robot, &t.rig, 20_000, &mut stat_rng)?;
     let varmap = VarMap::new();
-    let net = RegressNet::new(&t.arch, crate::nn::init::seeded(&varmap, t.opts.seed, &dev))?;
+    let net = RegressNet::new(&t.arch, crate::train::init::seeded(&varmap, t.opts.seed, &dev))?;
     let (b, n3) = (t.opts.batch, 3 * t.arch.points);
     let outcome = train(&varmap, "regress", &t.opts, |_, rng, prof| {
         let (x0, cond) = timed(&mut prof.batch, || lift_batch(robot, &t.rig, &t.augment, &norm, t.cond, b, rng))?;

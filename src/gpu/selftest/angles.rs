@@ -4,9 +4,9 @@
 use super::{rand_vec, tensor, values, Check};
 use crate::gpu::{GpuAngleNet, GpuContext};
 use crate::lift::builtin_weights_dir;
-use crate::nn::angles::AngleNet;
-use crate::nn::weights::{load_into, paths, read_config, AngleConfig};
+use crate::nn::angles::{AngleConfig, AngleNet};
 use crate::robot::{PackageMap, RobotModel};
+use crate::weights::{load_into, paths, read_config};
 use anyhow::{bail, Result};
 use candle_core::{DType, Device};
 use candle_nn::{VarBuilder, VarMap};

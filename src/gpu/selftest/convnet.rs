@@ -24,7 +24,7 @@ fn compare(c: &mut Check, ctx: &Arc<GpuContext>, net: &ConvNet, x: Nhwc, what: &
 /// The example graph (every layer type) with random weights.
 pub fn example_net(seed: u64) -> Result<ConvNet> {
     let cfg = ConvNetConfig::example();
-    let pass = crate::nn::convnet_backprop::ConvNetBackprop::new(&cfg);
+    let pass = crate::train::backprop::convnet::ConvNetBackprop::new(&cfg);
     let mut rng = StdRng::seed_from_u64(seed);
     let flat = rand_vec(&mut rng, pass.layout.len(), -0.5, 0.5);
     let weights: HashMap<String, Vec<f32>> = pass.layout.tensors(&flat)?.into_iter().map(|(k, t)| Ok((k, t.flatten_all()?.to_vec1::<f32>()?))).collect::<Result<_>>()?;

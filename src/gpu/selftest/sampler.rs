@@ -39,7 +39,7 @@ pub fn random_nets(ctx: &Arc<GpuContext>, seed: u64) -> Result<(ScoreNet, GpuSco
     }
     let dir = std::env::temp_dir().join(format!("robokeygen-selftest-sampler-{}-{seed}", std::process::id()));
     let path = dir.join("lift.safetensors");
-    crate::nn::weights::save_tensors(&crate::nn::weights::varmap_tensors(&vm), &path)?;
+    crate::weights::save_tensors(&crate::weights::varmap_tensors(&vm), &path)?;
     let gpu = GpuScoreNet::from_safetensors(ctx.clone(), &cfg, &path);
     let _ = std::fs::remove_dir_all(&dir);
     Ok((net, gpu?))
@@ -126,7 +126,8 @@ pub fn sampler(ctx: &Arc<GpuContext>) -> Result<Check> {
 /// 1e-4 m of the candle sampler. The shipped weights/ROBOT/lift.* (or `ROBOKEYGEN_LIFT_DIR`);
 /// Full: K = 10, 20 steps (the shipped defaults); Quick: K = 4, 6 steps.
 pub fn sampler_trained(ctx: &Arc<GpuContext>, size: Size) -> Result<Check> {
-    use crate::nn::weights::{load_into, paths, read_config, LiftConfig};
+    use crate::weights::{load_into, paths, read_config};
+    use crate::nn::score::LiftConfig;
     let mut c = Check::new("sampler (shipped weights)");
     let dir = std::env::var("ROBOKEYGEN_LIFT_DIR").map(std::path::PathBuf::from).unwrap_or_else(|_| crate::lift::builtin_weights_dir());
     let (lj, ls) = paths(&dir, "lift");

@@ -1,5 +1,5 @@
 //! Half-precision storage of shipped weights: a safetensors file's F32 tensors rewritten as
-//! F16, half the bytes. Loading widens them back to F32 ([`super::weights::parse_safetensors`]),
+//! F16, half the bytes. Loading widens them back to F32 ([`super::parse_safetensors`]),
 //! so compute stays f32; trainers and their checkpoints keep writing F32.
 
 use anyhow::{bail, Context, Result};
@@ -56,7 +56,7 @@ pub fn write_half(input: &Path, output: &Path) -> Result<HalfReport> {
         half.insert(name, h);
     }
     let n = half.len();
-    super::weights::save_tensors(&half, output)?;
+    super::save_tensors(&half, output)?;
     let bytes_out = std::fs::metadata(output).with_context(|| format!("{}: cannot read back", output.display()))?.len();
     Ok(HalfReport { tensors: n, bytes_in: bytes.len() as u64, bytes_out, max_abs_err, max_rel_err })
 }

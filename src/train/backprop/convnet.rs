@@ -1,13 +1,13 @@
-//! Training passes of a [`ConvNet`]: the forward of `convnet.rs` over a flat parameter
+//! Training passes of a [`ConvNet`]: the forward of `nn/convnet.rs` over a flat parameter
 //! buffer (so [`crate::train::train_flat`]'s fused AdamW and EMA can step it), and the
 //! hand-written backward: convolutions by im2col / col2im around gemm, depthwise
 //! convolutions and 2x bilinear up-sampling by direct loops, activations from their
 //! outputs. Checked against central differences in the tests.
 
-use super::convnet::{add_assign, conv, depthwise, for_each_tap_of_image, im2col, out_pixels, upsample2, upsample_taps, Act, ConvNetConfig, Layer, Nhwc, CHUNK};
-use super::matmul::{matmul_long_inner, matmul_tall, Mat};
-use rayon::prelude::*;
+use crate::infer::matmul::{matmul_long_inner, matmul_tall, Mat};
+use crate::nn::convnet::{add_assign, conv, depthwise, for_each_tap_of_image, im2col, out_pixels, upsample2, upsample_taps, Act, ConvNetConfig, Layer, Nhwc, CHUNK};
 use crate::train::flat::ParamLayout;
+use rayon::prelude::*;
 use anyhow::{Context, Result};
 use std::collections::{BTreeMap, HashMap};
 use std::ops::Range;
@@ -57,7 +57,7 @@ fn act_grad(act: Act, y: f32) -> f32 {
 impl ConvNetBackprop {
     /// Parameters in layer order: `NAME.w`, then `NAME.b`, as [`ConvNet`]'s files name them.
     ///
-    /// [`ConvNet`]: super::convnet::ConvNet
+    /// [`ConvNet`]: crate::nn::convnet::ConvNet
     pub fn new(cfg: &ConvNetConfig) -> ConvNetBackprop {
         let mut layout = ParamLayout::default();
         let slots = cfg
@@ -77,7 +77,7 @@ impl ConvNetBackprop {
 
     /// The flat buffer of a network's weights (as [`ConvNet::weights`] holds them).
     ///
-    /// [`ConvNet::weights`]: super::convnet::ConvNet::weights
+    /// [`ConvNet::weights`]: crate::nn::convnet::ConvNet::weights
     pub fn buffer(&self, weights: &HashMap<String, Vec<f32>>) -> Result<Vec<f32>> {
         let mut out = vec![0f32; self.layout.len()];
         for (l, s) in self.cfg.layers.iter().zip(&self.slots) {
@@ -199,7 +199,7 @@ fn bias_grad(db: &mut [f32], dz: &[f32], c: usize) {
 
 /// Weight and bias gradients into `grad`; returns dx when `want_dx`.
 #[allow(clippy::too_many_arguments)]
-fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, cout: usize, want_dx: bool) -> Option<Nhwc> {
+fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: crate::nn::convnet::Pad, cout: usize, want_dx: bool) -> Option<Nhwc> {
     let (kk, c) = (k * k * x.c, x.c);
     let p = dz.pixels();
     if let Some(b) = &s.b {
@@ -238,7 +238,7 @@ fn conv_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k:
 /// Weight (and bias) gradients into `grad`, one image per task, the images' weight
 /// gradients added in image order; returns dx when `want_dx`.
 #[allow(clippy::too_many_arguments)]
-fn depthwise_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: super::convnet::Pad, want_dx: bool) -> Option<Nhwc> {
+fn depthwise_backward(x: &Nhwc, dz: &Nhwc, w: &[f32], grad: &mut [f32], s: &Slots, k: usize, stride: usize, pad: crate::nn::convnet::Pad, want_dx: bool) -> Option<Nhwc> {
     let c = x.c;
     if let Some(b) = &s.b {
         bias_grad(&mut grad[b.clone()], &dz.data, c);

@@ -11,7 +11,7 @@
 //! image) is folded into [`InputSpec`]'s per-channel scale and offset. Anything else on
 //! the way is an error naming the node.
 
-use super::convnet::{Act, ConvNet, ConvNetConfig, InputSpec, Layer, Pad};
+use crate::nn::convnet::{Act, ConvNet, ConvNetConfig, InputSpec, Layer, Pad};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 use std::collections::HashMap;
@@ -180,7 +180,7 @@ impl Builder<'_> {
     /// (h, w) of value `v`, from the input size and the layers' strides.
     fn spatial(&self, v: usize) -> Result<(usize, usize)> {
         let (_, _, h, w) = self.input.context("the input's size is not known yet")?;
-        let (h, w, _) = super::convnet::value_shapes(&self.layers[..v], h, w)[v];
+        let (h, w, _) = crate::nn::convnet::value_shapes(&self.layers[..v], h, w)[v];
         Ok((h, w))
     }
 

@@ -1,8 +1,8 @@
 //! The score network's training pass, written out: forward and backward of
-//! [`super::score::ScoreNet`] on flat buffers, with every matrix product one `gemm` call
-//! and group norm, SiLU and dropout fused into one pass per sub-layer each way. candle's
-//! autograd built the same gradient from about 200 tensor ops per step, each allocating
-//! and sweeping memory; that, not the matrix products, was most of the step time
+//! [`crate::nn::score::ScoreNet`] on flat buffers, with every matrix product one `gemm`
+//! call and group norm, SiLU and dropout fused into one pass per sub-layer each way.
+//! candle's autograd built the same gradient from about 200 tensor ops per step, each
+//! allocating and sweeping memory; that, not the matrix products, was most of the step time
 //! (`docs/training.md`). `ScoreNet` stays the reference: the tests check this pass's loss
 //! and gradient against candle's autograd on the same weights.
 //!
@@ -10,23 +10,23 @@
 //! is one product for the whole network: `lin_t` of the S sub-layers is one (S H, E)
 //! matrix, `lin_c` one (S H, H).
 
-use super::matmul::{matmul, Mat};
-use super::score::ScoreNetConfig;
+use crate::infer::matmul::{matmul, Mat};
+use crate::nn::score::ScoreNetConfig;
 use crate::train::flat::ParamLayout;
 use rand::Rng;
 use rayon::prelude::*;
 use std::ops::Range;
 
-/// GroupNorm's epsilon (as [`super::layers::GroupNorm1d`]).
-pub(super) const GN_EPS: f32 = 1e-5;
+/// GroupNorm's epsilon (as [`crate::nn::layers::GroupNorm1d`]).
+pub(crate) const GN_EPS: f32 = 1e-5;
 
 /// Where one sub-layer's own parameters lie.
 #[derive(Debug, Clone)]
-pub(super) struct SubParams {
-    pub(super) lin_h_w: Range<usize>,
-    pub(super) lin_h_b: Range<usize>,
-    pub(super) norm_w: Range<usize>,
-    pub(super) norm_b: Range<usize>,
+pub(crate) struct SubParams {
+    pub(crate) lin_h_w: Range<usize>,
+    pub(crate) lin_h_b: Range<usize>,
+    pub(crate) norm_w: Range<usize>,
+    pub(crate) norm_b: Range<usize>,
     /// Width of its input (3N for the input layer, H after).
     in_dim: usize,
 }
@@ -84,17 +84,17 @@ struct Workspace {
 pub struct ScoreBackprop {
     pub cfg: ScoreNetConfig,
     pub layout: ParamLayout,
-    pub(super) time_w: Range<usize>,
-    pub(super) time_b: Range<usize>,
-    pub(super) cond_w: Range<usize>,
-    pub(super) cond_b: Range<usize>,
+    pub(crate) time_w: Range<usize>,
+    pub(crate) time_b: Range<usize>,
+    pub(crate) cond_w: Range<usize>,
+    pub(crate) cond_b: Range<usize>,
     /// (S H, E) and (S H, H): all sub-layers' lin_t and lin_c weights
-    pub(super) lin_t: Range<usize>,
-    pub(super) lin_c: Range<usize>,
-    pub(super) subs: Vec<SubParams>,
-    pub(super) out_w: Range<usize>,
-    pub(super) out_b: Range<usize>,
-    pub(super) freqs: Vec<f32>,
+    pub(crate) lin_t: Range<usize>,
+    pub(crate) lin_c: Range<usize>,
+    pub(crate) subs: Vec<SubParams>,
+    pub(crate) out_w: Range<usize>,
+    pub(crate) out_b: Range<usize>,
+    pub(crate) freqs: Vec<f32>,
     ws: Workspace,
 }
 
@@ -109,13 +109,13 @@ fn sub_names(blocks: usize) -> Vec<String> {
     v
 }
 
-pub(super) fn sigmoid(a: f32) -> f32 {
+pub(crate) fn sigmoid(a: f32) -> f32 {
     1.0 / (1.0 + (-a).exp())
 }
 
 /// The time embedding's sinusoid of label 999 t into `row` (E wide): [sin, cos] of the
 /// label times each of the E / 2 `freqs`, as `layers::time_embedding`.
-pub(super) fn sinusoid(freqs: &[f32], t: f32, row: &mut [f32]) {
+pub(crate) fn sinusoid(freqs: &[f32], t: f32, row: &mut [f32]) {
     let label = t * 999.0;
     let half = freqs.len();
     for (k, f) in freqs.iter().enumerate() {
@@ -164,7 +164,7 @@ impl ScoreBackprop {
         let mut l = ParamLayout::default();
         let time_w = l.push("time.weight", &[e, e]);
         let time_b = l.push("time.bias", &[e]);
-        let cond_w = l.push("cond.weight", &[h, super::cond::COND_PER_POINT * cfg.points]);
+        let cond_w = l.push("cond.weight", &[h, crate::nn::cond::COND_PER_POINT * cfg.points]);
         let cond_b = l.push("cond.bias", &[h]);
         let lin_t_start = l.len();
         for n in &names {
@@ -267,7 +267,7 @@ impl ScoreBackprop {
         self.resize(b);
         let (n3, h, e, s) = (3 * self.cfg.points, self.cfg.hidden, self.cfg.time_dim, self.subs.len());
         let groups = self.cfg.groups;
-        let cdim = super::cond::COND_PER_POINT * self.cfg.points;
+        let cdim = crate::nn::cond::COND_PER_POINT * self.cfg.points;
         let ws = &mut self.ws;
         // time: sinusoid(999 t) -> Linear -> SiLU
         for (row, &tv) in ws.sinus.chunks_mut(e).zip(t) {
@@ -350,7 +350,7 @@ impl ScoreBackprop {
         let b = self.ws.b;
         let (n3, h, e, s) = (3 * self.cfg.points, self.cfg.hidden, self.cfg.time_dim, self.subs.len());
         let groups = self.cfg.groups;
-        let cdim = super::cond::COND_PER_POINT * self.cfg.points;
+        let cdim = crate::nn::cond::COND_PER_POINT * self.cfg.points;
         grad.fill(0.0);
         let ws = &mut self.ws;
         // out
@@ -450,12 +450,12 @@ mod tests {
         ScoreNetConfig { points: 4, hidden: 32, time_dim: 16, blocks: 2, groups: 8, dropout: 0.0 }
     }
 
-    /// A reference network from a seeded start (candle's init hints, `nn::init::seeded`),
+    /// A reference network from a seeded start (candle's init hints, `train::init::seeded`),
     /// and the same weights flat. Seeded, so that every run checks the same network: a
     /// random start made the finite-difference check fail on some draws.
     fn nets(cfg: &ScoreNetConfig) -> (ScoreNet, VarMap, ScoreBackprop, Vec<f32>) {
         let varmap = VarMap::new();
-        let net = ScoreNet::new(cfg, crate::nn::init::seeded(&varmap, 1, &Device::Cpu)).unwrap();
+        let net = ScoreNet::new(cfg, crate::train::init::seeded(&varmap, 1, &Device::Cpu)).unwrap();
         // nudge the norms off their (1, 0) init so their gradients are exercised, in name
         // order from one seeded generator
         let vars = varmap.data().lock().unwrap();
@@ -469,7 +469,7 @@ mod tests {
         }
         drop(vars);
         let pass = ScoreBackprop::new(cfg);
-        let p = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
+        let p = pass.layout.buffer_from(&crate::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
         (net, varmap, pass, p)
     }
 

@@ -1,9 +1,16 @@
 //! Weight files: `NAME.safetensors` beside `NAME.json` (architecture, schedule, keypoint
-//! names and how the weights were made). Loading checks every tensor against the config.
+//! names and how the weights were made). Loading checks every tensor against the network
+//! that asks for it (name, shape, dtype, finite values).
+//!
+//! Generic file I/O only, and no network module is used here: a config is read and written
+//! as whatever serde type the caller names. Each network's config type is defined beside
+//! its network (`nn::detector::DetectorConfig`, `nn::score::LiftConfig`, ...), and so is
+//! the check of a file of any kind against the network it names (`nn::check`).
+//! [`TrainRecord`], the record of how a file was made, is common to every config. [`half`]
+//! stores a file's tensors in half precision.
 
-use super::angles::AngleNetConfig;
-use super::score::ScoreNetConfig;
-use crate::diffusion::VpSchedule;
+pub mod half;
+
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
@@ -42,80 +49,6 @@ impl TrainRecord {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LiftConfig {
-    pub kind: String,
-    /// Names of each model point (own name first, then aliases).
-    pub points: Vec<Vec<String>>,
-    pub arch: ScoreNetConfig,
-    /// Per-axis normalisation of camera-frame metres: x_n = (x - mean) / std.
-    pub norm_mean: [f64; 3],
-    pub norm_std: [f64; 3],
-    pub schedule: VpSchedule,
-    /// The 2D space of the condition (absent in older files: NCCS).
-    #[serde(default)]
-    pub cond: super::cond::CondSpace,
-    pub training: TrainRecord,
-}
-
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AngleConfig {
-    pub kind: String,
-    pub points: Vec<Vec<String>>,
-    pub joints: Vec<String>,
-    pub arch: AngleNetConfig,
-    pub training: TrainRecord,
-}
-
-/// The keypoint detector's file (`detector.json`).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DetectorConfig {
-    pub kind: String,
-    /// Names of each heatmap's model point (own name first, then aliases).
-    pub points: Vec<Vec<String>>,
-    pub arch: super::detector::DetectorNetConfig,
-    /// Prior channel Gaussian sigma, input pixels.
-    pub prior_sigma: f64,
-    /// Training target sigma, heatmap pixels.
-    pub heat_sigma: f64,
-    pub training: TrainRecord,
-    /// Set for a detector on pretrained features: the whole network (backbone and head,
-    /// RGB input only, maps at 1 / arch.heat_stride), whose weights the safetensors file
-    /// holds under its layer names; `arch` then gives only the input size, heatmap stride
-    /// and keypoint count.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub convnet: Option<super::convnet::ConvNetConfig>,
-}
-
-/// The regression baseline's file (`regress.json`).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RegressConfig {
-    pub kind: String,
-    pub points: Vec<Vec<String>>,
-    pub arch: super::regress::RegressNetConfig,
-    pub norm_mean: [f64; 3],
-    pub norm_std: [f64; 3],
-    #[serde(default)]
-    pub cond: super::cond::CondSpace,
-    pub training: TrainRecord,
-}
-
-impl RegressConfig {
-    pub fn norm(&self) -> super::norm::PointNorm {
-        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
-    }
-}
-
-impl LiftConfig {
-    pub fn norm(&self) -> super::norm::PointNorm {
-        super::norm::PointNorm { mean: self.norm_mean, std: self.norm_std }
-    }
-}
-
 /// `dir/name.json`, `dir/name.safetensors`.
 pub fn paths(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
     (dir.join(format!("{name}.json")), dir.join(format!("{name}.safetensors")))
@@ -144,7 +77,7 @@ pub fn load_into(varmap: &VarMap, path: &Path) -> Result<()> {
 }
 
 /// The tensors of a safetensors buffer; `path` names the file in errors. F16 tensors (the
-/// shipped weights are stored in half precision, see [`super::half`]) come back as F32:
+/// shipped weights are stored in half precision, see [`half`]) come back as F32:
 /// compute is always f32.
 pub fn parse_safetensors(bytes: &[u8], path: &Path) -> Result<HashMap<String, Tensor>> {
     let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
@@ -285,93 +218,4 @@ pub fn inference_vb(varmap: &VarMap, device: &Device) -> candle_nn::VarBuilder<'
 
 pub fn varmap_tensors(varmap: &VarMap) -> HashMap<String, Tensor> {
     varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
-}
-
-/// A weights config of any kind, as its `kind` field names it.
-#[derive(Debug, Clone)]
-pub enum AnyConfig {
-    Lift(LiftConfig),
-    Angles(AngleConfig),
-    Detector(DetectorConfig),
-    Regress(RegressConfig),
-}
-
-/// Largest width, point count, block count or group count a config may ask for: far above
-/// any real network, and it keeps the size arithmetic of the constructors from overflowing.
-pub const MAX_ARCH: usize = 1 << 16;
-
-fn check_sizes(path: &Path, sizes: &[(&str, usize)]) -> Result<()> {
-    for &(field, v) in sizes {
-        if v > MAX_ARCH {
-            bail!("{}: {field} = {v}: expected at most {MAX_ARCH}", path.display());
-        }
-    }
-    Ok(())
-}
-
-fn check_point_names(path: &Path, names: &[Vec<String>], arch_points: usize) -> Result<()> {
-    if names.len() != arch_points || names.iter().any(|n| n.is_empty()) {
-        bail!("{}: points: {} entries, arch.points {arch_points}; expected one non-empty name list per model point", path.display(), names.len());
-    }
-    Ok(())
-}
-
-/// Checks a weights config (its text) against its tensors (the bytes of the safetensors
-/// file), without touching disk: the config must parse as the kind it names, describe a
-/// buildable network, and every tensor of that network must be in the buffer with the right
-/// shape, dtype F32 and finite values, with no tensor left over. The paths name the files
-/// in errors.
-pub fn check_weights(config_text: &str, config_path: &Path, weights: &[u8], weights_path: &Path) -> Result<AnyConfig> {
-    #[derive(Deserialize)]
-    struct Kind {
-        kind: String,
-    }
-    let p = config_path;
-    let kind: Kind = parse_config(config_text, p)?;
-    let dev = Device::Cpu;
-    match kind.kind.as_str() {
-        "lift" => {
-            let cfg: LiftConfig = parse_config(config_text, p)?;
-            let a = &cfg.arch;
-            check_sizes(p, &[("arch.points", a.points), ("arch.hidden", a.hidden), ("arch.time_dim", a.time_dim), ("arch.blocks", a.blocks), ("arch.groups", a.groups)])?;
-            check_point_names(p, &cfg.points, a.points)?;
-            if a.groups == 0 || a.hidden % a.groups != 0 {
-                bail!("{}: arch.groups = {}: expected a divisor of arch.hidden = {}", p.display(), a.groups, a.hidden);
-            }
-            build_from_buffer(weights, weights_path, &dev, |vb| super::score::ScoreNet::new(a, vb))?;
-            Ok(AnyConfig::Lift(cfg))
-        }
-        "angles" => {
-            let cfg: AngleConfig = parse_config(config_text, p)?;
-            let a = &cfg.arch;
-            check_sizes(p, &[("arch.points", a.points), ("arch.dof", a.dof), ("arch.hidden (layers)", a.hidden.len())])?;
-            for (i, &h) in a.hidden.iter().enumerate() {
-                check_sizes(p, &[(&format!("arch.hidden[{i}]"), h)])?;
-            }
-            check_point_names(p, &cfg.points, a.points)?;
-            if cfg.joints.len() != a.dof {
-                bail!("{}: joints: {} names, arch.dof {}; expected one name per joint", p.display(), cfg.joints.len(), a.dof);
-            }
-            build_from_buffer(weights, weights_path, &dev, |vb| super::angles::AngleNet::new(a, vb))?;
-            Ok(AnyConfig::Angles(cfg))
-        }
-        "detector" => {
-            let cfg: DetectorConfig = parse_config(config_text, p)?;
-            let a = &cfg.arch;
-            check_sizes(p, &[("arch.input", a.input), ("arch.stem", a.stem), ("arch.widths[0]", a.widths[0]), ("arch.widths[1]", a.widths[1]), ("arch.widths[2]", a.widths[2]), ("arch.keypoints", a.keypoints), ("arch.head", a.head)])?;
-            a.check().with_context(|| p.display().to_string())?;
-            check_point_names(p, &cfg.points, a.keypoints)?;
-            build_from_buffer(weights, weights_path, &dev, |vb| super::detector::DetectorNet::new(a, vb))?;
-            Ok(AnyConfig::Detector(cfg))
-        }
-        "regress" => {
-            let cfg: RegressConfig = parse_config(config_text, p)?;
-            let a = &cfg.arch;
-            check_sizes(p, &[("arch.points", a.points), ("arch.hidden", a.hidden), ("arch.blocks", a.blocks)])?;
-            check_point_names(p, &cfg.points, a.points)?;
-            build_from_buffer(weights, weights_path, &dev, |vb| super::regress::RegressNet::new(a, vb))?;
-            Ok(AnyConfig::Regress(cfg))
-        }
-        other => bail!("{}: kind {other:?}: expected \"lift\", \"angles\", \"detector\" or \"regress\"", p.display()),
-    }
 }

@@ -1,12 +1,12 @@
 //! The joint-angle network's inference pass on flat buffers: what
-//! [`super::angles::AngleNet::forward`] computes, for the CPU lifter. At the few rows of an
-//! online frame (K + 1 hypotheses) candle's per-op allocations and packed products cost
-//! more than the arithmetic; here each layer is one [`super::matmul::linear_rows`] and a
-//! pass of bias and GELU. `AngleNet` stays the reference: the test checks this pass
+//! [`crate::nn::angles::AngleNet::forward`] computes, for the CPU lifter. At the few rows
+//! of an online frame (K + 1 hypotheses) candle's per-op allocations and packed products
+//! cost more than the arithmetic; here each layer is one [`super::matmul::linear_rows`] and
+//! a pass of bias and GELU. `AngleNet` stays the reference: the test checks this pass
 //! against it.
 
-use super::angles::AngleNetConfig;
 use super::matmul::{linear_rows_with, Kernel};
+use crate::nn::angles::AngleNetConfig;
 use crate::train::flat::ParamLayout;
 use anyhow::Result;
 use candle_core::Tensor;
@@ -85,8 +85,8 @@ mod tests {
     fn equals_the_candle_reference() {
         let cfg = AngleNetConfig { points: 5, dof: 4, hidden: vec![32, 16] };
         let varmap = VarMap::new();
-        let net = AngleNet::new(&cfg, crate::nn::init::seeded(&varmap, 7, &Device::Cpu)).unwrap();
-        let flat = AngleInfer::from_tensors(&cfg, &crate::nn::weights::varmap_tensors(&varmap), Path::new("test")).unwrap();
+        let net = AngleNet::new(&cfg, crate::train::init::seeded(&varmap, 7, &Device::Cpu)).unwrap();
+        let flat = AngleInfer::from_tensors(&cfg, &crate::weights::varmap_tensors(&varmap), Path::new("test")).unwrap();
         let mut rng = rand::rngs::StdRng::seed_from_u64(8);
         for rows in [1, 4, 40] {
             let x: Vec<f32> = (0..rows * 15).map(|_| rng.random_range(-1.5f32..1.5)).collect();

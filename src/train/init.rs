@@ -7,6 +7,11 @@
 //! uniform, normal, Kaiming with candle's fan and gain rules) but draws each tensor from a
 //! generator seeded by the run's seed and the tensor's name, so a tensor's start depends on
 //! neither the thread nor the order in which the layers are built.
+//!
+//! It lives with the trainers because they are what it is for: each `train-*` command
+//! starts its network here. Its other callers are tests that want a reproducible random
+//! network (the fast CPU passes of [`crate::infer`], the training passes of
+//! [`crate::train::backprop`], the DDIM sampler, `tests/`); no inference path draws from it.
 
 use candle_core::{DType, Device, Result, Shape, Tensor, Var};
 use candle_nn::init::{Init, NormalOrUniform};

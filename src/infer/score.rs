@@ -1,10 +1,10 @@
 //! The score network's inference pass on flat buffers: what
-//! [`super::score::ScoreNet::forward_cached`] computes, for the CPU sampler. candle runs a
-//! step at the few rows of online lifting (K = 3 candidates of one frame) as about 40
-//! tensor ops, each allocating, plus packed matrix products; that, not arithmetic, was the
-//! sampler's time (12.7 ms of a noisy first frame at 10 steps). Here a step is one small
-//! product per layer ([`super::matmul::linear_rows`]) and one fused pass of bias, group
-//! norm and SiLU per row. Two things are computed once instead of per row and step:
+//! [`crate::nn::score::ScoreNet::forward_cached`] computes, for the CPU sampler. candle
+//! runs a step at the few rows of online lifting (K = 3 candidates of one frame) as about
+//! 40 tensor ops, each allocating, plus packed matrix products; that, not arithmetic, was
+//! the sampler's time (12.7 ms of a noisy first frame at 10 steps). Here a step is one
+//! small product per layer ([`super::matmul::linear_rows`]) and one fused pass of bias,
+//! group norm and SiLU per row. Two things are computed once instead of per row and step:
 //! - the condition's projection into every sub-layer, once per frame for all steps (as
 //!   `ScoreNet::cond_cache`);
 //! - the time's projection into every sub-layer, once per time for all rows and frames:
@@ -14,8 +14,8 @@
 //! `ScoreNet` stays the reference: the tests check this pass against it.
 
 use super::matmul::{linear_rows, linear_rows_with, Kernel};
-use super::score::ScoreNetConfig;
-use super::score_backprop::{sigmoid, sinusoid, ScoreBackprop, GN_EPS};
+use crate::nn::score::ScoreNetConfig;
+use crate::train::backprop::score::{sigmoid, sinusoid, ScoreBackprop, GN_EPS};
 use anyhow::Result;
 use candle_core::Tensor;
 use std::collections::HashMap;
@@ -59,7 +59,7 @@ impl ScoreInfer {
     pub fn cond_proj(&self, cond: &[f32], frames: usize, kernel: Kernel) -> Vec<f32> {
         let l = &self.layout;
         let (h, s) = (l.cfg.hidden, self.subs());
-        let cdim = super::cond::COND_PER_POINT * l.cfg.points;
+        let cdim = crate::nn::cond::COND_PER_POINT * l.cfg.points;
         let mut cemb = vec![0f32; frames * h];
         linear_rows_with(&mut cemb, cond, frames, &self.p[l.cond_w.clone()], h, cdim, kernel);
         bias_silu(&mut cemb, &self.p[l.cond_b.clone()]);
@@ -177,8 +177,8 @@ mod tests {
     fn equals_the_candle_reference() {
         let cfg = ScoreNetConfig { points: 5, hidden: 64, time_dim: 32, blocks: 2, groups: 8, dropout: 0.0 };
         let varmap = VarMap::new();
-        let net = ScoreNet::new(&cfg, crate::nn::init::seeded(&varmap, 3, &Device::Cpu)).unwrap();
-        let flat = ScoreInfer::from_tensors(&cfg, &crate::nn::weights::varmap_tensors(&varmap), Path::new("test")).unwrap();
+        let net = ScoreNet::new(&cfg, crate::train::init::seeded(&varmap, 3, &Device::Cpu)).unwrap();
+        let flat = ScoreInfer::from_tensors(&cfg, &crate::weights::varmap_tensors(&varmap), Path::new("test")).unwrap();
         let n3 = 3 * cfg.points;
         let mut rng = rand::rngs::StdRng::seed_from_u64(4);
         for (frames, k) in [(1, 3), (2, 1), (7, 3)] {

@@ -1,6 +1,6 @@
 //! The detector's training pass, written out: forward and backward of
-//! [`super::detector::DetectorNet`] (training mode: batch statistics) on flat buffers in
-//! NHWC layout, each convolution an im2col and one `gemm` call each way, batch norm,
+//! [`crate::nn::detector::DetectorNet`] (training mode: batch statistics) on flat buffers
+//! in NHWC layout, each convolution an im2col and one `gemm` call each way, batch norm,
 //! residual and ReLU in one pass each way. The loss stays candle's
 //! ([`crate::train::detector::detector_loss`]): its gradient with respect to the network's
 //! output is where this backward pass starts. With candle's autograd the step was mostly
@@ -12,8 +12,8 @@
 //! (Cout, Cin, k, k) layout in the parameter buffer and are permuted to (Cout, k, k, Cin)
 //! per step (they are small).
 
-use super::detector::{ConvStep, DetectorNetConfig, Step};
-use super::matmul::{matmul, Mat};
+use crate::infer::matmul::{matmul, Mat};
+use crate::nn::detector::{ConvStep, DetectorNetConfig, Step};
 use crate::train::flat::ParamLayout;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -460,7 +460,7 @@ mod tests {
             }
         }
         let mut pass = DetectorBackprop::new(&cfg);
-        let mut p = pass.layout.buffer_from(&crate::nn::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
+        let mut p = pass.layout.buffer_from(&crate::weights::varmap_tensors(&varmap), std::path::Path::new("test")).unwrap();
         let (b, s, h, k) = (2usize, cfg.input, cfg.heat_size(), cfg.keypoints);
         let mut v = |n: usize, lo: f32, hi: f32| (0..n).map(|_| rng.random_range(lo..hi)).collect::<Vec<f32>>();
         let batch = DetectorBatch {
