@@ -12,6 +12,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;
 use robokeygen::data::synth::{sample_view, CameraRig};
 use robokeygen::diffusion::{ddim_sample, ddim_sample_flat, DdimConfig, SampleInit};
+use robokeygen::infer::matmul::Kernel;
 use robokeygen::fit::{fit_pose, refine, refine_with_sweeps, Observation, RefineConfig, SequentialIk, DEFAULT_POSE_FIT};
 use robokeygen::lift::{builtin_weights_dir, LiftModels};
 use robokeygen::nn::cond::condition_row;
@@ -30,17 +31,17 @@ fn stages(c: &mut Criterion) {
     let cfg = DdimConfig { steps: 20, eta: 1.0, k: 10, t_start: 1.0, seed: 0 };
     let sched = &models.lift_cfg.schedule;
     c.bench_function("ddim K=10 20 steps 1 frame", |b| b.iter(|| ddim_sample(&models.score, sched, &cond_t, SampleInit::Noise, &cfg, &[0]).unwrap()));
-    c.bench_function("ddim flat K=10 20 steps 1 frame", |b| b.iter(|| ddim_sample_flat(&models.score_flat, sched, &cond, None, &cfg, &[0])));
+    c.bench_function("ddim flat K=10 20 steps 1 frame", |b| b.iter(|| ddim_sample_flat(&models.score_flat, sched, &cond, None, &cfg, &[0], Kernel::BySize)));
     let first = DdimConfig { steps: 10, k: 3, ..cfg };
-    c.bench_function("ddim flat K=3 10 steps 1 frame", |b| b.iter(|| ddim_sample_flat(&models.score_flat, sched, &cond, None, &first, &[0])));
+    c.bench_function("ddim flat K=3 10 steps 1 frame", |b| b.iter(|| ddim_sample_flat(&models.score_flat, sched, &cond, None, &first, &[0], Kernel::BySize)));
     let net = &models.score_flat;
     let tproj = net.time_proj(0.5);
     let tproj = tproj.as_slice();
     for frames in [1, 64] {
         let conds: Vec<f32> = cond.iter().cycle().take(frames * n3).copied().collect();
-        let cproj = net.cond_proj(&conds, frames, robokeygen::infer::matmul::Kernel::BySize);
+        let cproj = net.cond_proj(&conds, frames, Kernel::BySize);
         let x = vec![0.1f32; frames * 3 * n3];
-        c.bench_function(&format!("score step flat {} rows", 3 * frames), |b| b.iter(|| net.eps(&x, 3, tproj, &cproj, robokeygen::infer::matmul::Kernel::BySize)));
+        c.bench_function(&format!("score step flat {} rows", 3 * frames), |b| b.iter(|| net.eps(&x, 3, tproj, &cproj, Kernel::BySize)));
     }
     let mut x = Vec::new();
     for _ in 0..11 {
@@ -48,7 +49,7 @@ fn stages(c: &mut Criterion) {
     }
     let xt = Tensor::from_vec(x.clone(), (11, n3), &models.device).unwrap();
     c.bench_function("angle net 11 hypotheses", |b| b.iter(|| models.angles.forward(&xt).unwrap()));
-    c.bench_function("angle net flat 11 hypotheses", |b| b.iter(|| models.angles_flat.forward(&x, 11, robokeygen::infer::matmul::Kernel::BySize)));
+    c.bench_function("angle net flat 11 hypotheses", |b| b.iter(|| models.angles_flat.forward(&x, 11, Kernel::BySize)));
     let src = robot.model_points_base(&v.q);
     let valid = vec![true; src.len()];
     c.bench_function("IRLS pose fit 17 points", |b| b.iter(|| fit_pose(DEFAULT_POSE_FIT, &src, &v.points_cam, &valid).unwrap()));

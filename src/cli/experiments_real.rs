@@ -29,7 +29,7 @@ pub struct RealExpArgs {
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Overlays on the contact sheet (spread evenly over the first set's frames).
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 8)]
     pub sheet: usize,
     #[command(flatten)]
     pub robot: RobotArgs,
@@ -161,6 +161,6 @@ fn contact_sheet(robot: &RobotModel, set: &Path, detections: &Path, estimates: &
         }
         tiles.push(img);
     }
-    let tile_h = (320.0 * tiles[0].height() as f64 / tiles[0].width() as f64).round() as u32;
-    Ok(robokeygen::render::sheet::tile(&tiles, 4, 320, tile_h.max(1)))
+    let tile_h = (240.0 * tiles[0].height() as f64 / tiles[0].width() as f64).round() as u32;
+    Ok(robokeygen::render::sheet::tile(&tiles, 4, 240, tile_h.max(1)))
 }
