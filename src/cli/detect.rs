@@ -157,6 +157,9 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
 pub enum DetectModeArg {
     Single,
     Online,
+    /// One pass in the crop the frame's true keypoints place (a diagnosis: the network
+    /// once the crop is right).
+    TruthCrop,
 }
 
 #[derive(clap::Args, Debug)]
@@ -201,6 +204,7 @@ pub fn detect(a: DetectArgs) -> Result<()> {
     let mode = match a.mode {
         DetectModeArg::Single => DetectMode::Single,
         DetectModeArg::Online => DetectMode::Online,
+        DetectModeArg::TruthCrop => DetectMode::TruthCrop,
     };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("detect [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));

@@ -82,8 +82,8 @@ pub fn run(a: RealExpArgs) -> Result<()> {
         let (name, source) = source_of(set)?;
         let frames = scan_dataset(set)?.len();
         writeln!(sources, "- **{name}** ({frames} frames):\n{}", source.lines().map(|l| format!("  {l}")).collect::<Vec<_>>().join("\n"))?;
-        for (mode, tag) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
-            let out = a.work_dir.join(format!("detect-{name}-{tag}.jsonl"));
+        for (mode, tag) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "crop from the truth")] {
+            let out = a.work_dir.join(format!("detect-{name}-{}.jsonl", tag.replace(' ', "-")));
             let run = DetectRun { dataset: set, out: &out, mode, dream_out: None, units: LengthUnit::M, output: Default::default() };
             let st = detect_dataset(&est.robot, &est.detector, &run, || {})?;
             let e = evaluate_2d(&est.robot, set, &out, LengthUnit::M)?;
@@ -113,7 +113,9 @@ pub fn run(a: RealExpArgs) -> Result<()> {
     }
     writeln!(
         md,
-        "\nThe interval is a bootstrap over whole sequences; a set that is one video folder is one sequence, so there each frame is resampled on its own. \
+        "\nThe detector's *crop from the truth* row places its one crop around the true keypoints (`detect --mode truth-crop`): what the network does once the crop is right, \
+         as a segmentation stage would place it; the gap from it to the single-frame row is the crop placement's, the rest the network's.\n\n\
+         The interval is a bootstrap over whole sequences; a set that is one video folder is one sequence, so there each frame is resampled on its own. \
          The *floor* row refines the online detections from the true pose and joints: what the detector's keypoints leave to any lifting.\n"
     )?;
     writeln!(md, "Targets (issue 34): online AUC@0.1 >= 60, detector median <= 8 px per 640, no frame with the arm fully in view rejected.\n")?;

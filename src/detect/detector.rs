@@ -239,6 +239,14 @@ impl Detector {
         Ok(Detection { uv, confidence: peaks.iter().map(|(p, _)| p.confidence).collect(), second, crop: *bx, passes: 1, ms })
     }
 
+    /// One pass in the crop that `points` place, without them as a prior: with the true
+    /// keypoints, what a perfect crop (a segmentation stage's, say) would give the network
+    /// (`detect --mode truth-crop`, a diagnosis, not a mode of the pipeline).
+    pub fn detect_around(&self, rgb: &image::RgbImage, points: &[DVec2]) -> Result<Detection> {
+        let bx = CropBox::around(points, self.margin).context("detector: no finite point to place the crop")?;
+        self.detect_in(rgb, &bx, None)
+    }
+
     /// Keypoints of a frame: one pass around `prior` when given, else the full-image pass
     /// and a crop around what it found.
     pub fn detect(&self, rgb: &image::RgbImage, prior: Option<&[DVec2]>) -> Result<Detection> {

@@ -18,6 +18,9 @@ pub enum DetectMode {
     Single,
     /// Each frame's keypoints are the next frame's crop and prior, within a sequence folder.
     Online,
+    /// One pass in the crop the frame's true keypoints place ([`Detector::detect_around`]):
+    /// how well the network sees the arm once the crop is right, for a diagnosis.
+    TruthCrop,
 }
 
 pub struct DetectRun<'a> {
@@ -93,11 +96,21 @@ pub fn with_detections(robot: &RobotModel, mut frame: DreamFrame, d: &Detection)
     frame
 }
 
-fn detect_frame(detector: &Detector, tracker: &mut DetectTracker, mode: DetectMode, path: &Path) -> Result<Detection> {
+fn detect_frame(robot: &RobotModel, detector: &Detector, tracker: &mut DetectTracker, run: &DetectRun, frame_file: &Path, path: &Path) -> Result<Detection> {
     let rgb = crate::util::read_rgb(path)?;
-    match mode {
+    match run.mode {
         DetectMode::Single => detector.detect(&rgb, None),
         DetectMode::Online => tracker.detect(&rgb),
+        DetectMode::TruthCrop => {
+            let truth = read_frame(frame_file, run.units)?;
+            let uv = robot
+                .keypoints
+                .points
+                .iter()
+                .map(|p| truth.keypoint(&p.names[0]).and_then(|k| k.projected_location).with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop needs every keypoint's", frame_file.display(), p.names[0])))
+                .collect::<Result<Vec<_>>>()?;
+            detector.detect_around(&rgb, &uv)
+        }
     }
 }
 
@@ -138,7 +151,7 @@ pub fn detect_dataset(robot: &RobotModel, detector: &Detector, run: &DetectRun, 
                     progress();
                     continue;
                 }
-                let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(detector, &mut tracker, run.mode, &img));
+                let d = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| detect_frame(robot, detector, &mut tracker, run, &fr.path, &img));
                 stop_on_device_loss(&d, &file.path)?;
                 let mut line = keypoint_line(robot, &fr.name, &d, run.output.timings);
                 if let (Ok(det), Some(dir)) = (&d, &dream_dir) {
