@@ -81,7 +81,7 @@ fn experiments_lift_tiny_writes_every_table_and_plot() {
     // each target is also checked against the default
     assert_eq!(md.matches("| the default: ").count(), 4, "{md}");
     let rows: Vec<serde_json::Value> = serde_json::from_str(&std::fs::read_to_string(stages_md.with_extension("json")).unwrap()).unwrap();
-    assert_eq!(rows.len(), 2 * 36, "36 settings on the exact and the noisy set");
+    assert_eq!(rows.len(), 2 * 37, "37 settings on the exact and the noisy set");
     for r in &rows {
         let auc = r["auc"].as_f64().unwrap();
         assert!((0.0..=100.0).contains(&auc), "{r}");
