@@ -259,10 +259,12 @@ pub struct FrameInput {
 }
 
 impl FrameInput {
-    /// A hash of everything the lifter reads of this frame (intrinsics, keypoints, second
-    /// guesses, confidences, known joints): single-frame, its noise stream, so that the
-    /// same frame gets the same candidates, and so the same answer, wherever it sits (alone,
-    /// in a batch of others, in another folder, from Python or the command line).
+    /// A hash of what the sampler reads of this frame (intrinsics and keypoints):
+    /// single-frame, its noise stream, so that the same frame gets the same candidates, and
+    /// so the same answer, wherever it sits (alone, in a batch of others, in another folder,
+    /// from Python or the command line). What only the fits read (second guesses,
+    /// confidences, known joints) is left out: it changes the answer through the fits alone,
+    /// so that confidences that weigh every point 1 answer as none do.
     pub fn content_id(&self) -> u64 {
         // FNV-1a over the bit patterns: stable across runs and platforms, unlike std's hasher.
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -275,21 +277,17 @@ impl FrameInput {
         for v in [k.fx, k.fy, k.cx, k.cy, k.width as f64, k.height as f64] {
             eat(v.to_bits());
         }
-        for pts in [&self.uv, &self.alt] {
-            eat(pts.len() as u64);
-            for p in pts.iter() {
-                match p {
-                    Some(p) => [1, p.x.to_bits(), p.y.to_bits()].into_iter().for_each(&mut eat),
-                    None => eat(0),
-                }
+        eat(self.uv.len() as u64);
+        for p in &self.uv {
+            match p {
+                Some(p) => [1, p.x.to_bits(), p.y.to_bits()].into_iter().for_each(&mut eat),
+                None => eat(0),
             }
         }
-        eat(self.confidence.len() as u64);
-        self.confidence.iter().for_each(|c| eat(c.to_bits() as u64));
-        match &self.joints {
-            Some(q) => std::iter::once(1).chain(q.iter().map(|v| v.to_bits())).for_each(&mut eat),
-            None => eat(0),
-        }
+        // three zeros where the hash's first version ate the (empty) second guesses,
+        // confidences and joints of the measured sets, so that docs/results-stages-gate.md
+        // stands as measured
+        [0, 0, 0].into_iter().for_each(&mut eat);
         h
     }
 
