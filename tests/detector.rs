@@ -113,7 +113,7 @@ fn eval_2d_scores_perfect_lines_and_counts_misses() {
 }
 
 #[test]
-fn shipped_detector_runs_a_rendered_set_in_both_modes() {
+fn shipped_detector_runs_a_rendered_set_in_every_mode() {
     let dir = common::scratch("detector", "run");
     let data = dir.join("set");
     if !render_set(&data, 4, None, 11) {
@@ -121,7 +121,7 @@ fn shipped_detector_runs_a_rendered_set_in_both_modes() {
     }
     let robot = panda();
     let det = Detector::load(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
-    for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online")] {
+    for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "truth-crop")] {
         let out = dir.join(format!("{name}.jsonl"));
         let copy = dir.join(format!("{name}-dream"));
         let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
@@ -143,10 +143,11 @@ fn shipped_detector_runs_a_rendered_set_in_both_modes() {
         // 150 px per 640); docs/results-detect.md has their real accuracy
         let e = evaluate_2d(&robot, &data, &out, LengthUnit::M).unwrap();
         assert!(e.all.median_px < 80.0, "{name}: median {:.1} px per 640", e.all.median_px);
-        if mode == DetectMode::Single {
-            assert!((st.passes - 2.0).abs() < 1e-9);
-        } else {
-            assert!(st.passes < 2.0, "online frames after the first take one pass");
+        match mode {
+            DetectMode::Single => assert!((st.passes - 2.0).abs() < 1e-9),
+            DetectMode::Online => assert!(st.passes < 2.0, "online frames after the first take one pass"),
+            // the crop from the truth: one pass a frame
+            DetectMode::TruthCrop => assert!((st.passes - 1.0).abs() < 1e-9),
         }
     }
 }
