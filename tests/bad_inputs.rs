@@ -615,6 +615,7 @@ fn every_command_over_the_broken_input_corpus() {
     r.check(fail("lift --keypoints an unknown name", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--keypoints", "kp00,elbow"], 1, &["--keypoints", "\"elbow\" is not a keypoint of the robot"]).out(&out));
     r.check(fail("lift without --out", args!["lift", c("dream/frames")], 2, &["--out"]));
     r.check(fail("lift --confidence-full 0", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--confidence-full", "0"], 1, &["--confidence-power / --confidence-full", "expected a finite power >= 0 and full > 0"]).out(&out));
+    r.check(fail("lift --prior-scale -1", args!["lift", c("dream/frames"), "--out", &out, "--backend", "cpu", "--prior-scale=-1"], 1, &["--prior-scale -1", "expected a finite number >= 0"]).out(&out));
     r.check(fail("lift --units furlongs", args!["lift", c("dream/frames"), "--out", &out, "--units", "furlongs"], 2, &["--units", "furlongs", "expected one of \"m\", \"cm\", \"mm\""]).out(&out));
     r.check(fail("detect --mode sideways", args!["detect", c("dream/images"), "--out", &out, "--mode", "sideways"], 2, &["--mode", "sideways"]).out(&out));
     r.check(fail("estimate --backend quantum", args!["estimate", c("dream/images"), "--out", &out, "--backend", "quantum"], 2, &["--backend", "quantum"]).out(&out));

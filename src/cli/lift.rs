@@ -65,6 +65,10 @@ pub struct LiftArgs {
     /// 640 px of width (0 = never).
     #[arg(long, default_value_t = LiftOptions::default().relock_px)]
     pub relock_px: f64,
+    /// Online: multiplies the pull toward the previous frame (its rotation, translation and
+    /// joint weights; 1 = the defaults, tuned on the noisy rs70 sequences).
+    #[arg(long, default_value_t = 1.0)]
+    pub prior_scale: f64,
     /// Frames observing fewer keypoints than this are lifted thoroughly (30 candidates from
     /// 20 steps, all refined), the rest with --k / --steps / --refine-top (0 = never).
     #[arg(long, default_value_t = LiftOptions::default().thorough_below)]
@@ -185,6 +189,9 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         (Mode::Single, true) => LiftOptions::per_frame(),
         (Mode::Single, false) => LiftOptions::default(),
     };
+    if !(a.prior_scale.is_finite() && a.prior_scale >= 0.0) {
+        anyhow::bail!("--prior-scale {}: expected a finite number >= 0", a.prior_scale);
+    }
     let opts = LiftOptions {
         mode: a.mode,
         sampler,
@@ -205,6 +212,9 @@ pub fn lift(a: LiftArgs) -> Result<()> {
         sweep_noise: a.sweep_noise.unwrap_or(mode_default.sweep_noise),
         track_px: a.track_px,
         relock_px: a.relock_px,
+        prior_rot: mode_default.prior_rot * a.prior_scale,
+        prior_trans: mode_default.prior_trans * a.prior_scale,
+        prior_q: mode_default.prior_q * a.prior_scale,
         select_px_per_m: a.select_px_per_m,
         opt_starts: a.opt_starts,
         rescue_starts: a.rescue_starts,
