@@ -41,18 +41,13 @@ pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit) -> Resul
 fn label_frame(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<bool> {
     let frame = read_frame(path, unit)?;
     let pose = frame.pose().with_context(|| format!("{}: objects[0]: expected both location and quaternion_xyzw (the base pose in the camera frame)", path.display()))?;
-    let q = robot
-        .chain
-        .dof_names()
-        .iter()
-        .map(|n| frame.joint(n).with_context(|| format!("{}: sim_state.joints: {n:?} is missing", path.display())))
-        .collect::<Result<Vec<f64>>>()?;
+    let q = crate::lift::frame_joints(robot, &frame, path)?;
     let points_cam = robot.model_points_cam(&pose, &q);
     let uv: Vec<_> = points_cam.iter().map(|&p| intrinsics.project(p)).collect();
     let inside = |i: usize| points_cam[i].z > 0.0 && (0.0..intrinsics.width as f64).contains(&uv[i].x) && (0.0..intrinsics.height as f64).contains(&uv[i].y);
     let cut = (0..uv.len()).any(|i| !inside(i));
-    let view = View { q, t_cam_base: pose, intrinsics, points_cam, uv: uv.clone() };
-    let labelled = view_frame(robot, &view, |i| (uv[i], None));
+    let view = View { q, t_cam_base: pose, intrinsics, points_cam, uv };
+    let labelled = view_frame(robot, &view, |i| (view.uv[i], None));
     write_frame(path, &super::dream::DreamFrame { class: frame.class, extra: frame.extra, ..labelled })?;
     Ok(cut)
 }

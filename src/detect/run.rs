@@ -103,11 +103,10 @@ fn detect_frame(robot: &RobotModel, detector: &Detector, tracker: &mut DetectTra
         DetectMode::Online => tracker.detect(&rgb),
         DetectMode::TruthCrop => {
             let truth = read_frame(frame_file, run.units)?;
-            let uv = robot
-                .keypoints
-                .points
-                .iter()
-                .map(|p| truth.keypoint(&p.names[0]).and_then(|k| k.projected_location).with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop needs every keypoint's", frame_file.display(), p.names[0])))
+            let uv = crate::lift::input::frame_uv(robot, &truth)
+                .into_iter()
+                .zip(&robot.keypoints.points)
+                .map(|(uv, p)| uv.with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop needs every keypoint's", frame_file.display(), p.names[0])))
                 .collect::<Result<Vec<_>>>()?;
             detector.detect_around(&rgb, &uv)
         }

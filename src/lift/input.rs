@@ -41,19 +41,14 @@ pub fn frame_joints(robot: &RobotModel, frame: &DreamFrame, path: &std::path::Pa
         .collect()
 }
 
+/// Each model point's `projected_location` in `frame`, under whichever of its names the
+/// frame has (None where it has none).
+pub fn frame_uv(robot: &RobotModel, frame: &DreamFrame) -> Vec<Option<glam::DVec2>> {
+    robot.keypoints.points.iter().map(|p| p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.projected_location))).collect()
+}
+
 pub fn frame_input(robot: &RobotModel, intrinsics: &Intrinsics, frame: &DreamFrame, use_point: &[bool], id: u64) -> Result<FrameInput> {
-    let uv = robot
-        .keypoints
-        .points
-        .iter()
-        .zip(use_point)
-        .map(|(p, &use_it)| {
-            if !use_it {
-                return None;
-            }
-            p.names.iter().find_map(|name| frame.keypoint(name).and_then(|k| k.projected_location))
-        })
-        .collect::<Vec<_>>();
+    let uv = frame_uv(robot, frame).into_iter().zip(use_point).map(|(p, &use_it)| p.filter(|_| use_it)).collect::<Vec<_>>();
     // the second guesses, where the frame has any (`detect --write-dream`)
     let mut alt: Vec<Option<glam::DVec2>> = robot
         .keypoints
