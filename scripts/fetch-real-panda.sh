@@ -27,5 +27,6 @@ out=$root/runs/real/panda_1
 if [ $# -ge 1 ] && [ "${1#--}" = "$1" ]; then out=$1; shift; fi
 python3 "$root/scripts/real-panda-dataset.py" --git-dir "$git_dir" --out "$out" \
   --commit 8c443122572b1d6e9b268749cdafde88e813dc25 --folder panda_dataset/panda_1 "$@"
-# the ground-truth keypoints, by forward kinematics from each frame's joints and the pose
-"$root/target/release/robokeygen" label "$out"
+# the ground-truth keypoints, by forward kinematics from each frame's joints and the pose,
+# and each frame's arm mask drawn at them (the segmentation stage's truth)
+"$root/target/release/robokeygen" label --masks "$out"

@@ -22,5 +22,6 @@ pub mod lift;
 pub mod gpu;
 pub mod render;
 pub mod plot;
+pub mod segment;
 pub mod detect;
 pub mod estimate;

@@ -126,3 +126,16 @@ pub fn data_root() -> PathBuf {
         _ => PathBuf::from(env!("CARGO_MANIFEST_DIR")),
     }
 }
+
+/// Median of values sorted ascending (the mean of the middle two for an even count); NaN
+/// for none.
+pub fn median_sorted(v: &[f64]) -> f64 {
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}

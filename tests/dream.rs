@@ -386,7 +386,7 @@ fn label_fills_keypoints_from_pose_and_joints() {
         }
         write_frame(&seq.join(format!("{i:06}.json")), &f).unwrap();
     }
-    let st = robokeygen::data::label::label_dataset(&robot, &dir, LengthUnit::M).unwrap();
+    let st = robokeygen::data::label::label_dataset(&robot, &dir, LengthUnit::M, None).unwrap();
     assert_eq!((st.frames, st.cut), (3, 0));
     assert_eq!(st.failed.len(), 1);
     assert_eq!(st.failed[0].0, "seq00/000002");

@@ -14,13 +14,18 @@ pub struct LabelArgs {
     /// Length unit of the folder's `location` fields.
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
+    /// Also draw each frame's arm at its pose and joints into `NNNNNN.mask.png` (the truth
+    /// `robokeygen segment` scores masks against), on the GPU or lavapipe.
+    #[arg(long)]
+    pub masks: bool,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
 
 pub fn label(a: LabelArgs) -> Result<()> {
     let robot = a.robot.load()?;
-    let st = label_dataset(&robot, &a.dataset, a.units)?;
+    let renderer = if a.masks { Some(robokeygen::render::Renderer::new(&robot)?) } else { None };
+    let st = label_dataset(&robot, &a.dataset, a.units, renderer.as_ref())?;
     for (name, e) in &st.failed {
         outln!("label: {name}: {e}");
     }

@@ -34,6 +34,7 @@ mod lift;
 mod merge;
 mod plot_curve;
 mod regenerate;
+mod segment;
 mod selftest;
 mod synth;
 mod synth_rgb;
@@ -119,6 +120,11 @@ pub enum Cmd {
     TrainRegress(train::TrainRegressArgs),
     /// Train the 2D keypoint detector on rendered crops (`synth --crop 160`).
     TrainDetector(detect::TrainDetectorArgs),
+    /// Train the segmentation stage (the arm's mask over the whole frame) on rendered frames.
+    TrainSegmenter(segment::TrainSegmenterArgs),
+    /// The arm's mask and the crop it places for every frame of a DREAM folder, scored
+    /// against the frames' masks where they have them.
+    Segment(segment::SegmentArgs),
     /// Robot pose and joint angles from RGB frames (a DREAM folder or a folder of images).
     Estimate(estimate::EstimateArgs),
     /// Renders a short clip of the built-in Panda, estimates it online, writes overlays.
@@ -165,6 +171,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::TrainDetector(a) => detect::train_detector(a),
+        Cmd::TrainSegmenter(a) => segment::train_segmenter(a),
+        Cmd::Segment(a) => segment::segment(a),
         Cmd::Estimate(a) => estimate::estimate(a),
         Cmd::Demo(a) => estimate::demo(a),
         Cmd::Detect(a) => detect::detect(a),

@@ -24,17 +24,35 @@ pub struct LabelStats {
 
 /// Labels every frame of the DREAM folder `root` in place (each file written atomically);
 /// a frame that cannot be labelled is recorded and the run goes on.
-pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit) -> Result<LabelStats> {
+/// With `masks`, each labelled frame also gets `NNNNNN.mask.png`, the arm drawn at its pose
+/// and joints (link index + 1 per pixel, 0 elsewhere, as renders have it): the truth the
+/// segmentation stage is scored against on real frames.
+pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit, masks: Option<&crate::render::Renderer>) -> Result<LabelStats> {
     let ds = scan_dataset(root)?;
     let mut st = LabelStats::default();
     for (seq, fr) in ds.frames() {
         st.frames += 1;
-        match label_frame(robot, seq.intrinsics, &fr.path, unit) {
+        let labelled = label_frame(robot, seq.intrinsics, &fr.path, unit).and_then(|cut| {
+            if let Some(r) = masks {
+                write_mask(r, seq.intrinsics, &fr.path, unit)?;
+            }
+            Ok(cut)
+        });
+        match labelled {
             Ok(cut) => st.cut += cut as usize,
             Err(e) => st.failed.push((fr.name.clone(), format!("{e:#}"))),
         }
     }
     Ok(st)
+}
+
+/// Renders the labelled frame's arm and writes its mask beside it (atomically).
+fn write_mask(r: &crate::render::Renderer, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<()> {
+    let frame = read_frame(path, unit)?;
+    let pose = frame.pose().with_context(|| format!("{}: objects[0]: no base pose", path.display()))?;
+    let q = crate::lift::frame_joints(r.robot(), &frame, path)?;
+    let rendered = r.render(&crate::render::Scene::new(intrinsics, pose, q)).with_context(|| format!("{}: cannot render the mask", path.display()))?;
+    crate::util::write_atomic(&path.with_extension("mask.png"), &crate::render::dataset::encode_mask(&rendered)?)
 }
 
 /// One frame; true when some model point falls outside the image.

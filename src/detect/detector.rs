@@ -3,7 +3,8 @@
 //!
 //! Without a prior (a first frame, or single-frame mode) the detector makes two passes:
 //! the whole image letterboxed into the input square, then a crop around what that pass
-//! found. With a prior (online mode: the previous frame's keypoints) one pass: a crop
+//! found; or, with a segmentation stage beside its weights (`segmenter.json`), the crop
+//! the arm's mask places ([`crate::segment`]), then one pass there. With a prior (online mode: the previous frame's keypoints) one pass: a crop
 //! around the prior, which also fills the prior channel.
 
 use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
@@ -86,6 +87,8 @@ pub struct Detector {
     /// Decode each keypoint's second peak when it reaches this share of the first
     /// ([`super::heatmap::decode_second`]); None: off.
     pub second_peak: Option<f32>,
+    /// Places the crop where no prior does, instead of the whole-image pass.
+    pub segmenter: Option<crate::segment::Segmenter>,
 }
 
 impl Detector {
@@ -94,8 +97,16 @@ impl Detector {
         Self::load_on_context(dir, robot, gpu_context(backend)?)
     }
 
-    /// As [`Detector::load`] with the context already chosen (None: the CPU).
+    /// As [`Detector::load`] with the context already chosen (None: the CPU); with the
+    /// segmentation stage when `dir` holds one.
     pub fn load_on_context(dir: &Path, robot: &RobotModel, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
+        let segmenter = if crate::segment::Segmenter::present(dir) { Some(crate::segment::Segmenter::load(dir, ctx.clone())?) } else { None };
+        let mut d = Self::load_network(dir, robot, ctx)?;
+        d.segmenter = segmenter;
+        Ok(d)
+    }
+
+    fn load_network(dir: &Path, robot: &RobotModel, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
         let (pj, ps) = paths(dir, "detector");
         let cfg: DetectorConfig = read_config(&pj)?;
         if cfg.kind != "detector" {
@@ -129,7 +140,7 @@ impl Detector {
             Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };
-        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO) })
+        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO), segmenter: None })
     }
 
     /// A detector on pretrained features: `net` maps an RGB crop of `cfg.arch.input` to
@@ -145,7 +156,7 @@ impl Detector {
             Some(ctx) => Engine::GpuNet(crate::gpu::GpuConvNet::new(ctx, &net)?),
             None => Engine::Cpu,
         };
-        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO) })
+        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO), segmenter: None })
     }
 
     /// Multiply-adds x 2 of one network pass.
@@ -256,6 +267,18 @@ impl Detector {
         if let Some(p) = prior {
             let bx = CropBox::around(p, self.margin).context("detector: the prior has no finite keypoint")?;
             return self.detect_in(rgb, &bx, Some(p));
+        }
+        if let Some(seg) = &self.segmenter {
+            let t0 = Instant::now();
+            let mask = seg.mask(rgb)?;
+            if let Some(bx) = mask.crop(seg.margin) {
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                let mut d = self.detect_in(rgb, &bx, None)?;
+                d.passes = 2;
+                d.ms[1] += ms;
+                return Ok(d);
+            }
+            // no arm in the mask: the whole-image pass may still find one
         }
         let coarse = self.detect_in(rgb, &CropBox::full_image(rgb.width(), rgb.height()), None)?;
         let sure: Vec<DVec2> = coarse.uv.iter().zip(&coarse.confidence).filter(|(_, &c)| c >= self.min_confidence).map(|(p, _)| *p).collect();

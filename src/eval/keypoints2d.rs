@@ -32,7 +32,7 @@ impl Eval2dRow {
         errs.sort_by(|a, b| a.total_cmp(b));
         let n = errs.len();
         let total = (n + misses).max(1) as f64;
-        let median = if n == 0 { f64::NAN } else if n % 2 == 1 { errs[n / 2] } else { 0.5 * (errs[n / 2 - 1] + errs[n / 2]) };
+        let median = crate::util::median_sorted(errs);
         let mean = if n == 0 { f64::NAN } else { errs.iter().sum::<f64>() / n as f64 };
         let pck = PCK_PX.map(|t| 100.0 * errs.iter().filter(|&&e| e <= t).count() as f64 / total);
         Eval2dRow { name: name.into(), n, median_px: median, mean_px: mean, pck, misses }

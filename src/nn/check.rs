@@ -8,6 +8,7 @@ use super::angles::AngleConfig;
 use super::detector::DetectorConfig;
 use super::regress::RegressConfig;
 use super::score::LiftConfig;
+use super::segmenter::SegmenterConfig;
 use crate::weights::{build_from_buffer, parse_config};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
@@ -21,6 +22,7 @@ pub enum AnyConfig {
     Angles(AngleConfig),
     Detector(DetectorConfig),
     Regress(RegressConfig),
+    Segmenter(SegmenterConfig),
 }
 
 /// Largest width, point count, block count or group count a config may ask for: far above
@@ -99,6 +101,14 @@ pub fn check_weights(config_text: &str, config_path: &Path, weights: &[u8], weig
             build_from_buffer(weights, weights_path, &dev, |vb| super::regress::RegressNet::new(a, vb))?;
             Ok(AnyConfig::Regress(cfg))
         }
-        other => bail!("{}: kind {other:?}: expected \"lift\", \"angles\", \"detector\" or \"regress\"", p.display()),
+        "segmenter" => {
+            let cfg: SegmenterConfig = parse_config(config_text, p)?;
+            let a = &cfg.arch;
+            check_sizes(p, &[("arch.input", a.input), ("arch.stem", a.stem), ("arch.widths[0]", a.widths[0]), ("arch.widths[1]", a.widths[1]), ("arch.widths[2]", a.widths[2]), ("arch.head", a.head)])?;
+            cfg.check(&p.display().to_string())?;
+            build_from_buffer(weights, weights_path, &dev, |vb| super::detector::DetectorNet::new(a, vb))?;
+            Ok(AnyConfig::Segmenter(cfg))
+        }
+        other => bail!("{}: kind {other:?}: expected \"lift\", \"angles\", \"detector\", \"regress\" or \"segmenter\"", p.display()),
     }
 }

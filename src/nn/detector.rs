@@ -25,7 +25,8 @@ pub struct DetectorNetConfig {
     pub stem: usize,
     /// Channels at S/4, S/8, S/16.
     pub widths: [usize; 3],
-    /// Keypoint heatmaps (the robot's model points).
+    /// Keypoint heatmaps (the robot's model points); 0 for a mask-only network (the
+    /// segmentation stage, [`crate::nn::segmenter`]).
     pub keypoints: usize,
     /// Channels of the last up stage, which the 1x1 head reads. More than keypoints + 1:
     /// each of the K + 1 output maps is a linear mix of these, so fewer channels than maps
@@ -61,8 +62,8 @@ impl DetectorNetConfig {
         if self.input == 0 || self.input % 16 != 0 {
             anyhow::bail!("detector config: input {}: expected a positive multiple of 16", self.input);
         }
-        if self.chans().contains(&0) || self.keypoints == 0 || self.head == 0 {
-            anyhow::bail!("detector config: channel counts and keypoints must be at least 1");
+        if self.chans().contains(&0) || self.head == 0 {
+            anyhow::bail!("detector config: channel counts must be at least 1");
         }
         Ok(())
     }

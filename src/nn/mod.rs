@@ -19,3 +19,4 @@ pub mod layers;
 pub mod norm;
 pub mod regress;
 pub mod score;
+pub mod segmenter;

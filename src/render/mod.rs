@@ -204,6 +204,10 @@ impl Renderer {
         Ok(Renderer { robot: robot.clone(), geometry, raster, rule: VisibilityRule::default(), msaa: true, cull_back_faces: false })
     }
 
+    pub fn robot(&self) -> &RobotModel {
+        &self.robot
+    }
+
     pub fn geometry(&self) -> &RobotGeometry {
         &self.geometry
     }

@@ -16,5 +16,6 @@ pub mod init;
 pub mod lift;
 mod loop_;
 pub mod regress;
+pub mod segmenter;
 
 pub use loop_::{Engine, StepProfile, TrainOptions, TrainOutcome, Trained, Validate, Validation};

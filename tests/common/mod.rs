@@ -24,3 +24,10 @@ pub fn scratch(test: &str, name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// Runs the `robokeygen` binary, asserts that it failed, and returns its stderr.
+pub fn run_err(args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).output().unwrap();
+    assert!(!out.status.success(), "{args:?} succeeded: {}", String::from_utf8_lossy(&out.stdout));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}

@@ -1,0 +1,125 @@
+//! `train-segmenter`, `segment`: the segmentation stage that places the detector's crop.
+
+use super::train::CommonTrain;
+use super::RobotArgs;
+use anyhow::{bail, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use robokeygen::data::dream::LengthUnit;
+use robokeygen::lift::models::gpu_context;
+use robokeygen::lift::{builtin_weights_dir, Backend};
+use robokeygen::nn::detector::DetectorNetConfig;
+use robokeygen::nn::segmenter::SegmenterConfig;
+use robokeygen::segment::eval::evaluate_masks;
+use robokeygen::segment::Segmenter;
+use robokeygen::train::segmenter::{train_segmenter as run_segmenter, SegmentAugment, SegmenterTraining};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct TrainSegmenterArgs {
+    #[command(flatten)]
+    pub common: CommonTrain,
+    /// DREAM folders of rendered whole frames with masks (`robokeygen synth`), repeatable.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Network input side (a multiple of 16): the whole frame letterboxed into it.
+    #[arg(long, default_value_t = SegmenterConfig::compact().input)]
+    pub input: usize,
+    /// Channels at input/2, then at /4, /8, /16.
+    #[arg(long, default_value_t = SegmenterConfig::compact().stem)]
+    pub stem: usize,
+    #[arg(long, value_delimiter = ',', default_values_t = SegmenterConfig::compact().widths)]
+    pub widths: Vec<usize>,
+    /// Channels the 1x1 mask head reads.
+    #[arg(long, default_value_t = SegmenterConfig::compact().head)]
+    pub head: usize,
+    /// Share of samples that are close-ups around the arm (large, cut by the border).
+    #[arg(long, default_value_t = SegmentAugment::default().zoom_in)]
+    pub zoom_in: f64,
+    /// Probability at which a pixel counts as the arm.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    /// Start from an earlier run's segmenter.safetensors (same architecture).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// DREAM folders with masks (renders, or real frames after `label --masks`) whose mask
+    /// IoU and crops go to WORK_DIR/segmenter.val.jsonl every --val-every steps; each
+    /// further set's figures are prefixed with its folder's name.
+    #[arg(long)]
+    pub val_data: Vec<PathBuf>,
+    #[arg(long, default_value_t = 250)]
+    pub val_every: usize,
+}
+
+pub fn train_segmenter(a: TrainSegmenterArgs) -> Result<()> {
+    let robot = a.common.robot.load()?;
+    let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 24,48,96"))?;
+    if !(0.0..=1.0).contains(&a.zoom_in) {
+        bail!("--zoom-in {}: expected a probability in [0, 1]", a.zoom_in);
+    }
+    let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: 0, head: a.head, heat_stride: 2 };
+    let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "segmenter")?;
+    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every };
+    let cfg = run_segmenter(&robot, &t, &a.common.out)?.cfg;
+    outln!("segmenter: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SegmentArgs {
+    /// DREAM folder with images; frames with a `NNNNNN.mask.png` are scored against it.
+    pub dataset: PathBuf,
+    /// Weights folder with segmenter.json + segmenter.safetensors; default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// One line per frame (IoU, the crop, whether it holds the arm) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the summary as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: Backend,
+    #[arg(long, default_value = "m")]
+    pub units: LengthUnit,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn segment(a: SegmentArgs) -> Result<()> {
+    let robot = a.robot.load()?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    if !Segmenter::present(&weights) {
+        bail!("{}: no segmenter.json (train one with `robokeygen train-segmenter`)", weights.display());
+    }
+    let seg = Segmenter::load(&weights, gpu_context(a.backend)?)?;
+    let bar = ProgressBar::new(0);
+    bar.set_style(ProgressStyle::with_template("segment [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
+    let t0 = std::time::Instant::now();
+    let e = evaluate_masks(&robot, &seg, &a.dataset, a.units, || bar.inc(1))?;
+    let wall = t0.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    if let Some(out) = &a.out {
+        let mut text = String::new();
+        for f in &e.per_frame {
+            text.push_str(&serde_json::to_string(f)?);
+            text.push('\n');
+        }
+        robokeygen::util::write_atomic(out, text.as_bytes())?;
+    }
+    if let Some(p) = &a.json {
+        let mut text = serde_json::to_string_pretty(&e)?;
+        text.push('\n');
+        robokeygen::util::write_atomic(p, text.as_bytes())?;
+    }
+    for f in e.per_frame.iter().filter(|f| !f.ok) {
+        outln!("segment: {}: {}", f.frame, f.error.as_deref().unwrap_or("failed"));
+    }
+    outln!(
+        "segment: {} frames ({} failed, {} without an arm found); mask IoU mean {:.3}, median {:.3} over {} frames with a mask; the crop holds the arm on {:.1} %, every keypoint in the image on {:.1} %; {:.1} frames/s on {}",
+        e.frames, e.failed, e.no_arm, e.mean_iou, e.median_iou, e.iou_frames, e.holds_arm_pct, e.holds_keypoints_pct, e.frames as f64 / wall.max(1e-9), seg.backend_name()
+    );
+    if e.frames > 0 && e.failed == e.frames {
+        bail!("{}: no frame could be segmented", a.dataset.display());
+    }
+    Ok(())
+}
