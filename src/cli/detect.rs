@@ -47,6 +47,14 @@ pub struct TrainDetectorArgs {
     /// in a letterboxed whole frame).
     #[arg(long, default_value_t = 0.0)]
     pub zoom_out: f64,
+    /// Share of samples whose background the arm's mask greys out (grown by 0 to 2 x
+    /// --mask-grow pixels): the detector then reads crops masked by the segmentation stage
+    /// (a segmenter.json beside it), the paper's RGB + mask input. 0: plain RGB.
+    #[arg(long, default_value_t = 0.0)]
+    pub mask_input: f64,
+    /// Input pixels the segmentation stage's mask is grown by at inference.
+    #[arg(long, default_value_t = 6)]
+    pub mask_grow: usize,
     /// Start from an earlier run's detector.safetensors (same architecture).
     #[arg(long)]
     pub init: Option<PathBuf>,
@@ -78,6 +86,10 @@ pub struct TrainDetectorArgs {
     pub val_data: Vec<PathBuf>,
     #[arg(long, default_value_t = 250)]
     pub val_every: usize,
+    /// A weights folder with a segmentation stage (segmenter.json) that validation runs the
+    /// detector with (placing the first crop, and masking crops with --mask-input).
+    #[arg(long)]
+    pub val_segmenter: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -146,8 +158,11 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
     let mut arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: robot.keypoints.len(), head: a.head, heat_stride: 2 };
     let pretrained = pretrained_start(&a, &mut arch)?;
     let init = if pretrained.is_some() { None } else { a.init.clone() };
+    if !(0.0..=1.0).contains(&a.mask_input) {
+        anyhow::bail!("--mask-input {}: expected a probability in [0, 1]", a.mask_input);
+    }
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "detector")?;
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: (!a.val_data.is_empty()).then(|| robokeygen::train::detector::DetectorValidation { data: a.val_data.clone(), every: a.val_every }), pretrained };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, mask_input: a.mask_input, mask_grow: a.mask_grow, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: (!a.val_data.is_empty()).then(|| robokeygen::train::detector::DetectorValidation { data: a.val_data.clone(), every: a.val_every, segmenter: a.val_segmenter.clone() }), pretrained };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

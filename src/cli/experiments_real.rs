@@ -77,11 +77,17 @@ pub fn run(a: RealExpArgs) -> Result<()> {
     let mut rows: Vec<Row> = Vec::new();
     let mut sources = String::new();
     let mut per_kp = String::new();
+    let mut seg_rows = String::new();
     let mut sheet = None;
     for set in &a.sets {
         let (name, source) = source_of(set)?;
         let frames = scan_dataset(set)?.len();
         writeln!(sources, "- **{name}** ({frames} frames):\n{}", source.lines().map(|l| format!("  {l}")).collect::<Vec<_>>().join("\n"))?;
+        if let Some(seg) = &est.detector.segmenter {
+            let e = robokeygen::segment::eval::evaluate_masks(&est.robot, seg, set, LengthUnit::M, || {})?;
+            writeln!(seg_rows, "| {name} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {} | {} |", e.frames, e.mean_iou, e.median_iou, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.no_arm, e.failed)?;
+            eprintln!("experiments real: {name} segment: mean IoU {:.3}, crop holds the arm on {:.1} %", e.mean_iou, e.holds_arm_pct);
+        }
         for (mode, tag) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "crop from the truth")] {
             let out = a.work_dir.join(format!("detect-{name}-{}.jsonl", tag.replace(' ', "-")));
             let run = DetectRun { dataset: set, out: &out, mode, dream_out: None, units: LengthUnit::M, output: Default::default() };
@@ -98,12 +104,21 @@ pub fn run(a: RealExpArgs) -> Result<()> {
             let out = a.work_dir.join(format!("estimate-{name}-{tag}.jsonl"));
             rows.push(measure(&est, set, &out, mode, &name, "cpu", None)?);
             if mode == EstimateMode::Online && sheet.is_none() {
-                sheet = Some(contact_sheet(&est.robot, set, &a.work_dir.join(format!("detect-{name}-online.jsonl")), &out, a.sheet)?);
+                sheet = Some(contact_sheet(&est, set, &a.work_dir.join(format!("detect-{name}-online.jsonl")), &out, a.sheet)?);
             }
         }
         rows.push(detector_floor(&est, set, &a.work_dir, &name)?);
     }
     writeln!(md, "## Sets\n\n{sources}\n")?;
+    if !seg_rows.is_empty() {
+        writeln!(
+            md,
+            "## Segmentation stage\n\nThe arm's mask over the whole frame (`robokeygen segment`) against each frame's mask drawn at its joints and calibration (`label --masks`; the calibration's error is in it), \
+             and the crop it places where no previous frame does: whether that crop holds {:.0} % of the true mask's pixels, and every true keypoint in the image; and its side over that of the crop the true mask places (median; 1 is as tight as the truth).\n\n\
+             | set | frames | mean IoU | median IoU | crop holds the arm % | crop holds every keypoint % | crop side / truth's | no arm found | failed |\n|---|---|---|---|---|---|---|---|---|\n{seg_rows}",
+            100.0 * robokeygen::segment::eval::CONTAINS_SHARE
+        )?;
+    }
     writeln!(md, "## Detector\n\n| set | mode | frames | median px | mean px | PCK@2 | PCK@5 | PCK@10 | misses | frames/s |\n|---|---|---|---|---|---|---|---|---|---|\n{det_rows}")?;
     writeln!(md, "## Images to pose and joints\n\n| set | mode | frames | failed | AUC@0.1 | AUC 90% interval | median mm | mean mm (answered) | FPS |\n|---|---|---|---|---|---|---|---|---|")?;
     for r in &rows {
@@ -132,9 +147,11 @@ pub fn run(a: RealExpArgs) -> Result<()> {
 
 /// `n` frames of `set` spread evenly over it, tiled four across, each with the truth
 /// (green skeleton), the online estimate where the frame got one (yellow) and the online
-/// detections (blue dots), which failed frames show too.
-fn contact_sheet(robot: &RobotModel, set: &Path, detections: &Path, estimates: &Path, n: usize) -> Result<image::RgbImage> {
+/// detections (blue dots), which failed frames show too; with a segmentation stage, its
+/// mask tinted magenta.
+fn contact_sheet(est: &Estimator, set: &Path, detections: &Path, estimates: &Path, n: usize) -> Result<image::RgbImage> {
     use robokeygen::estimate::overlay::{draw_robot, DETECTED, PRED, TRUTH};
+    let robot = &est.robot;
     let ds = scan_dataset(set)?;
     let frames: Vec<_> = ds.frames().collect();
     if frames.is_empty() {
@@ -148,6 +165,12 @@ fn contact_sheet(robot: &RobotModel, set: &Path, detections: &Path, estimates: &
         let (seq, fr) = frames[i * frames.len() / n];
         let path = robokeygen::data::dream::image_path(fr).with_context(|| format!("{}: no image beside it", fr.path.display()))?;
         let mut img = robokeygen::util::read_rgb(&path)?;
+        if let Some(seg) = &est.detector.segmenter {
+            let mask = seg.mask(&img)?.image_mask();
+            for (p, _) in img.pixels_mut().zip(&mask).filter(|(_, &m)| m) {
+                p.0 = [((p.0[0] as u16 + 255) / 2) as u8, p.0[1] / 2, ((p.0[2] as u16 + 255) / 2) as u8];
+            }
+        }
         let k = &seq.intrinsics;
         let truth = robokeygen::data::dream::read_frame(&fr.path, LengthUnit::M)?;
         if let Some(pose) = truth.pose() {

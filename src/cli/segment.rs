@@ -115,8 +115,8 @@ pub fn segment(a: SegmentArgs) -> Result<()> {
         outln!("segment: {}: {}", f.frame, f.error.as_deref().unwrap_or("failed"));
     }
     outln!(
-        "segment: {} frames ({} failed, {} without an arm found); mask IoU mean {:.3}, median {:.3} over {} frames with a mask; the crop holds the arm on {:.1} %, every keypoint in the image on {:.1} %; {:.1} frames/s on {}",
-        e.frames, e.failed, e.no_arm, e.mean_iou, e.median_iou, e.iou_frames, e.holds_arm_pct, e.holds_keypoints_pct, e.frames as f64 / wall.max(1e-9), seg.backend_name()
+        "segment: {} frames ({} failed, {} without an arm found); mask IoU mean {:.3}, median {:.3} over {} frames with a mask; the crop holds the arm on {:.1} %, every keypoint in the image on {:.1} %, its side {:.2} x the true mask's crop (median); {:.1} frames/s on {}",
+        e.frames, e.failed, e.no_arm, e.mean_iou, e.median_iou, e.iou_frames, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.frames as f64 / wall.max(1e-9), seg.backend_name()
     );
     if e.frames > 0 && e.failed == e.frames {
         bail!("{}: no frame could be segmented", a.dataset.display());

@@ -131,6 +131,43 @@ pub fn sample_labels(labels: &[u16], width: u32, height: u32, bx: &CropBox, s: u
     out
 }
 
+/// Grows a 0 / 1 mask (row-major, `side` wide) by `r` pixels (a square's reach): the
+/// segmentation stage's mask is coarse, and an arm edge cut away costs more than a strip
+/// of background kept.
+pub fn dilate(mask: &[bool], side: usize, r: usize) -> Vec<bool> {
+    if r == 0 || side == 0 {
+        return mask.to_vec();
+    }
+    let rows = mask.len() / side;
+    let mut across = vec![false; mask.len()];
+    for y in 0..rows {
+        for x in 0..side {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(side - 1));
+            across[y * side + x] = mask[y * side + a..=y * side + b].iter().any(|&v| v);
+        }
+    }
+    let mut out = vec![false; mask.len()];
+    for y in 0..rows {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(rows - 1));
+        for x in 0..side {
+            out[y * side + x] = (a..=b).any(|yy| across[yy * side + x]);
+        }
+    }
+    out
+}
+
+/// The background of a crop (3, S, S) in [0, 1], where `arm` (S x S) is false, set to
+/// mid-grey: the keypoint network's view once the segmentation stage has spoken (as the
+/// paper's network reads RGB with the mask), so clutter cannot draw its peaks.
+pub fn mask_background(rgb01: &mut [f32], arm: &[bool]) {
+    let n = arm.len();
+    for ch in rgb01.chunks_mut(n) {
+        for (v, _) in ch.iter_mut().zip(arm).filter(|(_, &a)| !a) {
+            *v = 0.5;
+        }
+    }
+}
+
 /// The prior channel: max over keypoints of exp(-d^2 / 2 sigma^2) at crop pixel centres
 /// (the paper sums Gaussians; the max keeps the channel in [0, 1] where points meet).
 /// `points` in crop pixels; non-finite points are left out; none: all zeros.
@@ -162,6 +199,20 @@ pub fn network_input(rgb01: &[f32], prior: &[f32]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dilation_grows_by_the_reach_and_masking_greys_the_rest() {
+        let mut m = vec![false; 25];
+        m[12] = true; // the centre of 5 x 5
+        let d = dilate(&m, 5, 1);
+        assert_eq!(d.iter().filter(|&&v| v).count(), 9);
+        assert!(d[6] && d[18] && !d[0] && !d[24]);
+        assert_eq!(dilate(&m, 5, 0), m);
+        let mut rgb = vec![0.9f32; 3 * 25];
+        mask_background(&mut rgb, &d);
+        assert_eq!(rgb[25 + 6], 0.9);
+        assert_eq!(rgb[50], 0.5);
+    }
 
     #[test]
     fn crop_maps_round_trip_and_match_intrinsics() {

@@ -7,7 +7,8 @@
 //! the arm's mask places ([`crate::segment`]), then one pass there. With a prior (online mode: the previous frame's keypoints) one pass: a crop
 //! around the prior, which also fills the prior channel.
 
-use super::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
+use super::crop::{dilate, mask_background, network_input, prior_heatmap, sample_rgb, CropBox};
+use crate::segment::ArmMask;
 use super::heatmap::{decode, decode_second, heat_to_crop, Peak};
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::convnet::ConvNet;
@@ -227,19 +228,38 @@ impl Detector {
         }
     }
 
-    /// The network input for `rgb` seen through `bx`, with `prior` (image pixels) drawn.
-    pub fn input(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>) -> Vec<f32> {
+    /// The network input for `rgb` seen through `bx`, with `prior` (image pixels) drawn;
+    /// the background greyed out by `mask` when this detector was trained so
+    /// ([`DetectorConfig::mask_input`]).
+    pub fn input(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>, mask: Option<&ArmMask>) -> Vec<f32> {
         let s = self.arch().input as u32;
-        let crop = sample_rgb(rgb.as_raw(), rgb.width(), rgb.height(), bx, s);
+        let mut crop = sample_rgb(rgb.as_raw(), rgb.width(), rgb.height(), bx, s);
+        if let (Some(grow), Some(m)) = (self.cfg.mask_input, mask) {
+            mask_background(&mut crop, &dilate(&m.in_crop(bx, s), s as usize, grow));
+        }
         let pts: Vec<DVec2> = prior.unwrap_or(&[]).iter().map(|p| bx.to_crop(*p, s)).collect();
         network_input(&crop, &prior_heatmap(&pts, s, self.cfg.prior_sigma))
     }
 
+    /// The segmentation stage's mask of `rgb`, where it is needed: to place the crop
+    /// without a prior, or to mask every crop of a detector trained on masked crops.
+    fn arm_mask(&self, rgb: &image::RgbImage, prior: Option<&[DVec2]>) -> Result<Option<ArmMask>> {
+        match &self.segmenter {
+            Some(seg) if prior.is_none() || self.cfg.mask_input.is_some() => Ok(Some(seg.mask(rgb)?)),
+            _ => Ok(None),
+        }
+    }
+
     /// One pass through `bx`.
     pub fn detect_in(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>) -> Result<Detection> {
+        self.detect_masked(rgb, bx, prior, None)
+    }
+
+    /// One pass through `bx`, the crop masked by `mask` where the detector reads masks.
+    fn detect_masked(&self, rgb: &image::RgbImage, bx: &CropBox, prior: Option<&[DVec2]>, mask: Option<&ArmMask>) -> Result<Detection> {
         let s = self.arch().input as u32;
         let t0 = Instant::now();
-        let x = self.input(rgb, bx, prior);
+        let x = self.input(rgb, bx, prior, mask);
         let t1 = Instant::now();
         let peaks = self.peaks(&x, 1)?.pop().context("detector: no output")?;
         let t2 = Instant::now();
@@ -255,41 +275,45 @@ impl Detector {
     /// (`detect --mode truth-crop`, a diagnosis, not a mode of the pipeline).
     pub fn detect_around(&self, rgb: &image::RgbImage, points: &[DVec2]) -> Result<Detection> {
         let bx = CropBox::around(points, self.margin).context("detector: no finite point to place the crop")?;
-        self.detect_in(rgb, &bx, None)
+        let mask = if self.cfg.mask_input.is_some() { self.arm_mask(rgb, None)? } else { None };
+        self.detect_masked(rgb, &bx, None, mask.as_ref())
     }
 
-    /// Keypoints of a frame: one pass around `prior` when given, else the full-image pass
-    /// and a crop around what it found.
+    /// Keypoints of a frame: one pass around `prior` when given, else a crop placed by the
+    /// segmentation stage's mask, or without one the full-image pass and a crop around
+    /// what it found.
     pub fn detect(&self, rgb: &image::RgbImage, prior: Option<&[DVec2]>) -> Result<Detection> {
         if rgb.width() == 0 || rgb.height() == 0 {
             bail!("detector: empty image");
         }
+        let t0 = Instant::now();
+        let mask = self.arm_mask(rgb, prior)?;
+        let seg_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let with_seg = |mut d: Detection| {
+            d.ms[1] += seg_ms;
+            d
+        };
         if let Some(p) = prior {
             let bx = CropBox::around(p, self.margin).context("detector: the prior has no finite keypoint")?;
-            return self.detect_in(rgb, &bx, Some(p));
+            return self.detect_masked(rgb, &bx, Some(p), mask.as_ref()).map(with_seg);
         }
-        if let Some(seg) = &self.segmenter {
-            let t0 = Instant::now();
-            let mask = seg.mask(rgb)?;
-            if let Some(bx) = mask.crop(seg.margin) {
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                let mut d = self.detect_in(rgb, &bx, None)?;
-                d.passes = 2;
-                d.ms[1] += ms;
-                return Ok(d);
-            }
-            // no arm in the mask: the whole-image pass may still find one
+        let placed = mask.as_ref().and_then(|m| m.crop(self.segmenter.as_ref().map_or(crate::segment::MASK_CROP_MARGIN, |s| s.margin)));
+        if let Some(bx) = placed {
+            let mut d = self.detect_masked(rgb, &bx, None, mask.as_ref())?;
+            d.passes = 2;
+            return Ok(with_seg(d));
         }
-        let coarse = self.detect_in(rgb, &CropBox::full_image(rgb.width(), rgb.height()), None)?;
+        // no segmentation stage, or no arm in its mask: the whole-image pass
+        let coarse = self.detect_masked(rgb, &CropBox::full_image(rgb.width(), rgb.height()), None, mask.as_ref())?;
         let sure: Vec<DVec2> = coarse.uv.iter().zip(&coarse.confidence).filter(|(_, &c)| c >= self.min_confidence).map(|(p, _)| *p).collect();
         let pts = if sure.len() >= 2 { sure } else { coarse.uv.clone() };
         let bx = CropBox::around(&pts, self.margin).context("detector: the full-image pass found no keypoint")?;
-        let mut d = self.detect_in(rgb, &bx, None)?;
+        let mut d = self.detect_masked(rgb, &bx, None, mask.as_ref())?;
         d.passes = 2;
         for (a, b) in d.ms.iter_mut().zip(coarse.ms) {
             *a += b;
         }
-        Ok(d)
+        Ok(with_seg(d))
     }
 }
 

@@ -134,6 +134,11 @@ pub struct DetectorConfig {
     /// and keypoint count.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub convnet: Option<super::convnet::ConvNetConfig>,
+    /// Trained on crops whose background the arm's mask greys out
+    /// (`detect::crop::mask_background`, the mask grown by this many input pixels): with a
+    /// segmentation stage beside it, every crop is masked so. None: RGB as it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask_input: Option<usize>,
 }
 
 /// One folded conv: out = act(conv(in) + bias [+ residual]); pad = k / 2.

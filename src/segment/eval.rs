@@ -29,6 +29,10 @@ pub struct FrameMask {
     pub crop_holds_arm: Option<bool>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub crop_holds_keypoints: Option<bool>,
+    /// The crop's side over that of the crop the true mask places (1: as tight as the
+    /// truth; a crop that holds the arm by covering the frame scores high here).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub side_ratio: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
 }
@@ -47,6 +51,8 @@ pub struct MaskEval {
     pub holds_keypoints_pct: f64,
     /// Answered frames where the mask found no arm.
     pub no_arm: usize,
+    /// Median of the frames' [`FrameMask::side_ratio`].
+    pub median_side_ratio: f64,
     #[serde(skip)]
     pub per_frame: Vec<FrameMask>,
 }
@@ -72,6 +78,12 @@ fn frame_mask(robot: &RobotModel, seg: &Segmenter, frame_file: &Path, img: &Path
         None
     };
     let iou = truth.as_ref().map(|t| iou(&m.image_mask(), t));
+    let true_crop = truth.as_ref().and_then(|t| {
+        let on: Vec<glam::DVec2> = t.iter().enumerate().filter(|(_, &v)| v).map(|(i, _)| glam::DVec2::new((i as u32 % w) as f64, (i as u32 / w) as f64)).collect();
+        let (lo, hi) = on.iter().fold((glam::DVec2::splat(f64::INFINITY), glam::DVec2::splat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        CropBox::around(&[lo, hi], seg.margin)
+    });
+    let side_ratio = crop.zip(true_crop).map(|(c, t)| c.side / t.side);
     let holds_arm = truth.as_ref().map(|t| {
         let total = t.iter().filter(|&&v| v).count();
         let held = crop.map_or(0, |bx| t.iter().enumerate().filter(|(i, &v)| v && inside(&bx, (*i as u32 % w) as f64, (*i as u32 / w) as f64)).count());
@@ -80,7 +92,7 @@ fn frame_mask(robot: &RobotModel, seg: &Segmenter, frame_file: &Path, img: &Path
     let frame = read_frame(frame_file, units)?;
     let in_image: Vec<_> = crate::lift::input::frame_uv(robot, &frame).into_iter().flatten().filter(|p| p.x >= 0.0 && p.y >= 0.0 && p.x < w as f64 && p.y < h as f64).collect();
     let holds_keypoints = (!in_image.is_empty()).then(|| crop.is_some_and(|bx| in_image.iter().all(|p| inside(&bx, p.x, p.y))));
-    Ok(FrameMask { frame: name.into(), ok: true, iou, crop: crop.map(|b| [b.left, b.top, b.side]), crop_holds_arm: holds_arm, crop_holds_keypoints: holds_keypoints, error: None })
+    Ok(FrameMask { frame: name.into(), ok: true, iou, crop: crop.map(|b| [b.left, b.top, b.side]), crop_holds_arm: holds_arm, crop_holds_keypoints: holds_keypoints, side_ratio, error: None })
 }
 
 /// Every frame of `dataset`; a frame that fails is recorded and the run goes on.
@@ -89,7 +101,7 @@ pub fn evaluate_masks(robot: &RobotModel, seg: &Segmenter, dataset: &Path, units
     let mut per_frame = Vec::with_capacity(ds.len());
     for (_, fr) in ds.frames() {
         let r = image_path(fr).with_context(|| format!("{}: no image beside the frame (NNNNNN.rgb.jpg, .png)", fr.path.display())).and_then(|img| frame_mask(robot, seg, &fr.path, &img, units, &fr.name));
-        per_frame.push(r.unwrap_or_else(|e| FrameMask { frame: fr.name.clone(), ok: false, iou: None, crop: None, crop_holds_arm: None, crop_holds_keypoints: None, error: Some(format!("{e:#}")) }));
+        per_frame.push(r.unwrap_or_else(|e| FrameMask { frame: fr.name.clone(), ok: false, iou: None, crop: None, crop_holds_arm: None, crop_holds_keypoints: None, side_ratio: None, error: Some(format!("{e:#}")) }));
         progress();
     }
     Ok(summarise(per_frame))
@@ -109,6 +121,11 @@ pub fn summarise(per_frame: Vec<FrameMask>) -> MaskEval {
         holds_arm_pct: pct(ok.iter().filter_map(|f| f.crop_holds_arm).collect()),
         holds_keypoints_pct: pct(ok.iter().filter_map(|f| f.crop_holds_keypoints).collect()),
         no_arm: ok.iter().filter(|f| f.crop.is_none()).count(),
+        median_side_ratio: {
+            let mut r: Vec<f64> = ok.iter().filter_map(|f| f.side_ratio).collect();
+            r.sort_by(|a, b| a.total_cmp(b));
+            crate::util::median_sorted(&r)
+        },
         per_frame,
     }
 }

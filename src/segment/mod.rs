@@ -42,12 +42,22 @@ pub struct ArmMask {
 }
 
 impl ArmMask {
-    /// Map pixel under image pixel (x, y), None outside the map.
-    fn map_index(&self, x: u32, y: u32) -> Option<usize> {
-        let q = crop_to_heat(self.bx.to_crop(DVec2::new(x as f64, y as f64), self.input as u32), 2);
+    /// Map pixel under the image point `uv` (pixel coordinates), None outside the map.
+    fn map_index(&self, uv: DVec2) -> Option<usize> {
+        let q = crop_to_heat(self.bx.to_crop(uv, self.input as u32), 2);
         let (i, j) = (q.x.round(), q.y.round());
         let n = self.side as f64;
         (i >= 0.0 && j >= 0.0 && i < n && j < n).then(|| j as usize * self.side + i as usize)
+    }
+
+    /// Whether the image point `uv` is the arm (nearest map pixel).
+    pub fn is_arm(&self, uv: DVec2) -> bool {
+        self.map_index(uv).is_some_and(|i| self.prob[i] >= self.threshold)
+    }
+
+    /// The mask seen through the crop `bx` at S x S, row-major.
+    pub fn in_crop(&self, bx: &CropBox, s: u32) -> Vec<bool> {
+        (0..s * s).map(|p| self.is_arm(bx.to_image(DVec2::new((p % s) as f64, (p / s) as f64), s))).collect()
     }
 
     /// The mask at the image's pixels (nearest map pixel), row-major width x height.
@@ -55,7 +65,7 @@ impl ArmMask {
         let mut out = Vec::with_capacity((self.width * self.height) as usize);
         for y in 0..self.height {
             for x in 0..self.width {
-                out.push(self.map_index(x, y).is_some_and(|i| self.prob[i] >= self.threshold));
+                out.push(self.is_arm(DVec2::new(x as f64, y as f64)));
             }
         }
         out

@@ -43,14 +43,17 @@ pub struct DetectorValidation {
     /// fields; each further set's are prefixed with its folder name (`panda_1_unique.median_px`).
     pub data: Vec<PathBuf>,
     pub every: usize,
+    /// A weights folder whose segmentation stage the validated detector uses
+    /// (`segmenter.json`): how a detector trained on masked crops is run.
+    pub segmenter: Option<PathBuf>,
 }
 
 /// [`validate_detector_on`] over every set of `data`, in one line's figures: the first set's
 /// as they are, the others' prefixed with their folder's name and a dot.
-pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &[PathBuf], scratch: &Path) -> Result<serde_json::Value> {
+pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, v: &DetectorValidation, scratch: &Path) -> Result<serde_json::Value> {
     let mut all = serde_json::Map::new();
-    for (i, d) in data.iter().enumerate() {
-        let figures = validate_detector_on(robot, cfg, weights, d, scratch)?;
+    for (i, d) in v.data.iter().enumerate() {
+        let figures = validate_detector_on(robot, cfg, weights, d, v.segmenter.as_deref(), scratch)?;
         let prefix = if i == 0 { String::new() } else { format!("{}.", d.file_name().map_or_else(|| format!("set{i}"), |n| n.to_string_lossy().into_owned())) };
         for (k, v) in figures.as_object().into_iter().flatten() {
             all.insert(format!("{prefix}{k}"), v.clone());
@@ -61,14 +64,17 @@ pub fn validate_detector(robot: &RobotModel, cfg: &DetectorConfig, weights: &Has
 
 /// Single-frame detection on `data` with the given weights: median px (per 640 px of
 /// width), PCK@2/5/10 and misses over all keypoints, as `eval-2d` reports them.
-pub fn validate_detector_on(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, scratch: &Path) -> Result<serde_json::Value> {
-    let det = match &cfg.convnet {
+pub fn validate_detector_on(robot: &RobotModel, cfg: &DetectorConfig, weights: &HashMap<String, Tensor>, data: &Path, segmenter: Option<&Path>, scratch: &Path) -> Result<serde_json::Value> {
+    let mut det = match &cfg.convnet {
         Some(c) => crate::detect::Detector::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?, None)?,
         None => {
             let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
             crate::detect::Detector::from_program(cfg.clone(), net.fold()?, None)?
         }
     };
+    if let Some(dir) = segmenter {
+        det.segmenter = Some(crate::segment::Segmenter::load(dir, None)?);
+    }
     let out = scratch.join("detector.val.detections.jsonl");
     let run = crate::detect::run::DetectRun { dataset: data, out: &out, mode: crate::detect::run::DetectMode::Single, dream_out: None, units: crate::data::dream::LengthUnit::M, output: Default::default() };
     crate::detect::run::detect_dataset(robot, &det, &run, || {})?;
@@ -166,6 +172,7 @@ fn detector_config(robot: &RobotModel, t: &DetectorTraining, training: TrainReco
         heat_sigma: t.loss.heat_sigma,
         training,
         convnet: t.pretrained.as_ref().map(|n| n.cfg.clone()),
+        mask_input: (t.augment.mask_input > 0.0).then_some(t.augment.mask_grow),
     }
 }
 
@@ -188,7 +195,7 @@ fn train_pretrained(robot: &RobotModel, t: &DetectorTraining, start: &ConvNet, d
     let layout = pass.layout.clone();
     let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
     let cfg = detector_config(robot, t, TrainRecord::default());
-    let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir)) });
+    let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, v, &t.opts.work_dir)) });
     train_flat(&layout, init, &[], "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
         let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
             let db = detector_batch(data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;
@@ -239,7 +246,7 @@ pub fn train_detector(robot: &RobotModel, t: &DetectorTraining, out_dir: &Path) 
             let init = pass.layout.buffer_from(&crate::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
             let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
             let cfg = detector_config(robot, t, TrainRecord::default());
-            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, &v.data, &t.opts.work_dir)) });
+            let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, v, &t.opts.work_dir)) });
             train_flat(&layout, init, &frozen, "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
                 let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
                     let db = detector_batch(&data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;

@@ -4,7 +4,7 @@
 //! jittered and thinned, or nothing), and Gaussian heatmap and mask targets.
 
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
-use crate::detect::crop::{network_input, prior_heatmap, sample_labels, sample_rgb, CropBox};
+use crate::detect::crop::{dilate, mask_background, network_input, prior_heatmap, sample_labels, sample_rgb, CropBox};
 use crate::detect::heatmap::{crop_to_heat, draw_gaussian};
 use crate::lift::input::frame_input;
 use crate::nn::detector::DetectorNetConfig;
@@ -98,11 +98,16 @@ pub struct DetectorAugment {
     pub gain: (f64, f64),
     pub brightness: f64,
     pub noise: f64,
+    /// Probability that a sample's background is greyed out by its mask grown by 0 to
+    /// 2 x `mask_grow` input pixels (`crop::mask_background`), as a segmentation stage's
+    /// coarse mask greys it at inference; 0: never (and no random draw).
+    pub mask_input: f64,
+    pub mask_grow: usize,
 }
 
 impl Default for DetectorAugment {
     fn default() -> Self {
-        DetectorAugment { side: (0.62, 1.0), zoom_out: 0.0, zoom_side: (1.0, 1.8), no_prior: 0.4, prior_shift: 3.0, prior_jitter: 1.5, prior_drop: 0.1, prior_wrong: 0.05, gain: (0.75, 1.25), brightness: 0.1, noise: 0.04 }
+        DetectorAugment { side: (0.62, 1.0), zoom_out: 0.0, zoom_side: (1.0, 1.8), no_prior: 0.4, prior_shift: 3.0, prior_jitter: 1.5, prior_drop: 0.1, prior_wrong: 0.05, gain: (0.75, 1.25), brightness: 0.1, noise: 0.04, mask_input: 0.0, mask_grow: 6 }
     }
 }
 
@@ -155,6 +160,11 @@ pub fn detector_batch<R: Rng>(data: &[CropSample], cfg: &DetectorNetConfig, aug:
             for v in &mut rgb[ch * n..(ch + 1) * n] {
                 *v = (*v * g + bright + noise * n01.sample(rng) as f32).clamp(0.0, 1.0);
             }
+        }
+        if aug.mask_input > 0.0 && rng.random_bool(aug.mask_input.min(1.0)) {
+            let arm: Vec<bool> = sample_labels(&d.mask, d.size, d.size, &bx, s).into_iter().map(|m| m > 0).collect();
+            let grow = rng.random_range(0..=2 * aug.mask_grow);
+            mask_background(&mut rgb, &dilate(&arm, s as usize, grow));
         }
         let to_input = |uv: &DVec2| bx.to_crop(*uv, s);
         let pts: Vec<DVec2> = d.uv.iter().map(to_input).collect();

@@ -211,7 +211,7 @@ pub fn validate_segmenter(robot: &RobotModel, cfg: &SegmenterConfig, weights: &H
     for (i, d) in data.iter().enumerate() {
         let e = crate::segment::eval::evaluate_masks(robot, &seg, d, LengthUnit::M, || {})?;
         let prefix = if i == 0 { String::new() } else { format!("{}.", d.file_name().map_or_else(|| format!("set{i}"), |n| n.to_string_lossy().into_owned())) };
-        let figures = serde_json::json!({"frames": e.frames, "mean_iou": e.mean_iou, "median_iou": e.median_iou, "holds_arm_pct": e.holds_arm_pct, "holds_keypoints_pct": e.holds_keypoints_pct, "no_arm": e.no_arm});
+        let figures = serde_json::json!({"frames": e.frames, "mean_iou": e.mean_iou, "median_iou": e.median_iou, "holds_arm_pct": e.holds_arm_pct, "holds_keypoints_pct": e.holds_keypoints_pct, "median_side_ratio": e.median_side_ratio, "no_arm": e.no_arm});
         for (k, v) in figures.as_object().into_iter().flatten() {
             all.insert(format!("{prefix}{k}"), v.clone());
         }
