@@ -198,3 +198,49 @@ fn segmenter_bad_input_is_a_clear_error() {
     cfg.threshold = 1.5;
     assert!(cfg.check("segmenter.json").unwrap_err().to_string().contains("threshold 1.5"));
 }
+
+/// A detector trained on masked crops greys every crop's background by the segmentation
+/// stage's mask (grown by its `mask_input` pixels); one trained on plain RGB ignores it.
+#[test]
+fn a_mask_reading_detector_greys_the_background_of_its_crop() {
+    let robot = panda();
+    let mut det = Detector::load(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
+    let img = image::RgbImage::from_pixel(100, 100, image::Rgb([250, 10, 130]));
+    let mut prob = vec![0f32; 100];
+    prob[4 * 10 + 4] = 0.9; // image pixels 40-49 in both axes
+    let m = ArmMask { bx: CropBox::full_image(100, 100), input: 20, side: 10, prob, threshold: 0.5, width: 100, height: 100 };
+    let bx = CropBox { left: 0.0, top: 0.0, side: 100.0 };
+    let s = det.arch().input;
+    let plain = det.input(&img, &bx, None, Some(&m));
+    assert!(plain[..3 * s * s].iter().all(|&v| v != 0.0), "a plain-RGB detector's crop is not masked");
+    det.cfg.mask_input = Some(2);
+    let x = det.input(&img, &bx, None, Some(&m));
+    let at = |ch: usize, u: f64, v: f64| {
+        let p = bx.to_crop(DVec2::new(u, v), s as u32);
+        x[ch * s * s + p.y.round() as usize * s + p.x.round() as usize]
+    };
+    for ch in 0..3 {
+        assert_eq!(at(ch, 10.0, 10.0), 0.0, "the background is mid-grey (0 after the -0.5 shift)");
+        assert_eq!(at(ch, 80.0, 45.0), 0.0);
+        assert_ne!(at(ch, 45.0, 45.0), 0.0, "the arm is left as it is");
+    }
+}
+
+/// Training batches with `mask_input` 1 grey exactly the pixels off the sample's mask.
+#[test]
+fn masked_training_crops_keep_only_the_arm() {
+    use robokeygen::train::detector_data::{detector_batch, CropSample, DetectorAugment};
+    let size = 32u32;
+    let mask: Vec<u16> = (0..size * size).map(|p| ((p % size) < 16) as u16).collect();
+    let rgb: Vec<u8> = (0..size * size * 3).map(|i| (i % 200) as u8 + 30).collect();
+    let data = vec![CropSample { size, rgb, mask, uv: vec![DVec2::new(8.0, 8.0); 17], prev: None }];
+    let cfg = DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 17, head: 20, heat_stride: 2 };
+    let aug = DetectorAugment { side: (1.0, 1.0), mask_input: 1.0, mask_grow: 0, noise: 0.0, ..DetectorAugment::default() };
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(4);
+    let b = detector_batch(&data, &cfg, &aug, 1.5, 1, &mut rng).unwrap();
+    let n = 32 * 32;
+    let off: Vec<usize> = (0..n).filter(|p| b.x[*p] == 0.0 && b.x[n + p] == 0.0 && b.x[2 * n + p] == 0.0).collect();
+    // the crop is centred with a small jitter: about half its columns are off the mask
+    assert!(off.len() > n / 3 && off.len() < 2 * n / 3, "{} of {n} pixels greyed", off.len());
+    assert!(off.iter().all(|p| p % 32 >= 12), "only the unmasked side is greyed");
+}
