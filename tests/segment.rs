@@ -45,7 +45,7 @@ fn render_set(out: &Path, frames: usize, seed: u64) -> bool {
 }
 
 fn tiny_config() -> SegmenterConfig {
-    SegmenterConfig { kind: "segmenter".into(), arch: DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 0, head: 6, heat_stride: 2 }, threshold: 0.5, training: Default::default() }
+    SegmenterConfig { kind: "segmenter".into(), arch: DetectorNetConfig { input: 32, stem: 4, widths: [8, 8, 16], keypoints: 0, head: 6, heat_stride: 2 }, threshold: 0.5, training: Default::default(), convnet: None }
 }
 
 /// The folded network of a segmenter of random weights whose batch norms have moved off 0 / 1.
@@ -94,7 +94,7 @@ fn the_mask_places_a_crop_around_its_main_region() {
         }
     }
     prob[9 * 10 + 9] = 0.9;
-    let m = ArmMask { bx: CropBox::full_image(100, 100), input: 20, side: 10, prob, threshold: 0.5, width: 100, height: 100 };
+    let m = ArmMask { bx: CropBox::full_image(100, 100), input: 20, stride: 2, side: 10, prob, threshold: 0.5, width: 100, height: 100 };
     let (lo, hi) = m.arm_bounds().unwrap();
     assert!((lo - DVec2::new(19.5, 29.5)).length() < 1e-9 && (hi - DVec2::new(49.5, 59.5)).length() < 1e-9, "{lo:?} {hi:?}");
     let bx = m.crop(1.0).unwrap();
@@ -208,7 +208,7 @@ fn a_mask_reading_detector_greys_the_background_of_its_crop() {
     let img = image::RgbImage::from_pixel(100, 100, image::Rgb([250, 10, 130]));
     let mut prob = vec![0f32; 100];
     prob[4 * 10 + 4] = 0.9; // image pixels 40-49 in both axes
-    let m = ArmMask { bx: CropBox::full_image(100, 100), input: 20, side: 10, prob, threshold: 0.5, width: 100, height: 100 };
+    let m = ArmMask { bx: CropBox::full_image(100, 100), input: 20, stride: 2, side: 10, prob, threshold: 0.5, width: 100, height: 100 };
     let bx = CropBox { left: 0.0, top: 0.0, side: 100.0 };
     let s = det.arch().input;
     let plain = det.input(&img, &bx, None, Some(&m));
@@ -243,4 +243,46 @@ fn masked_training_crops_keep_only_the_arm() {
     // the crop is centred with a small jitter: about half its columns are off the mask
     assert!(off.len() > n / 3 && off.len() < 2 * n / 3, "{} of {n} pixels greyed", off.len());
     assert!(off.iter().all(|p| p % 32 >= 12), "only the unmasked side is greyed");
+}
+
+/// `train-segmenter --backbone` (MoveNet Lightning's features with a one-map head and a
+/// fine branch) at a 64 px input for two steps: the weights load, the mask is at stride 2,
+/// the CPU and WGSL passes agree, and `--init` continues the run on the same network.
+#[test]
+fn a_segmenter_on_pretrained_features_trains_loads_and_agrees_on_the_gpu() {
+    let Some(ctx) = context() else { return };
+    let dir = common::scratch("segment", "backbone");
+    let data = dir.join("frames");
+    if !render_set(&data, 2, 13) {
+        return;
+    }
+    let backbone = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/movenet/movenet-lightning-features");
+    let weights = dir.join("w");
+    let args = |out: &Path, work: &Path, init: Option<&Path>| {
+        let mut v: Vec<String> = ["train-segmenter", "--data", data.to_str().unwrap(), "--input", "64", "--fine-head", "8", "--steps", "2", "--batch", "2", "--ckpt-every", "1"].iter().map(|s| s.to_string()).collect();
+        v.extend(["--out".into(), out.display().to_string(), "--work-dir".into(), work.display().to_string()]);
+        match init {
+            Some(i) => v.extend(["--init".into(), i.display().to_string()]),
+            None => v.extend(["--backbone".into(), backbone.display().to_string()]),
+        }
+        v
+    };
+    let a = args(&weights, &dir.join("work"), None);
+    common::run_bin(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let cpu = Segmenter::load(&weights, None).unwrap();
+    let gpu = Segmenter::load(&weights, Some(ctx)).unwrap();
+    assert_eq!((cpu.cfg.arch.heat_stride, cpu.cfg.arch.heat_size()), (2, 32));
+    assert!(cpu.cfg.convnet.is_some());
+    let img = image::RgbImage::from_fn(80, 60, |x, y| image::Rgb([(x * 3) as u8, (y * 4) as u8, ((x + y) * 2) as u8]));
+    let (_, x) = cpu.input(&img);
+    let (p, q) = (cpu.logits(&x, 1).unwrap(), gpu.logits(&x, 1).unwrap());
+    assert_eq!(p.len(), 32 * 32);
+    let scale = p.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let worst = p.iter().zip(&q).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(worst <= 1e-3 * scale.max(1e-3), "cpu and gpu differ by {worst} (largest {scale})");
+    let b = args(&dir.join("w2"), &dir.join("work2"), Some(&weights.join("segmenter.safetensors")));
+    let out = common::run_bin(&b.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(out.contains("segmenter: 2 steps"), "{out}");
+    let cfg: SegmenterConfig = robokeygen::weights::read_config(&dir.join("w2/segmenter.json")).unwrap();
+    assert!(cfg.convnet.is_some() && cfg.training.started_from.len() == 1, "the chain names the first run");
 }

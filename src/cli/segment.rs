@@ -38,9 +38,19 @@ pub struct TrainSegmenterArgs {
     /// Probability at which a pixel counts as the arm.
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f32,
-    /// Start from an earlier run's segmenter.safetensors (same architecture).
+    /// Start from an earlier run's segmenter.safetensors (same architecture; its
+    /// segmenter.json beside it says whether it is on pretrained features).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Train on pretrained features: DIR/NAME of a converted network (e.g.
+    /// weights/movenet/movenet-lightning-features, scripts/fetch-movenet.sh) gets a new 1x1
+    /// head of one map and is trained whole (--stem, --widths and --head unused).
+    #[arg(long, value_name = "DIR/NAME")]
+    pub backbone: Option<PathBuf>,
+    /// With --backbone: a branch of this many channels that gives the map at half the
+    /// backbone's stride (`ConvNet::with_fine_head`); 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub fine_head: usize,
     /// DREAM folders with masks (renders, or real frames after `label --masks`) whose mask
     /// IoU and crops go to WORK_DIR/segmenter.val.jsonl every --val-every steps; each
     /// further set's figures are prefixed with its folder's name.
@@ -56,12 +66,49 @@ pub fn train_segmenter(a: TrainSegmenterArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&a.zoom_in) {
         bail!("--zoom-in {}: expected a probability in [0, 1]", a.zoom_in);
     }
-    let arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: 0, head: a.head, heat_stride: 2 };
+    let mut arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: 0, head: a.head, heat_stride: 2 };
+    let pretrained = pretrained_start(&a)?;
+    if let Some(net) = &pretrained {
+        let (h, w, c) = net.cfg.shapes(a.input, a.input).last().copied().unwrap_or((0, 0, 0));
+        if c != 1 || h == 0 || h != w || a.input % h != 0 {
+            bail!("train-segmenter: the network gives {c} maps of {h} x {w} at {0} x {0}; expected one square map at a whole stride", a.input);
+        }
+        arch.heat_stride = a.input / h;
+        eprintln!("train-segmenter: pretrained features, {} layers, the mask at stride {}", net.cfg.layers.len(), arch.heat_stride);
+    }
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "segmenter")?;
-    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every };
+    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every, pretrained };
     let cfg = run_segmenter(&robot, &t, &a.common.out)?.cfg;
     outln!("segmenter: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())
+}
+
+/// The network on pretrained features to train, if any: `--backbone` with a new one-map
+/// head, or `--init FILE` whose segmenter.json beside it holds one.
+fn pretrained_start(a: &TrainSegmenterArgs) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
+    use robokeygen::nn::convnet::ConvNet;
+    let from_init = match &a.init {
+        Some(init) => {
+            let json = init.with_file_name("segmenter.json");
+            let cfg: SegmenterConfig = robokeygen::weights::read_config(&json)?;
+            cfg.convnet.map(|c| ConvNet::from_tensors(c, robokeygen::weights::read_safetensors(init)?, &init.display().to_string())).transpose()?
+        }
+        None => None,
+    };
+    let mut net = match (from_init, &a.backbone) {
+        (Some(net), _) => net,
+        (None, Some(bb)) => {
+            let (dir, name) = (bb.parent().unwrap_or(std::path::Path::new(".")), bb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            ConvNet::load(dir, &name)?.with_head(1, a.input, a.common.seed)?
+        }
+        (None, None) => return Ok(None),
+    };
+    if a.fine_head > 0 {
+        net = net.with_fine_head(a.fine_head, a.common.seed.wrapping_add(1))?;
+    }
+    net.cfg.input.height = a.input;
+    net.cfg.input.width = a.input;
+    Ok(Some(net))
 }
 
 #[derive(clap::Args, Debug)]
@@ -81,6 +128,10 @@ pub struct SegmentArgs {
     pub backend: Backend,
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
+    /// Score the keypoint detector's own mask map on the whole frame (its first pass)
+    /// instead of a segmenter's, at this probability threshold.
+    #[arg(long, value_name = "THRESHOLD")]
+    pub from_detector: Option<f32>,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -88,14 +139,24 @@ pub struct SegmentArgs {
 pub fn segment(a: SegmentArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
-    if !Segmenter::present(&weights) {
-        bail!("{}: no segmenter.json (train one with `robokeygen train-segmenter`)", weights.display());
-    }
-    let seg = Segmenter::load(&weights, gpu_context(a.backend)?)?;
+    let ctx = gpu_context(a.backend)?;
+    let (seg, det) = match a.from_detector {
+        Some(t) if !(t > 0.0 && t < 1.0) => bail!("--from-detector {t}: expected a threshold in (0, 1)"),
+        Some(_) => (None, Some(robokeygen::detect::Detector::load_on_context(&weights, &robot, ctx)?)),
+        None if !Segmenter::present(&weights) => bail!("{}: no segmenter.json (train one with `robokeygen train-segmenter`)", weights.display()),
+        None => (Some(Segmenter::load(&weights, ctx)?), None),
+    };
+    let mask_fn = |img: &image::RgbImage| match (&seg, &det) {
+        (Some(s), _) => s.mask(img),
+        (None, Some(d)) => d.whole_image_mask(img, a.from_detector.unwrap_or(0.5)),
+        (None, None) => unreachable!("one of the two is loaded"),
+    };
+    let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin: seg.as_ref().map_or(robokeygen::segment::MASK_CROP_MARGIN, |s| s.margin) };
+    let backend = seg.as_ref().map_or_else(|| det.as_ref().map(|d| d.backend_name()).unwrap_or_default(), |s| s.backend_name().to_string());
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("segment [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
     let t0 = std::time::Instant::now();
-    let e = evaluate_masks(&robot, &seg, &a.dataset, a.units, || bar.inc(1))?;
+    let e = evaluate_masks(&robot, &masker, &a.dataset, a.units, || bar.inc(1))?;
     let wall = t0.elapsed().as_secs_f64();
     bar.finish_and_clear();
     if let Some(out) = &a.out {
@@ -116,7 +177,7 @@ pub fn segment(a: SegmentArgs) -> Result<()> {
     }
     outln!(
         "segment: {} frames ({} failed, {} without an arm found); mask IoU mean {:.3}, median {:.3} over {} frames with a mask; the crop holds the arm on {:.1} %, every keypoint in the image on {:.1} %, its side {:.2} x the true mask's crop (median); {:.1} frames/s on {}",
-        e.frames, e.failed, e.no_arm, e.mean_iou, e.median_iou, e.iou_frames, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.frames as f64 / wall.max(1e-9), seg.backend_name()
+        e.frames, e.failed, e.no_arm, e.mean_iou, e.median_iou, e.iou_frames, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.frames as f64 / wall.max(1e-9), backend
     );
     if e.frames > 0 && e.failed == e.frames {
         bail!("{}: no frame could be segmented", a.dataset.display());

@@ -228,6 +228,44 @@ impl Detector {
         }
     }
 
+    /// Every map of a batch of inputs (B, 4, S, S): (B, K + 1, n, n), the K heatmaps and
+    /// the mask logit.
+    pub fn maps(&self, x: &[f32], b: usize) -> Result<Vec<f32>> {
+        let (s, n, c) = (self.arch().input, self.arch().heat_size(), self.arch().keypoints + 1);
+        if x.len() != b * 4 * s * s {
+            bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
+        }
+        match (&self.engine, &self.net) {
+            (Engine::Cpu | Engine::GpuNet(_), Net::Pretrained(net)) => {
+                let x = net.from_unit_nchw(x, b, s, 4);
+                let out = match &self.engine {
+                    Engine::GpuNet(g) => g.forward(&x)?,
+                    _ => net.forward(x),
+                };
+                // NHWC -> NCHW
+                Ok((0..b * c * n * n).map(|i| {
+                    let (bi, ch, p) = (i / (c * n * n), (i / (n * n)) % c, i % (n * n));
+                    out.data[(bi * n * n + p) * c + ch]
+                }).collect())
+            }
+            (Engine::Cpu, Net::Folded(program)) => Ok(program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?),
+            (Engine::Gpu(g), _) => g.forward(x, b),
+            (Engine::GpuNet(_), Net::Folded(_)) => bail!("detector: a folded network on the pretrained-network engine (not made by the constructors)"),
+        }
+    }
+
+    /// The arm's mask as the detector's own mask map gives it on the whole frame
+    /// letterboxed (its first pass without a prior): the segmentation stage's answer from
+    /// the keypoint network's features, for comparison with a segmenter of its own.
+    pub fn whole_image_mask(&self, rgb: &image::RgbImage, threshold: f32) -> Result<ArmMask> {
+        let bx = CropBox::full_image(rgb.width(), rgb.height());
+        let x = self.input(rgb, &bx, None, None);
+        let (n, k) = (self.arch().heat_size(), self.arch().keypoints);
+        let maps = self.maps(&x, 1)?;
+        let prob = maps[k * n * n..(k + 1) * n * n].iter().map(|&z| 1.0 / (1.0 + (-z).exp())).collect();
+        Ok(ArmMask { bx, input: self.arch().input, stride: self.arch().heat_stride, side: n, prob, threshold, width: rgb.width(), height: rgb.height() })
+    }
+
     /// The network input for `rgb` seen through `bx`, with `prior` (image pixels) drawn;
     /// the background greyed out by `mask` when this detector was trained so
     /// ([`DetectorConfig::mask_input`]).

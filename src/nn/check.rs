@@ -106,7 +106,15 @@ pub fn check_weights(config_text: &str, config_path: &Path, weights: &[u8], weig
             let a = &cfg.arch;
             check_sizes(p, &[("arch.input", a.input), ("arch.stem", a.stem), ("arch.widths[0]", a.widths[0]), ("arch.widths[1]", a.widths[1]), ("arch.widths[2]", a.widths[2]), ("arch.head", a.head)])?;
             cfg.check(&p.display().to_string())?;
-            build_from_buffer(weights, weights_path, &dev, |vb| super::detector::DetectorNet::new(a, vb))?;
+            match &cfg.convnet {
+                Some(c) => {
+                    let tensors = candle_core::safetensors::load_buffer(weights, &dev).with_context(|| format!("{}: not a safetensors file", weights_path.display()))?;
+                    super::convnet::ConvNet::from_tensors(c.clone(), tensors, &weights_path.display().to_string())?;
+                }
+                None => {
+                    build_from_buffer(weights, weights_path, &dev, |vb| super::detector::DetectorNet::new(a, vb))?;
+                }
+            }
             Ok(AnyConfig::Segmenter(cfg))
         }
         other => bail!("{}: kind {other:?}: expected \"lift\", \"angles\", \"detector\", \"regress\" or \"segmenter\"", p.display()),

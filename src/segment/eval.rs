@@ -3,7 +3,7 @@
 //! calibration by `robokeygen label --masks`), and whether the crop the mask places holds
 //! the whole arm (its true mask, within the image) and every true keypoint in the image.
 
-use super::{region::iou, Segmenter};
+use super::{region::iou, ArmMask};
 use crate::data::dream::{image_path, read_frame, scan_dataset, LengthUnit};
 use crate::detect::crop::CropBox;
 use crate::robot::RobotModel;
@@ -62,9 +62,16 @@ fn inside(bx: &CropBox, u: f64, v: f64) -> bool {
     eu >= bx.left && eu <= bx.left + bx.side && ev >= bx.top && ev <= bx.top + bx.side
 }
 
-fn frame_mask(robot: &RobotModel, seg: &Segmenter, frame_file: &Path, img: &Path, units: LengthUnit, name: &str) -> Result<FrameMask> {
+/// What gives a frame's mask (a [`super::Segmenter`], or a detector's own mask map), and
+/// the crop margin over the mask's bounds.
+pub struct Masker<'a> {
+    pub mask: &'a dyn Fn(&image::RgbImage) -> Result<ArmMask>,
+    pub margin: f64,
+}
+
+fn frame_mask(robot: &RobotModel, seg: &Masker, frame_file: &Path, img: &Path, units: LengthUnit, name: &str) -> Result<FrameMask> {
     let rgb = crate::util::read_rgb(img)?;
-    let m = seg.mask(&rgb)?;
+    let m = (seg.mask)(&rgb)?;
     let crop = m.crop(seg.margin);
     let mask_path = frame_file.with_extension("mask.png");
     let (w, h) = (rgb.width(), rgb.height());
@@ -96,7 +103,7 @@ fn frame_mask(robot: &RobotModel, seg: &Segmenter, frame_file: &Path, img: &Path
 }
 
 /// Every frame of `dataset`; a frame that fails is recorded and the run goes on.
-pub fn evaluate_masks(robot: &RobotModel, seg: &Segmenter, dataset: &Path, units: LengthUnit, mut progress: impl FnMut()) -> Result<MaskEval> {
+pub fn evaluate_masks(robot: &RobotModel, seg: &Masker, dataset: &Path, units: LengthUnit, mut progress: impl FnMut()) -> Result<MaskEval> {
     let ds = scan_dataset(dataset)?;
     let mut per_frame = Vec::with_capacity(ds.len());
     for (_, fr) in ds.frames() {

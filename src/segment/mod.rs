@@ -12,7 +12,8 @@ pub mod region;
 
 use crate::detect::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use crate::detect::heatmap::{crop_to_heat, heat_to_crop};
-use crate::gpu::{GpuContext, GpuDetector};
+use crate::gpu::{GpuContext, GpuConvNet, GpuDetector};
+use crate::nn::convnet::ConvNet;
 use crate::nn::detector::{DetectorNet, Program};
 use crate::nn::segmenter::SegmenterConfig;
 use crate::weights::{paths, read_config};
@@ -31,8 +32,9 @@ pub const MASK_CROP_MARGIN: f64 = 1.15;
 pub struct ArmMask {
     /// The square the network saw: the whole frame letterboxed.
     pub bx: CropBox,
-    /// Network input side S (the map is S / 2 on a side).
+    /// Network input side S, and input pixels per map pixel (the map is S / stride on a side).
     pub input: usize,
+    pub stride: usize,
     /// Map side n and the arm probability per map pixel, row-major n x n.
     pub side: usize,
     pub prob: Vec<f32>,
@@ -44,7 +46,7 @@ pub struct ArmMask {
 impl ArmMask {
     /// Map pixel under the image point `uv` (pixel coordinates), None outside the map.
     fn map_index(&self, uv: DVec2) -> Option<usize> {
-        let q = crop_to_heat(self.bx.to_crop(uv, self.input as u32), 2);
+        let q = crop_to_heat(self.bx.to_crop(uv, self.input as u32), self.stride);
         let (i, j) = (q.x.round(), q.y.round());
         let n = self.side as f64;
         (i >= 0.0 && j >= 0.0 && i < n && j < n).then(|| j as usize * self.side + i as usize)
@@ -84,7 +86,7 @@ impl ArmMask {
             let c = DVec2::new((i % self.side) as f64, (i / self.side) as f64);
             // the map pixel's extent, half a map pixel either side of its centre
             for d in [-0.5, 0.5] {
-                let p = self.bx.to_image(heat_to_crop(c + DVec2::splat(d), 2), s);
+                let p = self.bx.to_image(heat_to_crop(c + DVec2::splat(d), self.stride), s);
                 lo = lo.min(p);
                 hi = hi.max(p);
             }
@@ -99,14 +101,21 @@ impl ArmMask {
     }
 }
 
+/// The network: the compact one folded, or pretrained features with a head.
+enum Net {
+    Folded(Program),
+    Pretrained(ConvNet),
+}
+
 enum Engine {
     Cpu,
     Gpu(GpuDetector),
+    GpuNet(GpuConvNet),
 }
 
 pub struct Segmenter {
     pub cfg: SegmenterConfig,
-    program: Program,
+    net: Net,
     engine: Engine,
     /// Crop side over the mask's bounding box.
     pub margin: f64,
@@ -118,8 +127,28 @@ impl Segmenter {
         let (pj, ps) = paths(dir, "segmenter");
         let cfg: SegmenterConfig = read_config(&pj)?;
         cfg.check(&pj.display().to_string())?;
+        if let Some(c) = &cfg.convnet {
+            let net = ConvNet::from_tensors(c.clone(), crate::weights::read_safetensors(&ps)?, &ps.display().to_string())?;
+            return Self::from_convnet(cfg, net, ctx).with_context(|| pj.display().to_string());
+        }
         let (net, _) = crate::weights::build_from_file(&ps, &Device::Cpu, |vb| DetectorNet::new(&cfg.arch, vb))?;
         Self::from_program(cfg, net.fold()?, ctx)
+    }
+
+    /// A segmenter on pretrained features: `net` maps an RGB square of `cfg.arch.input` to
+    /// one mask logit map at `cfg.arch.heat_stride`.
+    pub fn from_convnet(cfg: SegmenterConfig, net: ConvNet, ctx: Option<Arc<GpuContext>>) -> Result<Segmenter> {
+        cfg.check("segmenter")?;
+        let (s, n) = (cfg.arch.input, cfg.arch.heat_size());
+        let out = net.cfg.shapes(s, s).last().copied().unwrap_or((0, 0, 0));
+        if out != (n, n, 1) {
+            bail!("segmenter network: {s} x {s} in gives {} maps of {} x {}; the config asks for one of {n} x {n}", out.2, out.0, out.1);
+        }
+        let engine = match ctx {
+            Some(ctx) => Engine::GpuNet(GpuConvNet::new(ctx, &net)?),
+            None => Engine::Cpu,
+        };
+        Ok(Segmenter { cfg, net: Net::Pretrained(net), engine, margin: MASK_CROP_MARGIN })
     }
 
     /// Whether `dir` holds a segmenter's config.
@@ -133,19 +162,23 @@ impl Segmenter {
             Some(ctx) => Engine::Gpu(GpuDetector::new(ctx, &program)?),
             None => Engine::Cpu,
         };
-        Ok(Segmenter { cfg, program, engine, margin: MASK_CROP_MARGIN })
+        Ok(Segmenter { cfg, net: Net::Folded(program), engine, margin: MASK_CROP_MARGIN })
     }
 
     pub fn backend_name(&self) -> &'static str {
-        match self.engine {
-            Engine::Cpu => "cpu (candle)",
-            Engine::Gpu(_) => "gpu",
+        match (&self.engine, &self.net) {
+            (Engine::Cpu, Net::Folded(_)) => "cpu (candle)",
+            (Engine::Cpu, Net::Pretrained(_)) => "cpu (pretrained-feature network)",
+            (Engine::Gpu(_) | Engine::GpuNet(_), _) => "gpu",
         }
     }
 
     /// Multiply-adds x 2 of one pass.
     pub fn flops(&self) -> u64 {
-        self.cfg.arch.flops()
+        match &self.net {
+            Net::Folded(_) => self.cfg.arch.flops(),
+            Net::Pretrained(n) => n.flops(),
+        }
     }
 
     /// The network input of `rgb`, letterboxed: (1, 4, S, S), the prior channel zero.
@@ -162,9 +195,13 @@ impl Segmenter {
         if x.len() != b * 4 * s * s {
             bail!("segmenter input: {} values; expected {b} x 4 x {s} x {s}", x.len());
         }
-        match &self.engine {
-            Engine::Cpu => Ok(self.program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?),
-            Engine::Gpu(g) => g.forward(x, b),
+        match (&self.engine, &self.net) {
+            (Engine::Cpu, Net::Folded(p)) => Ok(p.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?),
+            (Engine::Gpu(g), _) => g.forward(x, b),
+            // one output channel: the NHWC map is the (B, n, n) one
+            (Engine::Cpu, Net::Pretrained(n)) => Ok(n.forward(n.from_unit_nchw(x, b, s, 4)).data),
+            (Engine::GpuNet(g), Net::Pretrained(n)) => Ok(g.forward(&n.from_unit_nchw(x, b, s, 4))?.data),
+            (Engine::GpuNet(_), Net::Folded(_)) => bail!("segmenter: a folded network on the pretrained-network engine (not made by the constructors)"),
         }
     }
 
@@ -177,6 +214,6 @@ impl Segmenter {
         let logits = self.logits(&x, 1).context("segmenter")?;
         let prob = logits.iter().map(|&z| 1.0 / (1.0 + (-z).exp())).collect();
         let a = &self.cfg.arch;
-        Ok(ArmMask { bx, input: a.input, side: a.heat_size(), prob, threshold: self.cfg.threshold, width: rgb.width(), height: rgb.height() })
+        Ok(ArmMask { bx, input: a.input, stride: a.heat_stride, side: a.heat_size(), prob, threshold: self.cfg.threshold, width: rgb.width(), height: rgb.height() })
     }
 }

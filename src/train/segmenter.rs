@@ -5,7 +5,9 @@
 //! colour-augmented; the loss is binary cross-entropy on the mask plus a soft Dice term,
 //! which keeps a small arm's few pixels from being outvoted by the background.
 
+use super::backprop::convnet::ConvNetBackprop;
 use super::backprop::detector::{nchw_to_nhwc, DetectorBackprop};
+use crate::nn::convnet::{ConvNet, Nhwc};
 use super::loop_::{timed, train_flat, StepProfile, Trained, TrainOptions, Validation};
 use crate::data::dream::{image_path, scan_dataset, LengthUnit};
 use crate::detect::crop::{network_input, prior_heatmap, sample_labels, sample_rgb, CropBox};
@@ -197,19 +199,28 @@ pub struct SegmenterTraining {
     /// with their folder's name.
     pub val_data: Vec<PathBuf>,
     pub val_every: usize,
+    /// Train this network (pretrained features with a one-map head) instead of the
+    /// compact one; `arch` then gives the input side and the map stride.
+    pub pretrained: Option<ConvNet>,
 }
 
 fn config(t: &SegmenterTraining, training: TrainRecord) -> SegmenterConfig {
-    SegmenterConfig { kind: "segmenter".into(), arch: t.arch.clone(), threshold: t.threshold, training }
+    SegmenterConfig { kind: "segmenter".into(), arch: t.arch.clone(), threshold: t.threshold, training, convnet: t.pretrained.as_ref().map(|n| n.cfg.clone()) }
 }
 
 /// The masks of the EMA weights on every validation set, as one line's figures.
 pub fn validate_segmenter(robot: &RobotModel, cfg: &SegmenterConfig, weights: &HashMap<String, Tensor>, data: &[PathBuf]) -> Result<serde_json::Value> {
-    let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
-    let seg = Segmenter::from_program(cfg.clone(), net.fold()?, None)?;
+    let seg = match &cfg.convnet {
+        Some(c) => Segmenter::from_convnet(cfg.clone(), ConvNet::from_tensors(c.clone(), weights.clone(), "the validated weights")?, None)?,
+        None => {
+            let net = DetectorNet::new(&cfg.arch, VarBuilder::from_tensors(weights.clone(), DType::F32, &Device::Cpu))?;
+            Segmenter::from_program(cfg.clone(), net.fold()?, None)?
+        }
+    };
     let mut all = serde_json::Map::new();
     for (i, d) in data.iter().enumerate() {
-        let e = crate::segment::eval::evaluate_masks(robot, &seg, d, LengthUnit::M, || {})?;
+        let masker = crate::segment::eval::Masker { mask: &|img| seg.mask(img), margin: seg.margin };
+        let e = crate::segment::eval::evaluate_masks(robot, &masker, d, LengthUnit::M, || {})?;
         let prefix = if i == 0 { String::new() } else { format!("{}.", d.file_name().map_or_else(|| format!("set{i}"), |n| n.to_string_lossy().into_owned())) };
         let figures = serde_json::json!({"frames": e.frames, "mean_iou": e.mean_iou, "median_iou": e.median_iou, "holds_arm_pct": e.holds_arm_pct, "holds_keypoints_pct": e.holds_keypoints_pct, "median_side_ratio": e.median_side_ratio, "no_arm": e.no_arm});
         for (k, v) in figures.as_object().into_iter().flatten() {
@@ -226,8 +237,33 @@ pub fn train_segmenter(robot: &RobotModel, t: &SegmenterTraining, out_dir: &Path
     for dir in &t.data {
         data.append(&mut load_frames(dir, t.arch.input)?);
     }
-    eprintln!("train-segmenter: {} frames from {} folder(s), {:.3} GFLOP per frame", data.len(), t.data.len(), t.arch.flops() as f64 / 1e9);
+    let flops = t.pretrained.as_ref().map_or(t.arch.flops(), |n| n.flops());
+    eprintln!("train-segmenter: {} frames from {} folder(s), {:.3} GFLOP per frame", data.len(), t.data.len(), flops as f64 / 1e9);
     let dev = Device::Cpu;
+    let cfg = config(t, TrainRecord::default());
+    let validation = (!t.val_data.is_empty()).then(|| Validation { every: t.val_every, run: Box::new(|w: &HashMap<String, Tensor>| validate_segmenter(robot, &cfg, w, &t.val_data)) });
+    let (b, s, n) = (t.opts.batch, t.arch.input, t.arch.heat_size());
+    if let Some(start) = &t.pretrained {
+        let pass = ConvNetBackprop::new(&start.cfg);
+        let init = pass.buffer(&start.weights)?;
+        let layout = pass.layout.clone();
+        let outcome = train_flat(&layout, init, &[], "segmenter", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
+            let (x, target) = timed(&mut prof.batch, || -> Result<_> {
+                let (x, m) = segment_batch(&data, &t.arch, &t.augment, b, rng);
+                Ok((start.from_unit_nchw(&x, b, s, 4), Tensor::from_vec(m, (b, n * n), &dev)?))
+            })?;
+            let (vals, loss, dout) = timed(&mut prof.forward, || -> Result<_> {
+                let mut vals = pass.forward_timed(params, x, &mut prof.layers);
+                let out = vals.pop().context("the network has no layers")?;
+                let (loss, dout) = loss_and_grad(&out.data, &target, b)?;
+                vals.push(out);
+                Ok((vals, loss, Nhwc { data: dout, ..Nhwc::zeros(b, n, n, 1) }))
+            })?;
+            timed(&mut prof.backward, || pass.backward_timed(params, &vals, dout, grad, &mut prof.layers));
+            Ok(loss)
+        })?;
+        return finish(t, outcome, out_dir);
+    }
     let varmap = VarMap::new();
     DetectorNet::new(&t.arch, crate::train::init::seeded(&varmap, t.opts.seed, &dev))?;
     if let Some(init) = &t.init {
@@ -237,9 +273,6 @@ pub fn train_segmenter(robot: &RobotModel, t: &SegmenterTraining, out_dir: &Path
     let mut pass = DetectorBackprop::new(&t.arch);
     let init = pass.layout.buffer_from(&crate::weights::varmap_tensors(&varmap), Path::new("the initial weights"))?;
     let (layout, frozen) = (pass.layout.clone(), pass.frozen.clone());
-    let cfg = config(t, TrainRecord::default());
-    let validation = (!t.val_data.is_empty()).then(|| Validation { every: t.val_every, run: Box::new(|w: &HashMap<String, Tensor>| validate_segmenter(robot, &cfg, w, &t.val_data)) });
-    let (b, s, n) = (t.opts.batch, t.arch.input, t.arch.heat_size());
     let outcome = train_flat(&layout, init, &frozen, "segmenter", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
         let (x, target) = timed(&mut prof.batch, || -> Result<_> {
             let (x, m) = segment_batch(&data, &t.arch, &t.augment, b, rng);
@@ -250,6 +283,10 @@ pub fn train_segmenter(robot: &RobotModel, t: &SegmenterTraining, out_dir: &Path
         timed(&mut prof.backward, || pass.backward(params, &dout, grad));
         Ok(loss)
     })?;
+    finish(t, outcome, out_dir)
+}
+
+fn finish(t: &SegmenterTraining, outcome: super::loop_::TrainOutcome, out_dir: &Path) -> Result<Trained<SegmenterConfig>> {
     let cfg = config(t, outcome.record);
     let (pj, ps) = paths(out_dir, "segmenter");
     save_tensors(&outcome.ema, &ps)?;
