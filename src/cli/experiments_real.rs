@@ -84,7 +84,7 @@ pub fn run(a: RealExpArgs) -> Result<()> {
         let frames = scan_dataset(set)?.len();
         writeln!(sources, "- **{name}** ({frames} frames):\n{}", source.lines().map(|l| format!("  {l}")).collect::<Vec<_>>().join("\n"))?;
         if let Some(seg) = &est.detector.segmenter {
-            let masker = robokeygen::segment::eval::Masker { mask: &|img| seg.mask(img), margin: seg.margin };
+            let masker = robokeygen::segment::eval::Masker { mask: &|img| seg.mask(img), margin: seg.margin, write_to: None };
             let e = robokeygen::segment::eval::evaluate_masks(&est.robot, &masker, set, LengthUnit::M, || {})?;
             writeln!(seg_rows, "| {name} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {} | {} |", e.frames, e.mean_iou, e.median_iou, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.no_arm, e.failed)?;
             eprintln!("experiments real: {name} segment: mean IoU {:.3}, crop holds the arm on {:.1} %", e.mean_iou, e.holds_arm_pct);

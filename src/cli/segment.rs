@@ -121,6 +121,9 @@ pub struct SegmentArgs {
     /// One line per frame (IoU, the crop, whether it holds the arm) here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Write each frame's mask as DIR/FRAME.mask.png (255 the arm).
+    #[arg(long)]
+    pub write_masks: Option<PathBuf>,
     /// Write the summary as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -151,7 +154,7 @@ pub fn segment(a: SegmentArgs) -> Result<()> {
         (None, Some(d)) => d.whole_image_mask(img, a.from_detector.unwrap_or(0.5)),
         (None, None) => unreachable!("one of the two is loaded"),
     };
-    let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin: seg.as_ref().map_or(robokeygen::segment::MASK_CROP_MARGIN, |s| s.margin) };
+    let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin: seg.as_ref().map_or(robokeygen::segment::MASK_CROP_MARGIN, |s| s.margin), write_to: a.write_masks.as_deref() };
     let backend = seg.as_ref().map_or_else(|| det.as_ref().map(|d| d.backend_name()).unwrap_or_default(), |s| s.backend_name().to_string());
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("segment [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));

@@ -67,12 +67,24 @@ fn inside(bx: &CropBox, u: f64, v: f64) -> bool {
 pub struct Masker<'a> {
     pub mask: &'a dyn Fn(&image::RgbImage) -> Result<ArmMask>,
     pub margin: f64,
+    /// Write each frame's mask here as `NAME.mask.png` (255 the arm), folders as the set's.
+    pub write_to: Option<&'a Path>,
 }
 
 fn frame_mask(robot: &RobotModel, seg: &Masker, frame_file: &Path, img: &Path, units: LengthUnit, name: &str) -> Result<FrameMask> {
     let rgb = crate::util::read_rgb(img)?;
     let m = (seg.mask)(&rgb)?;
     let crop = m.crop(seg.margin);
+    if let Some(dir) = seg.write_to {
+        let file = dir.join(format!("{name}.mask.png"));
+        if let Some(parent) = file.parent() {
+            std::fs::create_dir_all(parent).with_context(|| format!("{}: cannot create", parent.display()))?;
+        }
+        let img = image::GrayImage::from_raw(rgb.width(), rgb.height(), m.image_mask().into_iter().map(|v| if v { 255 } else { 0 }).collect()).context("mask size")?;
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the mask PNG")?;
+        crate::util::write_atomic(&file, &bytes.into_inner())?;
+    }
     let mask_path = frame_file.with_extension("mask.png");
     let (w, h) = (rgb.width(), rgb.height());
     let truth = if mask_path.is_file() {

@@ -219,7 +219,7 @@ pub fn validate_segmenter(robot: &RobotModel, cfg: &SegmenterConfig, weights: &H
     };
     let mut all = serde_json::Map::new();
     for (i, d) in data.iter().enumerate() {
-        let masker = crate::segment::eval::Masker { mask: &|img| seg.mask(img), margin: seg.margin };
+        let masker = crate::segment::eval::Masker { mask: &|img| seg.mask(img), margin: seg.margin, write_to: None };
         let e = crate::segment::eval::evaluate_masks(robot, &masker, d, LengthUnit::M, || {})?;
         let prefix = if i == 0 { String::new() } else { format!("{}.", d.file_name().map_or_else(|| format!("set{i}"), |n| n.to_string_lossy().into_owned())) };
         let figures = serde_json::json!({"frames": e.frames, "mean_iou": e.mean_iou, "median_iou": e.median_iou, "holds_arm_pct": e.holds_arm_pct, "holds_keypoints_pct": e.holds_keypoints_pct, "median_side_ratio": e.median_side_ratio, "no_arm": e.no_arm});
