@@ -190,42 +190,14 @@ impl Detector {
             let second = self.second_peak.and_then(|r| decode_second(map, n, &first, radius, r));
             (first, second)
         };
-        let (s, n, k) = (self.arch().input, self.arch().heat_size(), self.arch().keypoints);
-        if x.len() != b * 4 * s * s {
-            bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
+        let (n, k) = (self.arch().heat_size(), self.arch().keypoints);
+        if let Engine::Gpu(g) = &self.engine {
+            // decoded on the device: only the peaks come back
+            let (_, peaks) = g.forward_decoded(x, b)?;
+            return Ok(peaks.chunks(k).map(|c| c.iter().map(|p| (Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }, None)).collect()).collect());
         }
-        match (&self.engine, &self.net) {
-            (Engine::Cpu | Engine::GpuNet(_), Net::Pretrained(net)) => {
-                let x = net.from_unit_nchw(x, b, s, 4);
-                let out = match &self.engine {
-                    Engine::GpuNet(g) => g.forward(&x)?,
-                    _ => net.forward(x),
-                };
-                let c = k + 1;
-                Ok((0..b)
-                    .map(|bi| {
-                        (0..k)
-                            .map(|j| {
-                                let map: Vec<f32> = (0..n * n).map(|p| out.data[(bi * n * n + p) * c + j]).collect();
-                                both(&map, n)
-                            })
-                            .collect()
-                    })
-                    .collect())
-            }
-            (Engine::Cpu, Net::Folded(program)) => {
-                let out = program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?;
-                let out = out.flatten_all()?.to_vec1::<f32>()?;
-                Ok((0..b)
-                    .map(|bi| (0..k).map(|j| both(&out[((bi * (k + 1)) + j) * n * n..][..n * n], n)).collect())
-                    .collect())
-            }
-            (Engine::Gpu(g), _) => {
-                let (_, peaks) = g.forward_decoded(x, b)?;
-                Ok(peaks.chunks(k).map(|c| c.iter().map(|p| (Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }, None)).collect()).collect())
-            }
-            (Engine::GpuNet(_), Net::Folded(_)) => bail!("detector: a folded network on the pretrained-network engine (not made by the constructors)"),
-        }
+        let maps = self.maps(x, b)?;
+        Ok((0..b).map(|bi| (0..k).map(|j| both(&maps[(bi * (k + 1) + j) * n * n..][..n * n], n)).collect()).collect())
     }
 
     /// Every map of a batch of inputs (B, 4, S, S): (B, K + 1, n, n), the K heatmaps and
