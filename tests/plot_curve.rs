@@ -33,3 +33,19 @@ fn plot_curve_draws_and_summarises_at_equal_cpu_time() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("line 1") && err.contains("median_px"), "{err}");
 }
+
+/// The summary's best point is the highest for scores, the lowest for errors, whatever set
+/// prefix the field carries (`panda_1_unique.mean_iou`).
+#[test]
+fn plot_curve_best_is_the_highest_score() {
+    let dir = common::scratch("plot_curve", "best");
+    let a = dir.join("s/segmenter.val.jsonl");
+    std::fs::create_dir_all(a.parent().unwrap()).unwrap();
+    std::fs::write(&a, "{\"cpu_s\": 0, \"real.mean_iou\": 0.1, \"real.median_px\": 30.0}\n{\"cpu_s\": 1800, \"real.mean_iou\": 0.6, \"real.median_px\": 9.0}\n{\"cpu_s\": 3600, \"real.mean_iou\": 0.4, \"real.median_px\": 12.0}\n").unwrap();
+    for (y, best) in [("real.mean_iou", "| 0.500, 0.60 |"), ("real.median_px", "| 0.500, 9.00 |")] {
+        let (png, md) = (dir.join("c.png"), dir.join("c.md"));
+        common::run_bin(&["plot-curve", a.to_str().unwrap(), "--y", y, "--out", png.to_str().unwrap(), "--summary", md.to_str().unwrap()]);
+        let text = std::fs::read_to_string(&md).unwrap();
+        assert!(text.contains(best), "{y}: {text}");
+    }
+}

@@ -49,8 +49,10 @@ fn summary(a: &PlotCurveArgs, x_label: &str, series: &[Series]) -> String {
     let mut md = format!("Written by `{}`.\n\n", super::command_line());
     let _ = writeln!(md, "| run | points | first ({x_label}, {y}) | best | last | {y} at {x_label} = {end:.3} |", y = a.y);
     let _ = writeln!(md, "|---|---|---|---|---|---|");
-    // lower is better for errors, higher for scores (PCK, AUC)
-    let higher = a.y.starts_with("pck") || a.y.starts_with("auc");
+    // lower is better for errors, higher for scores (PCK, AUC, IoU, shares in percent),
+    // whatever set prefix the field carries (`panda_1_unique.mean_iou`)
+    let field = a.y.rsplit('.').next().unwrap_or(&a.y);
+    let higher = field.starts_with("pck") || field.starts_with("auc") || field.ends_with("iou") || field.ends_with("_pct");
     for s in series {
         let fmt = |p: Option<&(f64, f64)>| p.map_or("".into(), |p| format!("{:.3}, {:.2}", p.0, p.1));
         let best = s.points.iter().max_by(|p, q| if higher { p.1.total_cmp(&q.1) } else { q.1.total_cmp(&p.1) });

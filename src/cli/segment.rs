@@ -35,6 +35,13 @@ pub struct TrainSegmenterArgs {
     /// Share of samples that are close-ups around the arm (large, cut by the border).
     #[arg(long, default_value_t = SegmentAugment::default().zoom_in)]
     pub zoom_in: f64,
+    /// Share of samples whose background is washed toward a bright pale grey (white walls,
+    /// lit ceilings, behind a white arm).
+    #[arg(long, default_value_t = 0.0)]
+    pub wash: f64,
+    /// Gamma range of the whole image (MIN,MAX; 1,1: none).
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 1.0])]
+    pub gamma: Vec<f64>,
     /// Probability at which a pixel counts as the arm.
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f32,
@@ -63,9 +70,15 @@ pub struct TrainSegmenterArgs {
 pub fn train_segmenter(a: TrainSegmenterArgs) -> Result<()> {
     let robot = a.common.robot.load()?;
     let widths: [usize; 3] = a.widths.as_slice().try_into().map_err(|_| anyhow::anyhow!("--widths: expected three numbers, e.g. 24,48,96"))?;
-    if !(0.0..=1.0).contains(&a.zoom_in) {
-        bail!("--zoom-in {}: expected a probability in [0, 1]", a.zoom_in);
+    for (name, p) in [("--zoom-in", a.zoom_in), ("--wash", a.wash)] {
+        if !(0.0..=1.0).contains(&p) {
+            bail!("{name} {p}: expected a probability in [0, 1]");
+        }
     }
+    let gamma = match a.gamma.as_slice() {
+        &[lo, hi] if lo > 0.0 && lo <= hi => (lo, hi),
+        _ => bail!("--gamma {:?}: expected MIN,MAX with 0 < MIN <= MAX, e.g. 0.7,1.5", a.gamma),
+    };
     let mut arch = DetectorNetConfig { input: a.input, stem: a.stem, widths, keypoints: 0, head: a.head, heat_stride: 2 };
     let pretrained = pretrained_start(&a)?;
     if let Some(net) = &pretrained {
@@ -77,7 +90,7 @@ pub fn train_segmenter(a: TrainSegmenterArgs) -> Result<()> {
         eprintln!("train-segmenter: pretrained features, {} layers, the mask at stride {}", net.cfg.layers.len(), arch.heat_stride);
     }
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "segmenter")?;
-    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every, pretrained };
+    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, wash: a.wash, gamma, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every, pretrained };
     let cfg = run_segmenter(&robot, &t, &a.common.out)?.cfg;
     outln!("segmenter: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

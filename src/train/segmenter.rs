@@ -104,11 +104,19 @@ pub struct SegmentAugment {
     pub brightness: f64,
     pub noise: f64,
     pub grey: f64,
+    /// Probability that the background (off the mask) is washed toward a bright, pale
+    /// grey, by a share in `wash`: white walls and lit ceilings, behind which a white arm
+    /// has little contrast (the real set's upper arm, docs/design-segment.md); 0: never
+    /// (and no random draw).
+    pub wash: f64,
+    pub wash_share: (f64, f64),
+    /// Gamma range applied to the whole image (1, 1: none, and no random draw).
+    pub gamma: (f64, f64),
 }
 
 impl Default for SegmentAugment {
     fn default() -> Self {
-        SegmentAugment { scale: (0.9, 1.2), shift: 0.05, zoom_in: 0.3, zoom_side: (0.35, 0.8), flip: 0.5, gain: (0.7, 1.3), brightness: 0.12, noise: 0.04, grey: 0.1 }
+        SegmentAugment { scale: (0.9, 1.2), shift: 0.05, zoom_in: 0.3, zoom_side: (0.35, 0.8), flip: 0.5, gain: (0.7, 1.3), brightness: 0.12, noise: 0.04, grey: 0.1, wash: 0.0, wash_share: (0.3, 0.8), gamma: (1.0, 1.0) }
     }
 }
 
@@ -147,6 +155,18 @@ pub fn segment_batch<R: Rng>(data: &[FrameSample], arch: &DetectorNetConfig, aug
                 let g = (rgb[i] + rgb[np + i] + rgb[2 * np + i]) / 3.0;
                 (0..3).for_each(|c| rgb[c * np + i] = g);
             }
+        }
+        if aug.wash > 0.0 && rng.random_bool(aug.wash) {
+            let share = rng.random_range(aug.wash_share.0..=aug.wash_share.1) as f32;
+            let level = rng.random_range(0.8..=0.95) as f32;
+            let arm = sample_labels(&d.mask, d.width, d.height, &bx, s);
+            for (i, _) in arm.iter().enumerate().filter(|(_, &a)| a == 0) {
+                (0..3).for_each(|c| rgb[c * np + i] += share * (level - rgb[c * np + i]));
+            }
+        }
+        if aug.gamma != (1.0, 1.0) {
+            let g = rng.random_range(aug.gamma.0..=aug.gamma.1) as f32;
+            rgb.iter_mut().for_each(|v| *v = v.max(0.0).powf(g));
         }
         let bright = rng.random_range(-aug.brightness..=aug.brightness) as f32;
         let noise = rng.random_range(0.0..=aug.noise) as f32;
