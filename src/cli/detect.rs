@@ -58,17 +58,8 @@ pub struct TrainDetectorArgs {
     /// Start from an earlier run's detector.safetensors (same architecture).
     #[arg(long)]
     pub init: Option<PathBuf>,
-    /// Train on pretrained features: DIR/NAME of a converted network (e.g.
-    /// weights/movenet/movenet-lightning-features, scripts/fetch-movenet.sh) gets a new 1x1
-    /// head of K + 1 maps and is trained whole (RGB input; --stem, --widths and --head
-    /// unused). With --init, the file's detector.json beside it says whether it is one.
-    #[arg(long, value_name = "DIR/NAME")]
-    pub backbone: Option<PathBuf>,
-    /// Append a branch of this many channels that gives the maps at half the stride, from
-    /// the backbone's finer features (`ConvNet::with_fine_head`; it starts as the old maps
-    /// up-sampled). For a network on pretrained features; 0: none.
-    #[arg(long, default_value_t = 0)]
-    pub fine_head: usize,
+    #[command(flatten)]
+    pub pretrained: super::train::BackboneArgs,
     /// `pretrained`: start from the backbone's weights; `random`: the same network with
     /// every weight drawn anew (`ConvNet::reinitialised`), the comparison's other arm.
     #[arg(long, value_enum, default_value = "pretrained")]
@@ -103,10 +94,10 @@ pub enum BackboneInit {
 fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Result<Option<robokeygen::nn::convnet::ConvNet>> {
     use robokeygen::nn::convnet::ConvNet;
     let k = arch.keypoints;
-    let mut net = match (&a.init, &a.backbone) {
+    let mut net = match (&a.init, &a.pretrained.backbone) {
         (Some(init), _) if init.with_file_name("detector.json").is_file() => match convnet_detector(init)? {
             Some(net) => net,
-            None if a.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), init.with_file_name("detector.json").display()),
+            None if a.pretrained.backbone.is_some() => anyhow::bail!("--init {}: {} is a compact detector; --backbone needs one on pretrained features (or no --init)", init.display(), init.with_file_name("detector.json").display()),
             None => return Ok(None),
         },
         (_, Some(bb)) => {
@@ -120,9 +111,7 @@ fn pretrained_start(a: &TrainDetectorArgs, arch: &mut DetectorNetConfig) -> Resu
         }
         _ => return Ok(None),
     };
-    if a.fine_head > 0 {
-        net = net.with_fine_head(a.fine_head, a.common.seed.wrapping_add(1))?;
-    }
+    net = a.pretrained.with_fine_head(net, a.common.seed)?;
     if net.cfg.input.height != a.input {
         // the graph is fully convolutional: only the recorded input size changes
         eprintln!("train-detector: the starting network saw {} px crops; this run trains it at {}", net.cfg.input.height, a.input);

@@ -49,15 +49,8 @@ pub struct TrainSegmenterArgs {
     /// segmenter.json beside it says whether it is on pretrained features).
     #[arg(long)]
     pub init: Option<PathBuf>,
-    /// Train on pretrained features: DIR/NAME of a converted network (e.g.
-    /// weights/movenet/movenet-lightning-features, scripts/fetch-movenet.sh) gets a new 1x1
-    /// head of one map and is trained whole (--stem, --widths and --head unused).
-    #[arg(long, value_name = "DIR/NAME")]
-    pub backbone: Option<PathBuf>,
-    /// With --backbone: a branch of this many channels that gives the map at half the
-    /// backbone's stride (`ConvNet::with_fine_head`); 0: none.
-    #[arg(long, default_value_t = 0)]
-    pub fine_head: usize,
+    #[command(flatten)]
+    pub pretrained: super::train::BackboneArgs,
     /// DREAM folders with masks (renders, or real frames after `label --masks`) whose mask
     /// IoU and crops go to WORK_DIR/segmenter.val.jsonl every --val-every steps; each
     /// further set's figures are prefixed with its folder's name.
@@ -108,7 +101,7 @@ fn pretrained_start(a: &TrainSegmenterArgs) -> Result<Option<robokeygen::nn::con
         }
         None => None,
     };
-    let mut net = match (from_init, &a.backbone) {
+    let net = match (from_init, &a.pretrained.backbone) {
         (Some(net), _) => net,
         (None, Some(bb)) => {
             let (dir, name) = (bb.parent().unwrap_or(std::path::Path::new(".")), bb.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
@@ -116,9 +109,7 @@ fn pretrained_start(a: &TrainSegmenterArgs) -> Result<Option<robokeygen::nn::con
         }
         (None, None) => return Ok(None),
     };
-    if a.fine_head > 0 {
-        net = net.with_fine_head(a.fine_head, a.common.seed.wrapping_add(1))?;
-    }
+    let mut net = a.pretrained.with_fine_head(net, a.common.seed)?;
     net.cfg.input.height = a.input;
     net.cfg.input.width = a.input;
     Ok(Some(net))

@@ -55,6 +55,33 @@ pub struct CommonTrain {
     pub ema_decay: f64,
 }
 
+/// A network on pretrained features to train (train-detector, train-segmenter).
+#[derive(clap::Args, Debug)]
+pub struct BackboneArgs {
+    /// Train on pretrained features: DIR/NAME of a converted network (e.g.
+    /// weights/movenet/movenet-lightning-features, scripts/fetch-movenet.sh) gets a new 1x1
+    /// head (the detector's K + 1 maps, the segmenter's one) and is trained whole (RGB
+    /// input; --stem, --widths and --head unused). With --init, the config beside the file
+    /// says whether it is one.
+    #[arg(long, value_name = "DIR/NAME")]
+    pub backbone: Option<PathBuf>,
+    /// Append a branch of this many channels that gives the maps at half the stride, from
+    /// the backbone's finer features (`ConvNet::with_fine_head`; it starts as the old maps
+    /// up-sampled). For a network on pretrained features; 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub fine_head: usize,
+}
+
+impl BackboneArgs {
+    /// `net` with the fine branch when one is asked for (unchanged if it has one).
+    pub fn with_fine_head(&self, net: robokeygen::nn::convnet::ConvNet, seed: u64) -> Result<robokeygen::nn::convnet::ConvNet> {
+        if self.fine_head == 0 {
+            return Ok(net);
+        }
+        net.with_fine_head(self.fine_head, seed.wrapping_add(1))
+    }
+}
+
 /// A decay in [0, 1).
 fn decay(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
