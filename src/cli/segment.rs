@@ -147,19 +147,26 @@ pub fn segment(a: SegmentArgs) -> Result<()> {
     let robot = a.robot.load()?;
     let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
     let ctx = gpu_context(a.backend)?;
-    let (seg, det) = match a.from_detector {
+    // what gives the masks: the folder's segmenter, or its detector's own mask map
+    enum Source {
+        Segmenter(Segmenter),
+        Detector(robokeygen::detect::Detector, f32),
+    }
+    let source = match a.from_detector {
         Some(t) if !(t > 0.0 && t < 1.0) => bail!("--from-detector {t}: expected a threshold in (0, 1)"),
-        Some(_) => (None, Some(robokeygen::detect::Detector::load_on_context(&weights, &robot, ctx)?)),
+        Some(t) => Source::Detector(robokeygen::detect::Detector::load_on_context(&weights, &robot, ctx)?, t),
         None if !Segmenter::present(&weights) => bail!("{}: no segmenter.json (train one with `robokeygen train-segmenter`)", weights.display()),
-        None => (Some(Segmenter::load(&weights, ctx)?), None),
+        None => Source::Segmenter(Segmenter::load(&weights, ctx)?),
     };
-    let mask_fn = |img: &image::RgbImage| match (&seg, &det) {
-        (Some(s), _) => s.mask(img),
-        (None, Some(d)) => d.whole_image_mask(img, a.from_detector.unwrap_or(0.5)),
-        (None, None) => unreachable!("one of the two is loaded"),
+    let mask_fn = |img: &image::RgbImage| match &source {
+        Source::Segmenter(s) => s.mask(img),
+        Source::Detector(d, t) => d.whole_image_mask(img, *t),
     };
-    let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin: seg.as_ref().map_or(robokeygen::segment::MASK_CROP_MARGIN, |s| s.margin), write_to: a.write_masks.as_deref() };
-    let backend = seg.as_ref().map_or_else(|| det.as_ref().map(|d| d.backend_name()).unwrap_or_default(), |s| s.backend_name().to_string());
+    let (margin, backend) = match &source {
+        Source::Segmenter(s) => (s.margin, s.backend_name().to_string()),
+        Source::Detector(d, _) => (robokeygen::segment::MASK_CROP_MARGIN, d.backend_name()),
+    };
+    let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin, write_to: a.write_masks.as_deref() };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("segment [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
     let t0 = std::time::Instant::now();

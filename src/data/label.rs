@@ -32,9 +32,9 @@ pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit, masks: O
     let mut st = LabelStats::default();
     for (seq, fr) in ds.frames() {
         st.frames += 1;
-        let labelled = label_frame(robot, seq.intrinsics, &fr.path, unit).and_then(|cut| {
+        let labelled = label_frame(robot, seq.intrinsics, &fr.path, unit).and_then(|(cut, view)| {
             if let Some(r) = masks {
-                write_mask(r, seq.intrinsics, &fr.path, unit)?;
+                write_mask(r, &view, &fr.path)?;
             }
             Ok(cut)
         });
@@ -46,17 +46,16 @@ pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit, masks: O
     Ok(st)
 }
 
-/// Renders the labelled frame's arm and writes its mask beside it (atomically).
-fn write_mask(r: &crate::render::Renderer, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<()> {
-    let frame = read_frame(path, unit)?;
-    let pose = frame.pose().with_context(|| format!("{}: objects[0]: no base pose", path.display()))?;
-    let q = crate::lift::frame_joints(r.robot(), &frame, path)?;
-    let rendered = r.render(&crate::render::Scene::new(intrinsics, pose, q)).with_context(|| format!("{}: cannot render the mask", path.display()))?;
+/// Renders the labelled view's arm and writes its mask beside the frame file (atomically).
+fn write_mask(r: &crate::render::Renderer, view: &View, path: &Path) -> Result<()> {
+    let scene = crate::render::Scene::new(view.intrinsics, view.t_cam_base, view.q.clone());
+    let rendered = r.render(&scene).with_context(|| format!("{}: cannot render the mask", path.display()))?;
     crate::util::write_atomic(&path.with_extension("mask.png"), &crate::render::dataset::encode_mask(&rendered)?)
 }
 
-/// One frame; true when some model point falls outside the image.
-fn label_frame(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<bool> {
+/// One frame: true when some model point falls outside the image, and the view it was
+/// labelled from.
+fn label_frame(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, path: &Path, unit: LengthUnit) -> Result<(bool, View)> {
     let frame = read_frame(path, unit)?;
     let pose = frame.pose().with_context(|| format!("{}: objects[0]: expected both location and quaternion_xyzw (the base pose in the camera frame)", path.display()))?;
     let q = crate::lift::frame_joints(robot, &frame, path)?;
@@ -67,5 +66,5 @@ fn label_frame(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, path: 
     let view = View { q, t_cam_base: pose, intrinsics, points_cam, uv };
     let labelled = view_frame(robot, &view, |i| (view.uv[i], None));
     write_frame(path, &super::dream::DreamFrame { class: frame.class, extra: frame.extra, ..labelled })?;
-    Ok(cut)
+    Ok((cut, view))
 }

@@ -234,8 +234,7 @@ impl Detector {
         let x = self.input(rgb, &bx, None, None);
         let (n, k) = (self.arch().heat_size(), self.arch().keypoints);
         let maps = self.maps(&x, 1)?;
-        let prob = maps[k * n * n..(k + 1) * n * n].iter().map(|&z| 1.0 / (1.0 + (-z).exp())).collect();
-        Ok(ArmMask { bx, input: self.arch().input, stride: self.arch().heat_stride, side: n, prob, threshold, width: rgb.width(), height: rgb.height() })
+        Ok(ArmMask::from_logits(rgb, bx, self.arch(), &maps[k * n * n..(k + 1) * n * n], threshold))
     }
 
     /// The network input for `rgb` seen through `bx`, with `prior` (image pixels) drawn;

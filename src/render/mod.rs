@@ -204,10 +204,6 @@ impl Renderer {
         Ok(Renderer { robot: robot.clone(), geometry, raster, rule: VisibilityRule::default(), msaa: true, cull_back_faces: false })
     }
 
-    pub fn robot(&self) -> &RobotModel {
-        &self.robot
-    }
-
     pub fn geometry(&self) -> &RobotGeometry {
         &self.geometry
     }

@@ -75,12 +75,13 @@ fn frame_mask(robot: &RobotModel, seg: &Masker, frame_file: &Path, img: &Path, u
     let rgb = crate::util::read_rgb(img)?;
     let m = (seg.mask)(&rgb)?;
     let crop = m.crop(seg.margin);
+    let predicted = m.image_mask();
     if let Some(dir) = seg.write_to {
         let file = dir.join(format!("{name}.mask.png"));
         if let Some(parent) = file.parent() {
             std::fs::create_dir_all(parent).with_context(|| format!("{}: cannot create", parent.display()))?;
         }
-        let img = image::GrayImage::from_raw(rgb.width(), rgb.height(), m.image_mask().into_iter().map(|v| if v { 255 } else { 0 }).collect()).context("mask size")?;
+        let img = image::GrayImage::from_raw(rgb.width(), rgb.height(), predicted.iter().map(|&v| if v { 255 } else { 0 }).collect()).context("mask size")?;
         let mut bytes = std::io::Cursor::new(Vec::new());
         img.write_to(&mut bytes, image::ImageFormat::Png).context("cannot encode the mask PNG")?;
         crate::util::write_atomic(&file, &bytes.into_inner())?;
@@ -96,7 +97,7 @@ fn frame_mask(robot: &RobotModel, seg: &Masker, frame_file: &Path, img: &Path, u
     } else {
         None
     };
-    let iou = truth.as_ref().map(|t| iou(&m.image_mask(), t));
+    let iou = truth.as_ref().map(|t| iou(&predicted, t));
     let true_crop = truth.as_ref().and_then(|t| {
         let on: Vec<glam::DVec2> = t.iter().enumerate().filter(|(_, &v)| v).map(|(i, _)| glam::DVec2::new((i as u32 % w) as f64, (i as u32 / w) as f64)).collect();
         let (lo, hi) = on.iter().fold((glam::DVec2::splat(f64::INFINITY), glam::DVec2::splat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));

@@ -44,6 +44,13 @@ pub struct ArmMask {
 }
 
 impl ArmMask {
+    /// The mask of `rgb` from the one logit map (n x n) of a network of shape `arch` that
+    /// saw it through `bx`.
+    pub fn from_logits(rgb: &image::RgbImage, bx: CropBox, arch: &crate::nn::detector::DetectorNetConfig, logits: &[f32], threshold: f32) -> ArmMask {
+        let prob = logits.iter().map(|&z| 1.0 / (1.0 + (-z).exp())).collect();
+        ArmMask { bx, input: arch.input, stride: arch.heat_stride, side: arch.heat_size(), prob, threshold, width: rgb.width(), height: rgb.height() }
+    }
+
     /// Map pixel under the image point `uv` (pixel coordinates), None outside the map.
     fn map_index(&self, uv: DVec2) -> Option<usize> {
         let q = crop_to_heat(self.bx.to_crop(uv, self.input as u32), self.stride);
@@ -212,8 +219,6 @@ impl Segmenter {
         }
         let (bx, x) = self.input(rgb);
         let logits = self.logits(&x, 1).context("segmenter")?;
-        let prob = logits.iter().map(|&z| 1.0 / (1.0 + (-z).exp())).collect();
-        let a = &self.cfg.arch;
-        Ok(ArmMask { bx, input: a.input, stride: a.heat_stride, side: a.heat_size(), prob, threshold: self.cfg.threshold, width: rgb.width(), height: rgb.height() })
+        Ok(ArmMask::from_logits(rgb, bx, &self.cfg.arch, &logits, self.cfg.threshold))
     }
 }
