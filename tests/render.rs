@@ -504,3 +504,60 @@ fn a_sequence_keeps_its_scene() {
     let (a, b) = (frame_scene(&robot, &spec, &views, 1, 0).unwrap().0, frame_scene(&robot, &spec, &views, 1, 1).unwrap().0);
     assert_ne!(a.background, b.background);
 }
+
+/// `synth --clutter`: a lab-like background of the image's size, the same for the same
+/// seed, its objects textured from the folder's photographs; off, no draw at all.
+#[test]
+fn clutter_backgrounds_are_seeded_and_textured_from_the_folder() {
+    use robokeygen::render::randomise::{RandomConfig, Randomiser};
+    let dir = std::env::temp_dir().join(format!("rk-clutter-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // a colour no grey of the clutter and no procedural pattern is likely to hit exactly
+    image::RgbImage::from_pixel(64, 48, image::Rgb([13, 200, 77])).save(dir.join("a.png")).unwrap();
+    let cfg = RandomConfig { clutter_prob: 1.0, ..RandomConfig::default() };
+    let with_folder = Randomiser::new(cfg.clone(), Some(&dir)).unwrap();
+    let draw = |rz: &Randomiser, seed: u64| rz.background(160, 120, &mut rand::rngs::StdRng::seed_from_u64(seed)).unwrap();
+    let a = draw(&with_folder, 3);
+    assert_eq!(a.dimensions(), (160, 120));
+    assert_eq!(a, draw(&with_folder, 3), "same seed, same clutter");
+    assert_ne!(a, draw(&with_folder, 4));
+    let textured = (0..4).map(|s| draw(&with_folder, s)).filter(|img| img.pixels().any(|p| p.0 == [13, 200, 77])).count();
+    assert!(textured >= 3, "only {textured} of 4 clutters hold the folder's photograph");
+    let bare = Randomiser::new(cfg, None).unwrap();
+    assert!(!draw(&bare, 3).pixels().any(|p| p.0 == [13, 200, 77]));
+    // many hard edges, as shelves of objects have: a busy image, not a flat wall
+    let edges = (1..160).flat_map(|x| (0..120).map(move |y| (x, y))).filter(|&(x, y)| a.get_pixel(x, y).0.iter().zip(a.get_pixel(x - 1, y).0).any(|(p, q)| p.abs_diff(q) > 30)).count();
+    assert!(edges > 200, "{edges} strong horizontal steps in a clutter");
+    // off: the draw sequence is the one of a randomiser without the option
+    let off = Randomiser::new(RandomConfig::default(), Some(&dir)).unwrap();
+    let (mut r1, mut r2) = (rand::rngs::StdRng::seed_from_u64(8), rand::rngs::StdRng::seed_from_u64(8));
+    let zero = Randomiser::new(RandomConfig { clutter_prob: 0.0, ..RandomConfig::default() }, Some(&dir)).unwrap();
+    assert_eq!(off.background(80, 60, &mut r1).unwrap(), zero.background(80, 60, &mut r2).unwrap());
+    assert_eq!(rand::Rng::random::<u64>(&mut r1), rand::Rng::random::<u64>(&mut r2));
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(Randomiser::new(RandomConfig { clutter_prob: 1.5, ..RandomConfig::default() }, None).is_err());
+}
+
+/// `synth --cut`: a cut clip keeps at least half of the keypoints in the image and puts
+/// some outside in a share of clips; off, every keypoint stays inside, as before.
+#[test]
+fn cut_clips_leave_part_of_the_arm_outside_the_image() {
+    use robokeygen::data::synth::{sample_sequence, Motion};
+    let robot = panda();
+    let k = SMALL;
+    let outside = |rig: &CameraRig, seed: u64| -> (usize, usize) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let views = sample_sequence(&robot, rig, &Motion::default(), 3, &mut rng).unwrap();
+        let n = views[0].uv.len();
+        let most_out = views.iter().map(|v| v.uv.iter().filter(|p| !k.in_image(**p)).count()).max().unwrap();
+        (most_out, n)
+    };
+    let whole = small_rig();
+    for seed in 0..8 {
+        assert_eq!(outside(&whole, seed).0, 0, "seed {seed}: a keypoint outside without --cut");
+    }
+    let cut = CameraRig { cut_prob: 1.0, ..small_rig() };
+    let results: Vec<(usize, usize)> = (0..8).map(|s| outside(&cut, s)).collect();
+    assert!(results.iter().all(|&(out, n)| out * 2 <= n), "{results:?}: more than half of the keypoints outside");
+    assert!(results.iter().all(|r| r.0 > 0), "{results:?}: a cut clip that the border does not cut");
+}

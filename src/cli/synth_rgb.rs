@@ -60,6 +60,16 @@ pub struct SynthArgs {
     /// Chance of a linear motion blur of 2-8 px (0-1).
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub motion_blur: f64,
+    /// Chance of a lab-like background instead of a photo or a pattern: a pale wall, lit
+    /// ceiling panels, a desk, shelves of boxes and screens (textured from --backgrounds'
+    /// photographs when given), poles and cables (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub clutter: f64,
+    /// Chance that a clip looks past one of the arm's keypoints so that part of the arm
+    /// lies outside the image (at least half of the keypoints stay in it; whole images
+    /// only, not with --crop) (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub cut: f64,
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
@@ -142,6 +152,8 @@ impl SynthArgs {
             held_objects: 0.0,
             low_res: 0.0,
             motion_blur: 0.0,
+            clutter: 0.0,
+            cut: 0.0,
             plain: false,
             no_msaa: false,
             cull_back_faces: false,
@@ -193,7 +205,7 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     if let Some(d) = &a.distance {
         v["distance"] = serde_json::json!(d);
     }
-    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur)] {
+    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut)] {
         if p > 0.0 {
             v[k] = serde_json::json!(p);
         }
@@ -268,10 +280,17 @@ pub fn synth(a: SynthArgs) -> Result<()> {
             _ => bail!("synth --distance {d:?}: expected MIN,MAX metres with 0 < MIN <= MAX"),
         }
     }
+    if !(0.0..=1.0).contains(&a.cut) {
+        bail!("synth --cut {}: expected a chance in [0, 1]", a.cut);
+    }
+    if a.cut > 0.0 && a.crop.is_some() {
+        bail!("synth --cut with --crop: a crop is placed around the whole arm; --cut is for whole images");
+    }
+    rig.cut_prob = a.cut;
     let randomiser = if a.plain {
         None
     } else {
-        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, ..RandomConfig::default() };
+        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, ..RandomConfig::default() };
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());

@@ -20,6 +20,11 @@ pub struct CameraRig {
     pub roll_deg: f64,
     /// Look-at target jitter around the arm's keypoint centroid, metres (per axis, std).
     pub lookat_jitter: f64,
+    /// Chance that a clip looks past one of the arm's keypoints, so that part of the arm
+    /// lies outside the image in at least one of its frames (at least half of the keypoints
+    /// stay in every frame), as a camera near a working arm sees it. 0 keeps every keypoint
+    /// inside.
+    pub cut_prob: f64,
     pub intrinsics: IntrinsicsSource,
 }
 
@@ -38,6 +43,7 @@ impl Default for CameraRig {
             elevation_deg: (-10.0, 70.0),
             roll_deg: 15.0,
             lookat_jitter: 0.1,
+            cut_prob: 0.0,
             intrinsics: IntrinsicsSource::Random { hfov_deg: (50.0, 100.0) },
         }
     }
@@ -111,18 +117,23 @@ pub fn look_at(target: DVec3, distance: f64, azimuth: f64, elevation: f64, roll:
 
 /// Projects and checks visibility: every point in front of the camera and inside the image.
 pub fn project_all(intr: &Intrinsics, points_cam: &[DVec3]) -> Option<Vec<DVec2>> {
+    project_inside(intr, points_cam, points_cam.len())
+}
+
+/// Projects: every point in front of the camera, at least `min_inside` of them inside the
+/// image (the others are projected where they fall).
+pub fn project_inside(intr: &Intrinsics, points_cam: &[DVec3], min_inside: usize) -> Option<Vec<DVec2>> {
     let mut uv = Vec::with_capacity(points_cam.len());
+    let mut inside = 0;
     for p in points_cam {
         if p.z < 0.05 {
             return None;
         }
         let px = intr.project(*p);
-        if !intr.in_image(px) {
-            return None;
-        }
+        inside += intr.in_image(px) as usize;
         uv.push(px);
     }
-    Some(uv)
+    (inside >= min_inside).then_some(uv)
 }
 
 fn centroid(points: &[DVec3]) -> DVec3 {
@@ -137,6 +148,9 @@ struct CamParams {
     elevation: f64,
     roll: f64,
     jitter: DVec3,
+    /// A cut clip: the look-at target moved past keypoint `.0` by `.1` times its offset
+    /// from the centroid.
+    focus: Option<(usize, f64)>,
 }
 
 fn sample_cam_params<R: Rng>(rig: &CameraRig, rng: &mut R) -> CamParams {
@@ -147,15 +161,21 @@ fn sample_cam_params<R: Rng>(rig: &CameraRig, rng: &mut R) -> CamParams {
         elevation: rng.random_range(rig.elevation_deg.0..=rig.elevation_deg.1).to_radians(),
         roll: rng.random_range(-rig.roll_deg..=rig.roll_deg).to_radians(),
         jitter: DVec3::new(n.sample(rng), n.sample(rng), n.sample(rng)),
+        focus: None,
     }
 }
 
 fn make_view(robot: &RobotModel, q: Vec<f64>, cam: &CamParams, intr: Intrinsics) -> Option<View> {
     let base = robot.model_points_base(&q);
-    let target = centroid(&base) + cam.jitter;
+    let c = centroid(&base);
+    let target = match cam.focus {
+        Some((k, f)) => c + (base[k] - c) * f + cam.jitter,
+        None => c + cam.jitter,
+    };
     let t_cam_base = look_at(target, cam.distance, cam.azimuth, cam.elevation, cam.roll);
     let points_cam: Vec<DVec3> = base.iter().map(|p| t_cam_base.transform_point3(*p)).collect();
-    let uv = project_all(&intr, &points_cam)?;
+    let min_inside = if cam.focus.is_some() { points_cam.len().div_ceil(2) } else { points_cam.len() };
+    let uv = project_inside(&intr, &points_cam, min_inside)?;
     Some(View { q, t_cam_base, intrinsics: intr, points_cam, uv })
 }
 
@@ -189,13 +209,18 @@ impl Default for Motion {
 
 /// A smooth clip of `len` frames: every joint follows a sinusoid around a random centre,
 /// reflected into the limits, and the camera drifts slowly. Whole clips are rejected until
-/// every frame sees every keypoint.
+/// every frame sees every keypoint (half of them in a cut clip, `CameraRig::cut_prob`).
 pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Motion, len: usize, rng: &mut R) -> Result<Vec<View>> {
     let limits = robot.chain.limits();
+    // drawn only when on, so that sets rendered before the option render the same
+    let cut = rig.cut_prob > 0.0 && rng.random_bool(rig.cut_prob);
     for _ in 0..2_000 {
         let q0 = sample_joints(robot, rng);
-        let cam0 = sample_cam_params(rig, rng);
+        let mut cam0 = sample_cam_params(rig, rng);
         let intr = sample_intrinsics(&rig.intrinsics, rng);
+        if cut {
+            cam0.focus = Some((rng.random_range(0..robot.keypoints.points.len()), rng.random_range(1.5..=4.0)));
+        }
         let omega: Vec<f64> = q0.iter().map(|_| rng.random_range(0.02..0.15)).collect();
         let phase: Vec<f64> = q0.iter().map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
         let drift = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
@@ -221,7 +246,9 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
                 None => break,
             }
         }
-        if views.len() == len {
+        // a cut clip has the border cut the arm in at least one frame
+        let border_cuts = views.iter().any(|v| v.uv.iter().any(|p| !intr.in_image(*p)));
+        if views.len() == len && (!cut || border_cuts) {
             return Ok(views);
         }
     }

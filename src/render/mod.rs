@@ -13,6 +13,7 @@
 //! camera z in metres, 0 where nothing was drawn.
 
 pub mod bench;
+pub mod clutter;
 pub mod dataset;
 pub mod geometry;
 pub mod labels;

@@ -1,7 +1,8 @@
 //! Domain randomisation, every draw from one seeded RNG: backgrounds (procedural noise,
 //! gradients, stripes, checkers, polygons, or random crops from a folder of images),
 //! lights, material tint and gloss, distractor shapes that may occlude the arm, a floor
-//! under the base and an object held past the last joint, and the sensor: motion blur,
+//! under the base and an object held past the last joint, lab-like clutter behind the arm
+//! ([`super::clutter`]), and the sensor: motion blur,
 //! blur, a lower resolution, noise and JPEG quality.
 
 use super::{Background, Light, Look, Prop, PropShape, Scene};
@@ -64,6 +65,9 @@ pub struct RandomConfig {
     /// Chance of a linear motion blur, its length in pixels.
     pub motion_blur_prob: f64,
     pub motion_blur_px: (f64, f64),
+    /// Chance of a lab-like background ([`super::clutter::lab_clutter`]) instead of a photo
+    /// or a pattern, its objects textured from the folder's photographs when given.
+    pub clutter_prob: f64,
 }
 
 impl Default for RandomConfig {
@@ -88,6 +92,7 @@ impl Default for RandomConfig {
             low_res_factor: (1.5, 3.0),
             motion_blur_prob: 0.0,
             motion_blur_px: (2.0, 8.0),
+            clutter_prob: 0.0,
         }
     }
 }
@@ -154,7 +159,7 @@ impl Randomiser {
                 bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
             }
         }
-        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob)] {
+        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob)] {
             if !(0.0..=1.0).contains(&p) {
                 bail!("randomiser {what} chance {p}: expected a number in [0, 1]");
             }
@@ -263,8 +268,17 @@ impl Randomiser {
         scene.ambient = scene.ambient.map(|a| a * k);
     }
 
-    /// A `w` x `h` background: a crop from the folder or a procedural pattern.
+    /// A `w` x `h` background: a lab-like clutter, a crop from the folder or a procedural
+    /// pattern.
     pub fn background<R: Rng>(&self, w: u32, h: u32, rng: &mut R) -> Result<RgbImage> {
+        // drawn only when on, so that sets rendered before the option render the same
+        if self.cfg.clutter_prob > 0.0 && rng.random_bool(self.cfg.clutter_prob) {
+            let photo = match self.backgrounds.is_empty() {
+                true => None,
+                false => Some(crate::util::read_rgb(&self.backgrounds[rng.random_range(0..self.backgrounds.len())]).context("cannot read the background image")?),
+            };
+            return Ok(super::clutter::lab_clutter(w, h, photo.as_ref(), rng));
+        }
         if !self.backgrounds.is_empty() && rng.random_bool(self.cfg.folder_prob.clamp(0.0, 1.0)) {
             let p = &self.backgrounds[rng.random_range(0..self.backgrounds.len())];
             let img = crate::util::read_rgb(p).context("cannot read the background image")?;
