@@ -61,7 +61,7 @@ fn projection_matches_intrinsics_project() {
     // the robot behind the camera: only the box is drawn
     let mut scene = Scene::new(k, DAffine3::from_translation(DVec3::new(0.0, 0.0, -10.0)), vec![0.0; 7]);
     let matte = Look { specular: 0.0, ..Look::default() };
-    scene.props.push(Prop { shape: PropShape::Box { size }, pose, color: [1.0, 0.0, 0.0], look: matte });
+    scene.props.push(Prop { shape: PropShape::Box { size }, pose, color: [1.0, 0.0, 0.0], look: matte, in_mask: false });
     scene.background = Background::Solid([0, 0, 255]);
     let f = r.render(&scene).unwrap();
     assert!(f.mask.iter().all(|&m| m == 0), "the robot is behind the camera; props are not in the mask");
@@ -157,7 +157,7 @@ fn same_scene_gives_the_same_bytes() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(9);
     let v = sample_view(&robot, &small_rig(), &mut rng).unwrap();
     let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
-    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.1 }, pose: DAffine3::from_translation(v.points_cam[8]), color: [0.2, 0.8, 0.2], look: Look::default() });
+    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.1 }, pose: DAffine3::from_translation(v.points_cam[8]), color: [0.2, 0.8, 0.2], look: Look::default(), in_mask: false });
     let a = r.render(&scene).unwrap();
     let b = r.render(&scene).unwrap();
     assert!(a == b, "two renders of one scene differ");
@@ -275,6 +275,15 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
         let d = (p.pose.translation - flange.translation).length();
         assert!(d < 0.45, "a held object {d} m from the last link");
     }
+    assert!(a.props.iter().all(|p| !p.in_mask), "nothing in the mask without --mask-held");
+    // --mask-held: the same scene, the held object (and only it) drawn into the mask
+    let (m, _) = dressed(RandomConfig { held_in_mask: true, ..world.clone() }, flange);
+    assert_eq!(m.props.len(), a.props.len());
+    for (pm, pa) in m.props.iter().zip(&a.props) {
+        let is_held = held.iter().any(|h| h.pose == pa.pose);
+        assert_eq!(pm.in_mask, is_held);
+        assert_eq!(Prop { in_mask: false, ..*pm }, *pa);
+    }
     // it follows the link: the same draws with the link moved move the object by as much
     let moved = DAffine3::from_translation(glam::DVec3::new(0.1, 0.0, 0.0)) * flange;
     let (b, _) = dressed(world, moved);
@@ -299,12 +308,22 @@ fn a_prop_in_front_of_a_keypoint_occludes_it() {
     let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
     let i = 12;
     let free = r.render(&scene).unwrap();
-    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.03 }, pose: DAffine3::from_translation(v.points_cam[i] * 0.7), color: [1.0, 1.0, 0.0], look: Look::default() });
+    scene.props.push(Prop { shape: PropShape::Sphere { radius: 0.03 }, pose: DAffine3::from_translation(v.points_cam[i] * 0.7), color: [1.0, 1.0, 0.0], look: Look::default(), in_mask: false });
     let f = r.render(&scene).unwrap();
     let kp = &f.keypoints[i];
     assert!(kp.in_image && kp.occluded && kp.surface_link.is_none(), "{kp:?} (without the sphere: {:?})", free.keypoints[i]);
     let (x, y) = pixel_of(kp.uv, f.width, f.height).unwrap();
     assert_eq!(f.link_at(x, y), None, "props are not in the mask");
+    assert_eq!(f.mask[(y * f.width + x) as usize], 0);
+    // a held prop (`synth --mask-held`) is in the mask as HELD_MASK_ID, and occludes as before
+    scene.props.last_mut().unwrap().in_mask = true;
+    let held = r.render(&scene).unwrap();
+    assert_eq!(held.mask[(y * f.width + x) as usize], robokeygen::render::HELD_MASK_ID);
+    assert_eq!(held.link_at(x, y), None, "a held prop is no link");
+    assert_eq!(held.keypoints, f.keypoints, "the labels do not depend on whether a prop is in the mask");
+    assert_eq!(held.rgb, f.rgb);
+    let n_held = held.mask.iter().filter(|&&m| m == robokeygen::render::HELD_MASK_ID).count();
+    assert!(n_held > 20 && held.mask.iter().zip(&f.mask).all(|(&a, &b)| a == b || a == robokeygen::render::HELD_MASK_ID), "{n_held} held pixels");
     let d = f.depth_at(x, y).unwrap() as f64;
     assert!((d - (v.points_cam[i].z * 0.7 - 0.03)).abs() < 0.01, "sphere front at {d}");
 }

@@ -70,6 +70,11 @@ pub struct SynthArgs {
     /// only, not with --crop) (0-1).
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub cut: f64,
+    /// Draw the objects of --held-objects into the mask (value 255), so that a segmenter
+    /// trained on the set learns them with the arm and its crop holds the hand that holds
+    /// them; keypoint labels do not change.
+    #[arg(long)]
+    pub mask_held: bool,
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
@@ -154,6 +159,7 @@ impl SynthArgs {
             motion_blur: 0.0,
             clutter: 0.0,
             cut: 0.0,
+            mask_held: false,
             plain: false,
             no_msaa: false,
             cull_back_faces: false,
@@ -198,6 +204,9 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     // Recorded only when on, so that sets rendered before the option existed still resume.
     if a.cull_back_faces {
         v["cull_back_faces"] = serde_json::Value::Bool(true);
+    }
+    if a.mask_held {
+        v["mask_held"] = serde_json::Value::Bool(true);
     }
     if let Some(n) = a.triangles {
         v["triangles"] = serde_json::json!(n);
@@ -290,7 +299,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     let randomiser = if a.plain {
         None
     } else {
-        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, ..RandomConfig::default() };
+        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, held_in_mask: a.mask_held, ..RandomConfig::default() };
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());

@@ -49,7 +49,8 @@ pub fn pixel_of(uv: DVec2, width: u32, height: u32) -> Option<(u32, u32)> {
     }
 }
 
-/// Labels one keypoint on `link` from the mask (0 background, else link + 1) and camera
+/// Labels one keypoint on `link` from the mask (0 background, `HELD_MASK_ID` a held prop,
+/// else link + 1) and camera
 /// depth (0 = no surface) images of size `width` x `height`.
 #[allow(clippy::too_many_arguments)]
 pub fn label_point(point_cam: DVec3, uv: DVec2, link: usize, neighbours: &[usize], mask: &[u16], depth: &[f32], width: u32, height: u32, rule: &VisibilityRule) -> KeypointLabel {
@@ -60,7 +61,7 @@ pub fn label_point(point_cam: DVec3, uv: DVec2, link: usize, neighbours: &[usize
     let i = (y * width + x) as usize;
     let d = depth[i] as f64;
     let surface_link = match mask[i] {
-        0 => None,
+        0 | super::HELD_MASK_ID => None,
         m => Some(m as usize - 1),
     };
     let own = surface_link.is_some_and(|s| s == link || neighbours.contains(&s));

@@ -9,7 +9,8 @@
 //!
 //! Conventions: camera frame with OpenCV axes (x right, y down, z forward); a camera point
 //! projects to pixel (fx x/z + cx, fy y/z + cy) as `Intrinsics::project` says, pixel i's
-//! centre at coordinate i. Mask: 0 background (and props), else link index + 1. Depth:
+//! centre at coordinate i. Mask: 0 background (and props), [`HELD_MASK_ID`] a prop the arm
+//! holds when it is drawn into the mask ([`Prop::in_mask`]), else link index + 1. Depth:
 //! camera z in metres, 0 where nothing was drawn.
 
 pub mod bench;
@@ -69,7 +70,7 @@ pub enum PropShape {
     Sphere { radius: f64 },
 }
 
-/// A distractor: occludes the robot, drawn in colour, never in the mask.
+/// A distractor: occludes the robot, drawn in colour, in the mask only as a thing held.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prop {
     pub shape: PropShape,
@@ -77,7 +78,15 @@ pub struct Prop {
     pub pose: DAffine3,
     pub color: [f64; 3],
     pub look: Look,
+    /// Drawn into the mask as [`HELD_MASK_ID`]: a thing the arm holds, which moves with it
+    /// and which the segmentation stage's crop must hold too. Keypoints behind it are
+    /// occluded as behind any prop.
+    pub in_mask: bool,
 }
+
+/// The mask value of a held prop drawn into the mask ([`Prop::in_mask`]); robots have fewer
+/// links than this.
+pub const HELD_MASK_ID: u16 = 255;
 
 /// What lies behind the robot.
 #[derive(Debug, Clone, PartialEq)]
@@ -146,7 +155,7 @@ impl Frame {
             return None;
         }
         match self.mask[(y * self.width + x) as usize] {
-            0 => None,
+            0 | HELD_MASK_ID => None,
             m => Some(m as usize - 1),
         }
     }
@@ -201,6 +210,9 @@ impl Renderer {
 
     /// On `ctx`, with visuals already loaded (for several renderers of one robot).
     pub fn with_geometry(ctx: Arc<GpuContext>, robot: &RobotModel, geometry: RobotGeometry) -> Result<Renderer> {
+        if robot.chain.links.len() >= HELD_MASK_ID as usize {
+            bail!("robot {:?}: {} links; the renderer's mask holds at most {}", robot.chain.name, robot.chain.links.len(), HELD_MASK_ID - 1);
+        }
         let raster = Raster::new(ctx, &geometry.mesh, robot.chain.links.len())?;
         Ok(Renderer { robot: robot.clone(), geometry, raster, rule: VisibilityRule::default(), msaa: true, cull_back_faces: false })
     }
@@ -290,7 +302,8 @@ impl Renderer {
             let t = prop.pose * DAffine3::from_scale(scale);
             let (tint, shade) = look_data(&prop.look, prop.color);
             let slot = n_links + i;
-            slots[slot] = SlotData { model: mat4(&t), normal: normal4(&t.matrix3), tint, shade, id: [0; 4] };
+            let id = if prop.in_mask { HELD_MASK_ID as u32 } else { 0 };
+            slots[slot] = SlotData { model: mat4(&t), normal: normal4(&t.matrix3), tint, shade, id: [id, 0, 0, 0] };
             draws.push(Draw { shape, slot: slot as u32 });
         }
         let raw = self.raster.render(w, h, &cam, &slots, &draws, self.msaa, self.cull_back_faces)?;

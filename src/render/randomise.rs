@@ -68,6 +68,9 @@ pub struct RandomConfig {
     /// Chance of a lab-like background ([`super::clutter::lab_clutter`]) instead of a photo
     /// or a pattern, its objects textured from the folder's photographs when given.
     pub clutter_prob: f64,
+    /// Held objects are drawn into the mask ([`super::Prop::in_mask`]): the segmentation
+    /// stage learns them as part of the arm, so that its crop holds the hand holding them.
+    pub held_in_mask: bool,
 }
 
 impl Default for RandomConfig {
@@ -93,6 +96,7 @@ impl Default for RandomConfig {
             motion_blur_prob: 0.0,
             motion_blur_px: (2.0, 8.0),
             clutter_prob: 0.0,
+            held_in_mask: false,
         }
     }
 }
@@ -229,7 +233,8 @@ impl Randomiser {
         }
         if c.flange_prob > 0.0 && rng.random_bool(c.flange_prob) {
             if let Some(f) = flange {
-                let held = held_object(f, rng);
+                let mut held = held_object(f, rng);
+                held.iter_mut().for_each(|p| p.in_mask = c.held_in_mask);
                 let room = super::MAX_PROPS.saturating_sub(scene.props.len());
                 scene.props.extend(held.into_iter().take(room));
             }
@@ -317,7 +322,8 @@ fn random_prop<R: Rng>(rng: &mut R, points_cam: &[DVec3], occluder_prob: f64) ->
     let rot = DQuat::from_axis_angle(axis, rng.random_range(0.0..std::f64::consts::TAU));
     // keep it in front of the near plane
     let centre = DVec3::new(centre.x, centre.y, centre.z.max(0.15));
-    Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color: random_color(rng), look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) } }
+    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) };
+    Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color: random_color(rng), look, in_mask: false }
 }
 
 /// Colours of floors and tables: dark grey, black, wood, light grey, white laminate.
@@ -334,6 +340,7 @@ fn floor_slab<R: Rng>(t_cam_base: DAffine3, rng: &mut R) -> Prop {
         pose: t_cam_base * DAffine3::from_rotation_translation(yaw, centre),
         color: c.map(|v| (v * k).min(1.0)),
         look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.5), shininess: rng.random_range(4.0..=48.0) },
+        in_mask: false,
     }
 }
 
@@ -349,22 +356,22 @@ fn held_object<R: Rng>(flange: DAffine3, rng: &mut R) -> Vec<Prop> {
         0 => {
             let (w, h, t) = (rng.random_range(0.12..=0.3), rng.random_range(0.1..=0.25), rng.random_range(0.004..=0.02));
             let light = rng.random_range(0.8..=1.0);
-            let mut out = vec![Prop { shape: PropShape::Box { size: DVec3::new(w, h, t) }, pose, color: [light; 3], look }];
+            let mut out = vec![Prop { shape: PropShape::Box { size: DVec3::new(w, h, t) }, pose, color: [light; 3], look, in_mask: false }];
             if rng.random_bool(0.5) {
                 // dark squares on alternate cells, a hair proud of the face
                 let (cw, ch) = (w / 4.0, h / 3.0);
                 for (i, j) in (0..4).flat_map(|i| (0..3).map(move |j| (i, j))).filter(|(i, j)| (i + j) % 2 == 0) {
                     let c = DVec3::new((i as f64 + 0.5) * cw - w / 2.0, (j as f64 + 0.5) * ch - h / 2.0, t / 2.0 + 0.001);
-                    out.push(Prop { shape: PropShape::Box { size: DVec3::new(cw, ch, 0.002) }, pose: pose * DAffine3::from_translation(c), color: [0.05; 3], look });
+                    out.push(Prop { shape: PropShape::Box { size: DVec3::new(cw, ch, 0.002) }, pose: pose * DAffine3::from_translation(c), color: [0.05; 3], look, in_mask: false });
                 }
             }
             out
         }
         1 => {
             let s = |rng: &mut R| rng.random_range(0.04..=0.12);
-            vec![Prop { shape: PropShape::Box { size: DVec3::new(s(rng), s(rng), s(rng)) }, pose, color: random_color(rng), look }]
+            vec![Prop { shape: PropShape::Box { size: DVec3::new(s(rng), s(rng), s(rng)) }, pose, color: random_color(rng), look, in_mask: false }]
         }
-        _ => vec![Prop { shape: PropShape::Cylinder { radius: rng.random_range(0.01..=0.03), length: rng.random_range(0.1..=0.3) }, pose, color: random_color(rng), look }],
+        _ => vec![Prop { shape: PropShape::Cylinder { radius: rng.random_range(0.01..=0.03), length: rng.random_range(0.1..=0.3) }, pose, color: random_color(rng), look, in_mask: false }],
     }
 }
 
