@@ -322,8 +322,10 @@ fn random_prop<R: Rng>(rng: &mut R, points_cam: &[DVec3], occluder_prob: f64) ->
     let rot = DQuat::from_axis_angle(axis, rng.random_range(0.0..std::f64::consts::TAU));
     // keep it in front of the near plane
     let centre = DVec3::new(centre.x, centre.y, centre.z.max(0.15));
+    // the colour is drawn before the look, as the sets rendered before have it
+    let color = random_color(rng);
     let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) };
-    Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color: random_color(rng), look, in_mask: false }
+    Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color, look, in_mask: false }
 }
 
 /// Colours of floors and tables: dark grey, black, wood, light grey, white laminate.
