@@ -163,7 +163,7 @@ pub fn segment(a: SegmentArgs) -> Result<()> {
         Source::Detector(d, t) => d.whole_image_mask(img, *t),
     };
     let (margin, backend) = match &source {
-        Source::Segmenter(s) => (s.margin, s.backend_name().to_string()),
+        Source::Segmenter(s) => (s.margin, s.backend_name()),
         Source::Detector(d, _) => (robokeygen::segment::MASK_CROP_MARGIN, d.backend_name()),
     };
     let masker = robokeygen::segment::eval::Masker { mask: &mask_fn, margin, write_to: a.write_masks.as_deref() };

@@ -10,32 +10,19 @@
 use super::crop::{dilate, mask_background, network_input, prior_heatmap, sample_rgb, CropBox};
 use crate::segment::ArmMask;
 use super::heatmap::{decode, decode_second, heat_to_crop, Peak};
+use super::mapnet::MapNet;
 use crate::lift::models::{gpu_context, Backend};
 use crate::nn::convnet::ConvNet;
 use crate::nn::detector::{DetectorConfig, DetectorNet, DetectorNetConfig, Program};
 use crate::robot::RobotModel;
 use crate::weights::{paths, read_config};
 use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use glam::DVec2;
 use crate::gpu::GpuContext;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
-
-/// The network: the compact detector folded into a [`Program`], or a detector on
-/// pretrained features ([`ConvNet`], RGB input only; CPU only until its WGSL kernels exist).
-enum Net {
-    Folded(Program),
-    Pretrained(ConvNet),
-}
-
-/// Where the network runs.
-enum Engine {
-    Cpu,
-    Gpu(crate::gpu::GpuDetector),
-    GpuNet(crate::gpu::GpuConvNet),
-}
 
 /// One frame's keypoints, image pixels, in the robot's model-point order.
 #[derive(Debug, Clone, PartialEq)]
@@ -79,8 +66,7 @@ pub const SECOND_PEAK_RATIO: f32 = 0.5;
 
 pub struct Detector {
     pub cfg: DetectorConfig,
-    net: Net,
-    engine: Engine,
+    net: MapNet,
     /// Crop side over the keypoints' extent (training saw about 0.85 to 1.8).
     pub margin: f64,
     /// Keypoints below this confidence do not shape the crop of the second pass.
@@ -137,11 +123,11 @@ impl Detector {
     }
 
     pub fn from_program(cfg: DetectorConfig, program: Program, ctx: Option<Arc<GpuContext>>) -> Result<Detector> {
-        let engine = match ctx {
-            Some(ctx) => Engine::Gpu(crate::gpu::GpuDetector::new(ctx, &program)?),
-            None => Engine::Cpu,
-        };
-        Ok(Detector { cfg, net: Net::Folded(program), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO), segmenter: None })
+        Ok(Self::with_net(cfg, MapNet::folded(program, ctx)?))
+    }
+
+    fn with_net(cfg: DetectorConfig, net: MapNet) -> Detector {
+        Detector { cfg, net, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO), segmenter: None }
     }
 
     /// A detector on pretrained features: `net` maps an RGB crop of `cfg.arch.input` to
@@ -153,19 +139,12 @@ impl Detector {
         if net.cfg.input.height != s || net.cfg.input.width != s || a.heat_stride == 0 || out != (n, n, a.keypoints + 1) {
             bail!("detector network: input {}x{} gives {} maps of {}x{}; the config asks for {s}x{s} in, {} maps of {n}x{n} out", net.cfg.input.height, net.cfg.input.width, out.2, out.0, out.1, a.keypoints + 1);
         }
-        let engine = match ctx {
-            Some(ctx) => Engine::GpuNet(crate::gpu::GpuConvNet::new(ctx, &net)?),
-            None => Engine::Cpu,
-        };
-        Ok(Detector { cfg, net: Net::Pretrained(net), engine, margin: CROP_MARGIN, min_confidence: 0.2, second_peak: Some(SECOND_PEAK_RATIO), segmenter: None })
+        Ok(Self::with_net(cfg, MapNet::pretrained(net, ctx)?))
     }
 
     /// Multiply-adds x 2 of one network pass.
     pub fn flops(&self) -> u64 {
-        match &self.net {
-            Net::Folded(_) => self.cfg.arch.flops(),
-            Net::Pretrained(n) => n.flops(),
-        }
+        self.net.flops(&self.cfg.arch)
     }
 
     pub fn arch(&self) -> &DetectorNetConfig {
@@ -173,12 +152,7 @@ impl Detector {
     }
 
     pub fn backend_name(&self) -> String {
-        match &self.engine {
-            Engine::Cpu if matches!(self.net, Net::Pretrained(_)) => "cpu (pretrained-feature network)".into(),
-            Engine::GpuNet(g) => format!("gpu ({})", g.describe()),
-            Engine::Cpu => "cpu (candle)".into(),
-            Engine::Gpu(g) => format!("gpu ({})", g.describe()),
-        }
+        self.net.backend_name()
     }
 
     /// Network on a batch of inputs (B, 4, S, S): the decoded peaks of each crop, each
@@ -191,7 +165,7 @@ impl Detector {
             (first, second)
         };
         let (n, k) = (self.arch().heat_size(), self.arch().keypoints);
-        if let Engine::Gpu(g) = &self.engine {
+        if let Some(g) = self.net.gpu_detector() {
             // decoded on the device: only the peaks come back
             let (_, peaks) = g.forward_decoded(x, b)?;
             return Ok(peaks.chunks(k).map(|c| c.iter().map(|p| (Peak { p: DVec2::new(p[0] as f64, p[1] as f64), confidence: p[2] }, None)).collect()).collect());
@@ -203,27 +177,7 @@ impl Detector {
     /// Every map of a batch of inputs (B, 4, S, S): (B, K + 1, n, n), the K heatmaps and
     /// the mask logit.
     pub fn maps(&self, x: &[f32], b: usize) -> Result<Vec<f32>> {
-        let (s, n, c) = (self.arch().input, self.arch().heat_size(), self.arch().keypoints + 1);
-        if x.len() != b * 4 * s * s {
-            bail!("detector input: {} values; expected {b} x 4 x {s} x {s}", x.len());
-        }
-        match (&self.engine, &self.net) {
-            (Engine::Cpu | Engine::GpuNet(_), Net::Pretrained(net)) => {
-                let x = net.from_unit_nchw(x, b, s, 4);
-                let out = match &self.engine {
-                    Engine::GpuNet(g) => g.forward(&x)?,
-                    _ => net.forward(x),
-                };
-                // NHWC -> NCHW
-                Ok((0..b * c * n * n).map(|i| {
-                    let (bi, ch, p) = (i / (c * n * n), (i / (n * n)) % c, i % (n * n));
-                    out.data[(bi * n * n + p) * c + ch]
-                }).collect())
-            }
-            (Engine::Cpu, Net::Folded(program)) => Ok(program.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?),
-            (Engine::Gpu(g), _) => g.forward(x, b),
-            (Engine::GpuNet(_), Net::Folded(_)) => bail!("detector: a folded network on the pretrained-network engine (not made by the constructors)"),
-        }
+        self.net.maps(x, b, &self.cfg.arch, self.cfg.arch.keypoints + 1, "detector")
     }
 
     /// The arm's mask as the detector's own mask map gives it on the whole frame

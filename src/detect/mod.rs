@@ -5,7 +5,8 @@
 //!
 //! - [`crop`]: the crop box, its pixel maps and intrinsics, image sampling, the prior channel.
 //! - [`heatmap`]: Gaussian targets and sub-pixel peak decoding.
-//! - [`detector`]: a frame through the network (candle or WGSL), single-frame or online.
+//! - [`mapnet`]: the network of both image stages (compact or pretrained, CPU or WGSL).
+//! - [`detector`]: a frame through the network, single-frame or online.
 //! - [`bench`]: crops and frames per second.
 //! - [`run`]: a whole DREAM folder to keypoint lines (and a DREAM copy for `lift`).
 
@@ -13,6 +14,7 @@ pub mod bench;
 pub mod crop;
 pub mod detector;
 pub mod heatmap;
+pub mod mapnet;
 pub mod run;
 
 pub use detector::{DetectTracker, Detection, Detector};

@@ -12,13 +12,14 @@ pub mod region;
 
 use crate::detect::crop::{network_input, prior_heatmap, sample_rgb, CropBox};
 use crate::detect::heatmap::{crop_to_heat, heat_to_crop};
-use crate::gpu::{GpuContext, GpuConvNet, GpuDetector};
+use crate::detect::mapnet::MapNet;
+use crate::gpu::GpuContext;
 use crate::nn::convnet::ConvNet;
 use crate::nn::detector::{DetectorNet, Program};
 use crate::nn::segmenter::SegmenterConfig;
 use crate::weights::{paths, read_config};
 use anyhow::{bail, Context, Result};
-use candle_core::{Device, Tensor};
+use candle_core::Device;
 use glam::DVec2;
 use std::path::Path;
 use std::sync::Arc;
@@ -108,22 +109,9 @@ impl ArmMask {
     }
 }
 
-/// The network: the compact one folded, or pretrained features with a head.
-enum Net {
-    Folded(Program),
-    Pretrained(ConvNet),
-}
-
-enum Engine {
-    Cpu,
-    Gpu(GpuDetector),
-    GpuNet(GpuConvNet),
-}
-
 pub struct Segmenter {
     pub cfg: SegmenterConfig,
-    net: Net,
-    engine: Engine,
+    net: MapNet,
     /// Crop side over the mask's bounding box.
     pub margin: f64,
 }
@@ -151,11 +139,7 @@ impl Segmenter {
         if out != (n, n, 1) {
             bail!("segmenter network: {s} x {s} in gives {} maps of {} x {}; the config asks for one of {n} x {n}", out.2, out.0, out.1);
         }
-        let engine = match ctx {
-            Some(ctx) => Engine::GpuNet(GpuConvNet::new(ctx, &net)?),
-            None => Engine::Cpu,
-        };
-        Ok(Segmenter { cfg, net: Net::Pretrained(net), engine, margin: MASK_CROP_MARGIN })
+        Ok(Segmenter { cfg, net: MapNet::pretrained(net, ctx)?, margin: MASK_CROP_MARGIN })
     }
 
     /// Whether `dir` holds a segmenter's config.
@@ -165,27 +149,16 @@ impl Segmenter {
 
     pub fn from_program(cfg: SegmenterConfig, program: Program, ctx: Option<Arc<GpuContext>>) -> Result<Segmenter> {
         cfg.check("segmenter")?;
-        let engine = match ctx {
-            Some(ctx) => Engine::Gpu(GpuDetector::new(ctx, &program)?),
-            None => Engine::Cpu,
-        };
-        Ok(Segmenter { cfg, net: Net::Folded(program), engine, margin: MASK_CROP_MARGIN })
+        Ok(Segmenter { cfg, net: MapNet::folded(program, ctx)?, margin: MASK_CROP_MARGIN })
     }
 
-    pub fn backend_name(&self) -> &'static str {
-        match (&self.engine, &self.net) {
-            (Engine::Cpu, Net::Folded(_)) => "cpu (candle)",
-            (Engine::Cpu, Net::Pretrained(_)) => "cpu (pretrained-feature network)",
-            (Engine::Gpu(_) | Engine::GpuNet(_), _) => "gpu",
-        }
+    pub fn backend_name(&self) -> String {
+        self.net.backend_name()
     }
 
     /// Multiply-adds x 2 of one pass.
     pub fn flops(&self) -> u64 {
-        match &self.net {
-            Net::Folded(_) => self.cfg.arch.flops(),
-            Net::Pretrained(n) => n.flops(),
-        }
+        self.net.flops(&self.cfg.arch)
     }
 
     /// The network input of `rgb`, letterboxed: (1, 4, S, S), the prior channel zero.
@@ -198,18 +171,7 @@ impl Segmenter {
 
     /// Mask logits of a batch of inputs (B, 4, S, S): (B, n, n).
     pub fn logits(&self, x: &[f32], b: usize) -> Result<Vec<f32>> {
-        let s = self.cfg.arch.input;
-        if x.len() != b * 4 * s * s {
-            bail!("segmenter input: {} values; expected {b} x 4 x {s} x {s}", x.len());
-        }
-        match (&self.engine, &self.net) {
-            (Engine::Cpu, Net::Folded(p)) => Ok(p.forward(&Tensor::from_slice(x, (b, 4, s, s), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?),
-            (Engine::Gpu(g), _) => g.forward(x, b),
-            // one output channel: the NHWC map is the (B, n, n) one
-            (Engine::Cpu, Net::Pretrained(n)) => Ok(n.forward(n.from_unit_nchw(x, b, s, 4)).data),
-            (Engine::GpuNet(g), Net::Pretrained(n)) => Ok(g.forward(&n.from_unit_nchw(x, b, s, 4))?.data),
-            (Engine::GpuNet(_), Net::Folded(_)) => bail!("segmenter: a folded network on the pretrained-network engine (not made by the constructors)"),
-        }
+        self.net.maps(x, b, &self.cfg.arch, 1, "segmenter")
     }
 
     /// The arm's mask of a frame.
