@@ -284,6 +284,15 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
         assert_eq!(pm.in_mask, is_held);
         assert_eq!(Prop { in_mask: false, ..*pm }, *pa);
     }
+    // --flange-adapters: one more prop, a cylinder on the last link's axis, after every
+    // other draw (the scene before it unchanged), in the mask with --mask-held
+    let (ad, _) = dressed(RandomConfig { adapter_prob: 1.0, held_in_mask: true, ..world.clone() }, flange);
+    assert_eq!(ad.props.len(), a.props.len() + 1);
+    assert_eq!(ad.props[..a.props.len()].iter().map(|p| Prop { in_mask: false, ..*p }).collect::<Vec<_>>(), a.props);
+    let cyl = ad.props.last().unwrap();
+    assert!(matches!(cyl.shape, robokeygen::render::PropShape::Cylinder { .. }) && cyl.in_mask);
+    let local = flange.inverse().transform_point3(cyl.pose.translation);
+    assert!(local.x.abs() < 1e-9 && local.y.abs() < 1e-9 && (0.09..0.13).contains(&local.z), "adapter centre {local:?} in the last link's frame");
     // it follows the link: the same draws with the link moved move the object by as much
     let moved = DAffine3::from_translation(glam::DVec3::new(0.1, 0.0, 0.0)) * flange;
     let (b, _) = dressed(world, moved);

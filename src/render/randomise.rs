@@ -71,6 +71,10 @@ pub struct RandomConfig {
     /// Held objects are drawn into the mask ([`super::Prop::in_mask`]): the segmentation
     /// stage learns them as part of the arm, so that its crop holds the hand holding them.
     pub held_in_mask: bool,
+    /// Chance of a cylinder fixed at the flange, as a force-torque sensor, a tool changer
+    /// or an adapter between the arm and its hand looks (metal or black); in the mask with
+    /// `held_in_mask`.
+    pub adapter_prob: f64,
 }
 
 impl Default for RandomConfig {
@@ -97,6 +101,7 @@ impl Default for RandomConfig {
             motion_blur_px: (2.0, 8.0),
             clutter_prob: 0.0,
             held_in_mask: false,
+            adapter_prob: 0.0,
         }
     }
 }
@@ -163,7 +168,7 @@ impl Randomiser {
                 bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
             }
         }
-        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob)] {
+        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob), ("flange adapter", cfg.adapter_prob)] {
             if !(0.0..=1.0).contains(&p) {
                 bail!("randomiser {what} chance {p}: expected a number in [0, 1]");
             }
@@ -237,6 +242,11 @@ impl Randomiser {
                 held.iter_mut().for_each(|p| p.in_mask = c.held_in_mask);
                 let room = super::MAX_PROPS.saturating_sub(scene.props.len());
                 scene.props.extend(held.into_iter().take(room));
+            }
+        }
+        if c.adapter_prob > 0.0 && rng.random_bool(c.adapter_prob) {
+            if let (Some(f), true) = (flange, scene.props.len() < super::MAX_PROPS) {
+                scene.props.push(Prop { in_mask: c.held_in_mask, ..flange_adapter(f, rng) });
             }
         }
         Ok(())
@@ -344,6 +354,20 @@ fn floor_slab<R: Rng>(t_cam_base: DAffine3, rng: &mut R) -> Prop {
         look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.5), shininess: rng.random_range(4.0..=48.0) },
         in_mask: false,
     }
+}
+
+/// A cylinder on the last link's axis (`flange`: its camera-frame pose, z out of the arm)
+/// where the hand is mounted, 6-10 cm across and 3-9 cm long, starting 8 cm out: a
+/// force-torque sensor, a tool changer or an adapter (bare metal in 70 %, else black).
+fn flange_adapter<R: Rng>(flange: DAffine3, rng: &mut R) -> Prop {
+    let (radius, length) = (rng.random_range(0.03..=0.05), rng.random_range(0.03..=0.09));
+    let pose = flange * DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.08 + length / 2.0));
+    let (color, look) = if rng.random_bool(0.7) {
+        ([rng.random_range(0.55..=0.85); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.6..=1.0), shininess: rng.random_range(32.0..=128.0) })
+    } else {
+        ([rng.random_range(0.04..=0.15); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.1..=0.5), shininess: rng.random_range(8.0..=48.0) })
+    };
+    Prop { shape: PropShape::Cylinder { radius, length }, pose, color, look, in_mask: false }
 }
 
 /// An object held past the last joint (`flange`: that link's camera-frame pose, its z axis
