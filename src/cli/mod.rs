@@ -18,6 +18,7 @@ macro_rules! outln {
 mod bench;
 mod bench_render;
 mod bench_train;
+mod calibrate;
 mod estimate;
 mod experiments;
 mod detect;
@@ -149,6 +150,9 @@ pub enum Cmd {
     /// Ground-truth keypoints, by forward kinematics, for a DREAM folder whose frames hold
     /// joints and a base pose (a real video with encoder readings and a calibration).
     Label(label::LabelArgs),
+    /// One fixed camera's pose relative to the robot base, from a video's 2D keypoints and
+    /// its joint readings (`--static`).
+    Calibrate(calibrate::CalibrateArgs),
     /// Validation figures of training runs (NAME.val.jsonl) against CPU hours, as a PNG.
     PlotCurve(plot_curve::PlotCurveArgs),
     /// Speed figures (frames per second per stage).
@@ -184,6 +188,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Eval(a) => lift::eval(a),
         Cmd::Merge(a) => merge::merge(a),
         Cmd::Label(a) => label::label(a),
+        Cmd::Calibrate(a) => calibrate::calibrate(a),
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),

@@ -4,7 +4,9 @@
 //! camera-frame points, robust to a few bad keypoints ([`fit_pose`], [`DEFAULT_POSE_FIT`]).
 //! [`refine`](mod@refine): Levenberg–Marquardt on (base pose, joint angles) against the observed 2D
 //! keypoints, Huber loss, optional prior toward the previous frame ([`refine()`]).
+//! [`calibrate`]: one base pose for a fixed camera from many frames with known joints.
 
+pub mod calibrate;
 pub mod ik;
 pub mod multistart;
 pub mod pose;

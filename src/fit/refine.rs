@@ -463,7 +463,7 @@ fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffin
 
 /// In-place Cholesky of the n x n row-major `m` and solve m x = b (x overwrites b).
 /// False when m is not numerically positive definite.
-fn cholesky_solve(m: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+pub(crate) fn cholesky_solve(m: &mut [f64], n: usize, b: &mut [f64]) -> bool {
     for j in 0..n {
         let mut d = m[j * n + j];
         for k in 0..j {

@@ -1,0 +1,129 @@
+//! `calibrate`: one fixed camera's pose relative to the robot base from a video's 2D
+//! keypoints and its joint readings ([`robokeygen::fit::calibrate`]).
+
+use super::RobotArgs;
+use anyhow::{bail, Context, Result};
+use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
+use robokeygen::fit::calibrate::{bootstrap, calibrate_static, rotation_deg, CalibFrame};
+use robokeygen::lift::input::{frame_input, frame_joints, frame_uv};
+use robokeygen::lift::LiftOptions;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct CalibrateArgs {
+    /// DREAM folder whose `projected_location`s are the 2D keypoints, in time order: the
+    /// copy `robokeygen detect DIR --write-dream COPY` writes (or labelled frames, for a check).
+    pub dataset: PathBuf,
+    /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`).
+    #[arg(long, default_value = "dataset")]
+    pub joints: String,
+    /// One pose for the whole video (the camera did not move). Required: a pose per frame
+    /// with the joints known is `robokeygen lift --joints-from-dataset`.
+    #[arg(long = "static")]
+    pub fixed: bool,
+    /// Leave the last share of the frames (time order) out of the fit, for a check on them.
+    #[arg(long, default_value_t = 0.0)]
+    pub holdout: f64,
+    /// Random rotations each frame's own fit starts from.
+    #[arg(long, default_value_t = 20)]
+    pub starts: usize,
+    /// Refits on resampled frames for the uncertainty (0: none).
+    #[arg(long, default_value_t = 50)]
+    pub bootstrap: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output JSON: the base's pose in the camera frame, its uncertainty, each frame's error.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Camera frame id for the printed ROS static_transform_publisher line.
+    #[arg(long, default_value = "camera_color_optical_frame")]
+    pub camera_frame: String,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+pub fn calibrate(a: CalibrateArgs) -> Result<()> {
+    use rand::SeedableRng;
+    if a.joints != "dataset" {
+        bail!("calibrate --joints {:?}: only `dataset` (each frame's sim_state.joints) is read so far", a.joints);
+    }
+    if !a.fixed {
+        bail!("calibrate: pass --static (one pose for the whole video); a pose per frame with known joints is `robokeygen lift --joints-from-dataset`");
+    }
+    if !(0.0..1.0).contains(&a.holdout) {
+        bail!("calibrate --holdout {}: expected a share in [0, 1)", a.holdout);
+    }
+    let robot = a.robot.load()?;
+    let ds = scan_dataset(&a.dataset)?;
+    let mut names = Vec::new();
+    let mut frames = Vec::new();
+    let mut truth = None;
+    let all = vec![true; robot.keypoints.len()];
+    for seq in &ds.sequences {
+        for fr in &seq.frames {
+            let frame = read_frame(&fr.path, LengthUnit::M)?;
+            let q = frame_joints(&robot, &frame, &fr.path)?;
+            truth = truth.or(frame.pose());
+            names.push(fr.name.clone());
+            // the detector's confidences weigh the points as the lifter's fits weigh them
+            let weight = match frame_input(&robot, &seq.intrinsics, &frame, &all, 0) {
+                Ok(input) => LiftOptions::default().point_weights(&input),
+                Err(_) => Vec::new(),
+            };
+            frames.push(CalibFrame { intrinsics: seq.intrinsics, uv: frame_uv(&robot, &frame), weight, q });
+        }
+    }
+    let used = ((frames.len() as f64) * (1.0 - a.holdout)).round() as usize;
+    if used < 2 {
+        bail!("{}: {} frame(s) to fit after --holdout {}; a static calibration needs at least 2", a.dataset.display(), used, a.holdout);
+    }
+    let fit_frames = &frames[..used];
+    let t0 = std::time::Instant::now();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
+    let fit = calibrate_static(&robot, fit_frames, a.starts, &mut rng).with_context(|| a.dataset.display().to_string())?;
+    let unc = if a.bootstrap > 0 { Some(bootstrap(&robot, fit_frames, &fit.pose, a.bootstrap, a.seed ^ 0x5eed)?) } else { None };
+    let q = glam::DQuat::from_mat3(&fit.pose.matrix3).normalize();
+    let t = fit.pose.translation;
+    let let_go: Vec<&String> = names.iter().zip(&fit.let_go).filter(|(_, &g)| g).map(|(n, _)| n).collect();
+    let held_out = robokeygen::fit::calibrate::frame_errors(&robot, &frames[used..], &fit.pose);
+    let median = |mut v: Vec<f64>| -> Option<f64> {
+        v.retain(|x| x.is_finite());
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied()
+    };
+    let vs_dataset = truth.map(|p| serde_json::json!({"translation_m": (p.translation - t).length(), "rotation_deg": rotation_deg(&p, &fit.pose)}));
+    let ros = format!(
+        "rosrun tf2_ros static_transform_publisher {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {} {}",
+        t.x, t.y, t.z, q.x, q.y, q.z, q.w, a.camera_frame, robot.chain.links.first().map_or("base", |l| l.as_str())
+    );
+    let out = serde_json::json!({
+        "translation": t.to_array(),
+        "quaternion_xyzw": [q.x, q.y, q.z, q.w],
+        "meaning": "the robot base's pose in the camera frame (OpenCV axes: x right, y down, z forward), metres",
+        "uncertainty": unc,
+        "frames_fitted": used,
+        "frames_held_out": frames.len() - used,
+        "rms_px": fit.rms_px,
+        "frame_median_px": names[..used].iter().zip(&fit.frame_px).map(|(n, e)| (n.clone(), serde_json::json!(e))).collect::<serde_json::Map<_, _>>(),
+        "let_go": let_go,
+        "held_out_median_px": median(held_out),
+        "vs_dataset_pose": vs_dataset,
+        "ros_static_transform_publisher": ros,
+        "command": super::command_line(),
+        "wall_s": t0.elapsed().as_secs_f64(),
+    });
+    robokeygen::util::write_atomic(&a.out, serde_json::to_string_pretty(&out)?.as_bytes())?;
+    outln!("calibrate: {used} frames fitted ({} let go), RMS {:.2} px; base in the camera frame t = [{:.4}, {:.4}, {:.4}] m, q_xyzw = [{:.5}, {:.5}, {:.5}, {:.5}]", let_go.len(), fit.rms_px, t.x, t.y, t.z, q.x, q.y, q.z, q.w);
+    if let Some(u) = unc {
+        outln!("uncertainty ({} resamples of the frames): {:.4} m, {:.3} deg", u.reps, u.translation_m, u.rotation_deg);
+    }
+    if let Some(v) = &vs_dataset {
+        outln!("against the dataset's own pose: {:.4} m, {:.3} deg", v["translation_m"].as_f64().unwrap_or(f64::NAN), v["rotation_deg"].as_f64().unwrap_or(f64::NAN));
+    }
+    if frames.len() > used {
+        outln!("held-out frames ({}): median pixel error {:.2} px at this pose", frames.len() - used, median(robokeygen::fit::calibrate::frame_errors(&robot, &frames[used..], &fit.pose)).unwrap_or(f64::NAN));
+    }
+    outln!("{ros}");
+    outln!("-> {}", a.out.display());
+    Ok(())
+}
