@@ -30,7 +30,7 @@ struct Slot {
     normal: mat4x4<f32>,
     // (albedo multiplier rgb, specular strength)
     tint: vec4<f32>,
-    // (shininess, -, -, -)
+    // (shininess, paint share: albedo mixed from the mesh colour x tint toward tint, -, -)
     shade: vec4<f32>,
     // (mask id, -, -, -); 0 = background
     id: vec4<u32>,
@@ -75,7 +75,7 @@ fn colour_vertex(v: VertexIn, inst: u32) -> VertexOut {
     var out: VertexOut;
     out.clip = clip_of(p);
     out.n_cam = (s.normal * vec4<f32>(v.normal, 0.0)).xyz;
-    let albedo = clamp(v.color * s.tint.xyz, vec3<f32>(0.0), vec3<f32>(1.0));
+    let albedo = clamp(mix(v.color * s.tint.xyz, s.tint.xyz, s.shade.y), vec3<f32>(0.0), vec3<f32>(1.0));
     out.look = (pack4x8unorm(vec4<f32>(albedo, 0.0)) & 0xffffffu) | (min(k, 255u) << 24u);
     return out;
 }

@@ -293,6 +293,11 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
     assert!(matches!(cyl.shape, robokeygen::render::PropShape::Cylinder { .. }) && cyl.in_mask);
     let local = flange.inverse().transform_point3(cyl.pose.translation);
     assert!(local.x.abs() < 1e-9 && local.y.abs() < 1e-9 && (0.09..0.13).contains(&local.z), "adapter centre {local:?} in the last link's frame");
+    // --paint: the same scene, the links' looks painted (a colour over half or more)
+    let (pa, _) = dressed(RandomConfig { paint_prob: 1.0, ..world.clone() }, flange);
+    assert_eq!(pa.props, a.props);
+    assert!(pa.looks.iter().all(|l| (0.5..=1.0).contains(&l.paint)) && a.looks.iter().all(|l| l.paint == 0.0));
+    assert!(pa.looks.iter().zip(&a.looks).all(|(p, q)| p.specular == q.specular && p.shininess == q.shininess));
     // it follows the link: the same draws with the link moved move the object by as much
     let moved = DAffine3::from_translation(glam::DVec3::new(0.1, 0.0, 0.0)) * flange;
     let (b, _) = dressed(world, moved);
@@ -588,4 +593,27 @@ fn cut_clips_leave_part_of_the_arm_outside_the_image() {
     let results: Vec<(usize, usize)> = (0..8).map(|s| outside(&cut, s)).collect();
     assert!(results.iter().all(|&(out, n)| out * 2 <= n), "{results:?}: more than half of the keypoints outside");
     assert!(results.iter().all(|r| r.0 > 0), "{results:?}: a cut clip that the border does not cut");
+}
+
+/// A painted link (`Look::paint` 1) shows its tint everywhere, the black caps too; paint 0
+/// renders as before.
+#[test]
+fn a_painted_arm_takes_its_tint_over_its_own_colours() {
+    let Some(r) = renderer() else { return };
+    let robot = panda();
+    let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(21)).unwrap();
+    let mut scene = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
+    scene.background = Background::Solid([0, 0, 0]);
+    let n = robot.chain.links.len();
+    scene.looks = vec![Look { paint: 0.0, ..Look::default() }; n];
+    let plain = r.render(&scene).unwrap();
+    assert_eq!(plain, r.render(&Scene { looks: Vec::new(), ..scene.clone() }).unwrap(), "paint 0 is the default look");
+    scene.looks = vec![Look { tint: [1.0, 0.0, 0.0], paint: 1.0, ..Look::default() }; n];
+    let red = r.render(&scene).unwrap();
+    let arm: Vec<usize> = (0..red.mask.len()).filter(|&i| red.mask[i] > 0).collect();
+    assert!(arm.len() > 500);
+    let reddish = arm.iter().filter(|&&i| { let p = red.rgb.as_raw(); p[i * 3] as u32 > 20 + p[i * 3 + 1] as u32 + p[i * 3 + 2] as u32 }).count();
+    let before = arm.iter().filter(|&&i| { let p = plain.rgb.as_raw(); p[i * 3] as u32 > 20 + p[i * 3 + 1] as u32 + p[i * 3 + 2] as u32 }).count();
+    assert!(reddish * 10 > arm.len() * 9 && before * 10 < arm.len(), "red pixels: {reddish} of {} painted, {before} before", arm.len());
+    assert_eq!(red.mask, plain.mask);
 }

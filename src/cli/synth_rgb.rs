@@ -80,6 +80,10 @@ pub struct SynthArgs {
     /// --mask-held) (0-1).
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub flange_adapters: f64,
+    /// Chance that the arm is painted random colours (per link, or one for the whole arm),
+    /// over 50-100 % of its surface, so a network learns its shape, not its colours (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub paint: f64,
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
@@ -166,6 +170,7 @@ impl SynthArgs {
             cut: 0.0,
             mask_held: false,
             flange_adapters: 0.0,
+            paint: 0.0,
             plain: false,
             no_msaa: false,
             cull_back_faces: false,
@@ -220,7 +225,7 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     if let Some(d) = &a.distance {
         v["distance"] = serde_json::json!(d);
     }
-    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("flange_adapters", a.flange_adapters)] {
+    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("flange_adapters", a.flange_adapters), ("paint", a.paint)] {
         if p > 0.0 {
             v[k] = serde_json::json!(p);
         }
@@ -305,7 +310,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     let randomiser = if a.plain {
         None
     } else {
-        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, held_in_mask: a.mask_held, adapter_prob: a.flange_adapters, ..RandomConfig::default() };
+        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, held_in_mask: a.mask_held, adapter_prob: a.flange_adapters, paint_prob: a.paint, ..RandomConfig::default() };
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());

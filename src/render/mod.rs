@@ -53,11 +53,15 @@ pub struct Look {
     pub specular: f64,
     /// Blinn-Phong exponent (>= 1).
     pub shininess: f64,
+    /// Share of the surface painted `tint` instead of tinted by it: 0 keeps the mesh's
+    /// colours (times `tint`), 1 paints the whole link `tint` (its white shell and black
+    /// caps alike), for renders whose arm is any colour (`synth --paint`).
+    pub paint: f64,
 }
 
 impl Default for Look {
     fn default() -> Self {
-        Look { tint: [1.0; 3], specular: 0.3, shininess: 32.0 }
+        Look { tint: [1.0; 3], specular: 0.3, shininess: 32.0, paint: 0.0 }
     }
 }
 
@@ -279,7 +283,7 @@ impl Renderer {
         let n_links = links.len();
         let look_data = |look: &Look, color: [f64; 3]| -> ([f32; 4], [f32; 4]) {
             let t = [look.tint[0] * color[0], look.tint[1] * color[1], look.tint[2] * color[2]];
-            ([t[0] as f32, t[1] as f32, t[2] as f32, look.specular as f32], [look.shininess as f32, 0.0, 0.0, 0.0])
+            ([t[0] as f32, t[1] as f32, t[2] as f32, look.specular as f32], [look.shininess as f32, look.paint.clamp(0.0, 1.0) as f32, 0.0, 0.0])
         };
         let mut slots = vec![SlotData { model: [[0.0; 4]; 4], normal: [[0.0; 4]; 4], tint: [0.0; 4], shade: [0.0; 4], id: [0; 4] }; self.raster.n_slots];
         for (l, pose) in links.iter().enumerate() {

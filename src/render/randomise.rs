@@ -75,6 +75,11 @@ pub struct RandomConfig {
     /// or an adapter between the arm and its hand looks (metal or black); in the mask with
     /// `held_in_mask`.
     pub adapter_prob: f64,
+    /// Chance that the arm is painted: each link (or the whole arm, one colour, in half of
+    /// them) takes a random colour over 50-100 % of its surface ([`super::Look::paint`]), so
+    /// that a network has to know the arm by its shape rather than its white shell and
+    /// black caps (domain randomisation of the object's own texture, as Tobin et al. do).
+    pub paint_prob: f64,
 }
 
 impl Default for RandomConfig {
@@ -102,6 +107,7 @@ impl Default for RandomConfig {
             clutter_prob: 0.0,
             held_in_mask: false,
             adapter_prob: 0.0,
+            paint_prob: 0.0,
         }
     }
 }
@@ -168,7 +174,7 @@ impl Randomiser {
                 bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
             }
         }
-        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob), ("flange adapter", cfg.adapter_prob)] {
+        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob), ("flange adapter", cfg.adapter_prob), ("paint", cfg.paint_prob)] {
             if !(0.0..=1.0).contains(&p) {
                 bail!("randomiser {what} chance {p}: expected a number in [0, 1]");
             }
@@ -226,7 +232,7 @@ impl Randomiser {
             .map(|_| {
                 let tint = [0; 3].map(|_: i32| 1.0 + rng.random_range(-c.tint..=c.tint.max(0.0)));
                 // small per-link changes around one gloss for the whole arm
-                Look { tint, specular: (gloss.0 * rng.random_range(0.8..=1.2)).max(0.0), shininess: (gloss.1 * rng.random_range(0.8..=1.2)).max(1.0) }
+                Look { tint, specular: (gloss.0 * rng.random_range(0.8..=1.2)).max(0.0), shininess: (gloss.1 * rng.random_range(0.8..=1.2)).max(1.0), paint: 0.0 }
             })
             .collect();
         let n_props = rng.random_range(c.props.0..=c.props.1);
@@ -247,6 +253,13 @@ impl Randomiser {
         if c.adapter_prob > 0.0 && rng.random_bool(c.adapter_prob) {
             if let (Some(f), true) = (flange, scene.props.len() < super::MAX_PROPS) {
                 scene.props.push(Prop { in_mask: c.held_in_mask, ..flange_adapter(f, rng) });
+            }
+        }
+        if c.paint_prob > 0.0 && rng.random_bool(c.paint_prob) {
+            let one = rng.random_bool(0.5).then(|| random_color(rng));
+            for look in &mut scene.looks {
+                look.tint = one.unwrap_or_else(|| random_color(rng));
+                look.paint = rng.random_range(0.5..=1.0);
             }
         }
         Ok(())
@@ -334,7 +347,7 @@ fn random_prop<R: Rng>(rng: &mut R, points_cam: &[DVec3], occluder_prob: f64) ->
     let centre = DVec3::new(centre.x, centre.y, centre.z.max(0.15));
     // the colour is drawn before the look, as the sets rendered before have it
     let color = random_color(rng);
-    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0) };
+    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.8), shininess: rng.random_range(4.0..=64.0), paint: 0.0 };
     Prop { shape, pose: DAffine3::from_rotation_translation(rot, centre), color, look, in_mask: false }
 }
 
@@ -351,7 +364,7 @@ fn floor_slab<R: Rng>(t_cam_base: DAffine3, rng: &mut R) -> Prop {
         shape: PropShape::Box { size: DVec3::new(4.0, 4.0, 0.02) },
         pose: t_cam_base * DAffine3::from_rotation_translation(yaw, centre),
         color: c.map(|v| (v * k).min(1.0)),
-        look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.5), shininess: rng.random_range(4.0..=48.0) },
+        look: Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.5), shininess: rng.random_range(4.0..=48.0), paint: 0.0 },
         in_mask: false,
     }
 }
@@ -363,9 +376,9 @@ fn flange_adapter<R: Rng>(flange: DAffine3, rng: &mut R) -> Prop {
     let (radius, length) = (rng.random_range(0.03..=0.05), rng.random_range(0.03..=0.09));
     let pose = flange * DAffine3::from_translation(DVec3::new(0.0, 0.0, 0.08 + length / 2.0));
     let (color, look) = if rng.random_bool(0.7) {
-        ([rng.random_range(0.55..=0.85); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.6..=1.0), shininess: rng.random_range(32.0..=128.0) })
+        ([rng.random_range(0.55..=0.85); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.6..=1.0), shininess: rng.random_range(32.0..=128.0), paint: 0.0 })
     } else {
-        ([rng.random_range(0.04..=0.15); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.1..=0.5), shininess: rng.random_range(8.0..=48.0) })
+        ([rng.random_range(0.04..=0.15); 3], Look { tint: [1.0; 3], specular: rng.random_range(0.1..=0.5), shininess: rng.random_range(8.0..=48.0), paint: 0.0 })
     };
     Prop { shape: PropShape::Cylinder { radius, length }, pose, color, look, in_mask: false }
 }
@@ -377,7 +390,7 @@ fn held_object<R: Rng>(flange: DAffine3, rng: &mut R) -> Vec<Prop> {
     let at = DVec3::new(rng.random_range(-0.04..=0.04), rng.random_range(-0.04..=0.04), rng.random_range(0.12..=0.3));
     let rot = DQuat::from_axis_angle(random_unit(rng), rng.random_range(0.0..std::f64::consts::TAU));
     let pose = flange * DAffine3::from_rotation_translation(rot, at);
-    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.6), shininess: rng.random_range(8.0..=64.0) };
+    let look = Look { tint: [1.0; 3], specular: rng.random_range(0.0..=0.6), shininess: rng.random_range(8.0..=64.0), paint: 0.0 };
     match rng.random_range(0..3) {
         0 => {
             let (w, h, t) = (rng.random_range(0.12..=0.3), rng.random_range(0.1..=0.25), rng.random_range(0.004..=0.02));
