@@ -24,6 +24,9 @@ pub struct Eval2dRow {
     /// Percent of all keypoints (misses included) within 2, 5, 10 px.
     pub pck: [f64; 3],
     pub misses: usize,
+    /// Mean signed error (u, v), pixels per 640, over the answers within [`INLIER_PX`]:
+    /// a detector's bias, which the far-off answers would swamp. NaN where not measured.
+    pub bias_px: [f64; 2],
 }
 
 impl Eval2dRow {
@@ -35,7 +38,21 @@ impl Eval2dRow {
         let median = crate::util::median_sorted(errs);
         let mean = if n == 0 { f64::NAN } else { errs.iter().sum::<f64>() / n as f64 };
         let pck = PCK_PX.map(|t| 100.0 * errs.iter().filter(|&&e| e <= t).count() as f64 / total);
-        Eval2dRow { name: name.into(), n, median_px: median, mean_px: mean, pck, misses }
+        Eval2dRow { name: name.into(), n, median_px: median, mean_px: mean, pck, misses, bias_px: [f64::NAN; 2] }
+    }
+
+    /// With the bias of the near answers' signed errors (u, v) per 640.
+    pub fn with_bias(mut self, signed: &[(f64, f64)]) -> Eval2dRow {
+        let n = signed.len().max(1) as f64;
+        if !signed.is_empty() {
+            self.bias_px = [signed.iter().map(|d| d.0).sum::<f64>() / n, signed.iter().map(|d| d.1).sum::<f64>() / n];
+        }
+        self
+    }
+
+    /// Percent of all keypoints (misses included) beyond [`INLIER_PX`].
+    pub fn beyond_pct(&self) -> f64 {
+        100.0 - self.pck[2]
     }
 }
 
@@ -104,6 +121,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
     let by_frame: HashMap<&str, usize> = lines.iter().enumerate().map(|(i, l)| (l.frame.as_str(), i)).collect();
     let k = robot.keypoints.len();
     let (mut per, mut misses) = (vec![Vec::new(); k], vec![0usize; k]);
+    let mut signed: Vec<Vec<(f64, f64)>> = vec![Vec::new(); k];
     let (mut all_vis, mut miss_vis) = (Vec::new(), 0usize);
     let mut failed = 0;
     let mut matched = 0;
@@ -137,6 +155,7 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
                     pairs.push((glam::DVec2::new(kp.uv[0], kp.uv[1]), gt_uv));
                     if e <= INLIER_PX {
                         inliers.push(*pairs.last().unwrap());
+                        signed[j].push(((kp.uv[0] - gt_uv.x) * scale, (kp.uv[1] - gt_uv.y) * scale));
                     } else if let (Some(t), Some((pose, links))) = (p.twin, &truth) {
                         let pc = pose.transform_point3(links[p.link].transform_point3(t));
                         let tw = seq.intrinsics.project(pc);
@@ -163,9 +182,9 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
         bail!("{}: no line names a frame of {} (frame names look like {:?})", lines_path.display(), dataset.display(), ds.frames().next().map(|(_, f)| f.name.clone()).unwrap_or_default());
     }
     let mut everything: Vec<f64> = per.iter().flatten().copied().collect();
-    let all = Eval2dRow::from_errors("all", &mut everything, misses.iter().sum());
+    let all = Eval2dRow::from_errors("all", &mut everything, misses.iter().sum()).with_bias(&signed.concat());
     let visible = Eval2dRow::from_errors("visible", &mut all_vis, miss_vis);
-    let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).map(|(p, (e, m))| Eval2dRow::from_errors(&p.names[0], e, *m)).collect();
+    let per_keypoint = robot.keypoints.points.iter().zip(per.iter_mut().zip(&misses)).zip(&signed).map(|((p, (e, m)), sg)| Eval2dRow::from_errors(&p.names[0], e, *m).with_bias(sg)).collect();
     let skeleton_scale = super::quantiles(scales, [0.25, 0.5, 0.75]);
     let inlier_scale = super::quantiles(inlier_scales, [0.25, 0.5, 0.75]);
     let by_confidence = banded
@@ -183,9 +202,10 @@ pub fn evaluate_2d(robot: &RobotModel, dataset: &Path, lines_path: &Path, unit: 
 impl Eval2d {
     /// A Markdown table: one row per keypoint, then visible and all, then one per confidence band.
     pub fn markdown(&self) -> String {
-        let mut s = String::from("| keypoint | n | median px | mean px | PCK@2 | PCK@5 | PCK@10 | misses |\n|---|---|---|---|---|---|---|---|\n");
+        let mut s = format!("| keypoint | n | median px | mean px | PCK@2 | PCK@5 | PCK@10 | beyond {INLIER_PX} px % | mean signed u, v within {INLIER_PX} px | misses |\n|---|---|---|---|---|---|---|---|---|---|\n");
         for r in self.per_keypoint.iter().chain([&self.visible, &self.all]).chain(&self.by_confidence) {
-            s += &format!("| {} | {} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {} |\n", r.name, r.n, r.median_px, r.mean_px, r.pck[0], r.pck[1], r.pck[2], r.misses);
+            let bias = if r.bias_px[0].is_finite() { format!("{:+.2}, {:+.2}", r.bias_px[0], r.bias_px[1]) } else { "-".into() };
+            s += &format!("| {} | {} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {bias} | {} |\n", r.name, r.n, r.median_px, r.mean_px, r.pck[0], r.pck[1], r.pck[2], r.beyond_pct(), r.misses);
         }
         let q = self.skeleton_scale;
         s += &format!("\nskeleton scale, detected / true: median {:.4}, quartiles {:.4} - {:.4}\n", q[1], q[0], q[2]);
@@ -209,6 +229,10 @@ mod tests {
         assert_eq!(r.median_px, 4.5);
         assert_eq!(r.pck, [20.0, 40.0, 60.0]);
         assert_eq!(r.misses, 1);
+        assert_eq!(r.beyond_pct(), 40.0);
+        assert!(r.bias_px.iter().all(|b| b.is_nan()), "no bias without signed errors");
+        let b = r.with_bias(&[(1.0, -2.0), (2.0, 0.0), (-0.0, -1.0)]);
+        assert_eq!(b.bias_px, [1.0, -1.0]);
     }
 
     #[test]
