@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use robokeygen::data::dream::LengthUnit;
 use robokeygen::eval::sight::{split, SightSummary};
-use robokeygen::eval::{frame_adds, matched_points, Summary};
+use robokeygen::eval::{band_summaries, base_distances, frame_adds, matched_points, Summary, DISTANCE_BANDS};
 use robokeygen::eval::oracle::oracle_adds_with;
 use robokeygen::eval::spread::auc_spread;
 use robokeygen::fit::RobustLoss;
@@ -259,6 +259,10 @@ pub struct EvalArgs {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also the figures per camera-to-base distance band (below 0.8, 0.8-1.3, 1.3-1.8,
+    /// 1.8-2.4, 2.4-3.0 and beyond 3.0 m; frames without a base pose left out).
+    #[arg(long)]
+    pub bands: bool,
     #[arg(long, default_value = "m")]
     pub units: LengthUnit,
     #[command(flatten)]
@@ -267,6 +271,10 @@ pub struct EvalArgs {
 
 pub fn eval(a: EvalArgs) -> Result<()> {
     let robot = a.robot.load()?;
+    if a.bands && a.oracle_floor {
+        anyhow::bail!("eval --bands: with predictions only, not with --oracle-floor");
+    }
+    let mut bands = Vec::new();
     let (summary, sight, spread) = if a.oracle_floor {
         let mask = point_mask(&robot, &a.keypoints)?;
         let cfg = LiftOptions { loss: a.loss, huber_px: a.loss_px, ..Default::default() }.refine_config();
@@ -278,6 +286,9 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         let adds = frame_adds(&frames);
         let splits: Vec<_> = frames.iter().filter_map(|(_, m)| m.as_ref().and_then(|(p, g)| split(p, g))).collect();
         let per_frame: Vec<(String, f64)> = frames.iter().map(|(name, _)| name.clone()).zip(adds.iter().copied()).collect();
+        if a.bands {
+            bands = band_summaries(&adds, &base_distances(&a.dataset, a.units)?, &DISTANCE_BANDS);
+        }
         (Summary::from_adds(&adds), Some(SightSummary::from_frames(&splits)), auc_spread(&per_frame))
     };
     if a.json {
@@ -288,6 +299,14 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         if let Some(s) = &spread {
             j["auc_spread"] = serde_json::json!({"sequences": s.sequences, "sd": s.sd, "lo_5": s.lo, "hi_95": s.hi});
         }
+        if a.bands {
+            j["bands"] = bands.iter().map(|(lo, hi, s)| {
+                let mut b = s.to_json();
+                b["from_m"] = serde_json::json!(lo);
+                b["to_m"] = if hi.is_finite() { serde_json::json!(hi) } else { serde_json::Value::Null };
+                b
+            }).collect();
+        }
         outln!("{j}");
     } else {
         outln!("{summary}");
@@ -296,6 +315,13 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         }
         if let Some(s) = &sight {
             outln!("{s}");
+        }
+        if a.bands {
+            outln!("| camera-to-base distance | frames | misses | AUC@0.1 | median ADD m |\n|---|---|---|---|---|");
+            for (lo, hi, s) in &bands {
+                let hi = if hi.is_finite() { format!("{hi:.1} m") } else { "beyond".into() };
+                outln!("| {lo:.1} - {hi} | {} | {} | {:.2} | {:.4} |", s.frames, s.misses, s.auc, s.median);
+            }
         }
     }
     Ok(())

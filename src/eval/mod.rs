@@ -136,6 +136,29 @@ pub fn evaluate(dataset_root: &Path, preds: &Path, unit: LengthUnit, metric_name
     Ok((Summary::from_adds(&adds), per_frame))
 }
 
+/// Camera-to-base distance bands of `eval --bands`, metres: the four working bands
+/// (0.8-1.3, 1.3-1.8, 1.8-2.4, 2.4-3.0) with one below and one above.
+pub const DISTANCE_BANDS: [f64; 7] = [0.0, 0.8, 1.3, 1.8, 2.4, 3.0, f64::INFINITY];
+
+/// Each frame's distance from the camera to the robot base (the frame's base pose, in
+/// `unit`; NaN for a frame without one), in dataset order.
+pub fn base_distances(dataset_root: &Path, unit: LengthUnit) -> Result<Vec<f64>> {
+    let dataset = scan_dataset(dataset_root)?;
+    dataset.frames().map(|(_, fr)| Ok(read_frame(&fr.path, unit)?.location.map_or(f64::NAN, |t| t.length()))).collect()
+}
+
+/// The summary of the frames in each non-empty band `[edges[i], edges[i + 1])` of
+/// `distances` (frames without a distance are left out).
+pub fn band_summaries(adds: &[f64], distances: &[f64], edges: &[f64]) -> Vec<(f64, f64, Summary)> {
+    edges
+        .windows(2)
+        .filter_map(|w| {
+            let inside: Vec<f64> = adds.iter().zip(distances).filter(|(_, &d)| d >= w[0] && d < w[1]).map(|(&a, _)| a).collect();
+            (!inside.is_empty()).then(|| (w[0], w[1], Summary::from_adds(&inside)))
+        })
+        .collect()
+}
+
 /// Each matched frame's ADD, metres (+inf for a frame without an answer).
 pub fn frame_adds(frames: &[MatchedFrame]) -> Vec<f64> {
     frames.iter().map(|(_, m)| m.as_ref().map_or(f64::INFINITY, |(pred, gt)| add(pred, gt))).collect()
@@ -195,6 +218,16 @@ pub fn matched_points(dataset_root: &Path, preds: &Path, unit: LengthUnit, metri
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bands_split_the_frames_by_distance() {
+        let adds = [0.01, 0.02, f64::INFINITY, 0.05, 0.2];
+        let d = [0.9, 1.0, 1.5, f64::NAN, 3.5];
+        let b = band_summaries(&adds, &d, &DISTANCE_BANDS);
+        let spans: Vec<(f64, f64, usize, usize)> = b.iter().map(|(lo, hi, s)| (*lo, *hi, s.frames, s.misses)).collect();
+        assert_eq!(spans, vec![(0.8, 1.3, 2, 0), (1.3, 1.8, 1, 1), (3.0, f64::INFINITY, 1, 0)]);
+        assert!((b[0].2.median - 0.015).abs() < 1e-12);
+    }
 
     #[test]
     fn quantiles_take_the_nearest_rank() {
