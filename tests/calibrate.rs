@@ -109,5 +109,30 @@ fn calibrate_writes_the_pose_and_refuses_what_it_cannot_do() {
     assert!(e.contains("--joints") && e.contains("dataset"), "{e}");
     let e = run_err(&["calibrate", d, "--static", "--holdout", "0.9", "--out", o]);
     assert!(e.contains("at least 2"), "{e}");
+    // --weights detects first, into OUT.detections, and never over an earlier one
+    std::fs::create_dir_all(dir.join("calib.json.detections")).unwrap();
+    let e = run_err(&["calibrate", d, "--static", "--weights", "weights/panda", "--out", o]);
+    assert!(e.contains("calib.json.detections") && e.contains("already exists"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `calibrate --weights`: a rendered clip's images detected first with the shipped
+/// detector, then calibrated; the detections stay beside the answer.
+#[test]
+fn calibrate_detects_a_video_first_with_weights() {
+    if robokeygen::gpu::context_or_skip("calibrate --weights").unwrap().is_none() {
+        return;
+    }
+    let dir = scratch("calibrate", "weights");
+    let clip = dir.join("clip");
+    let out = dir.join("calib.json");
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/panda");
+    run_bin(&["synth", "--camera", "xbox62", "--frames", "4", "--seq-len", "4", "--seed", "3", "--no-msaa", "--out", clip.to_str().unwrap()]);
+    let text = run_bin(&["calibrate", clip.to_str().unwrap(), "--weights", weights, "--static", "--bootstrap", "2", "--starts", "5", "--out", out.to_str().unwrap()]);
+    assert!(text.contains("detected 4 frames (0 failed)"), "{text}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["frames_fitted"].as_u64(), Some(4));
+    assert!(v["rms_px"].as_f64().unwrap().is_finite() && v["vs_dataset_pose"]["translation_m"].as_f64().unwrap().is_finite());
+    assert!(dir.join("calib.json.detections/keypoints.jsonl").is_file() && dir.join("calib.json.detections/dream").is_dir());
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -11,9 +11,16 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct CalibrateArgs {
-    /// DREAM folder whose `projected_location`s are the 2D keypoints, in time order: the
-    /// copy `robokeygen detect DIR --write-dream COPY` writes (or labelled frames, for a check).
+    /// DREAM folder in time order: with --weights, the video itself (its images are
+    /// detected first); without, a folder whose `projected_location`s are the 2D keypoints
+    /// (the copy `robokeygen detect DIR --write-dream COPY` writes, or labelled frames).
     pub dataset: PathBuf,
+    /// Detect the video's keypoints first (online) with this weights folder; the lines and
+    /// the DREAM copy go to OUT's name with `.detections` added, which must not exist yet.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: robokeygen::lift::Backend,
     /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`).
     #[arg(long, default_value = "dataset")]
     pub joints: String,
@@ -54,7 +61,11 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         bail!("calibrate --holdout {}: expected a share in [0, 1)", a.holdout);
     }
     let robot = a.robot.load()?;
-    let ds = scan_dataset(&a.dataset)?;
+    let source = match &a.weights {
+        Some(w) => detect_first(&robot, &a, w)?,
+        None => a.dataset.clone(),
+    };
+    let ds = scan_dataset(&source)?;
     let mut names = Vec::new();
     let mut frames = Vec::new();
     let mut truth = None;
@@ -80,7 +91,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let fit_frames = &frames[..used];
     let t0 = std::time::Instant::now();
     let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
-    let fit = calibrate_static(&robot, fit_frames, a.starts, &mut rng).with_context(|| a.dataset.display().to_string())?;
+    let fit = calibrate_static(&robot, fit_frames, a.starts, &mut rng).with_context(|| source.display().to_string())?;
     let unc = if a.bootstrap > 0 { Some(bootstrap(&robot, fit_frames, &fit.pose, a.bootstrap, a.seed ^ 0x5eed)?) } else { None };
     let q = glam::DQuat::from_mat3(&fit.pose.matrix3).normalize();
     let t = fit.pose.translation;
@@ -126,4 +137,25 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     outln!("{ros}");
     outln!("-> {}", a.out.display());
     Ok(())
+}
+
+/// Online detections of the video at `DIR.detections/` beside `a.out`: `keypoints.jsonl`
+/// and the DREAM copy `dream/` whose `projected_location`s they are; returns the copy.
+fn detect_first(robot: &robokeygen::robot::RobotModel, a: &CalibrateArgs, weights: &std::path::Path) -> Result<PathBuf> {
+    use robokeygen::data::resume::OutputOptions;
+    use robokeygen::detect::run::{detect_dataset, DetectMode, DetectRun};
+    let mut dir = a.out.clone().into_os_string();
+    dir.push(".detections");
+    let dir = PathBuf::from(dir);
+    if dir.exists() {
+        bail!("{}: already exists; calibrate --weights writes its detections there (remove it, or calibrate that folder's dream/ without --weights)", dir.display());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let detector = robokeygen::detect::Detector::load(weights, robot, a.backend)?;
+    let (lines, copy) = (dir.join("keypoints.jsonl"), dir.join("dream"));
+    let output = OutputOptions { resume: false, timings: false, per_sequence: false, shard: Default::default() };
+    let run = DetectRun { dataset: &a.dataset, out: &lines, mode: DetectMode::Online, dream_out: Some(&copy), units: LengthUnit::M, output };
+    let st = detect_dataset(robot, &detector, &run, || {})?;
+    outln!("calibrate: detected {} frames ({} failed) with {} -> {}", st.frames, st.failed, weights.display(), dir.display());
+    Ok(copy)
 }
