@@ -77,11 +77,11 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
             truth = truth.or(frame.pose());
             names.push(fr.name.clone());
             // the detector's confidences weigh the points as the lifter's fits weigh them
-            let weight = match frame_input(&robot, &seq.intrinsics, &frame, &all, 0) {
-                Ok(input) => LiftOptions::default().point_weights(&input),
-                Err(_) => Vec::new(),
+            let (uv, weight) = match frame_input(&robot, &seq.intrinsics, &frame, &all, 0) {
+                Ok(input) => (input.uv.clone(), LiftOptions::default().point_weights(&input)),
+                Err(_) => (frame_uv(&robot, &frame), Vec::new()),
             };
-            frames.push(CalibFrame { intrinsics: seq.intrinsics, uv: frame_uv(&robot, &frame), weight, q });
+            frames.push(CalibFrame { intrinsics: seq.intrinsics, uv, weight, q });
         }
     }
     let used = ((frames.len() as f64) * (1.0 - a.holdout)).round() as usize;
@@ -97,11 +97,8 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let t = fit.pose.translation;
     let let_go: Vec<&String> = names.iter().zip(&fit.let_go).filter(|(_, &g)| g).map(|(n, _)| n).collect();
     let held_out = robokeygen::fit::calibrate::frame_errors(&robot, &frames[used..], &fit.pose);
-    let median = |mut v: Vec<f64>| -> Option<f64> {
-        v.retain(|x| x.is_finite());
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied()
-    };
+    // NaN (null in the JSON) with no held-out frame that has a keypoint
+    let held_out_median = robokeygen::eval::quantiles(held_out.into_iter().filter(|e| e.is_finite()).collect(), [0.5])[0];
     let vs_dataset = truth.map(|p| serde_json::json!({"translation_m": (p.translation - t).length(), "rotation_deg": rotation_deg(&p, &fit.pose)}));
     let ros = format!(
         "rosrun tf2_ros static_transform_publisher {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {} {}",
@@ -117,7 +114,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         "rms_px": fit.rms_px,
         "frame_median_px": names[..used].iter().zip(&fit.frame_px).map(|(n, e)| (n.clone(), serde_json::json!(e))).collect::<serde_json::Map<_, _>>(),
         "let_go": let_go,
-        "held_out_median_px": median(held_out),
+        "held_out_median_px": held_out_median,
         "vs_dataset_pose": vs_dataset,
         "ros_static_transform_publisher": ros,
         "command": super::command_line(),
@@ -132,7 +129,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         outln!("against the dataset's own pose: {:.4} m, {:.3} deg", v["translation_m"].as_f64().unwrap_or(f64::NAN), v["rotation_deg"].as_f64().unwrap_or(f64::NAN));
     }
     if frames.len() > used {
-        outln!("held-out frames ({}): median pixel error {:.2} px at this pose", frames.len() - used, median(robokeygen::fit::calibrate::frame_errors(&robot, &frames[used..], &fit.pose)).unwrap_or(f64::NAN));
+        outln!("held-out frames ({}): median pixel error {held_out_median:.2} px at this pose", frames.len() - used);
     }
     outln!("{ros}");
     outln!("-> {}", a.out.display());

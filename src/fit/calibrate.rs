@@ -59,7 +59,6 @@ pub struct StaticFit {
     pub let_go: Vec<bool>,
     /// RMS pixel error over the kept frames' keypoints.
     pub rms_px: f64,
-    pub iterations: usize,
 }
 
 /// The known-joints pose of one frame alone: refinement from `starts` random rotations
@@ -137,7 +136,6 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
     }
     let mut keep = vec![true; frames.len()];
     let mut pose = init;
-    let mut iterations = 0;
     // two rounds: fit, let the frames beyond the rest go, fit again
     for round in 0..2 {
         let mut lambda = 1e-3;
@@ -146,7 +144,6 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
             bail!("calibration: the start puts a keypoint behind the camera");
         }
         for _ in 0..max_iters {
-            iterations += 1;
             let (mut h, mut g) = ([0.0f64; 36], [0.0f64; 6]);
             for (f, _) in frames.iter().zip(&keep).filter(|(_, &k)| k) {
                 let s = cauchy_scale(&f.intrinsics);
@@ -183,9 +180,8 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
                     lambda *= 10.0;
                     continue;
                 }
-                let rot = DQuat::from_scaled_axis(DVec3::new(d[0], d[1], d[2]));
-                let r = DQuat::from_mat3(&(DMat3::from_quat(rot) * pose.matrix3)).normalize();
-                let cand = DAffine3::from_mat3_translation(DMat3::from_quat(r), pose.translation + DVec3::new(d[3], d[4], d[5]));
+                // the refinement's update, with no joints
+                let cand = super::refine::apply(&pose, &[], &d, &mut []);
                 let cc = cost(robot, frames, &keep, &cand);
                 if cc < c {
                     let step = d.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -214,7 +210,7 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
     let frame_px = frame_errors(robot, frames, &pose);
     let kept: Vec<f64> = frames.iter().zip(&keep).filter(|(_, &k)| k).flat_map(|(f, _)| errors(robot, f, &pose)).collect();
     let rms_px = (kept.iter().map(|e| e * e).sum::<f64>() / kept.len().max(1) as f64).sqrt();
-    Ok(StaticFit { pose, frame_px, let_go: keep.iter().map(|k| !k).collect(), rms_px, iterations })
+    Ok(StaticFit { pose, frame_px, let_go: keep.iter().map(|k| !k).collect(), rms_px })
 }
 
 /// The uncertainty of a static fit: standard deviations over `reps` refits on frames

@@ -451,7 +451,7 @@ fn left_jacobian_inv(phi: DVec3) -> DMat3 {
 }
 
 /// Applies δ = (ω, v, dq) without clamping: R' = exp(ω) R, t' = t + v, q' = q + dq.
-fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffine3 {
+pub(crate) fn apply(pose: &DAffine3, q: &[f64], delta: &[f64], q_out: &mut [f64]) -> DAffine3 {
     let w = DVec3::new(delta[0], delta[1], delta[2]);
     let rot = DQuat::from_scaled_axis(w);
     let r = DQuat::from_mat3(&(DMat3::from_quat(rot) * pose.matrix3)).normalize();

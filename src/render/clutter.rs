@@ -5,6 +5,7 @@
 //! landscapes and textures of `--backgrounds` never show (the segmenter's runs s1-s3 lost
 //! the white upper arm there, docs/design-segment.md).
 
+use super::randomise::{random_color, to_rgb as rgb};
 use image::{Rgb, RgbImage};
 use rand::Rng;
 
@@ -65,7 +66,7 @@ pub fn lab_clutter<R: Rng>(w: u32, h: u32, photo: Option<&RgbImage>, rng: &mut R
                 });
             }
             (_, n) => {
-                let c = if n == 9 { [0; 3].map(|_: i32| rng.random_range(0.0..=1.0)) } else { [grey_level(rng); 3] };
+                let c = if n == 9 { random_color(rng) } else { [grey_level(rng); 3] };
                 // lit from above: a little brighter at the top
                 let lit = rng.random_range(0.0..=0.3);
                 fill_rect(&mut img, x, y, ow, oh, |_, v| rgb(c.map(|a| a * (1.0 + lit * (0.5 - v)))));
@@ -85,7 +86,7 @@ pub fn lab_clutter<R: Rng>(w: u32, h: u32, photo: Option<&RgbImage>, rng: &mut R
         fill_rect(&mut img, x, 0.0, rng.random_range(0.003..=0.02) * wf, hf, |_, u| grey(g * (0.7 + 0.6 * u)));
     }
     for _ in 0..rng.random_range(0..=4) {
-        let c = if rng.random_bool(0.6) { [rng.random_range(0.0..=0.2); 3] } else { [0; 3].map(|_: i32| rng.random_range(0.0..=1.0)) };
+        let c = if rng.random_bool(0.6) { [rng.random_range(0.0..=0.2); 3] } else { random_color(rng) };
         let p: [(f64, f64); 3] = [0; 3].map(|_: i32| (rng.random_range(-0.1..=1.1) * wf, rng.random_range(-0.1..=1.1) * hf));
         let r = rng.random_range(0.7..=2.5);
         cable(&mut img, p, r, rgb(c));
@@ -96,10 +97,6 @@ pub fn lab_clutter<R: Rng>(w: u32, h: u32, photo: Option<&RgbImage>, rng: &mut R
 fn grey_level<R: Rng>(rng: &mut R) -> f64 {
     let (lo, hi) = LAB_GREYS[rng.random_range(0..LAB_GREYS.len())];
     rng.random_range(lo..=hi)
-}
-
-fn rgb(c: [f64; 3]) -> Rgb<u8> {
-    Rgb(c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
 }
 
 fn grey(v: f64) -> Rgb<u8> {

@@ -60,10 +60,7 @@ pub fn label_point(point_cam: DVec3, uv: DVec2, link: usize, neighbours: &[usize
     };
     let i = (y * width + x) as usize;
     let d = depth[i] as f64;
-    let surface_link = match mask[i] {
-        0 | super::HELD_MASK_ID => None,
-        m => Some(m as usize - 1),
-    };
+    let surface_link = super::mask_link(mask[i]);
     let own = surface_link.is_some_and(|s| s == link || neighbours.contains(&s));
     let allowed = if own { rule.body_depth } else { rule.surface_tol };
     // depth 0: nothing rendered on that pixel, nothing in front

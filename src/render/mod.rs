@@ -92,6 +92,14 @@ pub struct Prop {
 /// links than this.
 pub const HELD_MASK_ID: u16 = 255;
 
+/// The link a mask value shows: None for the background, a prop or a held prop.
+pub fn mask_link(m: u16) -> Option<usize> {
+    match m {
+        0 | HELD_MASK_ID => None,
+        m => Some(m as usize - 1),
+    }
+}
+
 /// What lies behind the robot.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Background {
@@ -158,10 +166,7 @@ impl Frame {
         if x >= self.width || y >= self.height {
             return None;
         }
-        match self.mask[(y * self.width + x) as usize] {
-            0 | HELD_MASK_ID => None,
-            m => Some(m as usize - 1),
-        }
+        mask_link(self.mask[(y * self.width + x) as usize])
     }
 
     pub fn depth_at(&self, x: u32, y: u32) -> Option<f32> {

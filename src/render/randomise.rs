@@ -323,7 +323,7 @@ fn random_unit<R: Rng>(rng: &mut R) -> DVec3 {
     DVec3::new(r * a.cos(), r * a.sin(), z)
 }
 
-fn random_color<R: Rng>(rng: &mut R) -> [f64; 3] {
+pub(super) fn random_color<R: Rng>(rng: &mut R) -> [f64; 3] {
     [rng.random_range(0.0..=1.0), rng.random_range(0.0..=1.0), rng.random_range(0.0..=1.0)]
 }
 
@@ -414,7 +414,7 @@ fn held_object<R: Rng>(flange: DAffine3, rng: &mut R) -> Vec<Prop> {
     }
 }
 
-fn to_rgb(c: [f64; 3]) -> Rgb<u8> {
+pub(super) fn to_rgb(c: [f64; 3]) -> Rgb<u8> {
     Rgb(c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
 }
 
