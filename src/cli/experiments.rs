@@ -35,6 +35,8 @@ pub enum Experiments {
     Estimate(super::experiments_estimate::EstimateExpArgs),
     /// The detector and the whole pipeline on real photographs with ground truth: docs/results-real.md.
     Real(super::experiments_real::RealExpArgs),
+    /// Weights before and after `adapt`, on the video's held-out last frames: docs/results-adapt.md.
+    Adapt(super::experiments_adapt::AdaptExpArgs),
     /// Both trainers timed before and after, beside PyTorch on the same networks: docs/training.md.
     Training(super::experiments_training::TrainingExpArgs),
     /// The renderer at triangle budgets: images/s, and mask and label changes against the full meshes: docs/render.md.
@@ -95,6 +97,7 @@ pub fn run(e: Experiments) -> Result<()> {
         Experiments::Detect(a) => super::experiments_detect::run(a),
         Experiments::Estimate(a) => super::experiments_estimate::run(a),
         Experiments::Real(a) => super::experiments_real::run(a),
+        Experiments::Adapt(a) => super::experiments_adapt::run(a),
         Experiments::Training(a) => super::experiments_training::run(a),
         Experiments::Render(a) => super::experiments_render::run(a),
     }

@@ -15,6 +15,7 @@ macro_rules! outln {
 }
 
 
+mod adapt;
 mod bench;
 mod bench_render;
 mod bench_train;
@@ -26,6 +27,7 @@ mod experiments_backends;
 mod experiments_detect;
 mod experiments_estimate;
 mod experiments_real;
+mod experiments_adapt;
 mod experiments_lift;
 mod experiments_training;
 mod experiments_render;
@@ -153,6 +155,9 @@ pub enum Cmd {
     /// One fixed camera's pose relative to the robot base, from a video's 2D keypoints and
     /// its joint readings (`--static`).
     Calibrate(calibrate::CalibrateArgs),
+    /// The detector and the segmentation stage fine-tuned on a video of your own camera,
+    /// labelled by its joint readings through a fitted camera pose (`--static`).
+    Adapt(adapt::AdaptArgs),
     /// Validation figures of training runs (NAME.val.jsonl) against CPU hours, as a PNG.
     PlotCurve(plot_curve::PlotCurveArgs),
     /// Speed figures (frames per second per stage).
@@ -189,6 +194,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Merge(a) => merge::merge(a),
         Cmd::Label(a) => label::label(a),
         Cmd::Calibrate(a) => calibrate::calibrate(a),
+        Cmd::Adapt(a) => adapt::adapt(a),
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),

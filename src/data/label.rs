@@ -47,7 +47,7 @@ pub fn label_dataset(robot: &RobotModel, root: &Path, unit: LengthUnit, masks: O
 }
 
 /// Renders the labelled view's arm and writes its mask beside the frame file (atomically).
-fn write_mask(r: &crate::render::Renderer, view: &View, path: &Path) -> Result<()> {
+pub(crate) fn write_mask(r: &crate::render::Renderer, view: &View, path: &Path) -> Result<()> {
     let scene = crate::render::Scene::new(view.intrinsics, view.t_cam_base, view.q.clone());
     let rendered = r.render(&scene).with_context(|| format!("{}: cannot render the mask", path.display()))?;
     crate::util::write_atomic(&path.with_extension("mask.png"), &crate::render::dataset::encode_mask(&rendered)?)

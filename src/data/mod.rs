@@ -6,6 +6,7 @@ pub mod fields;
 pub mod keypoints2d;
 pub mod label;
 pub mod preds;
+pub mod pseudo;
 pub mod resume;
 pub mod shard;
 pub mod synth;

@@ -54,14 +54,20 @@ impl CropSpec {
         CropSpec { size: 160, margin: (1.35, 1.8), wide_prob: 0.2, wide_margin: (1.8, 3.5), shift: 0.08 }
     }
 
+    /// One random box around all the points (margin and shift drawn as the spec says).
+    pub fn draw_box<R: rand::Rng>(&self, points: &[glam::DVec2], rng: &mut R) -> Result<CropBox> {
+        let pick = |r: (f64, f64), rng: &mut R| if r.1 > r.0 { rng.random_range(r.0..r.1) } else { r.0 };
+        let margin = if rng.random_bool(self.wide_prob.clamp(0.0, 1.0)) { pick(self.wide_margin, rng) } else { pick(self.margin, rng) };
+        let Some(mut bx) = CropBox::around(points, margin) else { bail!("crop: the views have no finite keypoint") };
+        bx.left += pick((-self.shift, self.shift), rng) * bx.side;
+        bx.top += pick((-self.shift, self.shift), rng) * bx.side;
+        Ok(bx)
+    }
+
     /// The views re-targeted at one box around all of them.
     pub fn apply<R: rand::Rng>(&self, views: Vec<View>, rng: &mut R) -> Result<Vec<View>> {
         let all: Vec<glam::DVec2> = views.iter().flat_map(|v| v.uv.iter().copied()).collect();
-        let pick = |r: (f64, f64), rng: &mut R| if r.1 > r.0 { rng.random_range(r.0..r.1) } else { r.0 };
-        let margin = if rng.random_bool(self.wide_prob.clamp(0.0, 1.0)) { pick(self.wide_margin, rng) } else { pick(self.margin, rng) };
-        let Some(mut bx) = CropBox::around(&all, margin) else { bail!("crop: the views have no finite keypoint") };
-        bx.left += pick((-self.shift, self.shift), rng) * bx.side;
-        bx.top += pick((-self.shift, self.shift), rng) * bx.side;
+        let bx = self.draw_box(&all, rng)?;
         Ok(views
             .into_iter()
             .map(|v| View {

@@ -1,0 +1,309 @@
+//! `adapt`: the detector and the segmentation stage fine-tuned on a user's own video, with
+//! the joints known while it was filmed. Each round: detect the video's first frames
+//! online and fit one camera pose to them (`calibrate --static`), label those frames by
+//! forward kinematics through that pose (`data::pseudo`), and fine-tune both networks on
+//! the labels; the next round detects with the new weights, so the pose and the labels
+//! improve together. The held-out last share of the video is never read.
+
+use super::calibrate::{calibrate, CalibrateArgs};
+use super::RobotArgs;
+use anyhow::{bail, Context, Result};
+use clap::{Args, FromArgMatches};
+use robokeygen::data::pseudo::{write_pseudo_sets, PseudoSpec};
+use robokeygen::render::dataset::CropSpec;
+use std::path::{Path, PathBuf};
+
+/// CPU seconds one batch-16 step takes at 192 px on this project's 2-core AVX2 machines
+/// (runs d2 and s6 of docs/design-detect.md and docs/design-segment.md): what turns
+/// `--budget-cpu-min` into steps. The CPU time actually spent is measured and recorded.
+const DETECTOR_CPU_S_PER_STEP: f64 = 3.4;
+const SEGMENTER_CPU_S_PER_STEP: f64 = 1.3;
+
+#[derive(clap::Args, Debug)]
+pub struct AdaptArgs {
+    /// The video: a DREAM folder in time order whose frames hold the joints (`sim_state`).
+    pub video: PathBuf,
+    /// The adapted weights folder (every network of --weights, the detector and the
+    /// segmentation stage replaced, and adapt.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The weights to start from; default: the shipped Panda's.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Where the joint readings come from: `dataset` (each frame's sim_state.joints).
+    #[arg(long, default_value = "dataset")]
+    pub joints: String,
+    /// The camera did not move: one pose for the whole video. Required for now.
+    #[arg(long = "static")]
+    pub fixed: bool,
+    /// Leave the last share of the video's frames (time order) out: never detected,
+    /// labelled or trained on, so that they can score the adapted weights.
+    #[arg(long, default_value_t = 0.0)]
+    pub holdout: f64,
+    /// CPU minutes of training over all rounds (the networks' steps are sized by it).
+    #[arg(long, default_value_t = 60.0)]
+    pub budget_cpu_min: f64,
+    /// Rounds of calibrate, label, fine-tune.
+    #[arg(long, default_value_t = 2)]
+    pub rounds: usize,
+    /// Share of each round's budget that goes to the segmentation stage.
+    #[arg(long, default_value_t = 0.3)]
+    pub segmenter_share: f64,
+    /// Crops of each labelled frame per round (each a new random box).
+    #[arg(long, default_value_t = 16)]
+    pub variants: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Rounds' calibrations, labels, checkpoints and weights; default: OUT with `.work` added.
+    #[arg(long)]
+    pub work_dir: Option<PathBuf>,
+    /// Go on from what the work folder holds (a finished round is not run again, a round's
+    /// training goes on from its checkpoint).
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub backend: robokeygen::lift::Backend,
+    #[command(flatten)]
+    pub robot: RobotArgs,
+}
+
+/// A trainer's own arguments from a command line, so that each round's training is exactly
+/// what `robokeygen train-detector` / `train-segmenter` with those words would do.
+fn parse_args<T: Args + FromArgMatches>(name: &'static str, words: &[String]) -> Result<T> {
+    let cmd = T::augment_args(clap::Command::new(name));
+    let m = cmd.try_get_matches_from(std::iter::once(name.to_string()).chain(words.iter().cloned())).with_context(|| format!("adapt: the {name} arguments"))?;
+    Ok(T::from_arg_matches(&m)?)
+}
+
+fn words(items: &[&dyn std::fmt::Display]) -> Vec<String> {
+    items.iter().map(|w| w.to_string()).collect()
+}
+
+fn path_str(p: &Path) -> String {
+    p.display().to_string()
+}
+
+pub fn adapt(a: AdaptArgs) -> Result<()> {
+    if a.joints != "dataset" {
+        bail!("adapt --joints {:?}: only `dataset` (each frame's sim_state.joints) is read so far", a.joints);
+    }
+    if !a.fixed {
+        bail!("adapt: pass --static (one camera pose for the whole video); a moving camera is not supported yet");
+    }
+    if !(0.0..1.0).contains(&a.holdout) {
+        bail!("adapt --holdout {}: expected a share in [0, 1)", a.holdout);
+    }
+    if a.rounds == 0 || a.budget_cpu_min <= 0.0 || !(0.0..=1.0).contains(&a.segmenter_share) {
+        bail!("adapt: --rounds must be at least 1, --budget-cpu-min above 0 and --segmenter-share in [0, 1]");
+    }
+    if a.out.join("adapt.json").exists() && !a.resume {
+        bail!("{}: already holds adapted weights (adapt.json); choose another --out", a.out.display());
+    }
+    let robot = a.robot.load()?;
+    let start = a.weights.clone().unwrap_or_else(robokeygen::lift::builtin_weights_dir);
+    let work = a.work_dir.clone().unwrap_or_else(|| PathBuf::from(format!("{}.work", a.out.display())));
+    if work.exists() && !a.resume {
+        bail!("{}: a work folder is here; pass --resume to go on from it, or remove it", work.display());
+    }
+    let total = robokeygen::data::dream::scan_dataset(&a.video)?.len();
+    let used = ((total as f64) * (1.0 - a.holdout)).round() as usize;
+    if used < 2 {
+        bail!("{}: {total} frame(s), {used} to adapt on after --holdout {}; adapt needs at least 2", a.video.display(), a.holdout);
+    }
+    // the video cut to the frames adaptation may see: the held-out ones are never read
+    let seen = work.join("video");
+    link_frames(&a.video, 0..used, &seen)?;
+    let renderer = robokeygen::render::Renderer::new(&robot)?;
+    let cpu0 = robokeygen::cpu::process_cpu_seconds().unwrap_or(0.0);
+    let t0 = std::time::Instant::now();
+    let per_round = a.budget_cpu_min * 60.0 / a.rounds as f64;
+    let seg_steps = ((per_round * a.segmenter_share / SEGMENTER_CPU_S_PER_STEP) as usize).max(1);
+    let det_steps = ((per_round * (1.0 - a.segmenter_share) / DETECTOR_CPU_S_PER_STEP) as usize).max(1);
+    let mut current = start.clone();
+    let mut rounds = Vec::new();
+    for r in 0..a.rounds {
+        let dir = work.join(format!("round{r}"));
+        let weights = dir.join("weights");
+        let calib = dir.join("calib.json");
+        if !calib.exists() {
+            calibrate_with(&a, &seen, &current, &calib, 0)?;
+        }
+        let pose = read_pose(&calib)?;
+        let labels = dir.join("labels");
+        if !labels.join("done").exists() {
+            let spec = PseudoSpec { pose, frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
+            let rep = write_pseudo_sets(&robot, &renderer, &seen, &spec, &labels)?;
+            for (name, e) in &rep.failed {
+                outln!("adapt: {name}: left out: {e}");
+            }
+            outln!("adapt: round {r}: {} frames labelled, {} crops -> {}", rep.frames.len(), rep.crops, labels.display());
+            robokeygen::util::write_atomic(&labels.join("done"), serde_json::to_string_pretty(&serde_json::json!({"frames": rep.frames, "crops": rep.crops, "failed": rep.failed}))?.as_bytes())?;
+        }
+        let trained = dir.join("trained");
+        if !trained.exists() {
+            copy_weights(&current, &weights)?;
+            let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a);
+            if a.segmenter_share > 0.0 && current.join("segmenter.json").exists() {
+                outln!("adapt: round {r}: robokeygen train-segmenter {}", seg.join(" "));
+                super::segment::train_segmenter(parse_args("train-segmenter", &seg)?)?;
+            }
+            let det = detector_words(&current, &labels, &dir, &weights, det_steps, &a)?;
+            outln!("adapt: round {r}: robokeygen train-detector {}", det.join(" "));
+            super::detect::train_detector(parse_args("train-detector", &det)?)?;
+            robokeygen::util::write_atomic(&trained, format!("robokeygen train-segmenter {}\nrobokeygen train-detector {}\n", seg.join(" "), det.join(" ")).as_bytes())?;
+        }
+        rounds.push(serde_json::json!({"round": r, "calibration": read_json(&calib)?, "weights": path_str(&weights)}));
+        current = weights;
+    }
+    // the last calibration, with the adapted weights and its uncertainty
+    let final_calib = work.join("calib.json");
+    if !final_calib.exists() {
+        calibrate_with(&a, &seen, &current, &final_calib, 50)?;
+    }
+    copy_weights(&current, &a.out)?;
+    let frames: Vec<String> = robokeygen::data::dream::scan_dataset(&seen)?.frames().map(|(_, f)| f.name.clone()).collect();
+    let record = serde_json::json!({
+        "kind": "adapted weights",
+        "video": path_str(&a.video),
+        "video_name": a.video.file_name().map(|n| n.to_string_lossy().into_owned()),
+        "frames_used": frames,
+        "frames_held_out": total - used,
+        "started_from": path_str(&start),
+        "command": super::command_line(),
+        "rounds": rounds,
+        "calibration": read_json(&final_calib)?,
+        "steps_per_round": {"detector": det_steps, "segmenter": seg_steps},
+        "cpu_s": robokeygen::cpu::process_cpu_seconds().map(|c| c - cpu0),
+        "wall_s": t0.elapsed().as_secs_f64(),
+        "note": "cpu_s and wall_s count this process only: a run resumed with --resume adds its earlier processes' time in the rounds' training records",
+    });
+    robokeygen::util::write_atomic(&a.out.join("adapt.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
+    let fin = read_json(&final_calib)?;
+    outln!("adapt: {} rounds, {} frames of {total} used -> {}", a.rounds, used, a.out.display());
+    if let Some(v) = fin.get("vs_dataset_pose").filter(|v| !v.is_null()) {
+        outln!("adapt: the last calibration against the dataset's own pose: {:.4} m, {:.3} deg", v["translation_m"].as_f64().unwrap_or(f64::NAN), v["rotation_deg"].as_f64().unwrap_or(f64::NAN));
+    }
+    Ok(())
+}
+
+/// `calibrate VIDEO --weights W --static --out OUT` on the frames adaptation may see.
+fn calibrate_with(a: &AdaptArgs, video: &Path, weights: &Path, out: &Path, bootstrap: usize) -> Result<()> {
+    std::fs::create_dir_all(out.parent().unwrap_or(Path::new("."))).with_context(|| format!("{}: cannot create its folder", out.display()))?;
+    let detections = PathBuf::from(format!("{}.detections", out.display()));
+    if detections.exists() {
+        // an interrupted round's detections: made again
+        std::fs::remove_dir_all(&detections).with_context(|| format!("{}: cannot remove", detections.display()))?;
+    }
+    calibrate(CalibrateArgs {
+        dataset: video.to_path_buf(),
+        weights: Some(weights.to_path_buf()),
+        backend: a.backend,
+        joints: a.joints.clone(),
+        fixed: true,
+        holdout: 0.0,
+        starts: 20,
+        bootstrap,
+        seed: a.seed,
+        out: out.to_path_buf(),
+        camera_frame: "camera_color_optical_frame".into(),
+        robot: RobotArgs { robot: a.robot.robot.clone(), packages: a.robot.packages.clone() },
+    })
+}
+
+fn read_json(p: &Path) -> Result<serde_json::Value> {
+    serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?).with_context(|| format!("{}: not JSON", p.display()))
+}
+
+/// The base pose `calibrate` wrote.
+fn read_pose(calib: &Path) -> Result<glam::DAffine3> {
+    let v = read_json(calib)?;
+    let nums = |key: &str, n: usize| -> Result<Vec<f64>> {
+        let xs: Vec<f64> = v[key].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default();
+        if xs.len() != n {
+            bail!("{}: `{key}`: expected {n} numbers", calib.display());
+        }
+        Ok(xs)
+    };
+    let (t, q) = (nums("translation", 3)?, nums("quaternion_xyzw", 4)?);
+    Ok(glam::DAffine3::from_rotation_translation(glam::DQuat::from_xyzw(q[0], q[1], q[2], q[3]).normalize(), glam::DVec3::new(t[0], t[1], t[2])))
+}
+
+/// Every file of a weights folder copied into `to` (the networks a round does not train
+/// travel on unchanged).
+fn copy_weights(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("{}: cannot create", to.display()))?;
+    for e in std::fs::read_dir(from).with_context(|| format!("{}: cannot read the weights folder", from.display()))? {
+        let p = e?.path();
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if p.is_file() && (name.ends_with(".json") || name.ends_with(".safetensors")) && name != "adapt.json" {
+            std::fs::copy(&p, to.join(&name)).with_context(|| format!("{}: cannot copy into {}", p.display(), to.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// `link` holds the frames `range` of `video` (time order), each frame's files
+/// symbolically linked, with its camera settings.
+pub(super) fn link_frames(video: &Path, range: std::ops::Range<usize>, link: &Path) -> Result<()> {
+    let ds = robokeygen::data::dream::scan_dataset(video)?;
+    if ds.sequences.len() != 1 {
+        bail!("{}: {} sequence folders; adapt reads one video (one folder of frames)", video.display(), ds.sequences.len());
+    }
+    std::fs::create_dir_all(link).with_context(|| format!("{}: cannot create", link.display()))?;
+    let seq = &ds.sequences[0];
+    let settings = seq.dir.join(robokeygen::data::dream::CAMERA_SETTINGS);
+    let mut files = vec![settings];
+    for fr in seq.frames.iter().skip(range.start).take(range.len()) {
+        let stem = fr.path.with_extension("");
+        let stem_name = stem.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        for e in std::fs::read_dir(&seq.dir)? {
+            let p = e?.path();
+            let name = p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            if name.split('.').next() == Some(stem_name.as_str()) {
+                files.push(p);
+            }
+        }
+    }
+    for f in files {
+        let to = link.join(f.file_name().context("a file without a name")?);
+        if !to.exists() {
+            let abs = std::fs::canonicalize(&f).with_context(|| format!("{}: cannot resolve", f.display()))?;
+            std::os::unix::fs::symlink(&abs, &to).with_context(|| format!("{}: cannot link", to.display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn segmenter_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Vec<String> {
+    let input = robokeygen::weights::read_config::<robokeygen::nn::segmenter::SegmenterConfig>(&current.join("segmenter.json")).map_or(192, |c| c.arch.input);
+    let work = dir.join("train-segmenter");
+    let mut w = words(&[
+        &"--data", &path_str(&labels.join("frames")), &"--init", &path_str(&current.join("segmenter.safetensors")), &"--input", &input,
+        &"--wash", &0.3, &"--gamma", &"0.6,1.6", &"--steps", &steps, &"--batch", &16, &"--lr", &(2.0 * a.lr), &"--seed", &a.seed,
+        &"--out", &path_str(out), &"--work-dir", &path_str(&work), &"--ckpt-every", &50,
+    ]);
+    if a.resume {
+        // a checkpoint there is gone on from; none: the round's training starts
+        w.push("--resume".into());
+    }
+    w
+}
+
+fn detector_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Result<Vec<String>> {
+    let cfg: robokeygen::nn::detector::DetectorConfig = robokeygen::weights::read_config(&current.join("detector.json"))?;
+    let work = dir.join("train-detector");
+    let mut w = words(&[
+        &"--data", &path_str(&labels.join("crops")), &"--init", &path_str(&current.join("detector.safetensors")), &"--input", &cfg.arch.input,
+        &"--heat-sigma", &cfg.heat_sigma, &"--peak-weight", &10, &"--coord-weight", &0.5, &"--zoom-out", &0.25, &"--steps", &steps,
+        &"--batch", &16, &"--lr", &a.lr, &"--seed", &a.seed, &"--out", &path_str(out), &"--work-dir", &path_str(&work), &"--ckpt-every", &50,
+    ]);
+    if let Some(grow) = cfg.mask_input {
+        w.extend(words(&[&"--mask-input", &0.5, &"--mask-grow", &grow]));
+    }
+    if a.resume {
+        w.push("--resume".into());
+    }
+    Ok(w)
+}

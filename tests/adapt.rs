@@ -1,0 +1,65 @@
+//! `robokeygen adapt`: a rendered clip with its joints, adapted on its first frames at a
+//! budget of a step per network; the held-out frames are never read, the starting weights
+//! are left as they were, and what it cannot do is a clear error.
+
+mod common;
+
+use common::{run_bin, run_err, scratch};
+use std::path::Path;
+
+fn sha(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap()
+}
+
+#[test]
+fn adapt_trains_on_the_first_frames_only_and_writes_new_weights() {
+    if robokeygen::gpu::context_or_skip("adapt").unwrap().is_none() {
+        return;
+    }
+    let dir = scratch("adapt", "clip");
+    let clip = dir.join("clip");
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/panda");
+    run_bin(&["synth", "--camera", "xbox62", "--frames", "5", "--seq-len", "5", "--seed", "4", "--no-msaa", "--out", clip.to_str().unwrap()]);
+    let video = clip.join("seq0000");
+    let v = video.to_str().unwrap();
+    let out = dir.join("adapted");
+    let o = out.to_str().unwrap();
+    let before = sha(&Path::new(weights).join("detector.safetensors"));
+    let text = run_bin(&["adapt", v, "--weights", weights, "--static", "--holdout", "0.4", "--budget-cpu-min", "0.05", "--rounds", "1", "--variants", "1", "--out", o]);
+    assert!(text.contains("3 frames of 5 used"), "{text}");
+    let rec: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("adapt.json")).unwrap()).unwrap();
+    let used: Vec<&str> = rec["frames_used"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    assert_eq!(used, ["000000", "000001", "000002"]);
+    assert_eq!(rec["frames_held_out"].as_u64(), Some(2));
+    assert!(rec["calibration"]["translation"].as_array().is_some_and(|t| t.len() == 3), "{rec}");
+    assert!(rec["command"].as_str().unwrap().contains("adapt"));
+    for f in ["detector.json", "detector.safetensors", "lift.safetensors", "angles.safetensors"] {
+        assert!(out.join(f).is_file(), "{f} missing from the adapted weights");
+    }
+    // new weights; the starting ones untouched
+    assert_ne!(sha(&out.join("detector.safetensors")), before);
+    assert_eq!(sha(&Path::new(weights).join("detector.safetensors")), before);
+    // the frames adaptation saw: the first three, never the held-out two
+    let seen = dir.join("adapted.work/video");
+    assert!(seen.join("000002.json").exists() && !seen.join("000003.json").exists() && !seen.join("000004.rgb.jpg").exists());
+    // the labels are the crops and whole frames of those three frames
+    let labelled = dir.join("adapted.work/round0/labels/frames");
+    assert!(labelled.join("000002.mask.png").is_file() && !labelled.join("000003.json").exists());
+    // the adapted weights estimate the held-out frames
+    run_bin(&["estimate", v, "--weights", o, "--mode", "online", "--out", dir.join("est.jsonl").to_str().unwrap()]);
+
+    // clear errors
+    let e = run_err(&["adapt", v, "--weights", weights, "--static", "--out", o]);
+    assert!(e.contains("adapt.json") && e.contains("another --out"), "{e}");
+    let o2 = dir.join("other");
+    let o2 = o2.to_str().unwrap();
+    let e = run_err(&["adapt", v, "--holdout", "0.4", "--out", o2]);
+    assert!(e.contains("--static"), "{e}");
+    let e = run_err(&["adapt", v, "--static", "--holdout", "1.5", "--out", o2]);
+    assert!(e.contains("--holdout") && e.contains("[0, 1)"), "{e}");
+    let e = run_err(&["adapt", v, "--static", "--holdout", "0.9", "--out", o2]);
+    assert!(e.contains("at least 2"), "{e}");
+    let e = run_err(&["adapt", v, "--static", "--joints", "joints.csv", "--out", o2]);
+    assert!(e.contains("--joints") && e.contains("dataset"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
