@@ -16,7 +16,8 @@ Source layout (`<folder>/info.json`):
   steps{<unix time>: {img_file, joint_angles[7]}}  radians, panda_joint1..7 in order
 
 Output (DREAM spelling, metres, OpenCV camera axes):
-  _camera_settings.json, NNNNNN.json + NNNNNN.png per frame (in timestamp order), SOURCE.md.
+  _camera_settings.json, NNNNNN.json + NNNNNN.png per frame (in timestamp order), SOURCE.md,
+  joints.csv (every step's time and joint angles: `robokeygen calibrate/adapt --joints FILE`).
   objects[0].quaternion_xyzw is DREAM's Unreal convention: R_cam_base = R(q) * R_UE,
   R_UE = [[0,-1,0],[0,0,-1],[1,0,0]], so q = quat(R_cam_base * R_UE^T).
   objects[0].keypoints is left empty (filled later from the joints and the pose by FK).
@@ -280,6 +281,9 @@ def convert(args):
         if not (args.unique and same):
             keep.append(i)
     n_steps = len(frames)
+    # every step's joint readings, as a recorder beside the camera would log them (the
+    # `--joints FILE` of calibrate and adapt, matched to the frames' `timestamp`)
+    readings = [(f[0], f[3]) for f in frames]
     frames = [frames[i] for i in keep]
     images = [images[i] for i in keep]
 
@@ -319,10 +323,16 @@ def convert(args):
             "sim_state": {
                 "joints": [{"name": nm, "position": v} for nm, v in zip(JOINT_NAMES, ja)],
             },
+            "timestamp": t_s,
         }
         with open(os.path.join(args.out, stem + ".json"), "w") as fh:
             json.dump(frame, fh, indent=1)
             fh.write("\n")
+
+    with open(os.path.join(args.out, "joints.csv"), "w") as fh:
+        fh.write("time," + ",".join(JOINT_NAMES) + "\n")
+        for t_s, ja in readings:
+            fh.write(repr(t_s) + "," + ",".join(repr(v) for v in ja) + "\n")
 
     W, H = size
     if abs(cx - W / 2) > W / 4 or abs(cy - H / 2) > H / 4:
@@ -385,6 +395,7 @@ is fixed) and the images beside it.
 | `camera_data.location_worldframe` | the extrinsic | camera origin in the base frame, -R_cam_base^T t, metres |
 | `camera_data.quaternion_xyzw_worldframe` | the extrinsic | quat(R_cam_base^T), OpenCV camera axes (as in the DREAM sample fixture) |
 | `sim_state.joints[i].position`, i = 1..7 | `steps[ts].joint_angles[i-1]` | none: radians, in the order panda_joint1..7 |
+| `timestamp` | the `steps` key | none: unix seconds |
 
 Values: r = {r}, t = {t} m (|t| = {tn:.3f} m), q_xyzw = {q};
 the base origin projects to pixel ({u0:.1f}, {v0:.1f}).

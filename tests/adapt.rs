@@ -60,6 +60,6 @@ fn adapt_trains_on_the_first_frames_only_and_writes_new_weights() {
     let e = run_err(&["adapt", v, "--static", "--holdout", "0.9", "--out", o2]);
     assert!(e.contains("at least 2"), "{e}");
     let e = run_err(&["adapt", v, "--static", "--joints", "joints.csv", "--out", o2]);
-    assert!(e.contains("--joints") && e.contains("dataset"), "{e}");
+    assert!(e.contains("joints.csv") && e.contains("cannot read the joint readings"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -106,7 +106,7 @@ fn calibrate_writes_the_pose_and_refuses_what_it_cannot_do() {
     let e = run_err(&["calibrate", d, "--out", o]);
     assert!(e.contains("--static"), "{e}");
     let e = run_err(&["calibrate", d, "--static", "--joints", "joints.csv", "--out", o]);
-    assert!(e.contains("--joints") && e.contains("dataset"), "{e}");
+    assert!(e.contains("joints.csv") && e.contains("cannot read the joint readings"), "{e}");
     let e = run_err(&["calibrate", d, "--static", "--holdout", "0.9", "--out", o]);
     assert!(e.contains("at least 2"), "{e}");
     // --weights detects first, into OUT.detections, and never over an earlier one

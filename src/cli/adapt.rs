@@ -30,7 +30,8 @@ pub struct AdaptArgs {
     /// The weights to start from; default: the shipped Panda's.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Where the joint readings come from: `dataset` (each frame's sim_state.joints).
+    /// Where the joint readings come from: `dataset` (each frame's sim_state.joints), or a
+    /// file of readings over time matched to each frame's `timestamp` (as `calibrate`).
     #[arg(long, default_value = "dataset")]
     pub joints: String,
     /// The camera did not move: one pose for the whole video. Required for now.
@@ -86,9 +87,6 @@ fn path_str(p: &Path) -> String {
 }
 
 pub fn adapt(a: AdaptArgs) -> Result<()> {
-    if a.joints != "dataset" {
-        bail!("adapt --joints {:?}: only `dataset` (each frame's sim_state.joints) is read so far", a.joints);
-    }
     if !a.fixed {
         bail!("adapt: pass --static (one camera pose for the whole video); a moving camera is not supported yet");
     }
@@ -102,6 +100,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         bail!("{}: already holds adapted weights (adapt.json); choose another --out", a.out.display());
     }
     let robot = a.robot.load()?;
+    let joints = robokeygen::data::joint_log::JointSource::parse(&a.joints, &robot)?;
     let start = a.weights.clone().unwrap_or_else(robokeygen::lift::builtin_weights_dir);
     let work = a.work_dir.clone().unwrap_or_else(|| PathBuf::from(format!("{}.work", a.out.display())));
     if work.exists() && !a.resume {
@@ -133,7 +132,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let pose = read_pose(&calib)?;
         let labels = dir.join("labels");
         if !labels.join("done").exists() {
-            let spec = PseudoSpec { pose, frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
+            let spec = PseudoSpec { pose, joints: joints.clone(), frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
             let rep = write_pseudo_sets(&robot, &renderer, &seen, &spec, &labels)?;
             for (name, e) in &rep.failed {
                 outln!("adapt: {name}: left out: {e}");

@@ -5,7 +5,8 @@ use super::RobotArgs;
 use anyhow::{bail, Context, Result};
 use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
 use robokeygen::fit::calibrate::{bootstrap, calibrate_static, rotation_deg, CalibFrame};
-use robokeygen::lift::input::{frame_input, frame_joints, frame_uv};
+use robokeygen::data::joint_log::JointSource;
+use robokeygen::lift::input::{frame_input, frame_uv};
 use robokeygen::lift::LiftOptions;
 use std::path::PathBuf;
 
@@ -21,7 +22,9 @@ pub struct CalibrateArgs {
     pub weights: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: robokeygen::lift::Backend,
-    /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`).
+    /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`), or a
+    /// file of readings over time (CSV `time,<joint>,...` or JSON lines; `data::joint_log`)
+    /// matched to each frame's `timestamp`.
     #[arg(long, default_value = "dataset")]
     pub joints: String,
     /// One pose for the whole video (the camera did not move). Required: a pose per frame
@@ -51,9 +54,6 @@ pub struct CalibrateArgs {
 
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     use rand::SeedableRng;
-    if a.joints != "dataset" {
-        bail!("calibrate --joints {:?}: only `dataset` (each frame's sim_state.joints) is read so far", a.joints);
-    }
     if !a.fixed {
         bail!("calibrate: pass --static (one pose for the whole video); a pose per frame with known joints is `robokeygen lift --joints-from-dataset`");
     }
@@ -61,6 +61,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         bail!("calibrate --holdout {}: expected a share in [0, 1)", a.holdout);
     }
     let robot = a.robot.load()?;
+    let joints = JointSource::parse(&a.joints, &robot)?;
     let source = match &a.weights {
         Some(w) => detect_first(&robot, &a, w)?,
         None => a.dataset.clone(),
@@ -73,7 +74,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     for seq in &ds.sequences {
         for fr in &seq.frames {
             let frame = read_frame(&fr.path, LengthUnit::M)?;
-            let q = frame_joints(&robot, &frame, &fr.path)?;
+            let q = joints.joints(&robot, &frame, &fr.path)?;
             truth = truth.or(frame.pose());
             names.push(fr.name.clone());
             // the detector's confidences weigh the points as the lifter's fits weigh them

@@ -3,6 +3,7 @@
 pub mod batch_output;
 pub mod dream;
 pub mod fields;
+pub mod joint_log;
 pub mod keypoints2d;
 pub mod label;
 pub mod preds;

@@ -23,6 +23,8 @@ use std::path::Path;
 pub struct PseudoSpec {
     /// The base's pose in the camera frame (one fixed camera).
     pub pose: DAffine3,
+    /// Each frame's joints.
+    pub joints: super::joint_log::JointSource,
     /// The video's first `frames` frames, in time order (the rest are held out).
     pub frames: usize,
     /// Crop boxes, drawn anew for each variant of each clip.
@@ -63,7 +65,7 @@ pub fn write_pseudo_sets(robot: &RobotModel, renderer: &Renderer, video: &Path, 
     let mut report = PseudoReport::default();
     let mut labelled = Vec::new();
     for (seq, fr) in ds.frames().take(spec.frames) {
-        match label(robot, seq.intrinsics, fr, &spec.pose) {
+        match label(robot, seq.intrinsics, fr, spec) {
             Ok(l) => labelled.push(l),
             Err(e) => report.failed.push((fr.name.clone(), format!("{e:#}"))),
         }
@@ -106,9 +108,10 @@ pub fn write_pseudo_sets(robot: &RobotModel, renderer: &Renderer, video: &Path, 
 }
 
 /// A frame's keypoints and model points at `pose` and its joints, and its image.
-fn label(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, fr: &super::dream::FrameRef, pose: &DAffine3) -> Result<Labelled> {
+fn label(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, fr: &super::dream::FrameRef, spec: &PseudoSpec) -> Result<Labelled> {
+    let pose = &spec.pose;
     let frame = read_frame(&fr.path, LengthUnit::M)?;
-    let q = crate::lift::frame_joints(robot, &frame, &fr.path)?;
+    let q = spec.joints.joints(robot, &frame, &fr.path)?;
     let points_cam = robot.model_points_cam(pose, &q);
     let uv = points_cam.iter().map(|&p| intrinsics.project(p)).collect();
     let img = image_path(fr).with_context(|| format!("{}: no image beside the frame", fr.path.display()))?;
