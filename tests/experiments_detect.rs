@@ -30,4 +30,11 @@ fn tiny_detect_and_estimate_reports() {
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 5);
     assert!(rows[4]["fps"].is_null() && rows[4]["auc"].as_f64().is_some(), "{:?}", rows[4]);
+    // by camera-to-base distance: each row's frames fall in bands that hold them all
+    assert!(md.contains("## By camera-to-base distance") && md.contains("| xbox62 | online | "), "{md}");
+    for r in rows {
+        let bands = r["bands"].as_array().unwrap();
+        assert!(!bands.is_empty(), "{r:?}");
+        assert_eq!(bands.iter().map(|b| b["frames"].as_u64().unwrap()).sum::<u64>(), r["frames"].as_u64().unwrap(), "{r:?}");
+    }
 }

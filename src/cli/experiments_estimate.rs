@@ -65,6 +65,14 @@ pub struct Row {
     pub mean_mm: f64,
     pub fps: f64,
     pub ms: Vec<(String, f64)>,
+    /// The same by camera-to-base distance ([`robokeygen::eval::DISTANCE_BANDS`]): each
+    /// non-empty band's edges (metres) and summary.
+    pub bands: Vec<(f64, f64, Summary)>,
+}
+
+/// Frames' ADDs (dataset order) summarised per camera-to-base distance band.
+fn bands_of(data: &Path, adds: &[f64]) -> Result<Vec<(f64, f64, Summary)>> {
+    Ok(robokeygen::eval::band_summaries(adds, &robokeygen::eval::base_distances(data, LengthUnit::M)?, &robokeygen::eval::DISTANCE_BANDS))
 }
 
 /// The floor the detector leaves: its online keypoints (written into a copy of the set),
@@ -80,7 +88,7 @@ pub fn detector_floor(est: &Estimator, data: &Path, work: &Path, camera: &str) -
     let adds: Vec<f64> = oracle_adds(&est.robot, &copy, LengthUnit::M, &all)?;
     let s = Summary::from_adds(&adds);
     eprintln!("experiments estimate: {camera} floor of the online detections: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, failed: s.misses, auc: s.auc, spread: None, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new() })
+    Ok(Row { camera: camera.into(), mode: "online, floor: detected 2D refined from the truth", backend: "cpu".into(), frames: s.frames, failed: s.misses, auc: s.auc, spread: None, median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: f64::NAN, ms: Vec::new(), bands: bands_of(data, &adds)? })
 }
 
 /// The whole pipeline over `data` into `out` (overlays into `overlay` when given), scored.
@@ -90,7 +98,8 @@ pub fn measure(est: &Estimator, data: &Path, out: &Path, mode: EstimateMode, cam
     let (s, per_frame) = evaluate(data, out, LengthUnit::M, &est.robot.keypoints.metric_names)?;
     let mode = if mode == EstimateMode::Online { "online" } else { "single-frame" };
     eprintln!("experiments estimate: {camera} {mode} {backend}: AUC {:.2}", s.auc);
-    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, failed: st.failed, auc: s.auc, spread: auc_spread(&per_frame), median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms })
+    let adds: Vec<f64> = per_frame.iter().map(|(_, a)| *a).collect();
+    Ok(Row { camera: camera.into(), mode, backend: backend.into(), frames: st.frames, failed: st.failed, auc: s.auc, spread: auc_spread(&per_frame), median_mm: s.median * 1e3, mean_mm: s.mean * 1e3, fps: st.frames as f64 / st.wall_s.max(1e-9), ms: st.mean_ms, bands: bands_of(data, &adds)? })
 }
 
 pub fn run(a: EstimateExpArgs) -> Result<()> {
@@ -136,6 +145,14 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
         writeln!(md, "| {} | {} | {} | {} | {:.2} | {interval} | {:.1} | {:.1} | {fps} | {} |", r.camera, r.mode, r.backend, r.frames, r.auc, r.median_mm, r.mean_mm, ms.join(" | "))?;
     }
     writeln!(md, "| *paper (sim cross-camera, FOV 62.7 / 70.2 / 93.0), online* | | *V100* | | *77.47 / 76.53 / 69.01* | | | | *18 (12 single-frame)* | |")?;
+    writeln!(md, "\n## By camera-to-base distance\n\nThe same frames split by the distance from the camera to the robot base (the frame's true pose): where the pipeline holds. CPU rows only.\n")?;
+    writeln!(md, "| camera | mode | distance m | frames | AUC@0.1 | median mm |\n|---|---|---|---|---|---|")?;
+    for r in rows.iter().filter(|r| r.backend == "cpu") {
+        for (lo, hi, s) in &r.bands {
+            let band = if hi.is_finite() { format!("{lo:.1} - {hi:.1}") } else { format!("> {lo:.1}") };
+            writeln!(md, "| {} | {} | {band} | {} | {:.2} | {:.1} |", r.camera, r.mode, s.frames, s.auc, s.median * 1e3)?;
+        }
+    }
     writeln!(
         md,
         "\nThe interval is a bootstrap over whole sequences ({} resamples of the set's sequences, `robokeygen::eval::spread`): online, a sequence's frames stand or fall together, \
@@ -151,7 +168,7 @@ pub fn run(a: EstimateExpArgs) -> Result<()> {
     )?;
     writeln!(md, "Target (issue 7): online AUC@0.1 >= 80 on each of the three sets; every input frame has one output line.")?;
     robokeygen::util::write_atomic(&a.out, md.as_bytes())?;
-    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "auc_interval_90": r.spread.map(|s| [s.lo, s.hi]), "auc_sd": r.spread.map(|s| s.sd), "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>()})).collect();
+    let json: Vec<_> = rows.iter().map(|r| serde_json::json!({"camera": r.camera, "mode": r.mode, "backend": r.backend, "frames": r.frames, "auc": r.auc, "auc_interval_90": r.spread.map(|s| [s.lo, s.hi]), "auc_sd": r.spread.map(|s| s.sd), "median_mm": r.median_mm, "mean_mm": r.mean_mm, "fps": if r.fps.is_finite() { serde_json::json!(r.fps) } else { serde_json::Value::Null }, "ms": r.ms.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(), "bands": r.bands.iter().map(|(lo, hi, s)| serde_json::json!({"from_m": lo, "to_m": if hi.is_finite() { serde_json::json!(hi) } else { serde_json::Value::Null }, "frames": s.frames, "auc": s.auc, "median_mm": s.median * 1e3})).collect::<Vec<_>>()})).collect();
     let mut text = serde_json::to_string(&serde_json::json!({"command": command_line(), "rows": json}))?;
     text.push('\n');
     robokeygen::util::write_atomic(&a.out.with_extension("json"), text.as_bytes())?;
