@@ -55,6 +55,21 @@ pub struct AdaptArgs {
     pub variants: usize,
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
+    /// Rendered crop folders (`synth --crop 160`) the detector also trains on, so that it
+    /// keeps what renders taught it (poses, distances and cuts the video's first frames do
+    /// not show) instead of learning the labelled frames by heart.
+    #[arg(long)]
+    pub mix_crops: Vec<PathBuf>,
+    /// Rendered whole-frame folders with masks (`synth`) the segmentation stage also trains on.
+    #[arg(long)]
+    pub mix_frames: Vec<PathBuf>,
+    /// With --mix-crops / --mix-frames: the share of training samples drawn from the video's
+    /// labelled frames (their folder is repeated to reach it).
+    #[arg(long, default_value_t = 0.5)]
+    pub real_share: f64,
+    /// The calibration's robust refits at smaller scales (`calibrate --anneal-px`).
+    #[arg(long, value_delimiter = ',')]
+    pub anneal_px: Vec<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Rounds' calibrations, labels, checkpoints and weights; default: OUT with `.work` added.
@@ -143,7 +158,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let trained = dir.join("trained");
         if !trained.exists() {
             copy_weights(&current, &weights)?;
-            let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a);
+            let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a)?;
             if a.segmenter_share > 0.0 && current.join("segmenter.json").exists() {
                 outln!("adapt: round {r}: robokeygen train-segmenter {}", seg.join(" "));
                 super::segment::train_segmenter(parse_args("train-segmenter", &seg)?)?;
@@ -203,6 +218,7 @@ fn calibrate_with(a: &AdaptArgs, video: &Path, weights: &Path, out: &Path, boots
         fixed: true,
         holdout: 0.0,
         starts: 20,
+        anneal_px: a.anneal_px.clone(),
         bootstrap,
         seed: a.seed,
         out: out.to_path_buf(),
@@ -275,29 +291,52 @@ pub(super) fn link_frames(video: &Path, range: std::ops::Range<usize>, link: &Pa
     Ok(())
 }
 
-fn segmenter_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Vec<String> {
+/// `--data` words: the labelled folder, repeated so that it makes `real_share` of the
+/// samples beside the rendered folders `mix` (each sample is drawn uniformly over all
+/// frames of all folders).
+fn data_words(labelled: &Path, mix: &[PathBuf], real_share: f64) -> Result<Vec<String>> {
+    let mut w = vec!["--data".to_string(), path_str(labelled)];
+    if mix.is_empty() {
+        return Ok(w);
+    }
+    let real = robokeygen::data::dream::scan_dataset(labelled)?.len().max(1) as f64;
+    let rendered: usize = mix.iter().map(|d| robokeygen::data::dream::scan_dataset(d).map(|s| s.len())).sum::<Result<usize>>()?;
+    let share = real_share.clamp(0.01, 0.99);
+    let repeats = ((share / (1.0 - share)) * rendered as f64 / real).round().max(1.0) as usize;
+    for _ in 1..repeats {
+        w.extend(["--data".to_string(), path_str(labelled)]);
+    }
+    for d in mix {
+        w.extend(["--data".to_string(), path_str(d)]);
+    }
+    Ok(w)
+}
+
+fn segmenter_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Result<Vec<String>> {
     let input = robokeygen::weights::read_config::<robokeygen::nn::segmenter::SegmenterConfig>(&current.join("segmenter.json")).map_or(192, |c| c.arch.input);
     let work = dir.join("train-segmenter");
-    let mut w = words(&[
-        &"--data", &path_str(&labels.join("frames")), &"--init", &path_str(&current.join("segmenter.safetensors")), &"--input", &input,
+    let mut w = data_words(&labels.join("frames"), &a.mix_frames, a.real_share)?;
+    w.extend(words(&[
+        &"--init", &path_str(&current.join("segmenter.safetensors")), &"--input", &input,
         &"--wash", &0.3, &"--gamma", &"0.6,1.6", &"--steps", &steps, &"--batch", &16, &"--lr", &(2.0 * a.lr), &"--seed", &a.seed,
         &"--out", &path_str(out), &"--work-dir", &path_str(&work), &"--ckpt-every", &50,
-    ]);
+    ]));
     if a.resume {
         // a checkpoint there is gone on from; none: the round's training starts
         w.push("--resume".into());
     }
-    w
+    Ok(w)
 }
 
 fn detector_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Result<Vec<String>> {
     let cfg: robokeygen::nn::detector::DetectorConfig = robokeygen::weights::read_config(&current.join("detector.json"))?;
     let work = dir.join("train-detector");
-    let mut w = words(&[
-        &"--data", &path_str(&labels.join("crops")), &"--init", &path_str(&current.join("detector.safetensors")), &"--input", &cfg.arch.input,
+    let mut w = data_words(&labels.join("crops"), &a.mix_crops, a.real_share)?;
+    w.extend(words(&[
+        &"--init", &path_str(&current.join("detector.safetensors")), &"--input", &cfg.arch.input,
         &"--heat-sigma", &cfg.heat_sigma, &"--peak-weight", &10, &"--coord-weight", &0.5, &"--zoom-out", &0.25, &"--steps", &steps,
         &"--batch", &16, &"--lr", &a.lr, &"--seed", &a.seed, &"--out", &path_str(out), &"--work-dir", &path_str(&work), &"--ckpt-every", &50,
-    ]);
+    ]));
     if let Some(grow) = cfg.mask_input {
         w.extend(words(&[&"--mask-input", &0.5, &"--mask-grow", &grow]));
     }

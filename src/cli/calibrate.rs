@@ -4,7 +4,7 @@
 use super::RobotArgs;
 use anyhow::{bail, Context, Result};
 use robokeygen::data::dream::{read_frame, scan_dataset, LengthUnit};
-use robokeygen::fit::calibrate::{bootstrap, calibrate_static, rotation_deg, CalibFrame};
+use robokeygen::fit::calibrate::{bootstrap, calibrate_static_annealed, rotation_deg, CalibFrame};
 use robokeygen::data::joint_log::JointSource;
 use robokeygen::lift::input::{frame_input, frame_uv};
 use robokeygen::lift::LiftOptions;
@@ -34,6 +34,10 @@ pub struct CalibrateArgs {
     /// Leave the last share of the frames (time order) out of the fit, for a check on them.
     #[arg(long, default_value_t = 0.0)]
     pub holdout: f64,
+    /// After the fit at the robust loss's scale of 8 px per 640 px of width, fit again at each
+    /// of these smaller scales in turn (e.g. `4,2`): keypoints a few pixels off stop pulling.
+    #[arg(long, value_delimiter = ',')]
+    pub anneal_px: Vec<f64>,
     /// Random rotations each frame's own fit starts from.
     #[arg(long, default_value_t = 20)]
     pub starts: usize,
@@ -92,7 +96,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let fit_frames = &frames[..used];
     let t0 = std::time::Instant::now();
     let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
-    let fit = calibrate_static(&robot, fit_frames, a.starts, &mut rng).with_context(|| source.display().to_string())?;
+    let fit = calibrate_static_annealed(&robot, fit_frames, a.starts, &a.anneal_px, &mut rng).with_context(|| source.display().to_string())?;
     let unc = if a.bootstrap > 0 { Some(bootstrap(&robot, fit_frames, &fit.pose, a.bootstrap, a.seed ^ 0x5eed)?) } else { None };
     let q = glam::DQuat::from_mat3(&fit.pose.matrix3).normalize();
     let t = fit.pose.translation;
@@ -100,7 +104,23 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let held_out = robokeygen::fit::calibrate::frame_errors(&robot, &frames[used..], &fit.pose);
     // NaN (null in the JSON) with no held-out frame that has a keypoint
     let held_out_median = robokeygen::eval::quantiles(held_out.into_iter().filter(|e| e.is_finite()).collect(), [0.5])[0];
-    let vs_dataset = truth.map(|p| serde_json::json!({"translation_m": (p.translation - t).length(), "rotation_deg": rotation_deg(&p, &fit.pose)}));
+    // how far apart the two poses put the keypoints, over every frame (fitted and held out)
+    let apart_px = |p: &glam::DAffine3| {
+        let d: Vec<f64> = frames
+            .iter()
+            .flat_map(|f| {
+                let (a, b) = (robot.model_points_cam(p, &f.q), robot.model_points_cam(&fit.pose, &f.q));
+                let scale = 640.0 / f.intrinsics.width as f64;
+                a.into_iter().zip(b).map(move |(x, y)| (f.intrinsics.project(x) - f.intrinsics.project(y)).length() * scale).collect::<Vec<_>>()
+            })
+            .filter(|e| e.is_finite())
+            .collect();
+        robokeygen::eval::quantiles(d, [0.5, 0.9])
+    };
+    let vs_dataset = truth.map(|p| {
+        let px = apart_px(&p);
+        serde_json::json!({"translation_m": (p.translation - t).length(), "rotation_deg": rotation_deg(&p, &fit.pose), "keypoints_median_px": px[0], "keypoints_p90_px": px[1]})
+    });
     let ros = format!(
         "rosrun tf2_ros static_transform_publisher {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {} {}",
         t.x, t.y, t.z, q.x, q.y, q.z, q.w, a.camera_frame, robot.chain.links.first().map_or("base", |l| l.as_str())
@@ -127,7 +147,8 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         outln!("uncertainty ({} resamples of the frames): {:.4} m, {:.3} deg", u.reps, u.translation_m, u.rotation_deg);
     }
     if let Some(v) = &vs_dataset {
-        outln!("against the dataset's own pose: {:.4} m, {:.3} deg", v["translation_m"].as_f64().unwrap_or(f64::NAN), v["rotation_deg"].as_f64().unwrap_or(f64::NAN));
+        let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        outln!("against the dataset's own pose: {:.4} m, {:.3} deg; the keypoints {:.2} px apart (median, per 640 px of width; 90th percentile {:.2})", f("translation_m"), f("rotation_deg"), f("keypoints_median_px"), f("keypoints_p90_px"));
     }
     if frames.len() > used {
         outln!("held-out frames ({}): median pixel error {held_out_median:.2} px at this pose", frames.len() - used);

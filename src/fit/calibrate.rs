@@ -107,15 +107,11 @@ pub fn consensus(robot: &RobotModel, frames: &[CalibFrame], candidates: &[DAffin
     candidates.iter().map(|c| (median(frame_errors(robot, frames, c)), *c)).filter(|(e, _)| e.is_finite()).min_by(|a, b| a.0.total_cmp(&b.0)).map(|(_, c)| c)
 }
 
-fn cauchy_scale(k: &Intrinsics) -> f64 {
-    k.noise_px(CAUCHY_PX)
-}
-
-/// Robust cost of `pose` over the kept frames.
-fn cost(robot: &RobotModel, frames: &[CalibFrame], keep: &[bool], pose: &DAffine3) -> f64 {
+/// Robust cost of `pose` over the kept frames, Cauchy at `scale_px` per 640 px of width.
+fn cost(robot: &RobotModel, frames: &[CalibFrame], keep: &[bool], pose: &DAffine3, scale_px: f64) -> f64 {
     let mut c = 0.0;
     for (f, _) in frames.iter().zip(keep).filter(|(_, &k)| k) {
-        let s = cauchy_scale(&f.intrinsics);
+        let s = f.intrinsics.noise_px(scale_px);
         let pts = robot.model_points_cam(pose, &f.q);
         for (i, (uv, p)) in f.uv.iter().zip(&pts).enumerate() {
             let Some(uv) = uv else { continue };
@@ -129,8 +125,24 @@ fn cost(robot: &RobotModel, frames: &[CalibFrame], keep: &[bool], pose: &DAffine
     c
 }
 
-/// The one pose that explains every kept frame, from `init`.
+/// The one pose that explains every kept frame, from `init` (Cauchy at [`CAUCHY_PX`]).
 pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max_iters: usize) -> Result<StaticFit> {
+    fit_static_at(robot, frames, init, max_iters, CAUCHY_PX)
+}
+
+/// [`fit_static`] again at each scale of `schedule` in turn (pixels per 640 px of width),
+/// each from the last one's pose: a smaller scale lets go of keypoints a few pixels off,
+/// which a detector's shared bias (a skeleton drawn small) leaves on most frames.
+pub fn fit_static_annealed(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max_iters: usize, schedule: &[f64]) -> Result<StaticFit> {
+    let mut fit = fit_static(robot, frames, init, max_iters)?;
+    for &s in schedule {
+        fit = fit_static_at(robot, frames, fit.pose, max_iters, s)?;
+    }
+    Ok(fit)
+}
+
+fn fit_static_at(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max_iters: usize, scale_px: f64) -> Result<StaticFit> {
+    let cauchy_scale = |k: &Intrinsics| k.noise_px(scale_px);
     if frames.is_empty() {
         bail!("calibration: no frames");
     }
@@ -139,7 +151,7 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
     // two rounds: fit, let the frames beyond the rest go, fit again
     for round in 0..2 {
         let mut lambda = 1e-3;
-        let mut c = cost(robot, frames, &keep, &pose);
+        let mut c = cost(robot, frames, &keep, &pose, scale_px);
         if !c.is_finite() {
             bail!("calibration: the start puts a keypoint behind the camera");
         }
@@ -182,7 +194,7 @@ pub fn fit_static(robot: &RobotModel, frames: &[CalibFrame], init: DAffine3, max
                 }
                 // the refinement's update, with no joints
                 let cand = super::refine::apply(&pose, &[], &d, &mut []);
-                let cc = cost(robot, frames, &keep, &cand);
+                let cc = cost(robot, frames, &keep, &cand, scale_px);
                 if cc < c {
                     let step = d.iter().map(|v| v * v).sum::<f64>().sqrt();
                     pose = cand;
@@ -247,10 +259,16 @@ pub fn rotation_deg(a: &DAffine3, b: &DAffine3) -> f64 {
 /// The whole static calibration: per-frame poses from `starts` random rotations each, their
 /// consensus, the joint fit.
 pub fn calibrate_static<R: Rng>(robot: &RobotModel, frames: &[CalibFrame], starts: usize, rng: &mut R) -> Result<StaticFit> {
+    calibrate_static_annealed(robot, frames, starts, &[], rng)
+}
+
+/// [`calibrate_static`], then the joint fit again at each scale of `schedule`
+/// ([`fit_static_annealed`]).
+pub fn calibrate_static_annealed<R: Rng>(robot: &RobotModel, frames: &[CalibFrame], starts: usize, schedule: &[f64], rng: &mut R) -> Result<StaticFit> {
     if frames.len() < 2 {
         bail!("calibration: {} frame(s); a static calibration needs at least 2", frames.len());
     }
     let per_frame: Vec<DAffine3> = frames.iter().filter_map(|f| frame_pose(robot, f, starts, rng).map(|p| p.0)).collect();
     let Some(init) = consensus(robot, frames, &per_frame) else { bail!("calibration: no frame could be fitted on its own (too few keypoints?)") };
-    fit_static(robot, frames, init, 100)
+    fit_static_annealed(robot, frames, init, 100, schedule)
 }
