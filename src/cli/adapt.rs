@@ -5,7 +5,7 @@
 //! the labels; the next round detects with the new weights, so the pose and the labels
 //! improve together. The held-out last share of the video is never read.
 
-use super::calibrate::{calibrate, CalibrateArgs};
+use super::calibrate::{calibrate, CalibrateArgs, VideoArgs};
 use super::RobotArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, FromArgMatches};
@@ -30,17 +30,8 @@ pub struct AdaptArgs {
     /// The weights to start from; default: the shipped Panda's.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Where the joint readings come from: `dataset` (each frame's sim_state.joints), or a
-    /// file of readings over time matched to each frame's `timestamp` (as `calibrate`).
-    #[arg(long, default_value = "dataset")]
-    pub joints: String,
-    /// The camera did not move: one pose for the whole video. Required for now.
-    #[arg(long = "static")]
-    pub fixed: bool,
-    /// Leave the last share of the video's frames (time order) out: never detected,
-    /// labelled or trained on, so that they can score the adapted weights.
-    #[arg(long, default_value_t = 0.0)]
-    pub holdout: f64,
+    #[command(flatten)]
+    pub frames: VideoArgs,
     /// CPU minutes of training over all rounds (the networks' steps are sized by it).
     #[arg(long, default_value_t = 60.0)]
     pub budget_cpu_min: f64,
@@ -67,9 +58,6 @@ pub struct AdaptArgs {
     /// labelled frames (their folder is repeated to reach it).
     #[arg(long, default_value_t = 0.5)]
     pub real_share: f64,
-    /// The calibration's robust refits at smaller scales (`calibrate --anneal-px`).
-    #[arg(long, value_delimiter = ',')]
-    pub anneal_px: Vec<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Rounds' calibrations, labels, checkpoints and weights; default: OUT with `.work` added.
@@ -102,12 +90,7 @@ fn path_str(p: &Path) -> String {
 }
 
 pub fn adapt(a: AdaptArgs) -> Result<()> {
-    if !a.fixed {
-        bail!("adapt: pass --static (one camera pose for the whole video); a moving camera is not supported yet");
-    }
-    if !(0.0..1.0).contains(&a.holdout) {
-        bail!("adapt --holdout {}: expected a share in [0, 1)", a.holdout);
-    }
+    a.frames.check("adapt")?;
     if a.rounds == 0 || a.budget_cpu_min <= 0.0 || !(0.0..=1.0).contains(&a.segmenter_share) {
         bail!("adapt: --rounds must be at least 1, --budget-cpu-min above 0 and --segmenter-share in [0, 1]");
     }
@@ -115,16 +98,16 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         bail!("{}: already holds adapted weights (adapt.json); choose another --out", a.out.display());
     }
     let robot = a.robot.load()?;
-    let joints = robokeygen::data::joint_log::JointSource::parse(&a.joints, &robot)?;
+    let joints = robokeygen::data::joint_log::JointSource::parse(&a.frames.joints, &robot)?;
     let start = a.weights.clone().unwrap_or_else(robokeygen::lift::builtin_weights_dir);
     let work = a.work_dir.clone().unwrap_or_else(|| PathBuf::from(format!("{}.work", a.out.display())));
     if work.exists() && !a.resume {
         bail!("{}: a work folder is here; pass --resume to go on from it, or remove it", work.display());
     }
     let total = robokeygen::data::dream::scan_dataset(&a.video)?.len();
-    let used = ((total as f64) * (1.0 - a.holdout)).round() as usize;
+    let used = ((total as f64) * (1.0 - a.frames.holdout)).round() as usize;
     if used < 2 {
-        bail!("{}: {total} frame(s), {used} to adapt on after --holdout {}; adapt needs at least 2", a.video.display(), a.holdout);
+        bail!("{}: {total} frame(s), {used} to adapt on after --holdout {}; adapt needs at least 2", a.video.display(), a.frames.holdout);
     }
     // the video cut to the frames adaptation may see: the held-out ones are never read
     let seen = work.join("video");
@@ -214,11 +197,8 @@ fn calibrate_with(a: &AdaptArgs, video: &Path, weights: &Path, out: &Path, boots
         dataset: video.to_path_buf(),
         weights: Some(weights.to_path_buf()),
         backend: a.backend,
-        joints: a.joints.clone(),
-        fixed: true,
-        holdout: 0.0,
+        video: VideoArgs { holdout: 0.0, ..a.frames.clone() },
         starts: 20,
-        anneal_px: a.anneal_px.clone(),
         bootstrap,
         seed: a.seed,
         out: out.to_path_buf(),

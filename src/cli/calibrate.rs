@@ -10,6 +10,43 @@ use robokeygen::lift::input::{frame_input, frame_uv};
 use robokeygen::lift::LiftOptions;
 use std::path::PathBuf;
 
+/// What `calibrate` and `adapt` read about the video itself: its joints, the fixed camera,
+/// the held-out share and the calibration's robust refits.
+#[derive(clap::Args, Debug, Clone)]
+pub struct VideoArgs {
+    /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`), or a
+    /// file of readings over time (CSV `time,<joint>,...` or JSON lines; `data::joint_log`)
+    /// matched to each frame's `timestamp`.
+    #[arg(long, default_value = "dataset")]
+    pub joints: String,
+    /// One pose for the whole video (the camera did not move). Required: a pose per frame
+    /// with the joints known is `robokeygen lift --joints-from-dataset`.
+    #[arg(long = "static")]
+    pub fixed: bool,
+    /// Leave the last share of the video's frames (time order) out: `calibrate` fits
+    /// without them and reports its error on them; `adapt` never reads them, so that they
+    /// can score the adapted weights.
+    #[arg(long, default_value_t = 0.0)]
+    pub holdout: f64,
+    /// After the fit at the robust loss's scale of 8 px per 640 px of width, fit again at each
+    /// of these smaller scales in turn (e.g. `4,2`): keypoints a few pixels off stop pulling.
+    #[arg(long, value_delimiter = ',')]
+    pub anneal_px: Vec<f64>,
+}
+
+impl VideoArgs {
+    /// The checks both commands make: `--static` given, the held-out share in [0, 1).
+    pub fn check(&self, cmd: &str) -> Result<()> {
+        if !self.fixed {
+            bail!("{cmd}: pass --static (one pose for the whole video); a pose per frame with known joints is `robokeygen lift --joints-from-dataset`");
+        }
+        if !(0.0..1.0).contains(&self.holdout) {
+            bail!("{cmd} --holdout {}: expected a share in [0, 1)", self.holdout);
+        }
+        Ok(())
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct CalibrateArgs {
     /// DREAM folder in time order: with --weights, the video itself (its images are
@@ -22,22 +59,8 @@ pub struct CalibrateArgs {
     pub weights: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: robokeygen::lift::Backend,
-    /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`), or a
-    /// file of readings over time (CSV `time,<joint>,...` or JSON lines; `data::joint_log`)
-    /// matched to each frame's `timestamp`.
-    #[arg(long, default_value = "dataset")]
-    pub joints: String,
-    /// One pose for the whole video (the camera did not move). Required: a pose per frame
-    /// with the joints known is `robokeygen lift --joints-from-dataset`.
-    #[arg(long = "static")]
-    pub fixed: bool,
-    /// Leave the last share of the frames (time order) out of the fit, for a check on them.
-    #[arg(long, default_value_t = 0.0)]
-    pub holdout: f64,
-    /// After the fit at the robust loss's scale of 8 px per 640 px of width, fit again at each
-    /// of these smaller scales in turn (e.g. `4,2`): keypoints a few pixels off stop pulling.
-    #[arg(long, value_delimiter = ',')]
-    pub anneal_px: Vec<f64>,
+    #[command(flatten)]
+    pub video: VideoArgs,
     /// Random rotations each frame's own fit starts from.
     #[arg(long, default_value_t = 20)]
     pub starts: usize,
@@ -58,14 +81,9 @@ pub struct CalibrateArgs {
 
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     use rand::SeedableRng;
-    if !a.fixed {
-        bail!("calibrate: pass --static (one pose for the whole video); a pose per frame with known joints is `robokeygen lift --joints-from-dataset`");
-    }
-    if !(0.0..1.0).contains(&a.holdout) {
-        bail!("calibrate --holdout {}: expected a share in [0, 1)", a.holdout);
-    }
+    a.video.check("calibrate")?;
     let robot = a.robot.load()?;
-    let joints = JointSource::parse(&a.joints, &robot)?;
+    let joints = JointSource::parse(&a.video.joints, &robot)?;
     let source = match &a.weights {
         Some(w) => detect_first(&robot, &a, w)?,
         None => a.dataset.clone(),
@@ -89,14 +107,14 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
             frames.push(CalibFrame { intrinsics: seq.intrinsics, uv, weight, q });
         }
     }
-    let used = ((frames.len() as f64) * (1.0 - a.holdout)).round() as usize;
+    let used = ((frames.len() as f64) * (1.0 - a.video.holdout)).round() as usize;
     if used < 2 {
-        bail!("{}: {} frame(s) to fit after --holdout {}; a static calibration needs at least 2", a.dataset.display(), used, a.holdout);
+        bail!("{}: {} frame(s) to fit after --holdout {}; a static calibration needs at least 2", a.dataset.display(), used, a.video.holdout);
     }
     let fit_frames = &frames[..used];
     let t0 = std::time::Instant::now();
     let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
-    let fit = calibrate_static_annealed(&robot, fit_frames, a.starts, &a.anneal_px, &mut rng).with_context(|| source.display().to_string())?;
+    let fit = calibrate_static_annealed(&robot, fit_frames, a.starts, &a.video.anneal_px, &mut rng).with_context(|| source.display().to_string())?;
     let unc = if a.bootstrap > 0 { Some(bootstrap(&robot, fit_frames, &fit.pose, a.bootstrap, a.seed ^ 0x5eed)?) } else { None };
     let q = glam::DQuat::from_mat3(&fit.pose.matrix3).normalize();
     let t = fit.pose.translation;
