@@ -48,6 +48,18 @@ fn adapt_trains_on_the_first_frames_only_and_writes_new_weights() {
     // the adapted weights estimate the held-out frames
     run_bin(&["estimate", v, "--weights", o, "--mode", "online", "--out", dir.join("est.jsonl").to_str().unwrap()]);
 
+    // without joints: the pipeline's own answers label the frames, and no calibration is made
+    let o3 = dir.join("no-joints");
+    let text = run_bin(&["adapt", v, "--weights", weights, "--joints", "none", "--holdout", "0.4", "--max-residual-px", "50", "--max-spread-m", "10", "--budget-cpu-min", "0.05", "--rounds", "1", "--variants", "1", "--out", o3.to_str().unwrap()]);
+    assert!(text.contains("of 3 frames fitted within 50 px"), "{text}");
+    let rec: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(o3.join("adapt.json")).unwrap()).unwrap();
+    assert!(rec["calibration"].is_null() && rec["rounds"][0]["calibration"].is_null(), "{rec}");
+    assert!(o3.join("detector.safetensors").is_file() && !dir.join("no-joints.work/round0/calib.json").exists());
+    let e = run_err(&["adapt", v, "--joints", "none", "--max-residual-px", "0", "--budget-cpu-min", "0.05", "--out", dir.join("none2").to_str().unwrap()]);
+    assert!(e.contains("fitted no frame"), "{e}");
+    let e = run_err(&["calibrate", v, "--static", "--joints", "none", "--out", dir.join("c.json").to_str().unwrap()]);
+    assert!(e.contains("--joints none") && e.contains("needs joint readings"), "{e}");
+
     // clear errors
     let e = run_err(&["adapt", v, "--weights", weights, "--static", "--out", o]);
     assert!(e.contains("adapt.json") && e.contains("another --out"), "{e}");

@@ -9,7 +9,7 @@ use super::calibrate::{calibrate, CalibrateArgs, VideoArgs};
 use super::RobotArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, FromArgMatches};
-use robokeygen::data::pseudo::{write_pseudo_sets, PseudoSpec};
+use robokeygen::data::pseudo::{write_pseudo_sets, Labels, PseudoSpec};
 use robokeygen::render::dataset::CropSpec;
 use std::path::{Path, PathBuf};
 
@@ -67,6 +67,13 @@ pub struct AdaptArgs {
     /// training goes on from its checkpoint).
     #[arg(long)]
     pub resume: bool,
+    /// Without joints (`--joints none`): frames whose answer reprojects within this (RMS,
+    /// pixels per 640 px of width) are labelled by it...
+    #[arg(long, default_value_t = 3.0)]
+    pub max_residual_px: f64,
+    /// ...and whose lifted samples agree within this (metres).
+    #[arg(long, default_value_t = 0.05)]
+    pub max_spread_m: f64,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: robokeygen::lift::Backend,
     #[command(flatten)]
@@ -98,7 +105,8 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         bail!("{}: already holds adapted weights (adapt.json); choose another --out", a.out.display());
     }
     let robot = a.robot.load()?;
-    let joints = robokeygen::data::joint_log::JointSource::parse(&a.frames.joints, &robot)?;
+    // `none`: no joint readings; the pipeline's own well-fitted answers label the frames
+    let joints = if a.frames.joints == "none" { None } else { Some(robokeygen::data::joint_log::JointSource::parse(&a.frames.joints, &robot)?) };
     let start = a.weights.clone().unwrap_or_else(robokeygen::lift::builtin_weights_dir);
     let work = a.work_dir.clone().unwrap_or_else(|| PathBuf::from(format!("{}.work", a.out.display())));
     if work.exists() && !a.resume {
@@ -124,13 +132,18 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let dir = work.join(format!("round{r}"));
         let weights = dir.join("weights");
         let calib = dir.join("calib.json");
-        if !calib.exists() {
-            calibrate_with(&a, &seen, &current, &calib, 0)?;
-        }
-        let pose = read_pose(&calib)?;
+        let source = match &joints {
+            Some(j) => {
+                if !calib.exists() {
+                    calibrate_with(&a, &seen, &current, &calib, 0)?;
+                }
+                Labels::Static { pose: read_pose(&calib)?, joints: j.clone() }
+            }
+            None => Labels::PerFrame(own_answers(&a, &seen, &current, &dir.join("estimate.jsonl"))?),
+        };
         let labels = dir.join("labels");
         if !labels.join("done").exists() {
-            let spec = PseudoSpec { pose, joints: joints.clone(), frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
+            let spec = PseudoSpec { labels: source, frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
             let rep = write_pseudo_sets(&robot, &renderer, &seen, &spec, &labels)?;
             for (name, e) in &rep.failed {
                 outln!("adapt: {name}: left out: {e}");
@@ -151,14 +164,16 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
             super::detect::train_detector(parse_args("train-detector", &det)?)?;
             robokeygen::util::write_atomic(&trained, format!("robokeygen train-segmenter {}\nrobokeygen train-detector {}\n", seg.join(" "), det.join(" ")).as_bytes())?;
         }
-        rounds.push(serde_json::json!({"round": r, "calibration": read_json(&calib)?, "weights": path_str(&weights)}));
+        let calibration = if calib.exists() { read_json(&calib)? } else { serde_json::Value::Null };
+        rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights)}));
         current = weights;
     }
     // the last calibration, with the adapted weights and its uncertainty
     let final_calib = work.join("calib.json");
-    if !final_calib.exists() {
+    if joints.is_some() && !final_calib.exists() {
         calibrate_with(&a, &seen, &current, &final_calib, 50)?;
     }
+    let fin = if final_calib.exists() { read_json(&final_calib)? } else { serde_json::Value::Null };
     copy_weights(&current, &a.out)?;
     let frames: Vec<String> = robokeygen::data::dream::scan_dataset(&seen)?.frames().map(|(_, f)| f.name.clone()).collect();
     let record = serde_json::json!({
@@ -170,19 +185,44 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         "started_from": path_str(&start),
         "command": super::command_line(),
         "rounds": rounds,
-        "calibration": read_json(&final_calib)?,
+        "calibration": fin,
         "steps_per_round": {"detector": det_steps, "segmenter": seg_steps},
         "cpu_s": robokeygen::cpu::process_cpu_seconds().map(|c| c - cpu0),
         "wall_s": t0.elapsed().as_secs_f64(),
         "note": "cpu_s and wall_s count this process only: a run resumed with --resume adds its earlier processes' time in the rounds' training records",
     });
     robokeygen::util::write_atomic(&a.out.join("adapt.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
-    let fin = read_json(&final_calib)?;
     outln!("adapt: {} rounds, {} frames of {total} used -> {}", a.rounds, used, a.out.display());
     if let Some(v) = fin.get("vs_dataset_pose").filter(|v| !v.is_null()) {
         outln!("adapt: the last calibration against the dataset's own pose: {:.4} m, {:.3} deg", v["translation_m"].as_f64().unwrap_or(f64::NAN), v["rotation_deg"].as_f64().unwrap_or(f64::NAN));
     }
     Ok(())
+}
+
+/// Without joints: the online pipeline's answers for the video's frames (`estimate`, into
+/// `out`), kept where they reproject within --max-residual-px and their samples agree
+/// within --max-spread-m; the rest are not labelled.
+fn own_answers(a: &AdaptArgs, video: &Path, weights: &Path, out: &Path) -> Result<std::collections::HashMap<String, (glam::DAffine3, Vec<f64>)>> {
+    use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun};
+    let robot_dir = a.robot.robot.clone().unwrap_or_else(robokeygen::robot::RobotModel::builtin_panda_dir);
+    let est = robokeygen::estimate::Estimator::load(weights, &robot_dir, a.backend)?;
+    let run = EstimateRun { input: video, camera: None, out, mode: EstimateMode::Online, overlay: None, units: robokeygen::data::dream::LengthUnit::M, output: Default::default() };
+    estimate_dataset(&est, &run, || {})?;
+    let width = robokeygen::data::dream::scan_dataset(video)?.sequences.first().map_or(640, |s| s.intrinsics.width);
+    let limit = a.max_residual_px * width as f64 / 640.0;
+    let mut kept = std::collections::HashMap::new();
+    let lines = robokeygen::data::preds::read_predictions(out)?;
+    for p in &lines {
+        let good = p.residual_px.is_some_and(|r| r <= limit) && p.spread_m.is_none_or(|s| s <= a.max_spread_m);
+        if let (true, Some(st)) = (good, robokeygen::lift::TrackState::from_line(&est.robot, p)) {
+            kept.insert(p.frame.clone(), (st.pose, st.q));
+        }
+    }
+    outln!("adapt: {} of {} frames fitted within {} px per 640 and {} m of spread: their answers are the labels", kept.len(), lines.len(), a.max_residual_px, a.max_spread_m);
+    if kept.is_empty() {
+        bail!("{}: the pipeline fitted no frame within --max-residual-px {} and --max-spread-m {}; nothing to adapt on without joints", video.display(), a.max_residual_px, a.max_spread_m);
+    }
+    Ok(kept)
 }
 
 /// `calibrate VIDEO --weights W --static --out OUT` on the frames adaptation may see.

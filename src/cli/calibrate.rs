@@ -16,7 +16,8 @@ use std::path::PathBuf;
 pub struct VideoArgs {
     /// Where the joint readings come from: `dataset` (each frame's `sim_state.joints`), or a
     /// file of readings over time (CSV `time,<joint>,...` or JSON lines; `data::joint_log`)
-    /// matched to each frame's `timestamp`.
+    /// matched to each frame's `timestamp`; `adapt` also takes `none` (no readings: the
+    /// pipeline's own well-fitted answers are the labels).
     #[arg(long, default_value = "dataset")]
     pub joints: String,
     /// One pose for the whole video (the camera did not move). Required: a pose per frame
@@ -35,9 +36,11 @@ pub struct VideoArgs {
 }
 
 impl VideoArgs {
-    /// The checks both commands make: `--static` given, the held-out share in [0, 1).
+    /// The checks both commands make: `--static` given (with joint readings), the held-out
+    /// share in [0, 1).
     pub fn check(&self, cmd: &str) -> Result<()> {
-        if !self.fixed {
+        // without joint readings (adapt) the camera may move: each frame is its own answer
+        if !self.fixed && self.joints != "none" {
             bail!("{cmd}: pass --static (one pose for the whole video); a pose per frame with known joints is `robokeygen lift --joints-from-dataset`");
         }
         if !(0.0..1.0).contains(&self.holdout) {

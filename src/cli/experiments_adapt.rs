@@ -96,16 +96,24 @@ pub fn run(a: AdaptExpArgs) -> Result<()> {
         total - used,
         a.robot.load()?.keypoints.len(),
     )?;
-    writeln!(md, "## Calibration (first frames, joints known, `calibrate --static`)\n\n| weights the frames were detected with | off the dataset's calibration, m | deg | RMS px | uncertainty m | deg |\n|---|---|---|---|---|---|")?;
+    writeln!(
+        md,
+        "## Calibration (first frames, joints known, `calibrate --static`)\n\nEach round's pose against the dataset's own: the distance and angle between them, and how far apart the two put the keypoints over all {total} frames (median, per 640 px of width): the error of that round's labels.\n\n\
+         | weights the frames were detected with | off the dataset's calibration, m | deg | keypoints apart px | RMS px | uncertainty m | deg |\n|---|---|---|---|---|---|---|"
+    )?;
     let mut calibs: Vec<(String, serde_json::Value)> = record["rounds"].as_array().into_iter().flatten().map(|r| (format!("round {} (start of the round)", r["round"]), r["calibration"].clone())).collect();
     calibs.push(("adapted (the final calibration)".into(), record["calibration"].clone()));
     for (name, c) in &calibs {
         let vs = &c["vs_dataset_pose"];
         let u = &c["uncertainty"];
         let unc = if u.is_null() { "- | -".to_string() } else { format!("{:.4} | {:.2}", num(u, "translation_m"), num(u, "rotation_deg")) };
-        writeln!(md, "| {name} | {:.4} | {:.2} | {:.2} | {unc} |", num(vs, "translation_m"), num(vs, "rotation_deg"), num(c, "rms_px"))?;
+        writeln!(md, "| {name} | {:.4} | {:.2} | {:.2} | {:.2} | {unc} |", num(vs, "translation_m"), num(vs, "rotation_deg"), num(vs, "keypoints_median_px"), num(c, "rms_px"))?;
     }
-    writeln!(md, "\nRound 0 is detected with the starting weights, so its row is what `calibrate` gives without adaptation.\n")?;
+    writeln!(
+        md,
+        "\nRound 0 is detected with the starting weights, so its row is what `calibrate` gives without adaptation. The RMS and the bootstrap's uncertainty are over the frames the \
+         round's detector was trained on, so once the detector has learnt their labels they say how well it learnt them, not how right the labels are.\n"
+    )?;
     if !seg_rows.is_empty() {
         writeln!(md, "## Segmentation stage on the held-out frames\n\n| weights | frames | mean IoU | median IoU | crop holds the arm % |\n|---|---|---|---|---|\n{seg_rows}")?;
     }

@@ -31,6 +31,9 @@ impl JointSource {
         if arg == "dataset" {
             return Ok(JointSource::Dataset);
         }
+        if arg == "none" {
+            bail!("--joints none: this needs joint readings (`dataset`, or a file of them)");
+        }
         Ok(JointSource::Log(JointLog::read(Path::new(arg), robot)?))
     }
 

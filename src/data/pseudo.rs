@@ -1,5 +1,6 @@
 //! Pseudo-labels from a user's own video (`robokeygen adapt`): each frame's joint readings,
-//! through the camera pose that `calibrate --static` fitted, give the frame's keypoints
+//! through the camera pose that `calibrate --static` fitted (or, without joints, the
+//! pipeline's own answer for the frames it fitted well), give the frame's keypoints
 //! (forward kinematics, then the pinhole) and its mask (the arm drawn at that pose), as a
 //! render's frames have them. Two DREAM sets come out, in the shapes the trainers read:
 //! square crops for the detector (`crops/`, as `synth --crop 160` writes them) and the whole
@@ -18,13 +19,21 @@ use glam::DAffine3;
 use rand::SeedableRng;
 use std::path::Path;
 
+/// Where each frame's pose and joints come from.
+#[derive(Debug, Clone)]
+pub enum Labels {
+    /// One fixed camera: the base's pose in the camera frame (`calibrate --static`), and
+    /// each frame's joint readings.
+    Static { pose: DAffine3, joints: super::joint_log::JointSource },
+    /// No joint readings: the pipeline's own answers (base pose, joints) for the frames it
+    /// fitted well, by frame name; the other frames are not labelled.
+    PerFrame(std::collections::HashMap<String, (DAffine3, Vec<f64>)>),
+}
+
 /// What to label and how the crops are drawn.
 #[derive(Debug, Clone)]
 pub struct PseudoSpec {
-    /// The base's pose in the camera frame (one fixed camera).
-    pub pose: DAffine3,
-    /// Each frame's joints.
-    pub joints: super::joint_log::JointSource,
+    pub labels: Labels,
     /// The video's first `frames` frames, in time order (the rest are held out).
     pub frames: usize,
     /// Crop boxes, drawn anew for each variant of each clip.
@@ -109,17 +118,18 @@ pub fn write_pseudo_sets(robot: &RobotModel, renderer: &Renderer, video: &Path, 
 
 /// A frame's keypoints and model points at `pose` and its joints, and its image.
 fn label(robot: &RobotModel, intrinsics: crate::camera::Intrinsics, fr: &super::dream::FrameRef, spec: &PseudoSpec) -> Result<Labelled> {
-    let pose = &spec.pose;
-    let frame = read_frame(&fr.path, LengthUnit::M)?;
-    let q = spec.joints.joints(robot, &frame, &fr.path)?;
-    let points_cam = robot.model_points_cam(pose, &q);
+    let (pose, q) = match &spec.labels {
+        Labels::Static { pose, joints } => (*pose, joints.joints(robot, &read_frame(&fr.path, LengthUnit::M)?, &fr.path)?),
+        Labels::PerFrame(answers) => answers.get(&fr.name).cloned().with_context(|| format!("{}: not labelled: the pipeline's answer for it was not kept", fr.path.display()))?,
+    };
+    let points_cam = robot.model_points_cam(&pose, &q);
     let uv = points_cam.iter().map(|&p| intrinsics.project(p)).collect();
     let img = image_path(fr).with_context(|| format!("{}: no image beside the frame", fr.path.display()))?;
     let rgb = crate::util::read_rgb(&img)?;
     if rgb.dimensions() != (intrinsics.width, intrinsics.height) {
         bail!("{}: {}x{} image; the camera settings say {}x{}", img.display(), rgb.width(), rgb.height(), intrinsics.width, intrinsics.height);
     }
-    Ok(Labelled { name: fr.name.replace('/', "_"), view: View { q, t_cam_base: *pose, intrinsics, points_cam, uv }, rgb })
+    Ok(Labelled { name: fr.name.replace('/', "_"), view: View { q, t_cam_base: pose, intrinsics, points_cam, uv }, rgb })
 }
 
 /// `STEM.json` (the view's keypoints), `STEM.png` and `STEM.mask.png` (the arm drawn at the
