@@ -132,17 +132,17 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let dir = work.join(format!("round{r}"));
         let weights = dir.join("weights");
         let calib = dir.join("calib.json");
-        let source = match &joints {
-            Some(j) => {
-                if !calib.exists() {
-                    calibrate_with(&a, &seen, &current, &calib, 0)?;
-                }
-                Labels::Static { pose: read_pose(&calib)?, joints: j.clone() }
-            }
-            None => Labels::PerFrame(own_answers(&a, &seen, &current, &dir.join("estimate.jsonl"))?),
-        };
         let labels = dir.join("labels");
         if !labels.join("done").exists() {
+            let source = match &joints {
+                Some(j) => {
+                    if !calib.exists() {
+                        calibrate_with(&a, &seen, &current, &calib, 0)?;
+                    }
+                    Labels::Static { pose: read_pose(&calib)?, joints: j.clone() }
+                }
+                None => Labels::PerFrame(own_answers(&a, &seen, &current, &dir.join("estimate.jsonl"))?),
+            };
             let spec = PseudoSpec { labels: source, frames: used, crop: CropSpec::detector_default(), variants: a.variants, clip: 4, seed: a.seed.wrapping_add(r as u64) };
             let rep = write_pseudo_sets(&robot, &renderer, &seen, &spec, &labels)?;
             for (name, e) in &rep.failed {
@@ -154,18 +154,23 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let trained = dir.join("trained");
         if !trained.exists() {
             copy_weights(&current, &weights)?;
-            let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a)?;
+            // the commands this round ran, kept beside its weights
+            let mut ran = String::new();
             if a.segmenter_share > 0.0 && current.join("segmenter.json").exists() {
+                let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a)?;
                 outln!("adapt: round {r}: robokeygen train-segmenter {}", seg.join(" "));
                 super::segment::train_segmenter(parse_args("train-segmenter", &seg)?)?;
+                ran += &format!("robokeygen train-segmenter {}\n", seg.join(" "));
             }
             let det = detector_words(&current, &labels, &dir, &weights, det_steps, &a)?;
             outln!("adapt: round {r}: robokeygen train-detector {}", det.join(" "));
             super::detect::train_detector(parse_args("train-detector", &det)?)?;
-            robokeygen::util::write_atomic(&trained, format!("robokeygen train-segmenter {}\nrobokeygen train-detector {}\n", seg.join(" "), det.join(" ")).as_bytes())?;
+            ran += &format!("robokeygen train-detector {}\n", det.join(" "));
+            robokeygen::util::write_atomic(&trained, ran.as_bytes())?;
         }
         let calibration = if calib.exists() { read_json(&calib)? } else { serde_json::Value::Null };
-        rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights)}));
+        let commands: Vec<String> = std::fs::read_to_string(&trained).unwrap_or_default().lines().map(String::from).collect();
+        rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights), "training": commands}));
         current = weights;
     }
     // the last calibration, with the adapted weights and its uncertainty
