@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 
 /// CPU seconds one batch-16 step takes at 192 px on this project's 2-core AVX2 machines
 /// (runs d2 and s6 of docs/design-detect.md and docs/design-segment.md): what turns
-/// `--budget-cpu-min` into steps. The CPU time actually spent is measured and recorded.
+/// `--budget-cpu-min` into steps in the first round; later rounds use the cost measured in
+/// the rounds before. The CPU time actually spent is recorded.
 const DETECTOR_CPU_S_PER_STEP: f64 = 3.4;
 const SEGMENTER_CPU_S_PER_STEP: f64 = 1.3;
 
@@ -123,9 +124,15 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     let renderer = robokeygen::render::Renderer::new(&robot)?;
     let cpu0 = robokeygen::cpu::process_cpu_seconds().unwrap_or(0.0);
     let t0 = std::time::Instant::now();
-    let per_round = a.budget_cpu_min * 60.0 / a.rounds as f64;
-    let seg_steps = ((per_round * a.segmenter_share / SEGMENTER_CPU_S_PER_STEP) as usize).max(1);
-    let det_steps = ((per_round * (1.0 - a.segmenter_share) / DETECTOR_CPU_S_PER_STEP) as usize).max(1);
+    // The budget counts the whole run's CPU time (calibrations and labels too). Each round's
+    // training gets an equal share of what is left, less a tenth kept for the rounds' labels
+    // and the last calibration; steps are sized by each network's CPU time per step, as
+    // measured in the rounds before (the constants above until then).
+    let budget_s = a.budget_cpu_min * 60.0;
+    let mut cost = [SEGMENTER_CPU_S_PER_STEP, DETECTOR_CPU_S_PER_STEP];
+    // CPU seconds of the run's earlier processes (--resume), from the finished rounds' records
+    let mut before = 0.0;
+    let spent = |before: f64| before + robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0);
     let mut current = start.clone();
     let mut rounds = Vec::new();
     for r in 0..a.rounds {
@@ -151,26 +158,43 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
             outln!("adapt: round {r}: {} frames labelled, {} crops -> {}", rep.frames.len(), rep.crops, labels.display());
             robokeygen::util::write_atomic(&labels.join("done"), serde_json::to_string_pretty(&serde_json::json!({"frames": rep.frames, "crops": rep.crops, "failed": rep.failed}))?.as_bytes())?;
         }
-        let trained = dir.join("trained");
+        let trained = dir.join("trained.json");
         if !trained.exists() {
             copy_weights(&current, &weights)?;
-            // the commands this round ran, kept beside its weights
-            let mut ran = String::new();
-            if a.segmenter_share > 0.0 && current.join("segmenter.json").exists() {
-                let seg = segmenter_words(&current, &labels, &dir, &weights, seg_steps, &a)?;
-                outln!("adapt: round {r}: robokeygen train-segmenter {}", seg.join(" "));
-                super::segment::train_segmenter(parse_args("train-segmenter", &seg)?)?;
-                ran += &format!("robokeygen train-segmenter {}\n", seg.join(" "));
+            let share = 0.9 * (budget_s - spent(before)).max(0.0) / (a.rounds - r) as f64;
+            let has_segmenter = a.segmenter_share > 0.0 && current.join("segmenter.json").exists();
+            let seg_share = if has_segmenter { a.segmenter_share } else { 0.0 };
+            let steps = [((share * seg_share / cost[0]) as usize).max(1), ((share * (1.0 - seg_share) / cost[1]) as usize).max(1)];
+            // the commands this round ran and what each cost, kept beside its weights
+            let mut ran = Vec::new();
+            for (i, net) in ["segmenter", "detector"].into_iter().enumerate() {
+                if i == 0 && !has_segmenter {
+                    continue;
+                }
+                let w = if i == 0 { segmenter_words(&current, &labels, &dir, &weights, steps[0], &a)? } else { detector_words(&current, &labels, &dir, &weights, steps[1], &a)? };
+                outln!("adapt: round {r}: robokeygen train-{net} {}", w.join(" "));
+                let c0 = spent(0.0);
+                if i == 0 {
+                    super::segment::train_segmenter(parse_args("train-segmenter", &w)?)?;
+                } else {
+                    super::detect::train_detector(parse_args("train-detector", &w)?)?;
+                }
+                let cpu_s = spent(0.0) - c0;
+                cost[i] = (cpu_s / steps[i] as f64).max(1e-3);
+                ran.push(serde_json::json!({"network": net, "command": format!("robokeygen train-{net} {}", w.join(" ")), "steps": steps[i], "cpu_s": cpu_s, "cpu_s_per_step": cost[i]}));
             }
-            let det = detector_words(&current, &labels, &dir, &weights, det_steps, &a)?;
-            outln!("adapt: round {r}: robokeygen train-detector {}", det.join(" "));
-            super::detect::train_detector(parse_args("train-detector", &det)?)?;
-            ran += &format!("robokeygen train-detector {}\n", det.join(" "));
-            robokeygen::util::write_atomic(&trained, ran.as_bytes())?;
+            let rec = serde_json::json!({"training": ran, "run_cpu_s": spent(before)});
+            robokeygen::util::write_atomic(&trained, serde_json::to_string_pretty(&rec)?.as_bytes())?;
         }
+        let rec = read_json(&trained)?;
+        // a finished round of an earlier process: its costs and the run's CPU time so far
+        for t in rec["training"].as_array().into_iter().flatten() {
+            let i = (t["network"].as_str() == Some("detector")) as usize;
+            cost[i] = t["cpu_s_per_step"].as_f64().unwrap_or(cost[i]);
+        }
+        before = before.max(rec["run_cpu_s"].as_f64().unwrap_or(0.0) - robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0)).max(0.0);
         let calibration = if calib.exists() { read_json(&calib)? } else { serde_json::Value::Null };
-        let commands: Vec<String> = std::fs::read_to_string(&trained).unwrap_or_default().lines().map(String::from).collect();
-        rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights), "training": commands}));
+        rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights), "training": rec["training"]}));
         current = weights;
     }
     // the last calibration, with the adapted weights and its uncertainty
@@ -191,10 +215,10 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         "command": super::command_line(),
         "rounds": rounds,
         "calibration": fin,
-        "steps_per_round": {"detector": det_steps, "segmenter": seg_steps},
-        "cpu_s": robokeygen::cpu::process_cpu_seconds().map(|c| c - cpu0),
+        "budget_cpu_s": budget_s,
+        "cpu_s": spent(before),
         "wall_s": t0.elapsed().as_secs_f64(),
-        "note": "cpu_s and wall_s count this process only: a run resumed with --resume adds its earlier processes' time in the rounds' training records",
+        "note": "cpu_s: the whole run's CPU time, earlier processes of a resumed run included; wall_s: this process only",
     });
     robokeygen::util::write_atomic(&a.out.join("adapt.json"), serde_json::to_string_pretty(&record)?.as_bytes())?;
     outln!("adapt: {} rounds, {} frames of {total} used -> {}", a.rounds, used, a.out.display());
