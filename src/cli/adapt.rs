@@ -130,9 +130,10 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     // measured in the rounds before (the constants above until then).
     let budget_s = a.budget_cpu_min * 60.0;
     let mut cost = [SEGMENTER_CPU_S_PER_STEP, DETECTOR_CPU_S_PER_STEP];
-    // CPU seconds of the run's earlier processes (--resume), from the finished rounds' records
+    // this process's CPU seconds, and those of the run's earlier processes (--resume), read
+    // from the last round they finished
+    let here = || robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0);
     let mut before = 0.0;
-    let spent = |before: f64| before + robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0);
     let mut current = start.clone();
     let mut rounds = Vec::new();
     for r in 0..a.rounds {
@@ -159,9 +160,10 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
             robokeygen::util::write_atomic(&labels.join("done"), serde_json::to_string_pretty(&serde_json::json!({"frames": rep.frames, "crops": rep.crops, "failed": rep.failed}))?.as_bytes())?;
         }
         let trained = dir.join("trained.json");
-        if !trained.exists() {
+        let resumed = trained.exists();
+        if !resumed {
             copy_weights(&current, &weights)?;
-            let share = 0.9 * (budget_s - spent(before)).max(0.0) / (a.rounds - r) as f64;
+            let share = 0.9 * (budget_s - before - here()).max(0.0) / (a.rounds - r) as f64;
             let has_segmenter = a.segmenter_share > 0.0 && current.join("segmenter.json").exists();
             let seg_share = if has_segmenter { a.segmenter_share } else { 0.0 };
             let steps = [((share * seg_share / cost[0]) as usize).max(1), ((share * (1.0 - seg_share) / cost[1]) as usize).max(1)];
@@ -173,26 +175,28 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
                 }
                 let w = if i == 0 { segmenter_words(&current, &labels, &dir, &weights, steps[0], &a)? } else { detector_words(&current, &labels, &dir, &weights, steps[1], &a)? };
                 outln!("adapt: round {r}: robokeygen train-{net} {}", w.join(" "));
-                let c0 = spent(0.0);
+                let c0 = here();
                 if i == 0 {
                     super::segment::train_segmenter(parse_args("train-segmenter", &w)?)?;
                 } else {
                     super::detect::train_detector(parse_args("train-detector", &w)?)?;
                 }
-                let cpu_s = spent(0.0) - c0;
+                let cpu_s = here() - c0;
                 cost[i] = (cpu_s / steps[i] as f64).max(1e-3);
                 ran.push(serde_json::json!({"network": net, "command": format!("robokeygen train-{net} {}", w.join(" ")), "steps": steps[i], "cpu_s": cpu_s, "cpu_s_per_step": cost[i]}));
             }
-            let rec = serde_json::json!({"training": ran, "run_cpu_s": spent(before)});
+            let rec = serde_json::json!({"training": ran, "run_cpu_s": before + here()});
             robokeygen::util::write_atomic(&trained, serde_json::to_string_pretty(&rec)?.as_bytes())?;
         }
         let rec = read_json(&trained)?;
-        // a finished round of an earlier process: its costs and the run's CPU time so far
-        for t in rec["training"].as_array().into_iter().flatten() {
-            let i = (t["network"].as_str() == Some("detector")) as usize;
-            cost[i] = t["cpu_s_per_step"].as_f64().unwrap_or(cost[i]);
+        if resumed {
+            // a round an earlier process finished: its costs, and the run's CPU time then
+            for t in rec["training"].as_array().into_iter().flatten() {
+                let i = (t["network"].as_str() == Some("detector")) as usize;
+                cost[i] = t["cpu_s_per_step"].as_f64().unwrap_or(cost[i]);
+            }
+            before = (rec["run_cpu_s"].as_f64().unwrap_or(0.0) - here()).max(0.0);
         }
-        before = before.max(rec["run_cpu_s"].as_f64().unwrap_or(0.0) - robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0)).max(0.0);
         let calibration = if calib.exists() { read_json(&calib)? } else { serde_json::Value::Null };
         rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights), "training": rec["training"]}));
         current = weights;
@@ -216,7 +220,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         "rounds": rounds,
         "calibration": fin,
         "budget_cpu_s": budget_s,
-        "cpu_s": spent(before),
+        "cpu_s": before + here(),
         "wall_s": t0.elapsed().as_secs_f64(),
         "note": "cpu_s: the whole run's CPU time, earlier processes of a resumed run included; wall_s: this process only",
     });
@@ -280,18 +284,13 @@ fn read_json(p: &Path) -> Result<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?).with_context(|| format!("{}: not JSON", p.display()))
 }
 
-/// The base pose `calibrate` wrote.
+/// The base pose `calibrate` wrote (its `translation` and `quaternion_xyzw`, as `lift`
+/// writes a pose).
 fn read_pose(calib: &Path) -> Result<glam::DAffine3> {
     let v = read_json(calib)?;
-    let nums = |key: &str, n: usize| -> Result<Vec<f64>> {
-        let xs: Vec<f64> = v[key].as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect()).unwrap_or_default();
-        if xs.len() != n {
-            bail!("{}: `{key}`: expected {n} numbers", calib.display());
-        }
-        Ok(xs)
-    };
-    let (t, q) = (nums("translation", 3)?, nums("quaternion_xyzw", 4)?);
-    Ok(glam::DAffine3::from_rotation_translation(glam::DQuat::from_xyzw(q[0], q[1], q[2], q[3]).normalize(), glam::DVec3::new(t[0], t[1], t[2])))
+    let pose: robokeygen::data::preds::PosePred = serde_json::from_value(serde_json::json!({"translation": v["translation"], "quaternion_xyzw": v["quaternion_xyzw"]}))
+        .with_context(|| format!("{}: expected `translation` (3 numbers) and `quaternion_xyzw` (4)", calib.display()))?;
+    Ok(pose.affine())
 }
 
 /// Every file of a weights folder copied into `to` (the networks a round does not train
@@ -318,16 +317,14 @@ pub(super) fn link_frames(video: &Path, range: std::ops::Range<usize>, link: &Pa
     std::fs::create_dir_all(link).with_context(|| format!("{}: cannot create", link.display()))?;
     let seq = &ds.sequences[0];
     let settings = seq.dir.join(robokeygen::data::dream::CAMERA_SETTINGS);
+    // each frame's files (NNNNNN.json, its image, its mask) share its stem
+    let stems: std::collections::HashSet<String> = seq.frames.iter().skip(range.start).take(range.len()).filter_map(|fr| fr.path.file_stem().map(|s| s.to_string_lossy().into_owned())).collect();
     let mut files = vec![settings];
-    for fr in seq.frames.iter().skip(range.start).take(range.len()) {
-        let stem = fr.path.with_extension("");
-        let stem_name = stem.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        for e in std::fs::read_dir(&seq.dir)? {
-            let p = e?.path();
-            let name = p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            if name.split('.').next() == Some(stem_name.as_str()) {
-                files.push(p);
-            }
+    for e in std::fs::read_dir(&seq.dir).with_context(|| format!("{}: cannot list", seq.dir.display()))? {
+        let p = e?.path();
+        let name = p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        if name.split('.').next().is_some_and(|stem| stems.contains(stem)) {
+            files.push(p);
         }
     }
     for f in files {

@@ -60,6 +60,8 @@ pub struct JointLog {
     pub path: PathBuf,
     pub times: Vec<f64>,
     pub rows: Vec<Vec<f64>>,
+    /// How far outside the readings' span a frame may lie: half their median interval.
+    pub slack: f64,
 }
 
 impl JointLog {
@@ -74,17 +76,17 @@ impl JointLog {
         if let Some(i) = (1..times.len()).find(|&i| times[i] <= times[i - 1]) {
             bail!("{}: reading {} (time {}) is not after the one before it (time {}); expected increasing times", path.display(), i + 1, times[i], times[i - 1]);
         }
-        Ok(JointLog { path: path.to_path_buf(), times, rows })
+        let mut gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        gaps.sort_by(f64::total_cmp);
+        let slack = 0.5 * gaps[gaps.len() / 2];
+        Ok(JointLog { path: path.to_path_buf(), times, rows, slack })
     }
 
     /// The joints at time `t`, interpolated linearly; a time outside the readings' span by
     /// more than half the median interval between readings is an error.
     pub fn at(&self, t: f64) -> Result<Vec<f64>> {
         let (first, last) = (self.times[0], self.times[self.times.len() - 1]);
-        let mut gaps: Vec<f64> = self.times.windows(2).map(|w| w[1] - w[0]).collect();
-        gaps.sort_by(f64::total_cmp);
-        let slack = 0.5 * gaps[gaps.len() / 2];
-        if !t.is_finite() || t < first - slack || t > last + slack {
+        if !t.is_finite() || t < first - self.slack || t > last + self.slack {
             bail!("{}: the readings cover {first} to {last} s; this frame is outside them", self.path.display());
         }
         let i = self.times.partition_point(|&x| x <= t);

@@ -32,6 +32,15 @@ pub struct PosePred {
     pub translation: [f64; 3],
 }
 
+impl PosePred {
+    /// T_cam_base (the quaternion normalised).
+    pub fn affine(&self) -> DAffine3 {
+        let [x, y, z, w] = self.quaternion_xyzw;
+        let q = DQuat::from_xyzw(x, y, z, w).normalize();
+        DAffine3::from_mat3_translation(DMat3::from_quat(q), DVec3::from_array(self.translation))
+    }
+}
+
 /// One frame's prediction (or failure).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Prediction {
@@ -103,10 +112,7 @@ impl Prediction {
 
     /// T_cam_base, when `pose` is present.
     pub fn pose(&self) -> Option<DAffine3> {
-        let p = self.pose?;
-        let [x, y, z, w] = p.quaternion_xyzw;
-        let q = DQuat::from_xyzw(x, y, z, w).normalize();
-        Some(DAffine3::from_mat3_translation(DMat3::from_quat(q), DVec3::from_array(p.translation)))
+        self.pose.map(|p| p.affine())
     }
 
     pub fn keypoint(&self, name: &str) -> Option<DVec3> {

@@ -11,7 +11,7 @@ use super::dream::{image_path, read_frame, scan_dataset, write_camera_settings, 
 use super::synth::View;
 use super::synth_dream::view_frame;
 use crate::detect::crop::sample_rgb;
-use crate::render::dataset::CropSpec;
+use crate::render::dataset::{crop_view, CropSpec};
 use crate::render::Renderer;
 use crate::robot::RobotModel;
 use anyhow::{bail, Context, Result};
@@ -100,7 +100,7 @@ pub fn write_pseudo_sets(robot: &RobotModel, renderer: &Renderer, video: &Path, 
             let k = bx.intrinsics(&clip[0].view.intrinsics, s);
             write_camera_settings(&dir.join("_camera_settings.json"), &k, "pseudo-labelled crops")?;
             for (i, l) in clip.iter().enumerate() {
-                let view = View { intrinsics: bx.intrinsics(&l.view.intrinsics, s), uv: l.view.uv.iter().map(|p| bx.to_crop(*p, s)).collect(), ..l.view.clone() };
+                let view = crop_view(&bx, l.view.clone(), s);
                 let (w, h) = l.rgb.dimensions();
                 let unit = sample_rgb(l.rgb.as_raw(), w, h, &bx, s);
                 let n = (s * s) as usize;

@@ -68,15 +68,13 @@ impl CropSpec {
     pub fn apply<R: rand::Rng>(&self, views: Vec<View>, rng: &mut R) -> Result<Vec<View>> {
         let all: Vec<glam::DVec2> = views.iter().flat_map(|v| v.uv.iter().copied()).collect();
         let bx = self.draw_box(&all, rng)?;
-        Ok(views
-            .into_iter()
-            .map(|v| View {
-                intrinsics: bx.intrinsics(&v.intrinsics, self.size),
-                uv: v.uv.iter().map(|p| bx.to_crop(*p, self.size)).collect(),
-                ..v
-            })
-            .collect())
+        Ok(views.into_iter().map(|v| crop_view(&bx, v, self.size)).collect())
     }
+}
+
+/// The view as an S x S crop `bx` of its image sees it: the crop's intrinsics and keypoints.
+pub fn crop_view(bx: &CropBox, v: View, s: u32) -> View {
+    View { intrinsics: bx.intrinsics(&v.intrinsics, s), uv: v.uv.iter().map(|p| bx.to_crop(*p, s)).collect(), ..v }
 }
 
 /// Counts of a run.
