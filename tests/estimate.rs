@@ -100,13 +100,24 @@ fn demo_runs_end_to_end() {
     }
     let dir = common::scratch("estimate", "demo");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen"))
-        .args(["demo", "--frames", "3", "--backend", "cpu", "--out"])
+        .args(["demo", "--frames", "4", "--clips", "2", "--backend", "cpu", "--out"])
         .arg(&dir)
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("demo: 3 frames online, AUC@0.1"), "{text}");
-    assert!(dir.join("overlays.png").is_file());
-    assert_eq!(read_predictions(&dir.join("preds.jsonl")).unwrap().len(), 3);
+    assert!(text.contains("demo: 4 frames online at 1.0-2.0 m, AUC@0.1"), "{text}");
+    assert!(text.contains("90 % interval over the 2 clips") && text.contains("frames/s"), "{text}");
+    // one row of four tiles, each an overlay cut to the arm at 320 px
+    let sheet = image::open(dir.join("overlays.png")).unwrap();
+    assert_eq!((sheet.width(), sheet.height()), (4 * 322 + 2, 324));
+    assert_eq!(read_predictions(&dir.join("preds.jsonl")).unwrap().len(), 4);
+    // the clips sit where --distance puts them
+    for f in robokeygen::data::dream::scan_dataset(&dir.join("clip")).unwrap().frames() {
+        let d = robokeygen::data::dream::read_frame(&f.1.path, robokeygen::data::dream::LengthUnit::M).unwrap();
+        let base = d.keypoints.iter().find(|k| k.name == "panda_link0").and_then(|k| k.location).unwrap();
+        assert!((0.6..2.6).contains(&base.length()), "camera to base {} m", base.length());
+    }
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(["demo", "--frames", "2", "--clips", "3", "--out"]).arg(&dir).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("at least one frame per clip"));
 }

@@ -226,6 +226,27 @@ fn a_mask_reading_detector_greys_the_background_of_its_crop() {
     }
 }
 
+/// A mask given at image pixels (the truth `label --masks` draws, for `detect --mode
+/// truth-mask`) says arm exactly where the file does, on a frame that is not square, and
+/// places the crop around just those pixels.
+#[test]
+fn a_mask_from_an_image_is_the_arm_exactly_where_the_file_is() {
+    let mut g = image::GrayImage::new(40, 30);
+    for (x, y) in [(3, 2), (4, 2), (30, 25), (39, 29)] {
+        g.put_pixel(x, y, image::Luma([255]));
+    }
+    let m = ArmMask::from_image_mask(&g);
+    let on = m.image_mask();
+    assert_eq!(on.len(), 40 * 30);
+    for (i, &v) in on.iter().enumerate() {
+        let (x, y) = ((i % 40) as u32, (i / 40) as u32);
+        assert_eq!(v, g.get_pixel(x, y).0[0] > 0, "pixel ({x}, {y})");
+    }
+    let (lo, hi) = m.arm_bounds().unwrap();
+    assert!((lo - DVec2::new(2.5, 1.5)).length() < 1e-9 && (hi - DVec2::new(39.5, 29.5)).length() < 1e-9, "{lo} {hi}");
+    assert!(!ArmMask::from_image_mask(&image::GrayImage::new(8, 8)).arm_bounds().is_some());
+}
+
 /// Training batches with `mask_input` 1 grey exactly the pixels off the sample's mask.
 #[test]
 fn masked_training_crops_keep_only_the_arm() {

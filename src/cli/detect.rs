@@ -164,6 +164,9 @@ pub enum DetectModeArg {
     /// One pass in the crop the frame's true keypoints place (a diagnosis: the network
     /// once the crop is right).
     TruthCrop,
+    /// As truth-crop, and a detector trained on masked crops gets each frame's true mask
+    /// (NNNNNN.mask.png from `label --masks`) instead of its segmenter's.
+    TruthMask,
 }
 
 #[derive(clap::Args, Debug)]
@@ -209,6 +212,7 @@ pub fn detect(a: DetectArgs) -> Result<()> {
         DetectModeArg::Single => DetectMode::Single,
         DetectModeArg::Online => DetectMode::Online,
         DetectModeArg::TruthCrop => DetectMode::TruthCrop,
+        DetectModeArg::TruthMask => DetectMode::TruthMask,
     };
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("detect [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));

@@ -110,53 +110,94 @@ pub fn estimate(a: EstimateArgs) -> Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Everything goes here: the rendered clip, predictions, overlays, the sheet.
+    /// Everything goes here: the rendered clips, predictions, overlays, the sheet.
     #[arg(long, default_value = "runs/demo")]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 12)]
+    /// Frames in all, split evenly into --clips clips (each with its own scene and motion).
+    #[arg(long, default_value_t = 24)]
     pub frames: usize,
+    #[arg(long, default_value_t = 4)]
+    pub clips: usize,
     #[arg(long, default_value = "xbox62")]
     pub camera: String,
+    /// Camera-to-arm distance, metres: where users' cameras sit (the working range's near bands).
+    #[arg(long, value_delimiter = ',', value_name = "MIN,MAX", default_value = "1.0,2.0")]
+    pub distance: Vec<f64>,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
 }
 
-/// Renders a clip of the built-in Panda, estimates it online with overlays, and prints
-/// the accuracy against the render's ground truth.
+/// Side of a demo sheet's tile: each overlay cut to the arm and scaled to this.
+const DEMO_TILE: u32 = 320;
+/// The arm's cut: this many times the true keypoints' box, so the whole skeleton shows.
+const DEMO_CROP_MARGIN: f64 = 1.5;
+/// Tiles on the sheet at most (spread evenly over the frames).
+const DEMO_TILES: usize = 12;
+
+/// Renders clips of the built-in Panda at 1-2 m over randomised scenes, estimates them
+/// online with overlays, and prints the accuracy against the renders' ground truth with its
+/// interval and the frames per second; the sheet shows each overlay cut to the arm.
 pub fn demo(a: DemoArgs) -> Result<()> {
+    if a.clips == 0 || a.frames < a.clips {
+        anyhow::bail!("demo: --frames {} --clips {}: expected at least one frame per clip", a.frames, a.clips);
+    }
     let robot_args = RobotArgs { robot: None, packages: Vec::new() };
     let clip = a.out.join("clip");
-    // resume: the same --out renders the same clip, so a second demo reuses it
-    synth(SynthArgs { props: 2, resume: true, ..SynthArgs::new(&a.camera, a.frames, a.frames, a.seed, clip.clone(), &robot_args) })?;
+    // resume: the same --out renders the same clips, so a second demo reuses them
+    let seq_len = a.frames / a.clips;
+    synth(SynthArgs { props: 2, resume: true, distance: Some(a.distance.clone()), ..SynthArgs::new(&a.camera, seq_len * a.clips, seq_len, a.seed, clip.clone(), &robot_args) })?;
     let est = Estimator::load(&builtin_weights_dir(), &robot_dir(&robot_args), a.backend)?;
     let preds = a.out.join("preds.jsonl");
     let overlays = a.out.join("overlay");
     let run = EstimateRun { input: &clip, camera: None, out: &preds, mode: EstimateMode::Online, overlay: Some(&overlays), units: LengthUnit::M, output: Default::default() };
-    run_estimate(&est, &run)?;
-    let (s, _) = robokeygen::eval::evaluate(&clip, &preds, LengthUnit::M, &est.robot.keypoints.metric_names)?;
-    outln!("demo: {} frames online, AUC@0.1 {:.2}, median ADD {:.1} mm, {} missed", s.frames, s.auc, s.median * 1e3, s.misses);
-    let sheet = robokeygen::render::sheet::contact_sheet_of(&overlay_files(&overlays)?, 4, 320)?;
+    let st = run_estimate(&est, &run)?;
+    let (s, per_frame) = robokeygen::eval::evaluate(&clip, &preds, LengthUnit::M, &est.robot.keypoints.metric_names)?;
+    let interval = robokeygen::eval::spread::auc_spread(&per_frame).map_or(String::new(), |sp| format!(" (90 % interval over the {} clips {:.1} - {:.1})", sp.sequences, sp.lo, sp.hi));
+    outln!(
+        "demo: {} frames online at {:.1}-{:.1} m, AUC@0.1 {:.2}{interval}, median ADD {:.1} mm, {} missed; {:.1} frames/s ({})",
+        s.frames,
+        a.distance.first().copied().unwrap_or(f64::NAN),
+        a.distance.last().copied().unwrap_or(f64::NAN),
+        s.auc,
+        s.median * 1e3,
+        s.misses,
+        st.frames as f64 / st.wall_s.max(1e-9),
+        est.detector.backend_name()
+    );
+    let sheet = arm_sheet(&clip, &overlays)?;
     let sheet_path = a.out.join("overlays.png");
     write_png(&sheet_path, &sheet)?;
-    outln!("demo: overlays in {}, contact sheet {} (yellow: estimate, green: ground truth, blue dots: detected keypoints)", overlays.display(), sheet_path.display());
+    outln!("demo: overlays in {}, contact sheet cut to the arm {} (yellow: estimate, green: ground truth, blue dots: detected keypoints)", overlays.display(), sheet_path.display());
     Ok(())
 }
 
-fn overlay_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).with_context(|| format!("{}: cannot list", d.display()))? {
-            let p = e?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x == "png") {
-                v.push(p);
-            }
-        }
+/// Up to [`DEMO_TILES`] overlays of `clip`'s frames (evenly spread), each cut to the arm
+/// (its true keypoints' box) and scaled to a [`DEMO_TILE`] px square, four to a row.
+fn arm_sheet(clip: &Path, overlays: &Path) -> Result<image::RgbImage> {
+    use robokeygen::data::dream::{read_frame, scan_dataset};
+    use robokeygen::detect::crop::{sample_rgb, CropBox};
+    let ds = scan_dataset(clip)?;
+    let frames: Vec<_> = ds.frames().map(|(_, f)| f).filter(|f| overlays.join(format!("{}.png", f.name)).is_file()).collect();
+    if frames.is_empty() {
+        anyhow::bail!("{}: no overlay was written (every frame failed)", overlays.display());
     }
-    v.sort();
-    Ok(v)
+    let n = frames.len().min(DEMO_TILES);
+    let mut tiles = Vec::with_capacity(n);
+    for i in 0..n {
+        let f = frames[i * frames.len() / n];
+        let img = robokeygen::util::read_rgb(&overlays.join(format!("{}.png", f.name)))?;
+        let truth: Vec<glam::DVec2> = read_frame(&f.path, LengthUnit::M)?.keypoints.iter().filter_map(|k| k.projected_location).collect();
+        let bx = CropBox::around(&truth, DEMO_CROP_MARGIN).unwrap_or_else(|| CropBox::full_image(img.width(), img.height()));
+        let planar = sample_rgb(img.as_raw(), img.width(), img.height(), &bx, DEMO_TILE);
+        let n2 = (DEMO_TILE * DEMO_TILE) as usize;
+        let tile = image::RgbImage::from_fn(DEMO_TILE, DEMO_TILE, |x, y| {
+            let o = (y * DEMO_TILE + x) as usize;
+            image::Rgb(std::array::from_fn(|c| (planar[c * n2 + o] * 255.0).round().clamp(0.0, 255.0) as u8))
+        });
+        tiles.push(tile);
+    }
+    Ok(robokeygen::render::sheet::tile(&tiles, 4, DEMO_TILE, DEMO_TILE))
 }
+

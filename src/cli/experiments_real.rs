@@ -89,7 +89,11 @@ pub fn run(a: RealExpArgs) -> Result<()> {
             writeln!(seg_rows, "| {name} | {} | {:.3} | {:.3} | {:.1} | {:.1} | {:.2} | {} | {} |", e.frames, e.mean_iou, e.median_iou, e.holds_arm_pct, e.holds_keypoints_pct, e.median_side_ratio, e.no_arm, e.failed)?;
             eprintln!("experiments real: {name} segment: mean IoU {:.3}, crop holds the arm on {:.1} %", e.mean_iou, e.holds_arm_pct);
         }
-        for (mode, tag) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "crop from the truth")] {
+        let mut modes = vec![(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "crop from the truth")];
+        if est.detector.reads_masks() {
+            modes.push((DetectMode::TruthMask, "crop and mask from the truth"));
+        }
+        for (mode, tag) in modes {
             let out = a.work_dir.join(format!("detect-{name}-{}.jsonl", tag.replace(' ', "-")));
             let run = DetectRun { dataset: set, out: &out, mode, dream_out: None, units: LengthUnit::M, output: Default::default() };
             let st = detect_dataset(&est.robot, &est.detector, &run, || {})?;
@@ -130,7 +134,8 @@ pub fn run(a: RealExpArgs) -> Result<()> {
     writeln!(
         md,
         "\nThe detector's *crop from the truth* row places its one crop around the true keypoints (`detect --mode truth-crop`): what the network does once the crop is right, \
-         as a segmentation stage would place it; the gap from it to the single-frame row is the crop placement's, the rest the network's.\n\n\
+         as a segmentation stage would place it; the gap from it to the single-frame row is the crop placement's, the rest the network's. \
+         A detector that reads the arm's mask (`train-detector --mask-input`) gets its segmenter's there, and the true mask (`label --masks`) in the *crop and mask from the truth* row.\n\n\
          The interval is a bootstrap over whole sequences; a set that is one video folder is one sequence, so there each frame is resampled on its own. \
          The *floor* row refines the online detections from the true pose and joints: what the detector's keypoints leave to any lifting.\n"
     )?;

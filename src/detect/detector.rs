@@ -236,10 +236,21 @@ impl Detector {
     /// One pass in the crop that `points` place, without them as a prior: with the true
     /// keypoints, what a perfect crop (a segmentation stage's, say) would give the network
     /// (`detect --mode truth-crop`, a diagnosis, not a mode of the pipeline).
-    pub fn detect_around(&self, rgb: &image::RgbImage, points: &[DVec2]) -> Result<Detection> {
+    /// `truth_mask`, where given, replaces the segmentation stage's mask for a detector that
+    /// reads masks: the network once both the crop and the mask are right.
+    pub fn detect_around(&self, rgb: &image::RgbImage, points: &[DVec2], truth_mask: Option<&ArmMask>) -> Result<Detection> {
         let bx = CropBox::around(points, self.margin).context("detector: no finite point to place the crop")?;
-        let mask = if self.cfg.mask_input.is_some() { self.arm_mask(rgb, None)? } else { None };
+        let mask = match truth_mask {
+            Some(m) if self.cfg.mask_input.is_some() => Some(m.clone()),
+            _ if self.cfg.mask_input.is_some() => self.arm_mask(rgb, None)?,
+            _ => None,
+        };
         self.detect_masked(rgb, &bx, None, mask.as_ref())
+    }
+
+    /// Whether this detector greys its crops by a mask ([`DetectorConfig::mask_input`]).
+    pub fn reads_masks(&self) -> bool {
+        self.cfg.mask_input.is_some()
     }
 
     /// Keypoints of a frame: one pass around `prior` when given, else a crop placed by the

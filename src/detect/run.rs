@@ -21,6 +21,10 @@ pub enum DetectMode {
     /// One pass in the crop the frame's true keypoints place ([`Detector::detect_around`]):
     /// how well the network sees the arm once the crop is right, for a diagnosis.
     TruthCrop,
+    /// As [`DetectMode::TruthCrop`], and a detector that reads masks gets the frame's true
+    /// mask (`NNNNNN.mask.png`, `label --masks`) instead of the segmentation stage's: the
+    /// network once the crop and the mask are both right.
+    TruthMask,
 }
 
 pub struct DetectRun<'a> {
@@ -101,14 +105,25 @@ fn detect_frame(robot: &RobotModel, detector: &Detector, tracker: &mut DetectTra
     match run.mode {
         DetectMode::Single => detector.detect(&rgb, None),
         DetectMode::Online => tracker.detect(&rgb),
-        DetectMode::TruthCrop => {
+        DetectMode::TruthCrop | DetectMode::TruthMask => {
             let truth = read_frame(frame_file, run.units)?;
             let uv = crate::lift::input::frame_uv(robot, &truth)
                 .into_iter()
                 .zip(&robot.keypoints.points)
                 .map(|(uv, p)| uv.with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop needs every keypoint's", frame_file.display(), p.names[0])))
                 .collect::<Result<Vec<_>>>()?;
-            detector.detect_around(&rgb, &uv)
+            let mask = match run.mode {
+                DetectMode::TruthMask => {
+                    let p = frame_file.with_extension("mask.png");
+                    let m = image::open(&p).with_context(|| format!("{}: cannot read the true mask (--mode truth-mask needs `label --masks`)", p.display()))?.to_luma8();
+                    if m.dimensions() != rgb.dimensions() {
+                        anyhow::bail!("{}: mask is {}x{}, the image {}x{}", p.display(), m.width(), m.height(), rgb.width(), rgb.height());
+                    }
+                    Some(crate::segment::ArmMask::from_image_mask(&m))
+                }
+                _ => None,
+            };
+            detector.detect_around(&rgb, &uv, mask.as_ref())
         }
     }
 }

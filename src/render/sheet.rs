@@ -76,18 +76,3 @@ pub fn contact_sheet(dir: &std::path::Path, n: usize, cols: u32, tile_w: u32) ->
     }
     Ok(tile(&tiles, cols, tile_w, tile_h))
 }
-
-/// Image files tiled as they are, `cols` per row, tiles `tile_w` px wide (the first image's
-/// aspect ratio).
-pub fn contact_sheet_of(files: &[std::path::PathBuf], cols: u32, tile_w: u32) -> anyhow::Result<RgbImage> {
-    use anyhow::bail;
-    if files.is_empty() || cols == 0 || tile_w < 8 {
-        bail!("contact sheet: expected at least one image, cols >= 1 and a tile width >= 8 px");
-    }
-    let images = files
-        .iter()
-        .map(|p| crate::util::read_rgb(p))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let tile_h = ((tile_w as f64 * images[0].height() as f64 / images[0].width() as f64).round() as u32).max(1);
-    Ok(tile(&images, cols, tile_w, tile_h))
-}

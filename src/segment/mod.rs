@@ -52,6 +52,22 @@ impl ArmMask {
         ArmMask { bx, input: arch.input, stride: arch.heat_stride, side: arch.heat_size(), prob, threshold, width: rgb.width(), height: rgb.height() }
     }
 
+    /// A mask given at the image's own pixels (`NNNNNN.mask.png`, nonzero the arm; the truth
+    /// of a labelled frame): the map is the frame letterboxed at one map pixel per image pixel.
+    pub fn from_image_mask(mask: &image::GrayImage) -> ArmMask {
+        let (w, h) = mask.dimensions();
+        let bx = CropBox::full_image(w, h);
+        let side = w.max(h) as usize;
+        let (ox, oy) = ((side - w as usize) / 2, (side - h as usize) / 2);
+        let mut prob = vec![0f32; side * side];
+        for (x, y, p) in mask.enumerate_pixels() {
+            if p.0[0] > 0 {
+                prob[(y as usize + oy) * side + x as usize + ox] = 1.0;
+            }
+        }
+        ArmMask { bx, input: side, stride: 1, side, prob, threshold: 0.5, width: w, height: h }
+    }
+
     /// Map pixel under the image point `uv` (pixel coordinates), None outside the map.
     fn map_index(&self, uv: DVec2) -> Option<usize> {
         let q = crop_to_heat(self.bx.to_crop(uv, self.input as u32), self.stride);
