@@ -212,7 +212,7 @@ fn backprop_and_candle_engines_train_alike() {
     robokeygen::weights::save_tensors(&robokeygen::weights::varmap_tensors(&varmap), &init).unwrap();
     let run = |engine: robokeygen::train::Engine, name: &str| {
         let opts = robokeygen::train::TrainOptions { command: "test".into(), ..robokeygen::train::TrainOptions::with_defaults(12, 4, 2e-3, 2, dir.join(name).join("work"), 100) };
-        let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
+        let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5, dist_weight: 0.0 };
         let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None, pretrained: None };
         robokeygen::train::detector::train_detector(&robot, &t, &dir.join(name)).unwrap().cfg
     };

@@ -43,6 +43,9 @@ pub struct TrainDetectorArgs {
     /// Weight of the soft-argmax L1 loss on keypoint coordinates (heatmap pixels).
     #[arg(long, default_value_t = 0.0)]
     pub coord_weight: f64,
+    /// Weight of the distribution loss: KL(target || map) with both normalised over the map.
+    #[arg(long, default_value_t = 0.0)]
+    pub dist_weight: f64,
     /// Fraction of samples zoomed out (the render inside a black border, the arm small, as
     /// in a letterboxed whole frame).
     #[arg(long, default_value_t = 0.0)]
@@ -151,7 +154,7 @@ pub fn train_detector(a: TrainDetectorArgs) -> Result<()> {
         anyhow::bail!("--mask-input {}: expected a probability in [0, 1]", a.mask_input);
     }
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "detector")?;
-    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, mask_input: a.mask_input, mask_grow: a.mask_grow, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight }, init, opts, engine: a.engine.engine(), validation: (!a.val_data.is_empty()).then(|| robokeygen::train::detector::DetectorValidation { data: a.val_data.clone(), every: a.val_every, segmenter: a.val_segmenter.clone() }), pretrained };
+    let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: a.zoom_out, mask_input: a.mask_input, mask_grow: a.mask_grow, ..DetectorAugment::default() }, loss: DetectorLoss { heat_sigma: a.heat_sigma, peak_weight: a.peak_weight, mask_weight: a.mask_weight, coord_weight: a.coord_weight, dist_weight: a.dist_weight }, init, opts, engine: a.engine.engine(), validation: (!a.val_data.is_empty()).then(|| robokeygen::train::detector::DetectorValidation { data: a.val_data.clone(), every: a.val_every, segmenter: a.val_segmenter.clone() }), pretrained };
     let cfg = run_detector(&robot, &t, &a.common.out)?.cfg;
     outln!("detector: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

@@ -95,11 +95,16 @@ pub struct DetectorLoss {
     pub mask_weight: f64,
     /// Weight of the soft-argmax coordinate loss (L1, heatmap pixels); 0: heatmaps only.
     pub coord_weight: f64,
+    /// Weight of a distribution loss (issue 35 item 3): KL(target || map), both normalised
+    /// to sum to 1 over the map (the map through relu plus a floor), on keypoints that lie on
+    /// the map. Squared error barely sees a second blob a tenth of the peak's height; as a
+    /// share of the map's mass it costs as much as the peak misplaced. 0: none.
+    pub dist_weight: f64,
 }
 
 impl Default for DetectorLoss {
     fn default() -> Self {
-        DetectorLoss { heat_sigma: 1.5, peak_weight: 0.0, mask_weight: 0.5, coord_weight: 0.0 }
+        DetectorLoss { heat_sigma: 1.5, peak_weight: 0.0, mask_weight: 0.5, coord_weight: 0.0, dist_weight: 0.0 }
     }
 }
 
@@ -138,7 +143,29 @@ pub fn detector_loss(out: &Tensor, t: &BatchTensors, keypoints: usize, w: &Detec
         let l1 = (d * &t.valid)?.sum_all()?.div(&n)?;
         loss = (loss + (l1 * coord_weight)?)?;
     }
+    if w.dist_weight > 0.0 {
+        let kl = map_kl(&pred_heat, &t.heat)?; // (B, K)
+        let n = (t.valid.sum_all()? + 1.0)?;
+        loss = (loss + ((kl * &t.valid)?.sum_all()?.div(&n)? * w.dist_weight)?)?;
+    }
     Ok(loss)
+}
+
+/// Floor added to the relu'd map before it is normalised, so that the log is finite where
+/// the network says nothing (a twentieth of a Gaussian peak's tail over a 96 x 96 map).
+const DIST_FLOOR: f64 = 1e-4;
+
+/// KL(target || map) per map of (B, K, H, W): each normalised to sum to 1 over its pixels
+/// (the prediction as relu(h) + [`DIST_FLOOR`]); (B, K).
+pub fn map_kl(pred: &Tensor, target: &Tensor) -> candle_core::Result<Tensor> {
+    let (b, k, h, w) = pred.dims4()?;
+    let p = (pred.reshape((b, k, h * w))?.relu()? + DIST_FLOOR)?;
+    let p = p.broadcast_div(&p.sum_keepdim(2)?)?;
+    let t = target.reshape((b, k, h * w))?;
+    let t = t.broadcast_div(&(t.sum_keepdim(2)? + 1e-12)?)?;
+    // sum t (ln t - ln p), with 0 ln 0 = 0
+    let ln_t = (&t + 1e-12)?.log()?;
+    (&t * (ln_t - p.log()?)?)?.sum(2)
 }
 
 /// A batch on the device.
@@ -283,5 +310,35 @@ mod tests {
         let c = soft_argmax(&t).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         assert!((c[0] - 4.3).abs() < 0.05 && (c[1] - 9.6).abs() < 0.05, "{c:?}");
         assert!((c[2] - 12.0).abs() < 0.05 && (c[3] - 2.0).abs() < 0.05, "{c:?}");
+    }
+
+    /// The distribution loss is ~0 for the target itself, grows with a second blob that
+    /// squared error hardly sees, and with a misplaced peak.
+    #[test]
+    fn map_kl_sees_a_second_blob_and_a_misplaced_peak() {
+        let n = 24;
+        let map = |centres: &[(f64, f64, f32)]| {
+            let mut h = vec![0f32; n * n];
+            for &(x, y, a) in centres {
+                let mut g = vec![0f32; n * n];
+                crate::detect::heatmap::draw_gaussian(&mut g, n, glam::DVec2::new(x, y), 2.0);
+                h.iter_mut().zip(&g).for_each(|(v, g)| *v = v.max(a * g));
+            }
+            Tensor::from_vec(h, (1, 1, n, n), &Device::Cpu).unwrap()
+        };
+        let kl = |p: &Tensor, t: &Tensor| map_kl(p, t).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()[0];
+        let target = map(&[(10.0, 12.0, 1.0)]);
+        let same = kl(&target, &target);
+        let blob = map(&[(10.0, 12.0, 1.0), (19.0, 4.0, 0.3)]);
+        let moved = map(&[(11.5, 12.0, 1.0)]);
+        assert!(same.abs() < 0.02, "{same}");
+        assert!(kl(&blob, &target) > 0.2, "{}", kl(&blob, &target));
+        assert!(kl(&moved, &target) > kl(&map(&[(10.5, 12.0, 1.0)]), &target) + 0.05);
+        // squared error of the second blob: small against the misplaced peak's
+        let se = |p: &Tensor| (p - &target).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+        let (kb, km, sb, sm) = (kl(&blob, &target), kl(&moved, &target), se(&blob), se(&moved));
+        assert!(sb < sm, "{sb} {sm}");
+        // against a misplaced peak, the second blob weighs more under KL than under squared error
+        assert!(kb / km > 2.0 * sb / sm, "KL {kb} / {km}, squared error {sb} / {sm}");
     }
 }

@@ -472,7 +472,7 @@ mod tests {
         };
         let x_nchw = batch.x.clone();
         let bt = BatchTensors::new(batch, &cfg, b, &dev).unwrap();
-        let w = DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5 };
+        let w = DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5, dist_weight: 0.0 };
         // candle's autograd (its forward also updates the running statistics in the varmap)
         let loss = detector_loss(&net.forward(&bt.x, true).unwrap(), &bt, k, &w).unwrap();
         let grads = loss.backward().unwrap();
