@@ -48,6 +48,21 @@ fn adapt_trains_on_the_first_frames_only_and_writes_new_weights() {
     // the adapted weights estimate the held-out frames
     run_bin(&["estimate", v, "--weights", o, "--mode", "online", "--out", dir.join("est.jsonl").to_str().unwrap()]);
 
+    // a round killed while training resumes on the plan it made, not on one resized from
+    // what is left of the budget
+    let round = dir.join("adapted.work/round0");
+    let read = |p: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let plan = read(&round.join("plan.json"));
+    let steps_of = |t: &serde_json::Value| -> Vec<u64> { t["training"].as_array().unwrap().iter().map(|n| n["steps"].as_u64().unwrap()).collect() };
+    let trained = read(&round.join("trained.json"));
+    assert_eq!(plan["steps"].as_array().unwrap().iter().map(|n| n.as_u64().unwrap()).collect::<Vec<_>>()[1], *steps_of(&trained).last().unwrap());
+    std::fs::remove_file(round.join("trained.json")).unwrap();
+    std::fs::remove_file(dir.join("adapted.work/calib.json")).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+    run_bin(&["adapt", v, "--weights", weights, "--static", "--holdout", "0.4", "--budget-cpu-min", "0.05", "--rounds", "1", "--variants", "1", "--resume", "--out", o]);
+    assert_eq!(steps_of(&read(&round.join("trained.json"))), steps_of(&trained));
+    assert!(out.join("detector.safetensors").is_file());
+
     // without joints: the pipeline's own answers label the frames, and no calibration is made
     let o3 = dir.join("no-joints");
     let text = run_bin(&["adapt", v, "--weights", weights, "--joints", "none", "--holdout", "0.4", "--max-residual-px", "50", "--max-spread-m", "10", "--budget-cpu-min", "0.05", "--rounds", "1", "--variants", "1", "--out", o3.to_str().unwrap()]);

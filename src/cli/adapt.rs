@@ -134,6 +134,8 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
     // from the last round they finished
     let here = || robokeygen::cpu::process_cpu_seconds().map_or(0.0, |c| c - cpu0);
     let mut before = 0.0;
+    // training CPU time of killed processes that this one resumed (their trainers count it)
+    let mut unseen = 0.0;
     let mut current = start.clone();
     let mut rounds = Vec::new();
     for r in 0..a.rounds {
@@ -163,10 +165,19 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         let resumed = trained.exists();
         if !resumed {
             copy_weights(&current, &weights)?;
-            let share = 0.9 * (budget_s - before - here()).max(0.0) / (a.rounds - r) as f64;
             let has_segmenter = a.segmenter_share > 0.0 && current.join("segmenter.json").exists();
-            let seg_share = if has_segmenter { a.segmenter_share } else { 0.0 };
-            let steps = [((share * seg_share / cost[0]) as usize).max(1), ((share * (1.0 - seg_share) / cost[1]) as usize).max(1)];
+            // the round's plan is kept before it trains, so that a round killed part-way
+            // resumes on the same schedule rather than one resized from what is left
+            let plan = dir.join("plan.json");
+            let steps: [usize; 2] = if plan.exists() {
+                serde_json::from_value(read_json(&plan)?["steps"].clone()).with_context(|| format!("{}: field \"steps\": expected two step counts", plan.display()))?
+            } else {
+                let share = 0.9 * (budget_s - before - here()).max(0.0) / (a.rounds - r) as f64;
+                let seg_share = if has_segmenter { a.segmenter_share } else { 0.0 };
+                let steps = [((share * seg_share / cost[0]) as usize).max(1), ((share * (1.0 - seg_share) / cost[1]) as usize).max(1)];
+                robokeygen::util::write_atomic(&plan, serde_json::to_string_pretty(&serde_json::json!({"steps": steps, "share_cpu_s": share}))?.as_bytes())?;
+                steps
+            };
             // the commands this round ran and what each cost, kept beside its weights
             let mut ran = Vec::new();
             for (i, net) in ["segmenter", "detector"].into_iter().enumerate() {
@@ -181,21 +192,33 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
                 } else {
                     super::detect::train_detector(parse_args("train-detector", &w)?)?;
                 }
-                let cpu_s = here() - c0;
+                // the trainer's own count covers the part a killed process ran before --resume
+                let here_s = here() - c0;
+                let cpu_s = trainer_cpu_s(&dir, net).unwrap_or(here_s).max(here_s);
+                unseen += cpu_s - here_s;
                 cost[i] = (cpu_s / steps[i] as f64).max(1e-3);
                 ran.push(serde_json::json!({"network": net, "command": format!("robokeygen train-{net} {}", w.join(" ")), "steps": steps[i], "cpu_s": cpu_s, "cpu_s_per_step": cost[i]}));
             }
-            let rec = serde_json::json!({"training": ran, "run_cpu_s": before + here()});
+            let rec = serde_json::json!({"training": ran, "run_cpu_s": before + unseen + here()});
             robokeygen::util::write_atomic(&trained, serde_json::to_string_pretty(&rec)?.as_bytes())?;
         }
         let rec = read_json(&trained)?;
         if resumed {
             // a round an earlier process finished: its costs, and the run's CPU time then
+            let mut added = 0.0;
             for t in rec["training"].as_array().into_iter().flatten() {
-                let i = (t["network"].as_str() == Some("detector")) as usize;
+                let net = t["network"].as_str().unwrap_or("");
+                let i = (net == "detector") as usize;
                 cost[i] = t["cpu_s_per_step"].as_f64().unwrap_or(cost[i]);
+                // a record from before the trainers' own counts were read: take them now
+                if let (Some(total), Some(recorded), Some(n)) = (trainer_cpu_s(&dir, net), t["cpu_s"].as_f64(), t["steps"].as_f64()) {
+                    if total > recorded {
+                        added += total - recorded;
+                        cost[i] = total / n.max(1.0);
+                    }
+                }
             }
-            before = (rec["run_cpu_s"].as_f64().unwrap_or(0.0) - here()).max(0.0);
+            before = (rec["run_cpu_s"].as_f64().unwrap_or(0.0) + added - unseen - here()).max(0.0);
         }
         let calibration = if calib.exists() { read_json(&calib)? } else { serde_json::Value::Null };
         rounds.push(serde_json::json!({"round": r, "calibration": calibration, "weights": path_str(&weights), "training": rec["training"]}));
@@ -356,6 +379,13 @@ fn data_words(labelled: &Path, mix: &[PathBuf], real_share: f64) -> Result<Vec<S
         w.extend(["--data".to_string(), path_str(d)]);
     }
     Ok(w)
+}
+
+/// CPU seconds a round's trainer counted over all its processes (`NET.ckpt.json` in its
+/// work folder), None before it wrote one.
+fn trainer_cpu_s(round: &Path, net: &str) -> Option<f64> {
+    let state = round.join(format!("train-{net}")).join(format!("{net}.ckpt.json"));
+    read_json(&state).ok()?["cpu_s"].as_f64()
 }
 
 fn segmenter_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Result<Vec<String>> {
