@@ -37,6 +37,7 @@ mod lift;
 mod merge;
 mod plot_curve;
 mod regenerate;
+mod robot;
 mod segment;
 mod selftest;
 mod synth;
@@ -172,6 +173,9 @@ pub enum Cmd {
     /// Weight files: `weights half` stores shipped weights in half precision.
     #[command(subcommand)]
     Weights(weights::Weights),
+    /// A robot of your own: `robot init URDF --out DIR` chooses its keypoints.
+    #[command(subcommand)]
+    Robot(robot::Robot),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -198,6 +202,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::Experiments(e) => experiments::run(e),
         Cmd::PlotCurve(a) => plot_curve::run(a),
         Cmd::Bench(b) => bench::run(b),
+        Cmd::Robot(r) => robot::run(r),
         Cmd::Weights(w) => weights::run(w),
         Cmd::Selftest(s) => selftest::run(s),
     }

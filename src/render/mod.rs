@@ -17,6 +17,7 @@ pub mod bench;
 pub mod clutter;
 pub mod dataset;
 pub mod geometry;
+pub mod keypoint_choice;
 pub mod labels;
 pub mod randomise;
 pub mod raster;

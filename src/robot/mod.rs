@@ -37,6 +37,14 @@ impl RobotModel {
         Ok(RobotModel { dir: dir.to_path_buf(), chain, keypoints })
     }
 
+    /// A robot with no keypoints of its own yet (one at the root's origin, so that the
+    /// set is not empty): what `robot init` renders and measures before it chooses.
+    pub fn bare(dir: &Path, chain: Chain) -> RobotModel {
+        let root = ModelPoint { names: vec![chain.links[chain.root].clone()], link: chain.root, offset: glam::DVec3::ZERO, twin: None };
+        let keypoints = KeypointSet { points: vec![root], lifting: vec![0], metric: vec![0], metric_names: vec![chain.links[chain.root].clone()] };
+        RobotModel { dir: dir.to_path_buf(), chain, keypoints }
+    }
+
     /// The built-in Panda shipped in `assets/robots/panda`.
     pub fn builtin_panda_dir() -> PathBuf {
         crate::util::data_root().join("assets/robots/panda")
