@@ -50,6 +50,10 @@ fn robot_init_chooses_observable_keypoints_for_a_tiny_arm() {
         let off = robot.keypoints.lifting.iter().map(|&i| &robot.keypoints.points[i]).filter(|p| p.link == j.child).map(|p| (p.offset - j.axis * p.offset.dot(j.axis)).length()).fold(0.0, f64::max);
         assert!(off >= 0.03, "joint {jn}: the farthest point of its link is {off} m off the axis");
     }
+    // the root's pose comes from its own points: three that span a plane
+    let root: Vec<glam::DVec3> = robot.keypoints.points.iter().filter(|p| p.link == chain.root).map(|p| p.offset).collect();
+    assert!(root.len() >= 3, "{root:?}");
+    assert!((root[1] - root[0]).cross(root[2] - root[0]).length() > 1e-3, "the root's points are collinear: {root:?}");
     // the sphere breaks link2's box's symmetry: its point is where no look-alike is
     let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("robot.json")).unwrap()).unwrap();
     let on2: Vec<&serde_json::Value> = file["lifting"].as_array().unwrap().iter().filter(|k| k["link"] == "link2" && k["offset"][0].as_f64().unwrap() > 0.05).collect();

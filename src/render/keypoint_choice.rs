@@ -338,6 +338,41 @@ pub fn choose_keypoints(chain: &Chain, geo: &RobotGeometry, o: &ChoiceOptions) -
         let n = name(&lifting);
         lifting.push(ChosenPoint { name: n, same_as: Some(m.name.clone()), why: format!("{} (on the chain)", m.why), ..m.clone() });
     }
+    // the root's pose comes from its own points (Kabsch in the IK): two more of them, spread
+    // so that with its origin they span a plane
+    let root = chain.root;
+    let cands: Vec<DVec3> = link_vertices(geo, chain, root, o.candidates).into_iter().filter(|p| p.length() >= o.min_lever).collect();
+    if cands.len() >= 2 {
+        let dense = surroundings(geo, chain, root);
+        let vis = visibility(&occluders, chain, &cands.iter().map(|p| (root, *p)).collect::<Vec<_>>(), o);
+        let free: Vec<usize> = (0..cands.len()).filter(|&i| look_alike(cands[i], &dense).is_none()).collect();
+        let pool: Vec<usize> = if free.len() >= 2 { free.clone() } else { (0..cands.len()).collect() };
+        let first = pool.iter().copied().max_by(|&a, &b| (vis[a] * (cands[a].length() / o.full_lever).min(1.0)).total_cmp(&(vis[b] * (cands[b].length() / o.full_lever).min(1.0)))).expect("two candidates");
+        let spread = |i: usize| cands[i].cross(cands[first]).length() / cands[first].length().max(1e-9);
+        let second = pool.iter().copied().filter(|&i| i != first).max_by(|&a, &b| (vis[a] * (spread(a) / o.full_lever).min(1.0)).total_cmp(&(vis[b] * (spread(b) / o.full_lever).min(1.0)))).expect("two candidates");
+        for (i, what) in [(first, "the farthest from its origin"), (second, "the farthest from the line through its origin and the first")] {
+            let n = name(&lifting);
+            let twin = (free.len() < 2).then(|| look_alike(cands[i], &dense)).flatten();
+            lifting.push(ChosenPoint {
+                name: n,
+                link: root,
+                offset: cands[i],
+                visibility: vis[i],
+                lever: cands[i].length(),
+                twin: twin.map(|(_, q)| q),
+                same_as: None,
+                why: format!(
+                    "the root {}'s pose (with its origin, three points that span a plane): of {} points, {what} among those visible from most views (here {:.0} %){}",
+                    chain.links[root],
+                    cands.len(),
+                    100.0 * vis[i],
+                    if twin.is_some() { "; no two free of a look-alike, so its twin is recorded" } else { ", free of a look-alike" }
+                ),
+            });
+        }
+    } else {
+        notes.push(format!("the root {} has fewer than two mesh points {:.0} mm from its origin: its pose rests on the points further out", chain.links[root], o.min_lever * 1e3));
+    }
     for j in turning(chain) {
         let l = chain.joints[j].child;
         let cands: Vec<DVec3> = link_vertices(geo, chain, l, o.candidates).into_iter().filter(|p| lever(chain, j, *p) >= o.min_lever).collect();
