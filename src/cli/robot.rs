@@ -132,7 +132,8 @@ pub fn init(a: InitArgs) -> Result<()> {
     writeln!(md, "# Keypoints of {} chosen by `robot init`\n", chain.name)?;
     let compare = a.compare.as_ref().map_or(String::new(), |c| format!(" --compare {}", c.display()));
     let report = a.report.as_ref().map_or(String::new(), |r| format!(" --report {}", r.display()));
-    writeln!(md, "Written by `robokeygen robot init {} --out {}{compare}{report}`; visibility over {} joint configurations x {} view directions at {} m.\n", a.urdf.display(), a.out.display(), opts.configurations, opts.views, opts.distance)?;
+    let packages: String = a.packages.iter().map(|p| format!(" --package {p}")).collect();
+    writeln!(md, "Written by `robokeygen robot init {}{packages} --out {}{compare}{report}`; visibility over {} joint configurations x {} view directions at {} m.\n", a.urdf.display(), a.out.display(), opts.configurations, opts.views, opts.distance)?;
     writeln!(md, "{} lifting keypoints, {} metric keypoints; the networks estimate {} joints: {}.\n", robot.keypoints.lifting.len(), robot.keypoints.metric.len(), robot.dof(), robot.chain.dof_names().join(", "))?;
     writeln!(md, "| point | link | offset (m) | visible % | off the axis mm | twin | why |\n|---|---|---|---|---|---|---|")?;
     for p in &choice.lifting {
