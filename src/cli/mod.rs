@@ -71,13 +71,18 @@ pub struct RobotArgs {
 
 impl RobotArgs {
     pub fn load(&self) -> Result<RobotModel> {
-        let mut map = PackageMap::from_env();
-        for p in &self.packages {
-            map.add_spec(p)?;
-        }
         let dir = self.robot.clone().unwrap_or_else(RobotModel::builtin_panda_dir);
-        RobotModel::load(&dir, &map)
+        RobotModel::load(&dir, &package_map(&self.packages)?)
     }
+}
+
+/// ROS_PACKAGE_PATH's packages and the `--package NAME=DIR` mappings given.
+pub fn package_map(specs: &[String]) -> Result<PackageMap> {
+    let mut map = PackageMap::from_env();
+    for p in specs {
+        map.add_spec(p)?;
+    }
+    Ok(map)
 }
 
 /// How a batch command writes its lines.

@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use robokeygen::render::keypoint_choice::{assess_points, choose_keypoints, ChoiceOptions, KeypointChoice};
-use robokeygen::robot::{Chain, JointKind, PackageMap, RobotModel};
+use robokeygen::robot::{Chain, JointKind, RobotModel};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -112,10 +112,7 @@ fn relative(path: &Path, from: &Path) -> Result<String> {
 }
 
 pub fn init(a: InitArgs) -> Result<()> {
-    let mut map = PackageMap::from_env();
-    for p in &a.packages {
-        map.add_spec(p)?;
-    }
+    let map = super::package_map(&a.packages)?;
     let chain = Chain::from_urdf_file(&a.urdf, &map)?;
     check_chain(&chain, &a.urdf)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
