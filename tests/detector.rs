@@ -121,7 +121,7 @@ fn shipped_detector_runs_a_rendered_set_in_every_mode() {
     }
     let robot = panda();
     let det = Detector::load(&builtin_weights_dir(), &robot, Backend::Cpu).unwrap();
-    for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "truth-crop")] {
+    for (mode, name) in [(DetectMode::Single, "single"), (DetectMode::Online, "online"), (DetectMode::TruthCrop, "truth-crop"), (DetectMode::TruthMask, "truth-mask")] {
         let out = dir.join(format!("{name}.jsonl"));
         let copy = dir.join(format!("{name}-dream"));
         let run = DetectRun { dataset: &data, out: &out, mode, dream_out: Some(&copy), units: LengthUnit::M, output: Default::default() };
@@ -147,9 +147,12 @@ fn shipped_detector_runs_a_rendered_set_in_every_mode() {
             DetectMode::Single => assert!((st.passes - 2.0).abs() < 1e-9),
             DetectMode::Online => assert!(st.passes < 2.0, "online frames after the first take one pass"),
             // the crop from the truth: one pass a frame
-            DetectMode::TruthCrop => assert!((st.passes - 1.0).abs() < 1e-9),
+            DetectMode::TruthCrop | DetectMode::TruthMask => assert!((st.passes - 1.0).abs() < 1e-9),
         }
     }
+    // a detector trained on plain RGB reads no mask: the true one changes nothing
+    let uv = |n: &str| read_keypoint_lines(&dir.join(format!("{n}.jsonl"))).unwrap().into_iter().map(|l| l.keypoint("kp07").unwrap().uv).collect::<Vec<_>>();
+    assert_eq!(uv("truth-mask"), uv("truth-crop"));
 }
 
 #[test]
