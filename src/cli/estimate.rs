@@ -177,7 +177,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
 /// (its true keypoints' box) and scaled to a [`DEMO_TILE`] px square, four to a row.
 fn arm_sheet(clip: &Path, overlays: &Path) -> Result<image::RgbImage> {
     use robokeygen::data::dream::{read_frame, scan_dataset};
-    use robokeygen::detect::crop::{sample_rgb, CropBox};
+    use robokeygen::detect::crop::{crop_image, CropBox};
     let ds = scan_dataset(clip)?;
     let frames: Vec<_> = ds.frames().map(|(_, f)| f).filter(|f| overlays.join(format!("{}.png", f.name)).is_file()).collect();
     if frames.is_empty() {
@@ -190,13 +190,7 @@ fn arm_sheet(clip: &Path, overlays: &Path) -> Result<image::RgbImage> {
         let img = robokeygen::util::read_rgb(&overlays.join(format!("{}.png", f.name)))?;
         let truth: Vec<glam::DVec2> = read_frame(&f.path, LengthUnit::M)?.keypoints.iter().filter_map(|k| k.projected_location).collect();
         let bx = CropBox::around(&truth, DEMO_CROP_MARGIN).unwrap_or_else(|| CropBox::full_image(img.width(), img.height()));
-        let planar = sample_rgb(img.as_raw(), img.width(), img.height(), &bx, DEMO_TILE);
-        let n2 = (DEMO_TILE * DEMO_TILE) as usize;
-        let tile = image::RgbImage::from_fn(DEMO_TILE, DEMO_TILE, |x, y| {
-            let o = (y * DEMO_TILE + x) as usize;
-            image::Rgb(std::array::from_fn(|c| (planar[c * n2 + o] * 255.0).round().clamp(0.0, 255.0) as u8))
-        });
-        tiles.push(tile);
+        tiles.push(crop_image(&img, &bx, DEMO_TILE));
     }
     Ok(robokeygen::render::sheet::tile(&tiles, 4, DEMO_TILE, DEMO_TILE))
 }

@@ -10,7 +10,7 @@
 use super::dream::{image_path, read_frame, scan_dataset, write_camera_settings, write_frame, LengthUnit};
 use super::synth::View;
 use super::synth_dream::view_frame;
-use crate::detect::crop::sample_rgb;
+use crate::detect::crop::crop_image;
 use crate::render::dataset::{crop_view, CropSpec};
 use crate::render::Renderer;
 use crate::robot::RobotModel;
@@ -101,13 +101,7 @@ pub fn write_pseudo_sets(robot: &RobotModel, renderer: &Renderer, video: &Path, 
             write_camera_settings(&dir.join("_camera_settings.json"), &k, "pseudo-labelled crops")?;
             for (i, l) in clip.iter().enumerate() {
                 let view = crop_view(&bx, l.view.clone(), s);
-                let (w, h) = l.rgb.dimensions();
-                let unit = sample_rgb(l.rgb.as_raw(), w, h, &bx, s);
-                let n = (s * s) as usize;
-                let rgb = image::RgbImage::from_fn(s, s, |x, y| {
-                    let o = (y * s + x) as usize;
-                    image::Rgb([0, 1, 2].map(|ch| (unit[ch * n + o] * 255.0).round().clamp(0.0, 255.0) as u8))
-                });
+                let rgb = crop_image(&l.rgb, &bx, s);
                 write_view(robot, renderer, &view, &rgb, &dir.join(format!("{i:06}")))?;
                 report.crops += 1;
             }

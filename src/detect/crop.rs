@@ -69,6 +69,16 @@ impl CropBox {
 
 }
 
+/// The S x S crop `bx` of `rgb` as an image: [`sample_rgb`] turned back into bytes.
+pub fn crop_image(rgb: &image::RgbImage, bx: &CropBox, s: u32) -> image::RgbImage {
+    let unit = sample_rgb(rgb.as_raw(), rgb.width(), rgb.height(), bx, s);
+    let n = (s * s) as usize;
+    image::RgbImage::from_fn(s, s, |x, y| {
+        let o = (y * s + x) as usize;
+        image::Rgb([0, 1, 2].map(|ch| (unit[ch * n + o] * 255.0).round().clamp(0.0, 255.0) as u8))
+    })
+}
+
 /// Bilinear sample of an RGB image (row-major, 3 bytes a pixel) into an S x S crop,
 /// channel-major (3, S, S), values in [0, 1]; outside the image: 0. When the crop shrinks
 /// the image by more than 2x, each crop pixel averages a 2x2 grid of bilinear samples so
