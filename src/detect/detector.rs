@@ -208,7 +208,7 @@ impl Detector {
     /// without a prior, or to mask every crop of a detector trained on masked crops.
     fn arm_mask(&self, rgb: &image::RgbImage, prior: Option<&[DVec2]>) -> Result<Option<ArmMask>> {
         match &self.segmenter {
-            Some(seg) if prior.is_none() || self.cfg.mask_input.is_some() => Ok(Some(seg.mask(rgb)?)),
+            Some(seg) if prior.is_none() || self.reads_masks() => Ok(Some(seg.mask(rgb)?)),
             _ => Ok(None),
         }
     }
@@ -240,12 +240,12 @@ impl Detector {
     /// reads masks: the network once both the crop and the mask are right.
     pub fn detect_around(&self, rgb: &image::RgbImage, points: &[DVec2], truth_mask: Option<&ArmMask>) -> Result<Detection> {
         let bx = CropBox::around(points, self.margin).context("detector: no finite point to place the crop")?;
-        let mask = match truth_mask {
-            Some(m) if self.cfg.mask_input.is_some() => Some(m.clone()),
-            _ if self.cfg.mask_input.is_some() => self.arm_mask(rgb, None)?,
-            _ => None,
-        };
-        self.detect_masked(rgb, &bx, None, mask.as_ref())
+        if truth_mask.is_some() || !self.reads_masks() {
+            // `detect_masked` ignores a mask for a detector that does not read one
+            return self.detect_masked(rgb, &bx, None, truth_mask);
+        }
+        let own = self.arm_mask(rgb, None)?;
+        self.detect_masked(rgb, &bx, None, own.as_ref())
     }
 
     /// Whether this detector greys its crops by a mask ([`DetectorConfig::mask_input`]).

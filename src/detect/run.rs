@@ -110,7 +110,7 @@ fn detect_frame(robot: &RobotModel, detector: &Detector, tracker: &mut DetectTra
             let uv = crate::lift::input::frame_uv(robot, &truth)
                 .into_iter()
                 .zip(&robot.keypoints.points)
-                .map(|(uv, p)| uv.with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop needs every keypoint's", frame_file.display(), p.names[0])))
+                .map(|(uv, p)| uv.with_context(|| format!("{}: no projected_location for {:?}; --mode truth-crop and truth-mask need every keypoint's", frame_file.display(), p.names[0])))
                 .collect::<Result<Vec<_>>>()?;
             let mask = match run.mode {
                 DetectMode::TruthMask => {
