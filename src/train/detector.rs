@@ -137,16 +137,14 @@ pub fn detector_loss(out: &Tensor, t: &BatchTensors, keypoints: usize, w: &Detec
     // BCE with logits, stable: max(z, 0) - z y + ln(1 + exp(-|z|))
     let bce = ((logit.relu()? - (&logit * &t.mask)?)? + (logit.abs()?.neg()?.exp()? + 1.0)?.log()?)?.mean_all()?;
     let mut loss = (l_heat + (bce * mask_weight)?)?;
+    // a (B, K) term's mean over the keypoints that lie on the map
+    let on_map = |per_kp: Tensor| (per_kp * &t.valid)?.sum_all()?.div(&(t.valid.sum_all()? + 1.0)?);
     if coord_weight > 0.0 {
         let d = (soft_argmax(&pred_heat)? - &t.coords)?.abs()?.sum(D::Minus1)?; // (B, K)
-        let n = (t.valid.sum_all()? + 1.0)?;
-        let l1 = (d * &t.valid)?.sum_all()?.div(&n)?;
-        loss = (loss + (l1 * coord_weight)?)?;
+        loss = (loss + (on_map(d)? * coord_weight)?)?;
     }
     if w.dist_weight > 0.0 {
-        let kl = map_kl(&pred_heat, &t.heat)?; // (B, K)
-        let n = (t.valid.sum_all()? + 1.0)?;
-        loss = (loss + ((kl * &t.valid)?.sum_all()?.div(&n)? * w.dist_weight)?)?;
+        loss = (loss + (on_map(map_kl(&pred_heat, &t.heat)?)? * w.dist_weight)?)?;
     }
     Ok(loss)
 }
