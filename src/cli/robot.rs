@@ -142,9 +142,16 @@ pub fn init(a: InitArgs) -> Result<()> {
     }
     if let Some(dir) = &a.compare {
         let other = RobotModel::load(dir, &map)?;
-        let pts: Vec<(usize, glam::DVec3)> = other.keypoints.lifting.iter().map(|&i| (other.keypoints.points[i].link, other.keypoints.points[i].offset)).collect();
-        let links: Vec<usize> = pts.iter().map(|(l, _)| chain.link_index(&other.chain.links[*l]).context("the compared robot's links are not this URDF's")).collect::<Result<_>>()?;
-        let mine: Vec<(usize, glam::DVec3)> = links.iter().zip(&pts).map(|(&l, (_, p))| (l, *p)).collect();
+        // its lifting points on this URDF's links (the same names)
+        let mine: Vec<(usize, glam::DVec3)> = other
+            .keypoints
+            .lifting
+            .iter()
+            .map(|&i| {
+                let p = &other.keypoints.points[i];
+                Ok((chain.link_index(&other.chain.links[p.link]).context("the compared robot's links are not this URDF's")?, p.offset))
+            })
+            .collect::<Result<_>>()?;
         let seen = assess_points(&chain, &geo, &mine, &opts);
         writeln!(md, "\n## The set in {}, measured the same way\n\n| point | link | offset (m) | visible % | off its joint's axis mm | look-alike found | its twin in robot.json |\n|---|---|---|---|---|---|---|", dir.display())?;
         for ((&i, (l, p)), s) in other.keypoints.lifting.iter().zip(&mine).zip(&seen) {

@@ -4,12 +4,12 @@
 //! child link gets a point off the joint's axis (a point on the axis does not move when the
 //! joint turns); link origins on the chain join them. A point must show in most views, so
 //! each candidate's visibility is measured by casting rays through the posed meshes from
-//! cameras all around the arm. And a point must not have a look-alike: where a link's mesh
-//! is symmetric (a half turn about one of its frame's axes, or a mirror in one of its
-//! planes, maps the mesh onto itself) a point off that symmetry has a twin elsewhere on the
-//! arm that an image cannot tell from it (the Panda's kp07 and kp13), so such points are
-//! left out while any other will do, and recorded with their twin when none will. Metric
-//! keypoints are the link origins, as DREAM's are.
+//! cameras all around the arm. And a point must not have a look-alike: where a half turn
+//! about one of its link frame's axes, or a mirror in one of its planes, maps the surface
+//! around the point onto the arm's surface elsewhere (the other cap of a joint, the other
+//! side of a hand), an image cannot tell the two apart (the Panda's kp07 and kp13), so such
+//! points are left out while any other will do, and recorded with their twin when none
+//! will. Metric keypoints are the link origins, as DREAM's are.
 
 use super::geometry::RobotGeometry;
 use crate::robot::{Chain, JointKind};
@@ -116,6 +116,11 @@ fn link_vertices(geo: &RobotGeometry, chain: &Chain, l: usize, max: usize) -> Ve
     all.into_iter().step_by(step).collect()
 }
 
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 fn nearest(p: DVec3, pts: &[DVec3]) -> f64 {
     pts.iter().map(|q| (*q - p).length_squared()).fold(f64::INFINITY, f64::min).sqrt()
 }
@@ -132,11 +137,7 @@ fn link_symmetries(geo: &RobotGeometry, chain: &Chain, l: usize) -> Vec<Symmetry
     let tol = (0.02 * (hi - lo).max_element()).max(0.002);
     symmetries()
         .into_iter()
-        .filter(|s| {
-            let mut d: Vec<f64> = probe.iter().map(|p| nearest(s.m * *p, &dense)).collect();
-            d.sort_by(f64::total_cmp);
-            d[d.len() / 2] < tol
-        })
+        .filter(|s| median(probe.iter().map(|p| nearest(s.m * *p, &dense)).collect()) < tol)
         .collect()
 }
 
@@ -164,9 +165,7 @@ fn look_alike(p: DVec3, dense: &[DVec3]) -> Option<(&'static str, DVec3)> {
         if there.is_empty() {
             return None;
         }
-        let mut d: Vec<f64> = near.iter().map(|v| nearest(s.m * *v, &there)).collect();
-        d.sort_by(f64::total_cmp);
-        (d[d.len() / 2] < LOOK_TOL).then_some((s.name, q))
+        (median(near.iter().map(|v| nearest(s.m * *v, &there)).collect()) < LOOK_TOL).then_some((s.name, q))
     })
 }
 
@@ -237,13 +236,13 @@ fn visibility(occluders: &RobotGeometry, chain: &Chain, points: &[(usize, DVec3)
     use rayon::prelude::*;
     let dirs = directions(o.views);
     let configs = chain.probe_configurations(o.configurations);
+    let own: Vec<Vec<usize>> = points.iter().map(|(l, _)| body(chain, *l).into_iter().map(|(m, _)| m).collect()).collect();
     let seen: Vec<usize> = configs
         .par_iter()
         .flat_map_iter(|q| {
             let tris = posed_triangles(occluders, chain, q);
             let links = chain.fk(q);
             let world: Vec<DVec3> = points.iter().map(|(l, p)| links[*l].transform_point3(*p)).collect();
-            let own: Vec<Vec<usize>> = points.iter().map(|(l, _)| body(chain, *l).into_iter().map(|(m, _)| m).collect()).collect();
             let centre = links.iter().map(|t| t.translation).sum::<DVec3>() / links.len().max(1) as f64;
             dirs.iter()
                 .map(|d| {
@@ -286,10 +285,41 @@ fn arm_links(chain: &Chain) -> Vec<bool> {
     arm
 }
 
-/// The movable joints a point must observe: revolute or continuous, not mimic, on the arm.
-fn turning(chain: &Chain) -> Vec<usize> {
-    let arm = arm_links(chain);
-    (0..chain.joints.len()).filter(|&j| matches!(chain.joints[j].kind, JointKind::Revolute | JointKind::Continuous) && chain.joints[j].mimic.is_none() && arm[chain.joints[j].child]).collect()
+/// The joints a point must observe: revolute or continuous, on the arm (`arm_links`, which
+/// leaves mimic joints out).
+fn turning(chain: &Chain, arm: &[bool]) -> Vec<usize> {
+    (0..chain.joints.len()).filter(|&j| matches!(chain.joints[j].kind, JointKind::Revolute | JointKind::Continuous) && arm[chain.joints[j].child]).collect()
+}
+
+/// The candidate points of link `l`'s body that `keep` admits, each measured: its
+/// visibility and its look-alike.
+struct Candidates {
+    pts: Vec<DVec3>,
+    vis: Vec<f64>,
+    twins: Vec<Option<(&'static str, DVec3)>>,
+}
+
+impl Candidates {
+    fn measure(geo: &RobotGeometry, occluders: &RobotGeometry, chain: &Chain, l: usize, o: &ChoiceOptions, keep: impl Fn(DVec3) -> bool) -> Candidates {
+        let pts: Vec<DVec3> = link_vertices(geo, chain, l, o.candidates).into_iter().filter(|p| keep(*p)).collect();
+        if pts.is_empty() {
+            return Candidates { pts, vis: Vec::new(), twins: Vec::new() };
+        }
+        let dense = surroundings(geo, chain, l);
+        let twins = pts.iter().map(|p| look_alike(*p, &dense)).collect();
+        let vis = visibility(occluders, chain, &pts.iter().map(|p| (l, *p)).collect::<Vec<_>>(), o);
+        Candidates { pts, vis, twins }
+    }
+
+    /// Those free of a look-alike.
+    fn free(&self) -> Vec<usize> {
+        (0..self.pts.len()).filter(|&i| self.twins[i].is_none()).collect()
+    }
+
+    /// The highest `score` among `pool`, leaving out `except`.
+    fn best(&self, pool: &[usize], except: Option<usize>, score: impl Fn(usize) -> f64) -> usize {
+        pool.iter().copied().filter(|&i| Some(i) != except).max_by(|&a, &b| score(a).total_cmp(&score(b))).expect("a candidate in the pool")
+    }
 }
 
 /// Distance of `p` (child frame) from joint `j`'s axis, which passes through the child
@@ -310,14 +340,7 @@ pub fn choose_keypoints(chain: &Chain, geo: &RobotGeometry, o: &ChoiceOptions) -
     let mut notes = Vec::new();
     let arm = arm_links(chain);
     let mut link_order = vec![chain.root];
-    for j in &chain.joints {
-        if !arm[j.child] {
-            continue;
-        }
-        if j.mimic.is_none() && (j.is_movable() || geo.has_visual[j.child]) {
-            link_order.push(j.child);
-        }
-    }
+    link_order.extend(chain.joints.iter().filter(|j| arm[j.child] && (j.is_movable() || geo.has_visual[j.child])).map(|j| j.child));
     for j in chain.joints.iter().filter(|j| !arm[j.child] && arm[j.parent]) {
         notes.push(format!("link {} and what hangs from it are left out: joint {:?} is {} (a gripper's finger, not the arm)", chain.links[j.child], j.name, if j.mimic.is_some() { "a mimic joint" } else { "a prismatic joint that carries nothing movable" }));
     }
@@ -341,31 +364,30 @@ pub fn choose_keypoints(chain: &Chain, geo: &RobotGeometry, o: &ChoiceOptions) -
     // the root's pose comes from its own points (Kabsch in the IK): two more of them, spread
     // so that with its origin they span a plane
     let root = chain.root;
-    let cands: Vec<DVec3> = link_vertices(geo, chain, root, o.candidates).into_iter().filter(|p| p.length() >= o.min_lever).collect();
-    if cands.len() >= 2 {
-        let dense = surroundings(geo, chain, root);
-        let vis = visibility(&occluders, chain, &cands.iter().map(|p| (root, *p)).collect::<Vec<_>>(), o);
-        let free: Vec<usize> = (0..cands.len()).filter(|&i| look_alike(cands[i], &dense).is_none()).collect();
-        let pool: Vec<usize> = if free.len() >= 2 { free.clone() } else { (0..cands.len()).collect() };
-        let first = pool.iter().copied().max_by(|&a, &b| (vis[a] * (cands[a].length() / o.full_lever).min(1.0)).total_cmp(&(vis[b] * (cands[b].length() / o.full_lever).min(1.0)))).expect("two candidates");
-        let spread = |i: usize| cands[i].cross(cands[first]).length() / cands[first].length().max(1e-9);
-        let second = pool.iter().copied().filter(|&i| i != first).max_by(|&a, &b| (vis[a] * (spread(a) / o.full_lever).min(1.0)).total_cmp(&(vis[b] * (spread(b) / o.full_lever).min(1.0)))).expect("two candidates");
+    let c = Candidates::measure(geo, &occluders, chain, root, o, |p| p.length() >= o.min_lever);
+    if c.pts.len() >= 2 {
+        let free = c.free();
+        let all_free = free.len() >= 2;
+        let pool: Vec<usize> = if all_free { free } else { (0..c.pts.len()).collect() };
+        let first = c.best(&pool, None, |i| c.vis[i] * (c.pts[i].length() / o.full_lever).min(1.0));
+        let spread = |i: usize| c.pts[i].cross(c.pts[first]).length() / c.pts[first].length().max(1e-9);
+        let second = c.best(&pool, Some(first), |i| c.vis[i] * (spread(i) / o.full_lever).min(1.0));
         for (i, what) in [(first, "the farthest from its origin"), (second, "the farthest from the line through its origin and the first")] {
             let n = name(&lifting);
-            let twin = (free.len() < 2).then(|| look_alike(cands[i], &dense)).flatten();
+            let twin = if all_free { None } else { c.twins[i] };
             lifting.push(ChosenPoint {
                 name: n,
                 link: root,
-                offset: cands[i],
-                visibility: vis[i],
-                lever: cands[i].length(),
+                offset: c.pts[i],
+                visibility: c.vis[i],
+                lever: c.pts[i].length(),
                 twin: twin.map(|(_, q)| q),
                 same_as: None,
                 why: format!(
                     "the root {}'s pose (with its origin, three points that span a plane): of {} points, {what} among those visible from most views (here {:.0} %){}",
                     chain.links[root],
-                    cands.len(),
-                    100.0 * vis[i],
+                    c.pts.len(),
+                    100.0 * c.vis[i],
                     if twin.is_some() { "; no two free of a look-alike, so its twin is recorded" } else { ", free of a look-alike" }
                 ),
             });
@@ -373,39 +395,36 @@ pub fn choose_keypoints(chain: &Chain, geo: &RobotGeometry, o: &ChoiceOptions) -
     } else {
         notes.push(format!("the root {} has fewer than two mesh points {:.0} mm from its origin: its pose rests on the points further out", chain.links[root], o.min_lever * 1e3));
     }
-    for j in turning(chain) {
+    for j in turning(chain, &arm) {
         let l = chain.joints[j].child;
-        let cands: Vec<DVec3> = link_vertices(geo, chain, l, o.candidates).into_iter().filter(|p| lever(chain, j, *p) >= o.min_lever).collect();
-        let n = name(&lifting);
-        if cands.is_empty() {
+        let c = Candidates::measure(geo, &occluders, chain, l, o, |p| lever(chain, j, p) >= o.min_lever);
+        if c.pts.is_empty() {
             notes.push(format!("joint {:?}: link {} has no mesh point {:.0} mm off the axis; its angle is seen only through the links further out", chain.joints[j].name, chain.links[l], o.min_lever * 1e3));
             continue;
         }
+        let n = name(&lifting);
+        let free = c.free();
+        let nfree = free.len();
+        let pool: Vec<usize> = if free.is_empty() { (0..c.pts.len()).collect() } else { free };
+        let best = c.best(&pool, None, |i| c.vis[i] * (lever(chain, j, c.pts[i]) / o.full_lever).min(1.0));
+        let p = c.pts[best];
+        let twin = if nfree == 0 { c.twins[best] } else { None };
         let syms = link_symmetries(geo, chain, l);
-        let dense = surroundings(geo, chain, l);
-        let twin_of = |p: DVec3| look_alike(p, &dense);
-        let vis = visibility(&occluders, chain, &cands.iter().map(|p| (l, *p)).collect::<Vec<_>>(), o);
-        let score = |i: usize| vis[i] * (lever(chain, j, cands[i]) / o.full_lever).min(1.0);
-        let free: Vec<usize> = (0..cands.len()).filter(|&i| twin_of(cands[i]).is_none()).collect();
-        let pool: Vec<usize> = if free.is_empty() { (0..cands.len()).collect() } else { free.clone() };
-        let best = pool.iter().copied().max_by(|&a, &b| score(a).total_cmp(&score(b))).expect("non-empty");
-        let p = cands[best];
-        let twin = if free.is_empty() { twin_of(p) } else { None };
         let sym_words = if syms.is_empty() { "no symmetry of its mesh".to_string() } else { syms.iter().map(|s| s.name).collect::<Vec<_>>().join(", ") };
         let why = format!(
             "joint {:?}: the best of {} points of {} at least {:.0} mm off the axis (visible from {:.0} % of views, {:.0} mm off the axis); the body's whole-mesh symmetries: {sym_words}; {}",
             chain.joints[j].name,
-            cands.len(),
+            c.pts.len(),
             chain.links[l],
             o.min_lever * 1e3,
-            100.0 * vis[best],
+            100.0 * c.vis[best],
             lever(chain, j, p) * 1e3,
             match twin {
                 Some((s, _)) => format!("every candidate has a look-alike, so its twin under {s} is recorded"),
-                None => format!("{} of {} candidates left out for a look-alike", cands.len() - free.len(), cands.len()),
+                None => format!("{} of {} candidates left out for a look-alike", c.pts.len() - nfree, c.pts.len()),
             }
         );
-        lifting.push(ChosenPoint { name: n, link: l, offset: p, visibility: vis[best], lever: lever(chain, j, p), twin: twin.map(|(_, q)| q), same_as: None, why });
+        lifting.push(ChosenPoint { name: n, link: l, offset: p, visibility: c.vis[best], lever: lever(chain, j, p), twin: twin.map(|(_, q)| q), same_as: None, why });
     }
     KeypointChoice { lifting, metric, notes }
 }
