@@ -252,13 +252,16 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
     let v = sample_view(&robot, &small_rig(), &mut rand::rngs::StdRng::seed_from_u64(5)).unwrap();
     let joint = *robot.chain.dofs.last().unwrap();
     let flange = v.t_cam_base * robot.chain.fk(&v.q)[robot.chain.joints[joint].child];
-    let dressed = |cfg: RandomConfig, flange: DAffine3| {
+    let link = robot.chain.joints[joint].child;
+    let at = robokeygen::render::spacer_mount_frame(&robot.chain, link).expect("the Panda's hand is mounted on link 7");
+    let dressed_at = |cfg: RandomConfig, flange: DAffine3, mount: DAffine3| {
         let rz = Randomiser::new(cfg, None).unwrap();
         let mut s = Scene::new(v.intrinsics, v.t_cam_base, v.q.clone());
-        let fl = robokeygen::render::randomise::Flange { link: robot.chain.joints[joint].child, pose: flange };
+        let fl = robokeygen::render::randomise::Flange { link, pose: flange, mount: Some(mount) };
         let sensor = rz.randomise(&mut s, robot.chain.links.len(), &v.points_cam, Some(fl), &mut rand::rngs::StdRng::seed_from_u64(9)).unwrap();
         (s, sensor)
     };
+    let dressed = |cfg: RandomConfig, flange: DAffine3| dressed_at(cfg, flange, flange * at);
     let plain = RandomConfig { props: (0, 0), ..RandomConfig::default() };
     let (before, sensor_before) = dressed(plain.clone(), flange);
     assert!(before.props.is_empty() && sensor_before.low_res == 1.0 && sensor_before.motion_blur.0 == 0.0);
@@ -306,12 +309,19 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
     assert_eq!(spacer.link, robot.chain.joints[joint].child);
     assert!((0.03..=0.10).contains(&spacer.length) && (0.03..=0.045).contains(&spacer.radius), "{spacer:?}");
     assert!(a.spacer.is_none() && sp.lights == a.lights && sp.looks == a.looks && sp.props.len() == a.props.len());
-    let axis = flange.matrix3.z_axis;
-    for (ps, pa) in sp.props.iter().zip(&a.props) {
-        let d = ps.pose.translation - pa.pose.translation;
-        let is_held = held.iter().any(|h| h.pose == pa.pose);
-        let want = if is_held { axis * spacer.length } else { glam::DVec3::ZERO };
-        assert!((d - want).length() < 1e-9, "held {is_held}: moved {d:?}, expected {want:?}");
+    // along the mount's axis, the one the renderer moves the hand along: for a mount turned
+    // off the link's z (a rotated flange joint) the held objects follow the mount, not the link
+    let tilted = flange * at * DAffine3::from_rotation_x(std::f64::consts::FRAC_PI_2);
+    for mount in [flange * at, tilted] {
+        let (sp, _) = dressed_at(RandomConfig { spacer_prob: 1.0, ..world.clone() }, flange, mount);
+        let spacer = sp.spacer.unwrap();
+        let axis = mount.matrix3.z_axis;
+        for (ps, pa) in sp.props.iter().zip(&a.props) {
+            let d = ps.pose.translation - pa.pose.translation;
+            let is_held = held.iter().any(|h| h.pose == pa.pose);
+            let want = if is_held { axis * spacer.length } else { glam::DVec3::ZERO };
+            assert!((d - want).length() < 1e-9, "held {is_held}: moved {d:?}, expected {want:?}");
+        }
     }
     // it follows the link: the same draws with the link moved move the object by as much
     let moved = DAffine3::from_translation(glam::DVec3::new(0.1, 0.0, 0.0)) * flange;

@@ -152,7 +152,9 @@ pub fn frame_scene(robot: &RobotModel, spec: &RgbSetSpec, views: &[View], s: usi
 fn flange_pose(robot: &RobotModel, v: &View) -> Option<super::randomise::Flange> {
     let joint = *robot.chain.dofs.last()?;
     let link = robot.chain.joints[joint].child;
-    Some(super::randomise::Flange { link, pose: v.t_cam_base * robot.chain.fk(&v.q)[link] })
+    let pose = v.t_cam_base * robot.chain.fk(&v.q)[link];
+    let mount = super::spacer_mount_frame(&robot.chain, link).map(|at| pose * at);
+    Some(super::randomise::Flange { link, pose, mount })
 }
 
 /// The DREAM frame of a rendered view: every keypoint name (lifting and metric) with

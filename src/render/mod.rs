@@ -368,15 +368,29 @@ impl Renderer {
     }
 }
 
-/// Moves the links below `sp.link` out by `sp.length` along its child joint's z axis
-/// (base-frame poses `links`, from FK) and returns the mount's base-frame pose (that
-/// joint's frame at rest, on `sp.link`), where the spacer's cylinder starts.
+/// Where a spacer on `link` starts, in `link`'s frame: the frame at rest of the joint that
+/// mounts the next link on it (its z axis is the mount's axis). None when nothing is
+/// mounted on `link`. The renderer moves the links out along this axis and the randomiser
+/// moves what the hand holds along the same one, so both take it from here.
+pub fn spacer_mount_frame(chain: &crate::robot::Chain, link: usize) -> Option<DAffine3> {
+    chain.joints.iter().find(|j| j.parent == link).map(|j| j.origin)
+}
+
+/// The motion that carries what sits past a spacer of `length` on the mount `mount` (its
+/// pose in any frame; the result is in that frame): a translation along the mount's z axis.
+pub fn spacer_shift(mount: DAffine3, length: f64) -> DAffine3 {
+    DAffine3::from_translation(mount.matrix3.z_axis * length)
+}
+
+/// Moves the links below `sp.link` out by `sp.length` along its mount's axis
+/// ([`spacer_mount_frame`]; base-frame poses `links`, from FK) and returns the mount's
+/// base-frame pose, where the spacer's cylinder starts.
 fn spacer_mount(chain: &crate::robot::Chain, links: &mut [DAffine3], sp: &Spacer) -> Result<DAffine3> {
-    let Some(joint) = chain.joints.iter().find(|j| j.parent == sp.link) else {
+    let Some(at) = spacer_mount_frame(chain, sp.link) else {
         bail!("scene: spacer on link {:?}: nothing is mounted on it (no child joint)", chain.links[sp.link]);
     };
-    let mount = links[sp.link] * joint.origin;
-    let shift = mount * DAffine3::from_translation(DVec3::new(0.0, 0.0, sp.length)) * mount.inverse();
+    let mount = links[sp.link] * at;
+    let shift = spacer_shift(mount, sp.length);
     for l in 0..links.len() {
         if chain.ancestors(l).iter().any(|&j| chain.joints[j].parent == sp.link) {
             links[l] = shift * links[l];

@@ -88,11 +88,14 @@ pub struct RandomConfig {
 }
 
 /// Where the robot's last joint ends: the link it moves and that link's camera-frame pose
-/// (its z axis out of the arm), where held objects and spacers go.
+/// (its z axis out of the arm), where held objects go; and the camera-frame pose of the
+/// mount on it ([`super::spacer_mount_frame`]), along whose axis a spacer moves the hand
+/// and what it holds, None when nothing is mounted on the link (then no spacer is drawn).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Flange {
     pub link: usize,
     pub pose: DAffine3,
+    pub mount: Option<DAffine3>,
 }
 
 impl Default for RandomConfig {
@@ -281,7 +284,7 @@ impl Randomiser {
         }
         // drawn last, so that sets rendered before the option render the same
         if c.spacer_prob > 0.0 && rng.random_bool(c.spacer_prob) {
-            if let Some(f) = flange {
+            if let Some((f, mount)) = flange.and_then(|f| Some((f, f.mount?))) {
                 // a spacer takes a shape's slot: the last distractor gives way, not a held object
                 if scene.props.len() >= super::MAX_PROPS {
                     let last = scene.props.len() - 1;
@@ -291,8 +294,8 @@ impl Randomiser {
                 }
                 if scene.props.len() < super::MAX_PROPS {
                     let sp = random_spacer(f.link, rng);
-                    // what the hand holds moves out with it, along the flange's axis
-                    let shift = f.pose * DAffine3::from_translation(DVec3::new(0.0, 0.0, sp.length)) * f.pose.inverse();
+                    // what the hand holds moves out with it, as the renderer moves the hand
+                    let shift = super::spacer_shift(mount, sp.length);
                     for p in &mut scene.props[held_props] {
                         p.pose = shift * p.pose;
                     }
