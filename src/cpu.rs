@@ -85,3 +85,20 @@ pub fn process_cpu_seconds() -> Option<f64> {
         None
     }
 }
+
+/// CPU seconds of this process's finished children (all their threads, those waited for),
+/// for a command that runs others (`train-robot`); None where the platform does not say.
+pub fn children_cpu_seconds() -> Option<f64> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: getrusage writes one rusage, which lives on this stack frame.
+        let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+        let ok = unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru) } == 0;
+        let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        ok.then(|| secs(ru.ru_utime) + secs(ru.ru_stime))
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        None
+    }
+}

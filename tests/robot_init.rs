@@ -105,3 +105,59 @@ fn robot_init_refuses_what_it_cannot_use() {
     assert!(!out.join("robot.json").exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `train-robot` takes the tiny arm from `robot init` to trained weights within a minute's
+/// CPU budget: every stage runs, each network's record names its own command, the page has
+/// every figure, `estimate` then runs on the arm's renders with those weights, a second run
+/// in the same folder is refused without `--resume`, and `--resume` of a finished run
+/// trains nothing again.
+#[test]
+fn train_robot_trains_a_tiny_arm_from_its_urdf_and_estimate_runs() {
+    let dir = scratch("train-robot", "tiny");
+    let urdf = dir.join("tiny.urdf");
+    std::fs::write(&urdf, tiny_urdf(LIMITS, BOX)).unwrap();
+    let robot = dir.join("tiny");
+    run_bin(&["robot", "init", urdf.to_str().unwrap(), "--out", robot.to_str().unwrap(), "--views", "8"]);
+    let (out, work, page) = (dir.join("weights"), dir.join("work"), dir.join("tiny.md"));
+    let args = ["train-robot", robot.to_str().unwrap(), "--out", out.to_str().unwrap(), "--budget-cpu-h", "0.0167", "--work-dir", work.to_str().unwrap(), "--report", page.to_str().unwrap(), "--eval-frames", "20"];
+    let text = run_bin(&args);
+    assert!(text.contains("train-robot:") && text.contains("CPU hours"), "{text}");
+    let record: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("train-robot.json")).unwrap()).unwrap();
+    let stages: Vec<&str> = record["stages"].as_array().unwrap().iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    assert_eq!(stages, ["angles", "lift", "crops", "detector"]);
+    for net in ["angles", "lift", "detector"] {
+        let cfg: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join(format!("{net}.json"))).unwrap()).unwrap();
+        let cmd = cfg["training"]["command"].as_str().unwrap();
+        assert!(cmd.starts_with(&format!("robokeygen train-{net} ")) && cmd.contains(robot.to_str().unwrap()), "{net}: {cmd}");
+        let stage = record["stages"].as_array().unwrap().iter().find(|s| s["stage"] == net).unwrap();
+        assert_eq!(stage["command"].as_str().unwrap(), cmd, "the run's record and the weights name the same command");
+        assert!(stage["cpu_s"].as_f64().unwrap() > 0.0);
+    }
+    // the page: the exact-2D lifting near the top (two joints, refined), the noisy rows
+    // below their floor, and the image rows with theirs
+    let md = std::fs::read_to_string(&page).unwrap();
+    for row in ["| exact 2D | single-frame + refine | 20 |", "| 2D with 1.5 px of noise | oracle floor", "| rendered images | online |", "| rendered images | floor:"] {
+        assert!(md.contains(row), "no row {row:?} in\n{md}");
+    }
+    let lifting = record["evaluation"]["lifting"].as_array().unwrap();
+    let exact = lifting.iter().find(|r| r["set"] == "exact 2D" && r["method"] == "single-frame + refine").unwrap();
+    assert!(exact["auc"].as_f64().unwrap() >= 90.0, "{exact}");
+    // estimate with the new weights on the arm's own renders: a line per frame
+    let renders = work.join("eval").join("test-xbox62");
+    let lines = dir.join("est.jsonl");
+    run_bin(&["estimate", renders.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--robot", robot.to_str().unwrap(), "--mode", "online", "--out", lines.to_str().unwrap()]);
+    assert_eq!(std::fs::read_to_string(&lines).unwrap().lines().count(), 20);
+    // the same folder again: refused without --resume; with it, nothing is trained again
+    let e = run_err(&args);
+    assert!(e.contains("--resume") && e.contains("train-robot.state.json"), "{e}");
+    let before = std::fs::read(out.join("detector.safetensors")).unwrap();
+    let again = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen")).args(args).arg("--resume").output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    let all = format!("{}{}", String::from_utf8_lossy(&again.stdout), String::from_utf8_lossy(&again.stderr));
+    assert!(!all.contains("final loss") && !all.contains("probing"), "a finished stage ran again: {all}");
+    assert_eq!(std::fs::read(out.join("detector.safetensors")).unwrap(), before);
+    // a budget that is no budget
+    let e = run_err(&["train-robot", robot.to_str().unwrap(), "--out", out.to_str().unwrap(), "--budget-cpu-h", "0", "--work-dir", dir.join("w2").to_str().unwrap()]);
+    assert!(e.contains("--budget-cpu-h"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

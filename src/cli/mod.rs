@@ -43,6 +43,8 @@ mod selftest;
 mod synth;
 mod synth_rgb;
 mod train;
+mod train_robot;
+mod train_robot_eval;
 mod weights;
 
 use anyhow::Result;
@@ -131,6 +133,9 @@ pub enum Cmd {
     TrainDetector(detect::TrainDetectorArgs),
     /// Train the segmentation stage (the arm's mask over the whole frame) on rendered frames.
     TrainSegmenter(segment::TrainSegmenterArgs),
+    /// Every network a robot of your own needs (`robot init` first), stage by stage within a
+    /// CPU budget, resumable, then its figures on its own page (docs/robots/NAME.md).
+    TrainRobot(train_robot::TrainRobotArgs),
     /// The arm's mask and the crop it places for every frame of a DREAM folder, scored
     /// against the frames' masks where they have them.
     Segment(segment::SegmentArgs),
@@ -189,6 +194,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Cmd::TrainAngles(a) => train::train_angles(a),
         Cmd::TrainRegress(a) => train::train_regress(a),
         Cmd::TrainDetector(a) => detect::train_detector(a),
+        Cmd::TrainRobot(a) => train_robot::train_robot(a),
         Cmd::TrainSegmenter(a) => segment::train_segmenter(a),
         Cmd::Segment(a) => segment::segment(a),
         Cmd::Estimate(a) => estimate::estimate(a),

@@ -113,7 +113,11 @@ impl Default for TrackLimits {
 impl Estimator {
     /// `weights_dir` holds detector.*, lift.* and angles.*; `robot_dir` robot.json + URDF.
     pub fn load(weights_dir: &Path, robot_dir: &Path, backend: Backend) -> Result<Estimator> {
-        let robot = RobotModel::load(robot_dir, &PackageMap::from_env())?;
+        Estimator::for_robot(weights_dir, RobotModel::load(robot_dir, &PackageMap::from_env())?, backend)
+    }
+
+    /// [`Estimator::load`] for a robot already loaded (with its own package map).
+    pub fn for_robot(weights_dir: &Path, robot: RobotModel, backend: Backend) -> Result<Estimator> {
         // one device for both stages
         let ctx = crate::lift::models::gpu_context(backend)?;
         let detector = Detector::load_on_context(weights_dir, &robot, ctx.clone()).with_context(|| format!("{}: the detector", weights_dir.display()))?;
