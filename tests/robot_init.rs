@@ -147,6 +147,9 @@ fn train_robot_trains_a_tiny_arm_from_its_urdf_and_estimate_runs() {
     let lines = dir.join("est.jsonl");
     run_bin(&["estimate", renders.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--robot", robot.to_str().unwrap(), "--mode", "online", "--out", lines.to_str().unwrap()]);
     assert_eq!(std::fs::read_to_string(&lines).unwrap().lines().count(), 20);
+    // and the demo renders and estimates the arm with them
+    let demo = run_bin(&["demo", "--robot", robot.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--frames", "4", "--clips", "2", "--backend", "cpu", "--out", dir.join("demo").to_str().unwrap()]);
+    assert!(demo.contains("demo: 4 frames online"), "{demo}");
     // the same folder again: refused without --resume; with it, nothing is trained again
     let e = run_err(&args);
     assert!(e.contains("--resume") && e.contains("train-robot.state.json"), "{e}");

@@ -9,7 +9,6 @@ use robokeygen::estimate::run::{estimate_dataset, EstimateMode, EstimateRun, Est
 use robokeygen::util::write_png;
 use robokeygen::estimate::Estimator;
 use robokeygen::lift::{builtin_weights_dir, Backend};
-use robokeygen::robot::RobotModel;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -78,10 +77,6 @@ pub struct EstimateArgs {
     pub robot: RobotArgs,
 }
 
-fn robot_dir(r: &RobotArgs) -> PathBuf {
-    r.robot.clone().unwrap_or_else(RobotModel::builtin_panda_dir)
-}
-
 fn run_estimate(est: &Estimator, run: &EstimateRun) -> Result<EstimateStats> {
     let bar = ProgressBar::new(0);
     bar.set_style(ProgressStyle::with_template("estimate [{elapsed_precise}] {pos} frames {per_sec}").expect("template"));
@@ -95,7 +90,7 @@ fn run_estimate(est: &Estimator, run: &EstimateRun) -> Result<EstimateStats> {
 pub fn estimate(a: EstimateArgs) -> Result<()> {
     let output = a.output.options(&a.out)?;
     let camera = a.camera.as_deref().map(read_intrinsics).transpose()?;
-    let mut est = Estimator::load(&a.weights.clone().unwrap_or_else(builtin_weights_dir), &robot_dir(&a.robot), a.backend)?;
+    let mut est = Estimator::for_robot(&a.weights.clone().unwrap_or_else(builtin_weights_dir), a.robot.load()?, a.backend)?;
     est.opts.max_residual_px = a.max_residual_px;
     est.opts.confidence_power = a.confidence_power;
     est.opts.confidence_full = a.confidence_full;
@@ -127,6 +122,11 @@ pub struct DemoArgs {
     pub seed: u64,
     #[arg(long, value_enum, default_value = "auto")]
     pub backend: Backend,
+    /// Weights folder; default: the shipped Panda's (a robot of one's own: `train-robot`'s --out).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 /// Side of a demo sheet's tile: each overlay cut to the arm and scaled to this.
@@ -136,19 +136,20 @@ const DEMO_CROP_MARGIN: f64 = 1.5;
 /// Tiles on the sheet at most (spread evenly over the frames).
 const DEMO_TILES: usize = 12;
 
-/// Renders clips of the built-in Panda at 1-2 m over randomised scenes, estimates them
+/// Renders clips of the robot (the built-in Panda unless --robot) at 1-2 m over randomised scenes, estimates them
 /// online with overlays, and prints the accuracy against the renders' ground truth with its
 /// interval and the frames per second; the sheet shows each overlay cut to the arm.
 pub fn demo(a: DemoArgs) -> Result<()> {
     if a.clips == 0 || a.frames < a.clips {
         anyhow::bail!("demo: --frames {} --clips {}: expected at least one frame per clip", a.frames, a.clips);
     }
-    let robot_args = RobotArgs { robot: None, packages: Vec::new() };
+    let robot_args = a.robot.clone();
     let clip = a.out.join("clip");
     // resume: the same --out renders the same clips, so a second demo reuses them
     let seq_len = a.frames / a.clips;
     synth(SynthArgs { props: 2, resume: true, distance: Some(a.distance.clone()), ..SynthArgs::new(&a.camera, seq_len * a.clips, seq_len, a.seed, clip.clone(), &robot_args) })?;
-    let est = Estimator::load(&builtin_weights_dir(), &robot_dir(&robot_args), a.backend)?;
+    let weights = a.weights.clone().unwrap_or_else(builtin_weights_dir);
+    let est = Estimator::for_robot(&weights, robot_args.load()?, a.backend)?;
     let preds = a.out.join("preds.jsonl");
     let overlays = a.out.join("overlay");
     let run = EstimateRun { input: &clip, camera: None, out: &preds, mode: EstimateMode::Online, overlay: Some(&overlays), units: LengthUnit::M, output: Default::default() };

@@ -141,7 +141,7 @@ pub enum Cmd {
     Segment(segment::SegmentArgs),
     /// Robot pose and joint angles from RGB frames (a DREAM folder or a folder of images).
     Estimate(estimate::EstimateArgs),
-    /// Renders a short clip of the built-in Panda, estimates it online, writes overlays.
+    /// Renders a short clip of the built-in Panda (or --robot with --weights), estimates it online, writes overlays.
     Demo(estimate::DemoArgs),
     /// 2D keypoints of every frame of a DREAM folder, from its images.
     Detect(detect::DetectArgs),
