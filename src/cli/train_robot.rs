@@ -4,7 +4,8 @@
 //!
 //! 1. angles    `train-angles`  the joint-angle network
 //! 2. lift      `train-lift`    the score network
-//! 3. crops     `synth --crop`  the detector's training crops
+//! 3. crops     `synth --crop`  the detector's training crops (meshes simplified to 20,000
+//!    triangles, as the Panda's were)
 //! 4. detector  `train-detector --backbone` pretrained features (MoveNet Lightning) with the
 //!    robot's heatmaps as a new head
 //! 5. evaluate  lifting from exact and noisy 2D beside their floors, and images end to end
@@ -211,7 +212,7 @@ impl Ctx<'_> {
             "angles" => vec![s(&"train-angles"), s(&"--steps"), s(&size), s(&"--seed"), s(&seed)],
             "lift" => vec![s(&"train-lift"), s(&"--steps"), s(&size), s(&"--seed"), s(&seed)],
             "crops" => {
-                let mut w = vec![s(&"synth"), s(&"--camera"), s(&"random"), s(&"--crop"), s(&192), s(&"--frames"), s(&size), s(&"--seq-len"), s(&2), s(&"--scene"), s(&"frame")];
+                let mut w = vec![s(&"synth"), s(&"--camera"), s(&"random"), s(&"--crop"), s(&192), s(&"--frames"), s(&size), s(&"--seq-len"), s(&2), s(&"--scene"), s(&"frame"), s(&"--triangles"), s(&20000)];
                 w.extend([s(&"--seed"), s(&(500 + seed)), s(&"--out"), path_str(out), s(&"--resume")]);
                 w.extend(self.robot_words());
                 return w;
