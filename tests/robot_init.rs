@@ -139,6 +139,11 @@ fn train_robot_trains_a_tiny_arm_from_its_urdf_and_estimate_runs() {
     for row in ["| exact 2D | single-frame + refine | 20 |", "| 2D with 1.5 px of noise | oracle floor", "| rendered images | online |", "| rendered images | floor:"] {
         assert!(md.contains(row), "no row {row:?} in\n{md}");
     }
+    // the learning curves, logged on the fixed validation sets as the stages trained
+    assert!(md.contains("## Learning curves") && md.contains("![lift](tiny-lift.png)") && md.contains("![detector](tiny-detector.png)"), "{md}");
+    for png in ["tiny-lift.png", "tiny-detector.png"] {
+        assert!(image::open(dir.join(png)).is_ok(), "{png}");
+    }
     let lifting = record["evaluation"]["lifting"].as_array().unwrap();
     let exact = lifting.iter().find(|r| r["set"] == "exact 2D" && r["method"] == "single-frame + refine").unwrap();
     assert!(exact["auc"].as_f64().unwrap() >= 90.0, "{exact}");
@@ -147,9 +152,15 @@ fn train_robot_trains_a_tiny_arm_from_its_urdf_and_estimate_runs() {
     let lines = dir.join("est.jsonl");
     run_bin(&["estimate", renders.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--robot", robot.to_str().unwrap(), "--mode", "online", "--out", lines.to_str().unwrap()]);
     assert_eq!(std::fs::read_to_string(&lines).unwrap().lines().count(), 20);
-    // and the demo renders and estimates the arm with them
-    let demo = run_bin(&["demo", "--robot", robot.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--frames", "4", "--clips", "2", "--backend", "cpu", "--out", dir.join("demo").to_str().unwrap()]);
-    assert!(demo.contains("demo: 4 frames online"), "{demo}");
+    // and the demo renders the arm and estimates each frame with them (a minute's detector
+    // may answer none, which the demo reports as an error after writing every line)
+    let demo = std::process::Command::new(env!("CARGO_BIN_EXE_robokeygen"))
+        .args(["demo", "--robot", robot.to_str().unwrap(), "--weights", out.to_str().unwrap(), "--frames", "4", "--clips", "2", "--backend", "cpu", "--out", dir.join("demo").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let said = format!("{}{}", String::from_utf8_lossy(&demo.stdout), String::from_utf8_lossy(&demo.stderr));
+    assert!(said.contains("demo: 4 frames online") && (demo.status.success() || said.contains("every frame failed")), "{said}");
+    assert_eq!(std::fs::read_to_string(dir.join("demo").join("preds.jsonl")).unwrap().lines().count(), 4);
     // the same folder again: refused without --resume; with it, nothing is trained again
     let e = run_err(&args);
     assert!(e.contains("--resume") && e.contains("train-robot.state.json"), "{e}");

@@ -150,6 +150,10 @@ pub struct TrainLiftArgs {
     pub val_k: usize,
     #[arg(long, default_value_t = 20)]
     pub val_steps: usize,
+    /// The angle network the validation lifts with (a folder holding angles.*); default: the
+    /// shipped Panda's. Another robot's run names its own (`train-robot` does).
+    #[arg(long)]
+    pub val_angles: Option<PathBuf>,
     /// Weight of each sample's noise error by its time: uniform (plain MSE) or the paper's
     /// lambda(t) = beta(t) (normalised to mean 1).
     #[arg(long, value_enum, default_value_t = LossWeight::Uniform)]
@@ -247,7 +251,7 @@ pub fn train_lift(a: TrainLiftArgs) -> Result<()> {
         engine: a.engine.engine(),
         init: a.init.clone(),
         loss_weight: a.loss_weight,
-        validation: a.val_data.clone().map(|data| LiftValidation { data, every: a.val_every, k: a.val_k, steps: a.val_steps, angles: robokeygen::lift::builtin_weights_dir() }),
+        validation: a.val_data.clone().map(|data| LiftValidation { data, every: a.val_every, k: a.val_k, steps: a.val_steps, angles: a.val_angles.clone().unwrap_or_else(robokeygen::lift::builtin_weights_dir) }),
     };
     let cfg = run_lift(&robot, &t, &a.common.out)?.cfg;
     outln!("lift: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());

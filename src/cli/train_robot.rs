@@ -74,6 +74,12 @@ const TRAINING_SHARE: f64 = 0.9;
 const PROBE_STEPS: usize = 6;
 const PROBE_FRAMES: usize = 8;
 const MIN_STEPS: usize = 10;
+/// The fixed validation sets the learning curves are measured on (in the work folder):
+/// keypoint sequences of random cameras for the score network, rendered frames for the
+/// detector; fixed seeds, never trained on.
+const VAL_LIFT: &str = "val-lift";
+const VAL_FRAMES: &str = "val-frames";
+const VAL_LIFT_FRAMES: usize = 100;
 const MIN_FRAMES: usize = 32;
 
 /// What the run knows of itself between processes (WORK/train-robot.state.json).
@@ -122,6 +128,12 @@ pub fn train_robot(a: TrainRobotArgs) -> Result<()> {
     let backbone = a.backbone.clone().unwrap_or_else(|| robokeygen::util::data_root().join("weights/movenet/movenet-lightning-features"));
     let bar = whole_run_bar(&state);
     let ctx = Ctx { a: &a, work: &work, backbone: &backbone };
+    if !state.stages.iter().any(|s| s.name == "angles") {
+        // the validation sets (cheap; rendered again only when missing), their CPU counted
+        let cpu = bar.suspend(|| ctx.validation_sets())?;
+        state.spent_cpu_s += cpu;
+        write_state(&state_path, &state)?;
+    }
     for (i, stage) in STAGES.iter().enumerate() {
         if state.stages.iter().any(|s| s.name == stage.name && s.done) {
             continue;
@@ -163,10 +175,10 @@ pub fn train_robot(a: TrainRobotArgs) -> Result<()> {
     bar.finish_and_clear();
     let total = state.spent_cpu_s + eval_cpu;
     let report = a.report.clone().unwrap_or_else(|| PathBuf::from("docs/robots").join(format!("{name}.md")));
-    let md = super::train_robot_eval::page(&name, &super::command_line(), &state_rows(&state), state.budget_cpu_s, total, &figures);
-    if let Some(dir) = report.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
+    let report_dir = report.parent().filter(|d| !d.as_os_str().is_empty()).map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    std::fs::create_dir_all(&report_dir).with_context(|| format!("cannot create {}", report_dir.display()))?;
+    let curves = bar.suspend(|| learning_curves(&work, &report_dir, &name))?;
+    let md = super::train_robot_eval::page(&name, &super::command_line(), &state_rows(&state), state.budget_cpu_s, total, &figures, &curves);
     robokeygen::util::write_atomic(&report, md.as_bytes())?;
     let record = serde_json::json!({
         "kind": "train-robot",
@@ -202,26 +214,40 @@ impl Ctx<'_> {
     /// The stage's command line (without the binary) at `size` steps or frames, into the
     /// stage's folders under the work folder.
     fn words(&self, stage: &str, size: usize, resume: bool) -> Vec<String> {
-        self.words_into(stage, size, resume, &self.work.join(stage), &self.work.join(format!("{stage}-run")))
+        self.words_into(stage, size, resume, &self.work.join(stage), &self.work.join(format!("{stage}-run")), true)
     }
 
-    fn words_into(&self, stage: &str, size: usize, resume: bool, out: &Path, run: &Path) -> Vec<String> {
+    /// The stage's words into `out` (weights or frames) and `run` (checkpoints and logs);
+    /// `validate`: with the learning curve's validation (a probe goes without).
+    fn words_into(&self, stage: &str, size: usize, resume: bool, out: &Path, run: &Path, validate: bool) -> Vec<String> {
         let seed = self.a.seed;
         let s = |v: &dyn std::fmt::Display| v.to_string();
         let mut w: Vec<String> = match stage {
             "angles" => vec![s(&"train-angles"), s(&"--steps"), s(&size), s(&"--seed"), s(&seed)],
-            "lift" => vec![s(&"train-lift"), s(&"--steps"), s(&size), s(&"--seed"), s(&seed)],
+            "lift" => {
+                let mut w = vec![s(&"train-lift"), s(&"--steps"), s(&size), s(&"--seed"), s(&seed)];
+                if validate {
+                    w.extend([s(&"--val-data"), path_str(&self.work.join(VAL_LIFT)), s(&"--val-angles"), path_str(&self.work.join("angles")), s(&"--val-every"), s(&(size / 5).max(1))]);
+                }
+                w
+            }
             "crops" => {
                 let mut w = vec![s(&"synth"), s(&"--camera"), s(&"random"), s(&"--crop"), s(&192), s(&"--frames"), s(&size), s(&"--seq-len"), s(&2), s(&"--scene"), s(&"frame"), s(&"--triangles"), s(&20000)];
                 w.extend([s(&"--seed"), s(&(500 + seed)), s(&"--out"), path_str(out), s(&"--resume")]);
                 w.extend(self.robot_words());
                 return w;
             }
-            "detector" => vec![
-                s(&"train-detector"), s(&"--data"), path_str(&self.work.join("crops")), s(&"--backbone"), path_str(self.backbone), s(&"--input"), s(&192),
-                s(&"--heat-sigma"), s(&1.0), s(&"--peak-weight"), s(&10), s(&"--coord-weight"), s(&0.5), s(&"--zoom-out"), s(&0.25),
-                s(&"--steps"), s(&size), s(&"--batch"), s(&16), s(&"--lr"), s(&5e-4), s(&"--seed"), s(&seed),
-            ],
+            "detector" => {
+                let mut w = vec![
+                    s(&"train-detector"), s(&"--data"), path_str(&self.work.join("crops")), s(&"--backbone"), path_str(self.backbone), s(&"--input"), s(&192),
+                    s(&"--heat-sigma"), s(&1.0), s(&"--peak-weight"), s(&10), s(&"--coord-weight"), s(&0.5), s(&"--zoom-out"), s(&0.25),
+                    s(&"--steps"), s(&size), s(&"--batch"), s(&16), s(&"--lr"), s(&5e-4), s(&"--seed"), s(&seed),
+                ];
+                if validate {
+                    w.extend([s(&"--val-data"), path_str(&self.work.join(VAL_FRAMES)), s(&"--val-every"), s(&(size / 4).max(1))]);
+                }
+                w
+            }
             other => unreachable!("no stage {other}"),
         };
         w.extend([s(&"--out"), path_str(out), s(&"--work-dir"), path_str(run), s(&"--ckpt-every"), s(&(size / 10).max(1))]);
@@ -230,6 +256,25 @@ impl Ctx<'_> {
         }
         w.extend(self.robot_words());
         w
+    }
+
+    /// Renders the fixed validation sets where they are missing; their CPU seconds.
+    fn validation_sets(&self) -> Result<f64> {
+        let mut cpu = 0.0;
+        let lift = self.work.join(VAL_LIFT);
+        if !lift.is_dir() {
+            let mut w: Vec<String> = ["synth-keypoints", "--camera", "random", "--frames"].map(String::from).to_vec();
+            w.extend([VAL_LIFT_FRAMES.to_string(), "--seq-len".into(), "20".into(), "--seed".into(), (8400 + self.a.seed).to_string(), "--out".into(), path_str(&lift)]);
+            w.extend(self.robot_words());
+            cpu += run_child(&w)?;
+        }
+        let frames = self.a.eval_frames.min(40);
+        let mut w: Vec<String> = ["synth", "--camera", "random", "--frames"].map(String::from).to_vec();
+        w.extend([frames.to_string(), "--seq-len".into(), frames.min(10).to_string(), "--scene".into(), "frame".into(), "--triangles".into(), "20000".into()]);
+        w.extend(["--seed".into(), (8500 + self.a.seed).to_string(), "--out".into(), path_str(&self.work.join(VAL_FRAMES)), "--resume".into()]);
+        w.extend(self.robot_words());
+        cpu += run_child(&w)?;
+        Ok(cpu)
     }
 
     /// CPU seconds one step (or one rendered frame) of `stage` costs here, and the probe's
@@ -242,7 +287,7 @@ impl Ctx<'_> {
         }
         let size = if stage == "crops" { PROBE_FRAMES } else { PROBE_STEPS };
         let t0 = std::time::Instant::now();
-        let cpu = run_child(&self.words_into(stage, size, false, &dir.join("out"), &dir))?;
+        let cpu = run_child(&self.words_into(stage, size, false, &dir.join("out"), &dir, false))?;
         if stage == "crops" {
             return Ok((cpu / size as f64, cpu));
         }
@@ -255,6 +300,28 @@ impl Ctx<'_> {
         };
         Ok((per_step * (cpu / wall).max(1.0), cpu))
     }
+}
+
+/// The validation curves of the score network (no-refine AUC on the keypoint set) and of
+/// the detector (single-frame median px on the rendered frames) against CPU hours, drawn
+/// beside the page as NAME-lift.png and NAME-detector.png by `plot-curve`; the page's text
+/// for them (each image and plot-curve's table of its first, best and last points).
+fn learning_curves(work: &Path, report_dir: &Path, name: &str) -> Result<String> {
+    let mut md = String::new();
+    for (net, y, what) in [("lift", "auc_norefine", "score network: AUC@0.1 without refinement on the validation keypoints"), ("detector", "median_px", "detector: single-frame median px per 640 on the validation frames")] {
+        let log = work.join(format!("{net}-run")).join(format!("{net}.val.jsonl"));
+        if !log.is_file() {
+            continue;
+        }
+        let png = format!("{name}-{net}.png");
+        let summary = work.join(format!("{net}-curve.md"));
+        run_child(&["plot-curve".into(), path_str(&log), "--y".into(), y.into(), "--label".into(), net.into(), "--title".into(), what.into(), "--out".into(), path_str(&report_dir.join(&png)), "--summary".into(), path_str(&summary)])?;
+        let table = std::fs::read_to_string(&summary).with_context(|| format!("cannot read {}", summary.display()))?;
+        // the table without plot-curve's own first line (the page names the command once)
+        let table: String = table.lines().skip_while(|l| !l.starts_with('|')).map(|l| format!("{l}\n")).collect();
+        md.push_str(&format!("{what}:\n\n![{net}]({png})\n\n{table}\n"));
+    }
+    Ok(md)
 }
 
 /// The wall_s of a trainer's log lines, in step order.

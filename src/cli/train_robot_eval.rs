@@ -93,7 +93,7 @@ pub fn evaluate_weights(robot_args: &RobotArgs, weights: &Path, dir: &Path, came
 }
 
 /// The robot's page. `stages`: (stage, size, planned CPU h, spent CPU h, command).
-pub fn page(name: &str, command: &str, stages: &[[String; 5]], budget_cpu_s: f64, cpu_s: f64, f: &Figures) -> String {
+pub fn page(name: &str, command: &str, stages: &[[String; 5]], budget_cpu_s: f64, cpu_s: f64, f: &Figures, curves: &str) -> String {
     let mut md = String::new();
     let _ = writeln!(md, "# {name}: trained by `train-robot`\n");
     let _ = writeln!(md, "Written by `{command}`; do not edit by hand. {:.3} of a budget of {:.3} CPU hours, evaluation included.\n", cpu_s / 3600.0, budget_cpu_s / 3600.0);
@@ -101,6 +101,9 @@ pub fn page(name: &str, command: &str, stages: &[[String; 5]], budget_cpu_s: f64
     let _ = writeln!(md, "| stage | size | planned CPU h | spent CPU h | command |\n|---|---|---|---|---|");
     for s in stages {
         let _ = writeln!(md, "| {} | {} | {} | {} | `{}` |", s[0], s[1], s[2], s[3], s[4]);
+    }
+    if !curves.is_empty() {
+        let _ = writeln!(md, "\n## Learning curves\n\nValidation on fixed sets never trained on (the work folder's val-lift and val-frames), logged as the stages trained, drawn by `robokeygen plot-curve`.\n\n{curves}");
     }
     let _ = writeln!(md, "\n## Figures\n\nSets, never trained on: {}. AUC@0.1 m of ADD over the robot's metric keypoints; a frame without an answer counts as an infinite ADD.\n", f.sets);
     let _ = writeln!(md, "| input | method | frames | failed | AUC@0.1 | median mm |\n|---|---|---|---|---|---|");
