@@ -657,6 +657,30 @@ fn cut_clips_leave_part_of_the_arm_outside_the_image() {
     assert!(results.iter().all(|r| r.0 > 0), "{results:?}: a cut clip that the border does not cut");
 }
 
+/// `synth --hand-side`: a hand-side clip's camera sees the hand nearer than the base (the
+/// real lab video's base is 1.4-5 times as far as the hand) clearly more than cameras from
+/// uniform directions at the same distances do.
+#[test]
+fn hand_side_cameras_see_the_hand_nearer_than_the_base() {
+    use robokeygen::data::synth::{sample_sequence, Motion};
+    let robot = panda();
+    let hand = robot.keypoints.points.iter().position(|p| p.names.iter().any(|n| n == "panda_hand")).unwrap();
+    let base = robot.keypoints.points.iter().position(|p| p.names.iter().any(|n| n == "panda_link0")).unwrap();
+    let median_ratio = |rig: &CameraRig| {
+        let mut r: Vec<f64> = (0..40)
+            .map(|s| {
+                let v = &sample_sequence(&robot, rig, &Motion::default(), 2, &mut rand::rngs::StdRng::seed_from_u64(s)).unwrap()[0];
+                v.points_cam[base].length() / v.points_cam[hand].length()
+            })
+            .collect();
+        r.sort_by(f64::total_cmp);
+        r[r.len() / 2]
+    };
+    let near = CameraRig { distance: (0.4, 1.0), ..CameraRig::default() };
+    let (uniform, hand_side) = (median_ratio(&near), median_ratio(&CameraRig { hand_side_prob: 1.0, ..near.clone() }));
+    assert!(hand_side > 1.6 && hand_side > uniform + 0.3, "base / hand distance, median: uniform {uniform:.2}, hand side {hand_side:.2}");
+}
+
 /// A painted link (`Look::paint` 1) shows its tint everywhere, the black caps too; paint 0
 /// renders as before.
 #[test]

@@ -70,6 +70,12 @@ pub struct SynthArgs {
     /// only, not with --crop) (0-1).
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub cut: f64,
+    /// Chance that a clip's camera sits on the hand's side of the arm (within 45 degrees of
+    /// the direction from the arm's centre to its hand), so the hand is nearer than the
+    /// base, as a camera in front of a working arm sees it; with a near --distance, the
+    /// strong perspective of the real lab video (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub hand_side: f64,
     /// Draw the objects of --held-objects into the mask (value 255), so that a segmenter
     /// trained on the set learns them with the arm and its crop holds the hand that holds
     /// them; keypoint labels do not change.
@@ -174,6 +180,7 @@ impl SynthArgs {
             motion_blur: 0.0,
             clutter: 0.0,
             cut: 0.0,
+            hand_side: 0.0,
             mask_held: false,
             flange_adapters: 0.0,
             paint: 0.0,
@@ -232,7 +239,7 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     if let Some(d) = &a.distance {
         v["distance"] = serde_json::json!(d);
     }
-    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("flange_adapters", a.flange_adapters), ("paint", a.paint), ("spacers", a.spacers)] {
+    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("hand_side", a.hand_side), ("flange_adapters", a.flange_adapters), ("paint", a.paint), ("spacers", a.spacers)] {
         if p > 0.0 {
             v[k] = serde_json::json!(p);
         }
@@ -314,6 +321,10 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         bail!("synth --cut with --crop: a crop is placed around the whole arm; --cut is for whole images");
     }
     rig.cut_prob = a.cut;
+    if !(0.0..=1.0).contains(&a.hand_side) {
+        bail!("synth --hand-side {}: expected a chance in [0, 1]", a.hand_side);
+    }
+    rig.hand_side_prob = a.hand_side;
     let randomiser = if a.plain {
         None
     } else {

@@ -25,8 +25,19 @@ pub struct CameraRig {
     /// stay in every frame), as a camera near a working arm sees it. 0 keeps every keypoint
     /// inside.
     pub cut_prob: f64,
+    /// Chance that a clip's camera sits on the hand's side of the arm: its direction from
+    /// the look-at target within [`HAND_SIDE_SPREAD_DEG`] of the direction from the arm's
+    /// centroid to its hand (the keypoint deepest down the chain) in the clip's first
+    /// frame, so that the hand is nearer the camera than the base, as a camera in front of
+    /// a working arm sees it (the real lab video: the base 1.4-5 times as far as the hand;
+    /// uniform directions: 0.8-1.8). 0 draws nothing.
+    pub hand_side_prob: f64,
     pub intrinsics: IntrinsicsSource,
 }
+
+/// How far a hand-side camera's direction may be from the centroid-to-hand direction,
+/// degrees (azimuth and elevation each).
+pub const HAND_SIDE_SPREAD_DEG: f64 = 45.0;
 
 #[derive(Debug, Clone)]
 pub enum IntrinsicsSource {
@@ -44,6 +55,7 @@ impl Default for CameraRig {
             roll_deg: 15.0,
             lookat_jitter: 0.1,
             cut_prob: 0.0,
+            hand_side_prob: 0.0,
             intrinsics: IntrinsicsSource::Random { hfov_deg: (50.0, 100.0) },
         }
     }
@@ -214,12 +226,18 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
     let limits = robot.chain.limits();
     // drawn only when on, so that sets rendered before the option render the same
     let cut = rig.cut_prob > 0.0 && rng.random_bool(rig.cut_prob);
+    let hand_side = rig.hand_side_prob > 0.0 && rng.random_bool(rig.hand_side_prob);
     for _ in 0..2_000 {
         let q0 = sample_joints(robot, rng);
         let mut cam0 = sample_cam_params(rig, rng);
         let intr = sample_intrinsics(&rig.intrinsics, rng);
         if cut {
             cam0.focus = Some((rng.random_range(0..robot.keypoints.points.len()), rng.random_range(1.5..=4.0)));
+        }
+        if hand_side {
+            let spread = HAND_SIDE_SPREAD_DEG.to_radians();
+            let (da, de) = (rng.random_range(-spread..=spread), rng.random_range(-spread..=spread));
+            (cam0.azimuth, cam0.elevation) = hand_side_direction(robot, &q0, da, de, rig.elevation_deg);
         }
         let omega: Vec<f64> = q0.iter().map(|_| rng.random_range(0.02..0.15)).collect();
         let phase: Vec<f64> = q0.iter().map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
@@ -253,6 +271,19 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
         }
     }
     bail!("no clip of {len} frames kept every keypoint inside the image after 2000 tries")
+}
+
+/// The azimuth and elevation (radians, [`look_at`]'s) of the direction from the arm's
+/// keypoint centroid to its hand at joints `q`, turned by `da` and `de`; the elevation kept
+/// inside the rig's range (degrees), so that the camera stays where the rig may put one.
+fn hand_side_direction(robot: &RobotModel, q: &[f64], da: f64, de: f64, elevation_deg: (f64, f64)) -> (f64, f64) {
+    let base = robot.model_points_base(q);
+    let chain = &robot.chain;
+    let hand = (0..base.len()).max_by_key(|&i| (chain.ancestors(robot.keypoints.points[i].link).len(), usize::MAX - i)).unwrap_or(0);
+    let d = (base[hand] - centroid(&base)).normalize_or(DVec3::X);
+    let azimuth = d.y.atan2(d.x) + da;
+    let elevation = (d.z.clamp(-1.0, 1.0).asin() + de).clamp(elevation_deg.0.to_radians(), elevation_deg.1.to_radians());
+    (azimuth, elevation)
 }
 
 /// Reflects `x` into [lo, hi] (a joint bouncing off its limit).
