@@ -113,6 +113,10 @@ fn robot_init_refuses_what_it_cannot_use() {
 /// trains nothing again.
 #[test]
 fn train_robot_trains_a_tiny_arm_from_its_urdf_and_estimate_runs() {
+    // the crops and test frames are rendered on the wgpu device (lavapipe in CI)
+    if robokeygen::gpu::context_or_skip("train-robot").unwrap().is_none() {
+        return;
+    }
     let dir = scratch("train-robot", "tiny");
     let urdf = dir.join("tiny.urdf");
     std::fs::write(&urdf, tiny_urdf(LIMITS, BOX)).unwrap();
