@@ -381,11 +381,10 @@ fn data_words(labelled: &Path, mix: &[PathBuf], real_share: f64) -> Result<Vec<S
     Ok(w)
 }
 
-/// CPU seconds a round's trainer counted over all its processes (`NET.ckpt.json` in its
-/// work folder), None before it wrote one.
+/// CPU seconds a round's trainer counted over all its processes, None before it wrote a
+/// checkpoint.
 fn trainer_cpu_s(round: &Path, net: &str) -> Option<f64> {
-    let state = round.join(format!("train-{net}")).join(format!("{net}.ckpt.json"));
-    read_json(&state).ok()?["cpu_s"].as_f64()
+    robokeygen::train::checkpoint_cpu_s(&round.join(format!("train-{net}")), net)
 }
 
 fn segmenter_words(current: &Path, labels: &Path, dir: &Path, out: &Path, steps: usize, a: &AdaptArgs) -> Result<Vec<String>> {

@@ -112,7 +112,7 @@ pub fn train_robot(a: TrainRobotArgs) -> Result<()> {
         bail!("train-robot: --eval-frames {}: expected at least 2", a.eval_frames);
     }
     let robot_args = super::RobotArgs { robot: Some(a.robot.clone()), packages: a.packages.clone() };
-    robot_args.load().with_context(|| format!("train-robot: the robot in {}", a.robot.display()))?;
+    let robot = robot_args.load().with_context(|| format!("train-robot: the robot in {}", a.robot.display()))?;
     let name = a.robot.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "robot".into());
     let work = a.work_dir.clone().unwrap_or_else(|| PathBuf::from("runs/train-robot").join(&name));
     let state_path = work.join("train-robot.state.json");
@@ -157,11 +157,12 @@ pub fn train_robot(a: TrainRobotArgs) -> Result<()> {
         };
         // a stage a killed run began goes on from its checkpoints
         let resuming = trainer_cpu_s(&work, stage.name).is_some();
-        bar.println(format!("train-robot: stage {}/{} {}: {} {} (planned {:.3} CPU h)", i + 1, STAGES.len(), stage.name, planned.size, if stage.name == "crops" { "frames" } else { "steps" }, planned.planned_cpu_s / 3600.0));
+        bar.println(format!("train-robot: stage {}/{} {}: {} {} (planned {:.3} CPU h)", i + 1, STAGES.len(), stage.name, planned.size, unit(stage.name), planned.planned_cpu_s / 3600.0));
         let cpu = bar.suspend(|| run_child(&ctx.words(stage.name, planned.size, resuming)))?;
         let cpu = trainer_cpu_s(&work, stage.name).map_or(cpu, |t| t.max(cpu));
+        // a stage is counted once, when it finishes (finished stages are skipped above)
         let rec = state.stages.iter_mut().find(|s| s.name == stage.name).expect("planned above");
-        state.spent_cpu_s += cpu - rec.cpu_s.min(cpu);
+        state.spent_cpu_s += cpu;
         rec.cpu_s = cpu;
         rec.done = true;
         write_state(&state_path, &state)?;
@@ -169,8 +170,8 @@ pub fn train_robot(a: TrainRobotArgs) -> Result<()> {
     }
     bar.println("train-robot: evaluating");
     let c0 = robokeygen::cpu::process_cpu_seconds().unwrap_or(0.0);
-    let weights = collect_weights(&work, &a.out, &state)?;
-    let figures = bar.suspend(|| super::train_robot_eval::evaluate_weights(&robot_args, &weights, &work.join("eval"), &a.eval_camera, a.eval_frames, a.seed))?;
+    collect_weights(&work, &a.out, &state)?;
+    let figures = bar.suspend(|| super::train_robot_eval::evaluate_weights(robot, &robot_args, &a.out, &work.join("eval"), &a.eval_camera, a.eval_frames, a.seed))?;
     let eval_cpu = robokeygen::cpu::process_cpu_seconds().unwrap_or(0.0) - c0;
     bar.finish_and_clear();
     let total = state.spent_cpu_s + eval_cpu;
@@ -292,8 +293,7 @@ impl Ctx<'_> {
             return Ok((cpu / size as f64, cpu));
         }
         let wall = t0.elapsed().as_secs_f64().max(1e-9);
-        let net = if stage == "lift" { "lift" } else { stage };
-        let walls = log_walls(&dir.join(format!("{net}.log.jsonl")))?;
+        let walls = log_walls(&dir.join(format!("{stage}.log.jsonl")))?;
         let per_step = match (walls.get(1), walls.last()) {
             (Some(first), Some(last)) if walls.len() > 2 => (last - first) / (walls.len() - 2) as f64,
             _ => wall / size as f64,
@@ -342,15 +342,18 @@ fn run_child(words: &[String]) -> Result<f64> {
 }
 
 /// A trainer stage's own count of its CPU seconds (its checkpoint's), which covers the part
-/// a killed run did before it was resumed.
+/// a killed run did before it was resumed; None for the renderer or before a checkpoint.
 fn trainer_cpu_s(work: &Path, stage: &str) -> Option<f64> {
-    let ckpt = work.join(format!("{stage}-run")).join(format!("{stage}.ckpt.json"));
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(ckpt).ok()?).ok()?;
-    v["cpu_s"].as_f64()
+    robokeygen::train::checkpoint_cpu_s(&work.join(format!("{stage}-run")), stage)
+}
+
+/// What a stage's size counts.
+fn unit(stage: &str) -> &'static str {
+    if stage == "crops" { "frames" } else { "steps" }
 }
 
 /// The three networks into `out`, each with its own record (the stage's command).
-fn collect_weights(work: &Path, out: &Path, state: &State) -> Result<PathBuf> {
+fn collect_weights(work: &Path, out: &Path, state: &State) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     for net in ["angles", "lift", "detector"] {
         if !state.stages.iter().any(|s| s.name == net && s.done) {
@@ -363,7 +366,7 @@ fn collect_weights(work: &Path, out: &Path, state: &State) -> Result<PathBuf> {
             robokeygen::util::write_atomic(&to, &bytes)?;
         }
     }
-    Ok(out.to_path_buf())
+    Ok(())
 }
 
 fn whole_run_bar(state: &State) -> indicatif::ProgressBar {
@@ -378,7 +381,7 @@ fn state_rows(state: &State) -> Vec<[String; 5]> {
     state
         .stages
         .iter()
-        .map(|s| [s.name.clone(), format!("{} {}", s.size, if s.name == "crops" { "frames" } else { "steps" }), format!("{:.3}", s.planned_cpu_s / 3600.0), format!("{:.3}", s.cpu_s / 3600.0), s.command.clone()])
+        .map(|s| [s.name.clone(), format!("{} {}", s.size, unit(&s.name)), format!("{:.3}", s.planned_cpu_s / 3600.0), format!("{:.3}", s.cpu_s / 3600.0), s.command.clone()])
         .collect()
 }
 

@@ -46,17 +46,22 @@ fn figure(set: &str, method: &str, s: &Summary) -> Figure {
     Figure { set: set.into(), method: method.into(), auc: s.auc, median_mm: s.median * 1e3, frames: s.frames, failed: s.misses }
 }
 
+/// The sampling seed of the exact or noisy lifting set of a run with `seed`.
+fn lift_set_seed(seed: u64, noisy: bool) -> u64 {
+    9100 + seed * 10 + noisy as u64
+}
+
 /// Lifting sets (exact, then noisy) and one rendered set, sampled into `dir` (kept, so a
-/// resumed run scores the same frames), scored with the weights in `weights`.
-pub fn evaluate_weights(robot_args: &RobotArgs, weights: &Path, dir: &Path, camera: &str, frames: usize, seed: u64) -> Result<Figures> {
-    let robot = robot_args.load()?;
+/// resumed run scores the same frames), scored with the weights in `weights`. `robot` is the
+/// robot `robot_args` load (the renderer is handed the arguments).
+pub fn evaluate_weights(robot: robokeygen::robot::RobotModel, robot_args: &RobotArgs, weights: &Path, dir: &Path, camera: &str, frames: usize, seed: u64) -> Result<Figures> {
     let rig = CameraRig::from_camera_arg(camera)?;
     let models = LiftModels::load(weights, &robot)?;
     let all = vec![true; robot.keypoints.len()];
     let seq_len = frames.min(20);
     let mut lifting = Vec::new();
     for (noise_px, tag) in [(0.0, "exact 2D"), (1.5, "2D with 1.5 px of noise")] {
-        let set_seed = 9100 + seed * 10 + (noise_px > 0.0) as u64;
+        let set_seed = lift_set_seed(seed, noise_px > 0.0);
         let set = dir.join(format!("{camera}-noise{noise_px}"));
         if !set.is_dir() {
             write_keypoint_dataset(&robot, &KeypointSetSpec { rig: &rig, camera_name: camera, frames, seq_len, seed: set_seed, noise_px }, &set, || {})?;
@@ -84,8 +89,8 @@ pub fn evaluate_weights(robot_args: &RobotArgs, weights: &Path, dir: &Path, came
     images.push(Figure { set: "rendered images".into(), method: "floor: online detections refined from the truth".into(), auc: f.auc, median_mm: f.median_mm, frames: f.frames, failed: f.failed });
     let sets = format!(
         "camera {camera}; lifting: `synth-keypoints --camera {camera} --frames {frames} --seq-len {seq_len} --seed S [--noise-px 1.5]` (seeds {} and {}); images: `synth --camera {camera} --frames {frames} --seq-len {} --scene frame --seed {}`",
-        9100 + seed * 10,
-        9101 + seed * 10,
+        lift_set_seed(seed, false),
+        lift_set_seed(seed, true),
         frames.min(10),
         super::experiments_detect::test_seed(0)
     );

@@ -226,7 +226,7 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
     let limits = robot.chain.limits();
     // drawn only when on, so that sets rendered before the option render the same
     let cut = rig.cut_prob > 0.0 && rng.random_bool(rig.cut_prob);
-    let hand_side = rig.hand_side_prob > 0.0 && rng.random_bool(rig.hand_side_prob);
+    let hand_side = (rig.hand_side_prob > 0.0 && rng.random_bool(rig.hand_side_prob)).then(|| hand_keypoint(robot));
     for _ in 0..2_000 {
         let q0 = sample_joints(robot, rng);
         let mut cam0 = sample_cam_params(rig, rng);
@@ -234,10 +234,10 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
         if cut {
             cam0.focus = Some((rng.random_range(0..robot.keypoints.points.len()), rng.random_range(1.5..=4.0)));
         }
-        if hand_side {
+        if let Some(hand) = hand_side {
             let spread = HAND_SIDE_SPREAD_DEG.to_radians();
             let (da, de) = (rng.random_range(-spread..=spread), rng.random_range(-spread..=spread));
-            (cam0.azimuth, cam0.elevation) = hand_side_direction(robot, &q0, da, de, rig.elevation_deg);
+            (cam0.azimuth, cam0.elevation) = hand_side_direction(robot, hand, &q0, da, de, rig.elevation_deg);
         }
         let omega: Vec<f64> = q0.iter().map(|_| rng.random_range(0.02..0.15)).collect();
         let phase: Vec<f64> = q0.iter().map(|_| rng.random_range(0.0..std::f64::consts::TAU)).collect();
@@ -273,13 +273,18 @@ pub fn sample_sequence<R: Rng>(robot: &RobotModel, rig: &CameraRig, motion: &Mot
     bail!("no clip of {len} frames kept every keypoint inside the image after 2000 tries")
 }
 
-/// The azimuth and elevation (radians, [`look_at`]'s) of the direction from the arm's
-/// keypoint centroid to its hand at joints `q`, turned by `da` and `de`; the elevation kept
-/// inside the rig's range (degrees), so that the camera stays where the rig may put one.
-fn hand_side_direction(robot: &RobotModel, q: &[f64], da: f64, de: f64, elevation_deg: (f64, f64)) -> (f64, f64) {
-    let base = robot.model_points_base(q);
+/// The model point that stands for the hand: the first of those deepest down the chain.
+fn hand_keypoint(robot: &RobotModel) -> usize {
     let chain = &robot.chain;
-    let hand = (0..base.len()).max_by_key(|&i| (chain.ancestors(robot.keypoints.points[i].link).len(), usize::MAX - i)).unwrap_or(0);
+    (0..robot.keypoints.points.len()).max_by_key(|&i| (chain.ancestors(robot.keypoints.points[i].link).len(), usize::MAX - i)).unwrap_or(0)
+}
+
+/// The azimuth and elevation (radians, [`look_at`]'s) of the direction from the arm's
+/// keypoint centroid to model point `hand` at joints `q`, turned by `da` and `de`; the
+/// elevation kept inside the rig's range (degrees), so that the camera stays where the rig
+/// may put one.
+fn hand_side_direction(robot: &RobotModel, hand: usize, q: &[f64], da: f64, de: f64, elevation_deg: (f64, f64)) -> (f64, f64) {
+    let base = robot.model_points_base(q);
     let d = (base[hand] - centroid(&base)).normalize_or(DVec3::X);
     let azimuth = d.y.atan2(d.x) + da;
     let elevation = (d.z.clamp(-1.0, 1.0).asin() + de).clamp(elevation_deg.0.to_radians(), elevation_deg.1.to_radians());

@@ -173,6 +173,13 @@ struct CkptState {
     recent: Vec<f64>,
 }
 
+/// CPU seconds run `name` in `work_dir` has counted over all its processes (its checkpoint's
+/// state, so a killed and resumed run's earlier part included); None before it wrote one.
+pub fn checkpoint_cpu_s(work_dir: &Path, name: &str) -> Option<f64> {
+    let st: CkptState = serde_json::from_str(&std::fs::read_to_string(Ckpt::new(work_dir, name).state).ok()?).ok()?;
+    Some(st.cpu_s)
+}
+
 /// The checkpoint files of run `name` in `dir`: parameters, EMA, state.
 struct Ckpt {
     params: PathBuf,

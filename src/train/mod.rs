@@ -18,4 +18,4 @@ mod loop_;
 pub mod regress;
 pub mod segmenter;
 
-pub use loop_::{Engine, StepProfile, TrainOptions, TrainOutcome, Trained, Validate, Validation};
+pub use loop_::{checkpoint_cpu_s, Engine, StepProfile, TrainOptions, TrainOutcome, Trained, Validate, Validation};
