@@ -166,7 +166,7 @@ fn two_steps(work_dir: &Path) -> robokeygen::train::TrainOptions {
 /// The tiny network trained two steps on `data` from scratch, written under `dir/weights`
 /// (work files under `dir/work`): that folder and the written config.
 fn train_tiny(robot: &RobotModel, dir: &Path, data: &Path, augment: robokeygen::train::detector_data::DetectorAugment, loss: robokeygen::train::detector::DetectorLoss) -> (std::path::PathBuf, robokeygen::nn::detector::DetectorConfig) {
-    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.to_path_buf()], augment, loss, init: None, opts: two_steps(&dir.join("work")), engine: Default::default(), validation: None, pretrained: None };
+    let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.to_path_buf()], augment, loss, init: None, opts: two_steps(&dir.join("work")), engine: Default::default(), validation: None, pretrained: None, freeze_layers: 0 };
     let weights = dir.join("weights");
     let cfg = robokeygen::train::detector::train_detector(robot, &t, &weights).unwrap().cfg;
     (weights, cfg)
@@ -270,7 +270,7 @@ fn backprop_and_candle_engines_train_alike() {
     let run = |engine: robokeygen::train::Engine, name: &str| {
         let opts = robokeygen::train::TrainOptions { command: "test".into(), ..robokeygen::train::TrainOptions::with_defaults(12, 4, 2e-3, 2, dir.join(name).join("work"), 100) };
         let loss = robokeygen::train::detector::DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5, dist_weight: 0.0 };
-        let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None, pretrained: None };
+        let t = robokeygen::train::detector::DetectorTraining { arch: tiny_arch(), data: vec![data.clone()], augment: Default::default(), loss, init: Some(init.clone()), opts, engine, validation: None, pretrained: None, freeze_layers: 0 };
         robokeygen::train::detector::train_detector(&robot, &t, &dir.join(name)).unwrap().cfg
     };
     let ours = run(robokeygen::train::Engine::Backprop, "backprop");

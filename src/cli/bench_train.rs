@@ -88,7 +88,7 @@ pub fn run(a: BenchTrainArgs) -> Result<()> {
             let flops = 3.0 * pretrained.as_ref().map_or(arch.flops(), |n| n.flops()) as f64 * batch as f64;
             // the loss settings of the shipped detector's last run
             let loss = DetectorLoss { heat_sigma: 2.0, peak_weight: 10.0, mask_weight: 0.5, coord_weight: 0.5, dist_weight: 0.0 };
-            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch), engine: a.engine.engine(), validation: None, pretrained };
+            let t = DetectorTraining { arch, data: a.data.clone(), augment: DetectorAugment { zoom_out: 0.25, ..Default::default() }, loss, init: None, opts: opts(batch), engine: a.engine.engine(), validation: None, pretrained, freeze_layers: 0 };
             train_detector(&robot, &t, &scratch.join("out")).map(|r| TrainBench::new("detector", &engine, batch, &r.profile, flops))
         }
     };

@@ -83,7 +83,7 @@ pub fn train_segmenter(a: TrainSegmenterArgs) -> Result<()> {
         eprintln!("train-segmenter: pretrained features, {} layers, the mask at stride {}", net.cfg.layers.len(), arch.heat_stride);
     }
     let opts = super::train::options_continuing(&a.common, a.init.as_deref(), "segmenter")?;
-    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, wash: a.wash, gamma, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every, pretrained };
+    let t = SegmenterTraining { arch, data: a.data.clone(), augment: SegmentAugment { zoom_in: a.zoom_in, wash: a.wash, gamma, ..SegmentAugment::default() }, threshold: a.threshold, init: a.init.clone(), opts, val_data: a.val_data.clone(), val_every: a.val_every, freeze_layers: a.pretrained.frozen_prefix(pretrained.is_some())?, pretrained };
     let cfg = run_segmenter(&robot, &t, &a.common.out)?.cfg;
     outln!("segmenter: {} steps, final loss {:.5}, {:.0} s -> {}", cfg.training.steps, cfg.training.final_loss, cfg.training.wall_s, a.common.out.display());
     Ok(())

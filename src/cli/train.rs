@@ -70,9 +70,22 @@ pub struct BackboneArgs {
     /// up-sampled). For a network on pretrained features; 0: none.
     #[arg(long, default_value_t = 0)]
     pub fine_head: usize,
+    /// Keep the first N layers of the network on pretrained features as they start (e.g.
+    /// 62: MoveNet's whole MobileNetV2 trunk, so that features learnt from real photographs
+    /// are not re-learnt from renders); their backward pass is skipped. 0: train every layer.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub freeze_layers: usize,
 }
 
 impl BackboneArgs {
+    /// `--freeze-layers`, refused without a network on pretrained features to freeze.
+    pub fn frozen_prefix(&self, pretrained: bool) -> Result<usize> {
+        if self.freeze_layers > 0 && !pretrained {
+            anyhow::bail!("--freeze-layers {}: only a network on pretrained features (--backbone, or an --init trained on one) has layers to keep", self.freeze_layers);
+        }
+        Ok(self.freeze_layers)
+    }
+
     /// `net` with the fine branch when one is asked for (unchanged if it has one).
     pub fn with_fine_head(&self, net: robokeygen::nn::convnet::ConvNet, seed: u64) -> Result<robokeygen::nn::convnet::ConvNet> {
         if self.fine_head == 0 {

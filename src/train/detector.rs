@@ -33,6 +33,8 @@ pub struct DetectorTraining {
     /// Train this network (pretrained features with a head, `ConvNet::with_head`) instead
     /// of the compact one; `arch` then gives the input size, stride and keypoints.
     pub pretrained: Option<ConvNet>,
+    /// With `pretrained`: its first so many layers keep their weights (0: all train).
+    pub freeze_layers: usize,
 }
 
 /// A fixed validation set for learning curves.
@@ -228,13 +230,13 @@ fn loss_and_output_grad(out: &[f32], bt: &BatchTensors, (b, h, k): (usize, usize
 /// Training a detector on pretrained features (`t.pretrained`): the ConvNet's hand-written
 /// passes on the flat buffer.
 fn train_pretrained(robot: &RobotModel, t: &DetectorTraining, start: &ConvNet, data: &[super::detector_data::CropSample]) -> Result<super::loop_::TrainOutcome> {
-    let pass = ConvNetBackprop::new(&start.cfg);
+    let pass = ConvNetBackprop::new(&start.cfg).with_frozen_prefix(t.freeze_layers)?;
     let init = pass.buffer(&start.weights)?;
-    let layout = pass.layout.clone();
+    let (layout, frozen) = (pass.layout.clone(), pass.frozen());
     let (b, k, s, h) = (t.opts.batch, t.arch.keypoints, t.arch.input, t.arch.heat_size());
     let cfg = detector_config(robot, t, TrainRecord::default());
     let validation = t.validation.as_ref().map(|v| Validation { every: v.every, run: Box::new(move |w: &HashMap<String, Tensor>| validate_detector(robot, &cfg, w, v, &t.opts.work_dir)) });
-    train_flat(&layout, init, &[], "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
+    train_flat(&layout, init, &frozen, "detector", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
         let (x, bt) = timed(&mut prof.batch, || -> Result<_> {
             let db = detector_batch(data, &t.arch, &t.augment, t.loss.heat_sigma, b, rng)?;
             Ok((start.from_unit_nchw(&db.x, b, s, 4), BatchTensors::new(db, &t.arch, b, &Device::Cpu)?))

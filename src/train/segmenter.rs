@@ -222,6 +222,8 @@ pub struct SegmenterTraining {
     /// Train this network (pretrained features with a one-map head) instead of the
     /// compact one; `arch` then gives the input side and the map stride.
     pub pretrained: Option<ConvNet>,
+    /// With `pretrained`: its first so many layers keep their weights (0: all train).
+    pub freeze_layers: usize,
 }
 
 fn config(t: &SegmenterTraining, training: TrainRecord) -> SegmenterConfig {
@@ -264,10 +266,10 @@ pub fn train_segmenter(robot: &RobotModel, t: &SegmenterTraining, out_dir: &Path
     let validation = (!t.val_data.is_empty()).then(|| Validation { every: t.val_every, run: Box::new(|w: &HashMap<String, Tensor>| validate_segmenter(robot, &cfg, w, &t.val_data)) });
     let (b, s, n) = (t.opts.batch, t.arch.input, t.arch.heat_size());
     if let Some(start) = &t.pretrained {
-        let pass = ConvNetBackprop::new(&start.cfg);
+        let pass = ConvNetBackprop::new(&start.cfg).with_frozen_prefix(t.freeze_layers)?;
         let init = pass.buffer(&start.weights)?;
-        let layout = pass.layout.clone();
-        let outcome = train_flat(&layout, init, &[], "segmenter", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
+        let (layout, frozen) = (pass.layout.clone(), pass.frozen());
+        let outcome = train_flat(&layout, init, &frozen, "segmenter", &t.opts, validation, |_, rng, params: &mut [f32], grad: &mut [f32], prof: &mut StepProfile| {
             let (x, target) = timed(&mut prof.batch, || -> Result<_> {
                 let (x, m) = segment_batch(&data, &t.arch, &t.augment, b, rng);
                 Ok((start.from_unit_nchw(&x, b, s, 4), Tensor::from_vec(m, (b, n * n), &dev)?))

@@ -44,6 +44,9 @@ pub struct ConvNetBackprop {
     pub cfg: ConvNetConfig,
     pub layout: ParamLayout,
     slots: Vec<Option<Slots>>,
+    /// Layers before this one keep their weights (`with_frozen_prefix`): the backward pass
+    /// stops where they begin, so they cost only their forward.
+    first_trained: usize,
 }
 
 fn act_grad(act: Act, y: f32) -> f32 {
@@ -72,7 +75,23 @@ impl ConvNetBackprop {
                 _ => None,
             })
             .collect();
-        ConvNetBackprop { cfg: cfg.clone(), layout, slots }
+        ConvNetBackprop { cfg: cfg.clone(), layout, slots, first_trained: 0 }
+    }
+
+    /// The same passes with the first `n` layers frozen, as features learnt elsewhere are
+    /// kept while the layers after them train: no gradient reaches their weights (nor the
+    /// values they compute), and [`Self::frozen`] lists their ranges for the optimiser.
+    pub fn with_frozen_prefix(mut self, n: usize) -> Result<ConvNetBackprop> {
+        if n >= self.cfg.layers.len() {
+            anyhow::bail!("--freeze-layers {n}: the network has {} layers; at least its last must train", self.cfg.layers.len());
+        }
+        self.first_trained = n;
+        Ok(self)
+    }
+
+    /// The parameter ranges of the frozen layers, in buffer order.
+    pub fn frozen(&self) -> Vec<Range<usize>> {
+        self.slots[..self.first_trained].iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect()
     }
 
     /// The flat buffer of a network's weights (as [`ConvNet::weights`] holds them).
@@ -129,7 +148,12 @@ impl ConvNetBackprop {
         grad.fill(0.0);
         let mut dvals: Vec<Option<Nhwc>> = vec![None; vals.len()];
         *dvals.last_mut().expect("a network has layers") = Some(dout);
+        // value v is layer v - 1's output; only a trained layer's output needs a gradient
+        let needs_grad = |v: usize| v > self.first_trained;
         for (i, (l, s)) in self.cfg.layers.iter().zip(&self.slots).enumerate().rev() {
+            if i < self.first_trained {
+                break;
+            }
             let Some(g) = dvals[i + 1].take() else { continue };
             let t = Instant::now();
             let y = &vals[i + 1];
@@ -137,23 +161,28 @@ impl ConvNetBackprop {
                 (Layer::Conv { input, k, stride, pad, act, cout, .. }, Some(s)) => {
                     let mut dz = g;
                     times_act_grad(&mut dz.data, &y.data, *act);
-                    let dx = conv_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *cout, *input != 0);
+                    let dx = conv_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *cout, needs_grad(*input));
                     accumulate(&mut dvals[*input], dx);
                 }
                 (Layer::Depthwise { input, k, stride, pad, act, .. }, Some(s)) => {
                     let mut dz = g;
                     times_act_grad(&mut dz.data, &y.data, *act);
-                    let dx = depthwise_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, *input != 0);
+                    let dx = depthwise_backward(&vals[*input], &dz, &params[s.w.clone()], grad, s, *k, *stride, *pad, needs_grad(*input));
                     accumulate(&mut dvals[*input], dx);
                 }
                 (Layer::Add { a, b }, _) => {
-                    accumulate(&mut dvals[*b], Some(g.clone()));
-                    accumulate(&mut dvals[*a], Some(g));
+                    if needs_grad(*b) {
+                        accumulate(&mut dvals[*b], Some(g.clone()));
+                    }
+                    if needs_grad(*a) {
+                        accumulate(&mut dvals[*a], Some(g));
+                    }
                 }
-                (Layer::Upsample2 { input }, _) => {
+                (Layer::Upsample2 { input }, _) if needs_grad(*input) => {
                     let x = &vals[*input];
                     accumulate(&mut dvals[*input], Some(upsample2_backward(&g, x.h, x.w)));
                 }
+                (Layer::Upsample2 { .. }, _) => {}
                 _ => unreachable!("a conv layer always has slots"),
             }
             book(times, "backward", l, t);
@@ -327,6 +356,37 @@ mod tests {
             let an: f64 = grad.iter().zip(&d).map(|(g, d)| (*g as f64) * (*d as f64)).sum();
             assert!((fd - an).abs() <= 2e-2 * an.abs().max(1.0), "block {block:?}: finite difference {fd}, backward {an}");
         }
+    }
+
+    /// A frozen prefix: the later layers' gradients are the full pass's, the frozen
+    /// layers' are zero and listed by `frozen`, and a prefix of every layer is refused.
+    #[test]
+    fn a_frozen_prefix_keeps_the_later_gradients() {
+        let cfg = ConvNetConfig::example();
+        let full = ConvNetBackprop::new(&cfg);
+        // layers 0-4 (through the depthwise at H/4) frozen; layer 7 reads value 4, frozen
+        let part = full.clone().with_frozen_prefix(5).unwrap();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let params: Vec<f32> = (0..full.layout.len()).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let x = Nhwc { n: 2, h: 8, w: 8, c: 3, data: (0..2 * 8 * 8 * 3).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let vals = full.forward(&params, x);
+        let out = vals.last().unwrap();
+        let dout = Nhwc { data: (0..out.data.len()).map(|_| rng.random_range(-1.0..1.0)).collect(), ..out.clone() };
+        let (mut g_full, mut g_part) = (vec![0f32; params.len()], vec![1f32; params.len()]);
+        full.backward(&params, &vals, dout.clone(), &mut g_full);
+        part.backward(&params, &vals, dout, &mut g_part);
+        let frozen = part.frozen();
+        assert_eq!(frozen, full.slots[..5].iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect::<Vec<_>>());
+        assert!(!frozen.is_empty());
+        for (i, (a, b)) in g_full.iter().zip(&g_part).enumerate() {
+            if frozen.iter().any(|r| r.contains(&i)) {
+                assert_eq!(*b, 0.0, "frozen parameter {i}");
+            } else {
+                assert_eq!(a, b, "trained parameter {i}");
+            }
+        }
+        assert!(g_full.iter().enumerate().any(|(i, g)| *g != 0.0 && frozen.iter().any(|r| r.contains(&i))), "the full pass moves the prefix");
+        assert!(full.clone().with_frozen_prefix(cfg.layers.len()).is_err());
     }
 
     #[test]
