@@ -309,6 +309,19 @@ fn the_world_options_add_a_floor_a_held_object_and_sensor_effects() {
     assert_eq!(spacer.link, robot.chain.joints[joint].child);
     assert!((0.03..=0.10).contains(&spacer.length) && (0.03..=0.045).contains(&spacer.radius), "{spacer:?}");
     assert!(a.spacer.is_none() && sp.lights == a.lights && sp.looks == a.looks && sp.props.len() == a.props.len());
+    // --lab-light: the same props and background, then a lab's light: a bright ambient,
+    // lights from above the base and a fill from the camera's side, the shell a satin white;
+    // a painted arm keeps its paint
+    let (ll, _) = dressed(RandomConfig { lab_light_prob: 1.0, ..world.clone() }, flange);
+    assert!(ll.props == a.props && ll.background == a.background);
+    assert!((0.35..=0.65).contains(&ll.ambient[0]) && a.ambient != ll.ambient, "{:?}", ll.ambient);
+    let up = v.t_cam_base.matrix3 * glam::DVec3::Z;
+    let (fill, top) = ll.lights.split_last().unwrap();
+    assert!((1..=3).contains(&top.len()) && fill.direction.z < 0.0, "{:?}", ll.lights);
+    assert!(top.iter().all(|l| l.direction.normalize().dot(up) > 0.84f64.asin().cos() - 1e-9), "{:?} against up {up:?}", top);
+    assert!(ll.looks.iter().all(|l| l.tint.iter().all(|t| (t - 1.0).abs() <= 0.03) && (0.05..=0.35).contains(&l.specular)));
+    let (pl, _) = dressed(RandomConfig { lab_light_prob: 1.0, paint_prob: 1.0, ..world.clone() }, flange);
+    assert!(pl.looks.iter().zip(&pa.looks).all(|(l, p)| l.tint == p.tint && l.paint == p.paint));
     // along the mount's axis, the one the renderer moves the hand along: for a mount turned
     // off the link's z (a rotated flange joint) the held objects follow the mount, not the link
     let tilted = flange * at * DAffine3::from_rotation_x(std::f64::consts::FRAC_PI_2);

@@ -170,6 +170,8 @@ pub fn init(a: InitArgs) -> Result<()> {
         }
     }
     print!("{md}");
+    // the report before the stderr line that names robot.json, when both go to one file
+    std::io::Write::flush(&mut std::io::stdout())?;
     if let Some(r) = &a.report {
         robokeygen::util::write_atomic(r, md.as_bytes())?;
     }

@@ -96,6 +96,10 @@ pub struct SynthArgs {
     /// arms; keypoint labels stay at the URDF's places (0-1).
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub spacers: f64,
+    /// Chance of a lab's light: a bright ambient and lights from the ceiling, the arm's
+    /// shell a satin white (`render::randomise::lab_light`), as real labs light a Panda (0-1).
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    pub lab_light: f64,
     /// No domain randomisation: fixed lights, grey background, no sensor effects.
     #[arg(long)]
     pub plain: bool,
@@ -185,6 +189,7 @@ impl SynthArgs {
             flange_adapters: 0.0,
             paint: 0.0,
             spacers: 0.0,
+            lab_light: 0.0,
             plain: false,
             no_msaa: false,
             cull_back_faces: false,
@@ -239,7 +244,7 @@ fn set_settings(a: &SynthArgs) -> serde_json::Value {
     if let Some(d) = &a.distance {
         v["distance"] = serde_json::json!(d);
     }
-    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("hand_side", a.hand_side), ("flange_adapters", a.flange_adapters), ("paint", a.paint), ("spacers", a.spacers)] {
+    for (k, p) in [("floor", a.floor), ("held_objects", a.held_objects), ("low_res", a.low_res), ("motion_blur", a.motion_blur), ("clutter", a.clutter), ("cut", a.cut), ("hand_side", a.hand_side), ("flange_adapters", a.flange_adapters), ("paint", a.paint), ("spacers", a.spacers), ("lab_light", a.lab_light)] {
         if p > 0.0 {
             v[k] = serde_json::json!(p);
         }
@@ -328,7 +333,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
     let randomiser = if a.plain {
         None
     } else {
-        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, held_in_mask: a.mask_held, adapter_prob: a.flange_adapters, paint_prob: a.paint, spacer_prob: a.spacers, ..RandomConfig::default() };
+        let cfg = RandomConfig { props: (0, a.props), floor_prob: a.floor, flange_prob: a.held_objects, low_res_prob: a.low_res, motion_blur_prob: a.motion_blur, clutter_prob: a.clutter, held_in_mask: a.mask_held, adapter_prob: a.flange_adapters, paint_prob: a.paint, spacer_prob: a.spacers, lab_light_prob: a.lab_light, ..RandomConfig::default() };
         Some(Randomiser::new(cfg, a.backgrounds.as_deref())?)
     };
     let camera_name = Path::new(&a.camera).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| a.camera.clone());

@@ -85,6 +85,11 @@ pub struct RandomConfig {
     /// a metal or black cylinder, as the real arms of labs carry a force-torque sensor or a
     /// tool changer there; keypoints stay at the URDF's places.
     pub spacer_prob: f64,
+    /// Chance of a lab's light instead of the drawn one ([`lab_light`]): a bright ambient (a
+    /// room of white walls and ceiling panels) and lights from above the base, and the arm's
+    /// materials near a real Panda's (a satin white shell, little tint), as the real lab
+    /// video shows it; the randomised light gives dim, gloss-streaked arms in most frames.
+    pub lab_light_prob: f64,
 }
 
 /// Where the robot's last joint ends: the link it moves and that link's camera-frame pose
@@ -125,6 +130,7 @@ impl Default for RandomConfig {
             adapter_prob: 0.0,
             paint_prob: 0.0,
             spacer_prob: 0.0,
+            lab_light_prob: 0.0,
         }
     }
 }
@@ -191,7 +197,7 @@ impl Randomiser {
                 bail!("randomiser {what} range {r:?}: expected 0 <= min <= max");
             }
         }
-        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob), ("flange adapter", cfg.adapter_prob), ("paint", cfg.paint_prob), ("spacer", cfg.spacer_prob)] {
+        for (what, p) in [("floor", cfg.floor_prob), ("flange object", cfg.flange_prob), ("low resolution", cfg.low_res_prob), ("motion blur", cfg.motion_blur_prob), ("clutter", cfg.clutter_prob), ("flange adapter", cfg.adapter_prob), ("paint", cfg.paint_prob), ("spacer", cfg.spacer_prob), ("lab light", cfg.lab_light_prob)] {
             if !(0.0..=1.0).contains(&p) {
                 bail!("randomiser {what} chance {p}: expected a number in [0, 1]");
             }
@@ -303,6 +309,10 @@ impl Randomiser {
                 }
             }
         }
+        // after every other draw, for the same reason
+        if c.lab_light_prob > 0.0 && rng.random_bool(c.lab_light_prob) {
+            lab_light(scene, rng);
+        }
         Ok(())
     }
 
@@ -354,6 +364,39 @@ impl Randomiser {
             return Ok(random_crop(&img, w, h, rng));
         }
         Ok(procedural_background(w, h, rng))
+    }
+}
+
+/// A lab's light on `scene`: ambient 0.35-0.65 (white walls and ceilings send light from
+/// everywhere), one to three lights from the ceiling (within 57 degrees of the base's up,
+/// 0.3-0.7 each), a dim fill from the camera's side (0.1-0.3), all near white; the arm's
+/// links a satin white (tint within 3 %, specular 0.05-0.35, shininess 8-40) unless painted
+/// afterwards. The paint of `--paint` is kept: a painted arm stays painted.
+pub fn lab_light<R: Rng>(scene: &mut Scene, rng: &mut R) {
+    let up = scene.t_cam_base.matrix3 * DVec3::Z;
+    let n_top = rng.random_range(1..=3usize).min(super::MAX_LIGHTS - 1);
+    let mut lights: Vec<Light> = (0..n_top)
+        .map(|_| {
+            // up plus a vector of length r < 1 turns it by at most asin(r): 57 degrees at 0.84
+            let tilt = random_unit(rng) * rng.random_range(0.0..=0.84);
+            let k = rng.random_range(0.3..=0.7);
+            let warm = rng.random_range(-0.05..=0.05);
+            Light { direction: (up + tilt).normalize_or(up), color: [k * (1.0 + warm), k, k * (1.0 - warm)] }
+        })
+        .collect();
+    let fill = rng.random_range(0.1..=0.3);
+    let side = DVec3::new(rng.random_range(-0.5..=0.5), rng.random_range(-0.5..=0.5), -1.0);
+    lights.push(Light { direction: side, color: [fill; 3] });
+    scene.lights = lights;
+    scene.ambient = [rng.random_range(0.35..=0.65); 3];
+    let (spec, shine) = (rng.random_range(0.05..=0.35), rng.random_range(8.0..=40.0));
+    for look in &mut scene.looks {
+        if look.paint > 0.0 {
+            continue;
+        }
+        look.tint = [0; 3].map(|_: i32| 1.0 + rng.random_range(-0.03..=0.03));
+        look.specular = spec;
+        look.shininess = shine;
     }
 }
 
