@@ -245,7 +245,7 @@ impl Randomiser {
                 }
                 let k = range(rng, c.intensity);
                 let warm = rng.random_range(-0.15..=0.15);
-                Light { direction: d, color: [k * (1.0 + warm), k, k * (1.0 - warm)] }
+                Light { direction: d, color: warmed(k, warm) }
             })
             .collect();
         let a = range(rng, c.ambient);
@@ -370,8 +370,8 @@ impl Randomiser {
 /// A lab's light on `scene`: ambient 0.35-0.65 (white walls and ceilings send light from
 /// everywhere), one to three lights from the ceiling (within 57 degrees of the base's up,
 /// 0.3-0.7 each), a dim fill from the camera's side (0.1-0.3), all near white; the arm's
-/// links a satin white (tint within 3 %, specular 0.05-0.35, shininess 8-40) unless painted
-/// afterwards. The paint of `--paint` is kept: a painted arm stays painted.
+/// links a satin white (tint within 3 %, specular 0.05-0.35, shininess 8-40), except links
+/// `--paint` painted (drawn before it), which keep their look.
 pub fn lab_light<R: Rng>(scene: &mut Scene, rng: &mut R) {
     let up = scene.t_cam_base.matrix3 * DVec3::Z;
     let n_top = rng.random_range(1..=3usize).min(super::MAX_LIGHTS - 1);
@@ -381,7 +381,7 @@ pub fn lab_light<R: Rng>(scene: &mut Scene, rng: &mut R) {
             let tilt = random_unit(rng) * rng.random_range(0.0..=0.84);
             let k = rng.random_range(0.3..=0.7);
             let warm = rng.random_range(-0.05..=0.05);
-            Light { direction: (up + tilt).normalize_or(up), color: [k * (1.0 + warm), k, k * (1.0 - warm)] }
+            Light { direction: (up + tilt).normalize_or(up), color: warmed(k, warm) }
         })
         .collect();
     let fill = rng.random_range(0.1..=0.3);
@@ -398,6 +398,11 @@ pub fn lab_light<R: Rng>(scene: &mut Scene, rng: &mut R) {
         look.specular = spec;
         look.shininess = shine;
     }
+}
+
+/// A light of intensity `k`, warmer (red up, blue down) by `warm`.
+fn warmed(k: f64, warm: f64) -> [f64; 3] {
+    [k * (1.0 + warm), k, k * (1.0 - warm)]
 }
 
 fn random_unit<R: Rng>(rng: &mut R) -> DVec3 {

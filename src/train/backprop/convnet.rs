@@ -38,6 +38,13 @@ struct Slots {
     b: Option<Range<usize>>,
 }
 
+impl Slots {
+    /// The weight's range, then the bias's.
+    fn ranges(&self) -> impl Iterator<Item = Range<usize>> {
+        std::iter::once(self.w.clone()).chain(self.b.clone())
+    }
+}
+
 /// The passes of one network configuration.
 #[derive(Debug, Clone)]
 pub struct ConvNetBackprop {
@@ -91,7 +98,7 @@ impl ConvNetBackprop {
 
     /// The parameter ranges of the frozen layers, in buffer order.
     pub fn frozen(&self) -> Vec<Range<usize>> {
-        self.slots[..self.first_trained].iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect()
+        self.slots[..self.first_trained].iter().flatten().flat_map(Slots::ranges).collect()
     }
 
     /// The flat buffer of a network's weights (as [`ConvNet::weights`] holds them).
@@ -345,7 +352,7 @@ mod tests {
         let loss = |p: &[f32]| -> f64 { pass.forward(p, x.clone()).last().unwrap().data.iter().zip(&r).map(|(a, b)| (*a as f64) * (*b as f64)).sum() };
         let mut grad = vec![0f32; params.len()];
         pass.backward(&params, &vals, Nhwc { data: r.clone(), ..out.clone() }, &mut grad);
-        let mut blocks: Vec<Range<usize>> = pass.slots.iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect();
+        let mut blocks: Vec<Range<usize>> = pass.slots.iter().flatten().flat_map(Slots::ranges).collect();
         blocks.push(0..params.len());
         for block in blocks {
             let d: Vec<f32> = (0..params.len()).map(|i| if block.contains(&i) { rng.random_range(-1.0..1.0) } else { 0.0 }).collect();
@@ -376,7 +383,7 @@ mod tests {
         full.backward(&params, &vals, dout.clone(), &mut g_full);
         part.backward(&params, &vals, dout, &mut g_part);
         let frozen = part.frozen();
-        assert_eq!(frozen, full.slots[..5].iter().flatten().flat_map(|s| std::iter::once(s.w.clone()).chain(s.b.clone())).collect::<Vec<_>>());
+        assert_eq!(frozen, full.slots[..5].iter().flatten().flat_map(Slots::ranges).collect::<Vec<_>>());
         assert!(!frozen.is_empty());
         for (i, (a, b)) in g_full.iter().zip(&g_part).enumerate() {
             if frozen.iter().any(|r| r.contains(&i)) {
